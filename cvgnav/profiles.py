@@ -198,7 +198,7 @@ class TabulatedProfile(Profile):
             values = pd.to_numeric(frame[name], errors="coerce")
             bad = ~np.isfinite(values.to_numpy(dtype=float))
             if bad.any():
-                row = int(np.argmax(bad)) + 2
+                row = int(np.argmax(bad)) + 1
                 raise InputError(f"{path}: row {row}: column '{name}' is not a finite number")
         return cls(
             times=frame["time_s"].to_numpy(dtype=float),

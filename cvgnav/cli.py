@@ -1,0 +1,321 @@
+"""The ``cvgnav`` command line: parses, calls library functions, writes files.
+
+Every user error ends as one line on stderr and exit status 2; nothing is
+written unless the whole computation succeeded, and no existing file is
+replaced without ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cvgnav import __version__
+from cvgnav.errors import InputError
+from cvgnav.params import DEG, DEG_PER_H, DEG_PER_RT_H, SEED_GYRO, GyroParameters
+
+EPILOG = """\
+examples:
+  cvgnav demo                                   simulate the thesis's gyro and correct it
+  cvgnav params                                 the seed gyro and its derived quantities
+  cvgnav simulate --profile constant:180 --duration 60 --out run.csv
+  cvgnav simulate --profile steps:60,-120,240@20 --reference 0-20 --out steps.csv
+  cvgnav correct run.csv --method batch --out corrected.csv --summary summary.json --plots figs/
+  cvgnav correct run.csv --method ekf --out ekf.csv --summary ekf.json
+  cvgnav compare run.csv
+
+Angles are in degrees, rates in deg/s, drifts in deg/h; see README.md.
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one error line (and a pointer to --help) instead of the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return value
+
+
+def _add_simulation_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("run")
+    g.add_argument("--model", choices=("averaged", "fast"), default="averaged",
+                   help="averaged slow-variable model (default) or the fast 2-D pendulum at f_r")
+    g.add_argument("--profile", default="constant:180", metavar="SPEC",
+                   help="constant:RATE | steps:R1,R2,...@SECONDS | sine:MEAN,AMPLITUDE,PERIOD (deg/s, s) "
+                        "| a CSV table with time_s and rate_deg_s or angle_deg (default constant:180)")
+    g.add_argument("--duration", type=_positive_float, default=60.0, metavar="S", help="run length, s (default 60)")
+    g.add_argument("--sample-rate", type=_positive_float, default=500.0, metavar="HZ",
+                   help="log rate, Hz (default 500)")
+    g.add_argument("--reference", default="all", metavar="SEGMENTS",
+                   help="where the table angle is logged: all | none | START-END[,START-END...] s (default all)")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--theta0-deg", type=_finite_float, default=0.0, metavar="DEG",
+                   help="pattern angle at start, deg (default 0)")
+    g.add_argument("--table-noise-deg", type=_nonnegative_float, default=0.0, metavar="DEG",
+                   help="white noise of the table reference angle, deg (default 0)")
+    g = p.add_argument_group("gyro (defaults: the thesis's gyro; see `cvgnav params`)")
+    g.add_argument("--params", type=Path, metavar="GYRO.toml", help="gyro parameters from a TOML file")
+    g.add_argument("--bryan-factor", type=_positive_float, metavar="K", help="override the Bryan factor k")
+    g.add_argument("--noise-deg", type=_nonnegative_float, metavar="SIGMA",
+                   help="white readout noise on the indicated angle, deg 1-sigma (default 0.087, thesis-like)")
+    g.add_argument("--arw-deg-rt-h", type=_nonnegative_float, metavar="ARW",
+                   help="angle random walk, deg/sqrt(h) (default 0)")
+    g.add_argument("--quantization-deg", type=_nonnegative_float, metavar="LSB",
+                   help="quantisation step of the indicated angle, deg (default 0)")
+    g.add_argument("--drift-deg-h", type=_finite_float, metavar="D", help="constant drift, deg/h (default 0)")
+    g.add_argument("--amplitude-control", choices=("ideal", "loop", "off"), default="ideal",
+                   help="amplitude control: held exactly, PI loop, or free decay (default ideal)")
+    g.add_argument("--quadrature-control", choices=("ideal", "loop", "off"), default="ideal",
+                   help="quadrature control: held at 0, PI loop, or off (default ideal)")
+    g.add_argument("--loop-bandwidth-hz", type=_positive_float, default=10.0, metavar="HZ",
+                   help="natural frequency of the PI loops, Hz (default 10)")
+    g.add_argument("--quadrature-ratio", type=_nonnegative_float, default=0.0, metavar="Q_OVER_A",
+                   help="initial q/a when quadrature control is not ideal (default 0)")
+
+
+def _gyro_from_args(args) -> GyroParameters:
+    params = GyroParameters.from_toml(args.params) if args.params else SEED_GYRO
+    changes = {}
+    if args.bryan_factor is not None:
+        changes["bryan_factor"] = args.bryan_factor
+    if args.noise_deg is not None:
+        changes["readout_noise"] = args.noise_deg * DEG
+    if args.arw_deg_rt_h is not None:
+        changes["angle_random_walk"] = args.arw_deg_rt_h * DEG_PER_RT_H
+    if args.quantization_deg is not None:
+        changes["quantization"] = args.quantization_deg * DEG
+    if args.drift_deg_h is not None:
+        changes["drift"] = args.drift_deg_h * DEG_PER_H
+    return params.replace(**changes) if changes else params
+
+
+def _simulate_from_args(args):
+    from cvgnav.averaged import ControlLoops
+    from cvgnav.profiles import ReferenceSegments, parse_profile
+    from cvgnav.simulate import simulate
+
+    params = _gyro_from_args(args)
+    controls = ControlLoops(amplitude=args.amplitude_control, quadrature=args.quadrature_control,
+                            amplitude_bandwidth=args.loop_bandwidth_hz,
+                            quadrature_bandwidth=args.loop_bandwidth_hz)
+    return simulate(
+        params,
+        parse_profile(args.profile),
+        duration=args.duration,
+        sample_rate=args.sample_rate,
+        reference=ReferenceSegments.parse(args.reference),
+        rng=np.random.default_rng(args.seed),
+        controls=controls,
+        model=args.model,
+        theta0=args.theta0_deg * DEG,
+        quadrature_ratio=args.quadrature_ratio,
+        table_noise=args.table_noise_deg * DEG,
+        seed=args.seed,
+    )
+
+
+def cmd_simulate(args) -> int:
+    from cvgnav.logio import check_writable, sidecar_paths, write_log
+
+    out = Path(args.out)
+    check_writable([out, *sidecar_paths(out)], force=args.force)
+    result = _simulate_from_args(args)
+    written = write_log(result, out, force=args.force)
+    n = result.time.size
+    print(f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
+          f"({n} samples, {args.model} model)")
+    for path in written:
+        print(f"  wrote {path}")
+    return 0
+
+
+def cmd_params(args) -> int:
+    params = GyroParameters.from_toml(args.params) if args.params else SEED_GYRO
+    if args.write:
+        from cvgnav.logio import _atomic_write, check_writable
+
+        path = Path(args.write)
+        check_writable([path], force=args.force)
+        _atomic_write(path, lambda p: p.write_text(params.to_toml(), encoding="utf-8"))
+        print(f"wrote {path}")
+        return 0
+    rows = [
+        ("resonant frequency f_r", params.resonant_frequency, "Hz"),
+        ("quality factor Q", params.quality_factor, ""),
+        ("Q mismatch dQ", params.quality_factor_mismatch, ""),
+        ("frequency mismatch df", params.frequency_mismatch, "Hz"),
+        ("Bryan factor k", params.bryan_factor, ""),
+        ("theta_tau", params.theta_tau / DEG, "deg"),
+        ("theta_omega", params.theta_omega / DEG, "deg"),
+        ("tau (mean)", params.tau, "s"),
+        ("tau_1 / tau_2", f"{params.tau_1:.6g} / {params.tau_2:.6g}", "s"),
+        ("damping mismatch D(1/tau)", params.damping_mismatch, "1/s"),
+        ("frequency mismatch dw", params.frequency_mismatch_rad, "rad/s"),
+        ("damping lock-in rate D(1/tau)/(2k)", params.lock_in_rate / DEG, "deg/s"),
+        ("frequency dead zone dw/(2k)", params.dead_zone_rate / DEG, "deg/s"),
+        ("error amplitude at 180 deg/s", params.error_amplitude(180 * DEG) / DEG, "deg"),
+        ("readout noise", params.readout_noise / DEG, "deg"),
+        ("drift", params.drift / DEG_PER_H, "deg/h"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    for name, value, unit in rows:
+        text = value if isinstance(value, str) else f"{value:.6g}"
+        print(f"{name:<{width}}  {text:>14}  {unit}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from cvgnav.demo import run_demo
+
+    run_demo(out_dir=Path(args.out_dir) if args.out_dir else None, seed=args.seed)
+    return 0
+
+
+def cmd_correct(args) -> int:
+    from cvgnav.logio import check_writable, read_log, write_json, write_table
+
+    targets = [Path(args.out), Path(args.summary)]
+    check_writable(targets, force=args.force)
+    if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
+        raise InputError(f"{args.plots}: exists and is not a folder")
+    log = read_log(args.log)
+    k = log.bryan_factor(args.bryan_factor)
+    if args.method == "batch":
+        from cvgnav.batch import correct_thesis
+
+        result = correct_thesis(log)
+    elif args.method == "lsq":
+        from cvgnav.batch import correct_lsq
+
+        result = correct_lsq(log, bryan_factor=k)
+    else:
+        from cvgnav.ekf import correct_log
+
+        result = correct_log(log, bryan_factor=k, smooth=args.smooth)
+    for warning in getattr(result, "warnings", ()):
+        print(f"cvgnav: warning: {warning}", file=sys.stderr)
+    frame = result.to_frame()
+    summary = result.summary()
+    if args.plots:
+        from cvgnav.plots import thesis_figures
+
+        Path(args.plots).mkdir(parents=True, exist_ok=True)
+        for path in thesis_figures(result, Path(args.plots)):
+            print(f"  wrote {path}")
+    write_table(frame, targets[0], force=args.force)
+    write_json(summary, targets[1], force=args.force)
+    print(f"corrected {log.name} with {args.method}: wrote {targets[0]} and {targets[1]}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from cvgnav.compare import run_compare
+
+    return run_compare(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="cvgnav",
+        description="Whole-angle vibratory gyroscope: simulate it on a turntable and correct its "
+                    "periodic bias (thesis batch fit, physics least squares, augmented-state EKF).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"cvgnav {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("simulate", help="simulate a gyro on a turntable and write a log",
+                       description="Simulate a whole-angle gyro on a turntable; writes LOG, LOG.sim.json "
+                                   "(parameters, settings) and LOG.truth.csv beside it.")
+    _add_simulation_options(p)
+    p.add_argument("--out", required=True, metavar="LOG", help="output log, .csv or .parquet")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("correct", help="correct the periodic bias of a log",
+                       description="Correct a turntable log's periodic bias: 'batch' is the thesis's "
+                                   "line + sinusoid fit, 'lsq' the physics-model least squares, "
+                                   "'ekf' the augmented-state Kalman filter.")
+    p.add_argument("log", metavar="LOG", help="turntable log (.csv or .parquet)")
+    p.add_argument("--method", choices=("batch", "lsq", "ekf"), required=True)
+    p.add_argument("--out", required=True, metavar="OUT.csv", help="corrected angle (time_s, corrected_angle_deg, ...)")
+    p.add_argument("--summary", required=True, metavar="SUMMARY.json", help="fitted parameters with their 1-sigma")
+    p.add_argument("--bryan-factor", type=_positive_float, metavar="K",
+                   help="Bryan factor (default: from the simulator's sidecar, else the seed gyro's)")
+    p.add_argument("--plots", metavar="DIR", help="write the thesis's figures 3.2-3.7 as PNG (batch)")
+    p.add_argument("--smooth", action="store_true", help="add a Rauch-Tung-Striebel pass (ekf, offline)")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
+    p.set_defaults(func=cmd_correct)
+
+    p = sub.add_parser("compare", help="thesis batch, lsq and EKF on the same log: table and plot")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
+    p.add_argument("--plot", metavar="PNG", help="overlay plot (default: none)")
+    p.add_argument("--force", action="store_true", help="replace an existing plot")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("params", help="show the seed gyro (or a TOML file) and derived quantities")
+    p.add_argument("--params", type=Path, metavar="GYRO.toml")
+    p.add_argument("--write", metavar="GYRO.toml", help="write the parameters as TOML instead")
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("demo", help="simulate the thesis's gyro, correct it, show the result")
+    p.add_argument("--out-dir", metavar="DIR", help="where to write (default: a new ./cvgnav-demo folder)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``cvgnav`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"cvgnav: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cvgnav: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

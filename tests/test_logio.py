@@ -1,0 +1,138 @@
+"""Turntable log format (DESIGN 5.1): round trips and one clear error per kind of bad file."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cvgnav.errors import InputError
+from cvgnav.logio import TurntableLog, iter_log_chunks, read_log, sidecar_paths, write_log, write_table
+from cvgnav.params import DEG
+from cvgnav.profiles import ReferenceSegments, RateSteps
+from cvgnav.simulate import simulate
+
+
+@pytest.fixture
+def sim(rng):
+    return simulate(
+        __import__("cvgnav.params", fromlist=["SEED_GYRO"]).SEED_GYRO,
+        RateSteps((60 * DEG, -90 * DEG), 2.0),
+        duration=4.0, sample_rate=100.0, reference=ReferenceSegments.parse("0-1,3-4"), rng=rng, seed=7,
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_round_trip(tmp_path, sim, suffix):
+    path = tmp_path / f"run{suffix}"
+    written = write_log(sim, path)
+    assert [p.name for p in written] == [f"run{suffix}", "run.sim.json", f"run.truth{suffix}"]
+    log = read_log(path)
+    pd.testing.assert_frame_equal(log.frame, sim.to_frame(), check_exact=True)
+    pd.testing.assert_frame_equal(log.truth, sim.truth_frame(), check_exact=True)
+    assert log.params == sim.params
+    assert log.settings["seed"] == 7
+    np.testing.assert_array_equal(log.reference_mask, np.isfinite(sim.table_angle))
+    np.testing.assert_allclose(log.gyro_angle, sim.gyro_angle, rtol=1e-15)
+    assert log.bryan_factor() == sim.params.bryan_factor
+    assert log.bryan_factor(0.3) == 0.3
+
+
+def test_other_columns_are_carried_and_pattern_angle_defaults(tmp_path):
+    path = tmp_path / "user.csv"
+    path.write_text("time_s,gyro_angle_deg,table_angle_deg,temperature_c\n0,0,0,20\n0.1,1.0,,20.5\n0.2,2.0,2.1,21\n")
+    log = read_log(path)
+    assert list(log.frame["temperature_c"]) == [20, 20.5, 21]
+    assert list(log.reference_mask) == [True, False, True]
+    assert log.params is None and log.truth is None
+    np.testing.assert_allclose(log.pattern_angle(), -log.bryan_factor() * log.gyro_angle)
+
+
+def test_chunked_reading_validates_across_chunks(tmp_path):
+    path = tmp_path / "big.csv"
+    t = np.arange(25) * 0.01
+    t[17] = t[16]
+    pd.DataFrame({"time_s": t, "gyro_angle_deg": t}).to_csv(path, index=False)
+    with pytest.raises(InputError, match="row 18, column 'time_s': time is not strictly increasing"):
+        for _ in iter_log_chunks(path, chunk_rows=5):
+            pass
+    t[17] = 0.175
+    pd.DataFrame({"time_s": t, "gyro_angle_deg": t}).to_csv(path, index=False)
+    chunks = list(iter_log_chunks(path, chunk_rows=5))
+    assert [len(c) for c in chunks] == [5, 5, 5, 5, 5]
+
+
+BAD_CSV = [
+    ("", "the file is empty"),
+    ("time_s,gyro_angle_deg\n", "header but no rows"),
+    ("time_s,gyro_angle_deg\n0,1\n", "at least two rows"),
+    ("time_s,angle\n0,1\n1,2\n", "missing required column 'gyro_angle_deg'"),
+    ("time_s,gyro_angle_deg\n0,1\n1,abc\n", r"row 2, column 'gyro_angle_deg': 'abc' is not a number"),
+    ("time_s,gyro_angle_deg\n0,1\n1,\n", "row 2, column 'gyro_angle_deg': empty value"),
+    ("time_s,gyro_angle_deg\n0,1\n0,2\n", "row 2, column 'time_s': time is not strictly increasing"),
+    ("time_s,gyro_angle_deg\n0,1\n1,inf\n", "row 2, column 'gyro_angle_deg': infinite value"),
+    ("time_s,gyro_angle_deg,table_angle_deg\n0,1,x\n1,2,\n", "row 1, column 'table_angle_deg'"),
+    ("time_s,gyro_angle_deg,gyro_angle_deg\n0,1,1\n1,2,2\n", "appears twice"),
+    ('time_s,gyro_angle_deg\n0,1\n1,2,3,4\n', "cannot read CSV log"),
+]
+
+
+@pytest.mark.parametrize("text, message", BAD_CSV)
+def test_bad_csv_gets_one_clear_error(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message) as info:
+        read_log(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_bad_paths_and_parquet(tmp_path):
+    with pytest.raises(InputError, match="log file not found"):
+        read_log(tmp_path / "missing.csv")
+    with pytest.raises(InputError, match="unknown log format '.txt'"):
+        read_log(tmp_path / "run.txt")
+    junk = tmp_path / "junk.parquet"
+    junk.write_bytes(b"this is not parquet")
+    with pytest.raises(InputError, match="cannot read Parquet log"):
+        read_log(junk)
+    pq = tmp_path / "cols.parquet"
+    pd.DataFrame({"time_s": [0.0, 1.0], "angle": [0.0, 1.0]}).to_parquet(pq)
+    with pytest.raises(InputError, match="missing required column 'gyro_angle_deg'"):
+        read_log(pq)
+
+
+def test_bad_sidecar_is_refused(tmp_path, sim):
+    path = tmp_path / "run.csv"
+    write_log(sim, path)
+    meta, _ = sidecar_paths(path)
+    meta.write_text('{"format": "something-else"}')
+    with pytest.raises(InputError, match="not a cvgnav simulator sidecar"):
+        read_log(path)
+
+
+def test_nothing_is_overwritten(tmp_path, sim):
+    path = tmp_path / "run.csv"
+    write_log(sim, path)
+    before = path.read_bytes()
+    with pytest.raises(InputError, match="already exists"):
+        write_log(sim, path)
+    assert path.read_bytes() == before
+    write_log(sim, path, force=True)
+    # a refused write leaves no temporary files behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv", "run.sim.json", "run.truth.csv"]
+
+
+def test_failed_write_leaves_no_partial_file(tmp_path):
+    class Boom(pd.DataFrame):
+        def to_csv(self, *a, **k):
+            raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_table(Boom({"a": [1]}), tmp_path / "out.csv")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_from_simulation_matches_disk(tmp_path, sim):
+    path = tmp_path / "run.parquet"
+    write_log(sim, path)
+    a, b = TurntableLog.from_simulation(sim), read_log(path)
+    np.testing.assert_array_equal(a.table_angle, b.table_angle)
+    np.testing.assert_array_equal(a.pattern_angle(), b.pattern_angle())
