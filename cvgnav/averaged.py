@@ -263,6 +263,8 @@ def run(
     quadrature0: float = 0.0,
     arw_increments: np.ndarray | None = None,
     substeps: int | None = None,
+    block_samples: int = 1_000_000,
+    progress: bool = True,
 ) -> np.ndarray:
     """Integrate the averaged model on a uniform sample grid.
 
@@ -282,6 +284,10 @@ def run(
         Random-walk increments of the pattern angle, rad.
     substeps : int, optional
         RK4 substeps per sample; by default enough to resolve the loops.
+    block_samples : int
+        Samples integrated per compiled call (bounds the memory of the grid).
+    progress : bool
+        Show a progress bar on runs longer than one block (on a terminal).
 
     Returns
     -------
@@ -298,11 +304,31 @@ def run(
         fastest = max(controls.fastest_rate(), abs(params.damping_mismatch), 2 * params.mean_decay_rate)
         substeps = max(1, int(math.ceil(fastest * dt / 0.25)))
     h = dt / substeps
-    half_grid = t[0] + 0.5 * h * np.arange((t.size - 1) * substeps * 2 + 1)
-    alpha_half = np.asarray(alpha_of_t(half_grid), dtype=float)
     if arw_increments is None:
         arw_increments = np.zeros(t.size - 1)
+    arw_increments = np.asarray(arw_increments, dtype=float)
     p = np.append(pack_parameters(params, controls, energy0), h)
-    state0 = np.array([theta0, energy0, quadrature0 if controls.quadrature != "ideal" else 0.0,
-                       2 * params.mean_decay_rate, 0.0])
-    return integrate(alpha_half, int(substeps), state0, p, params.bryan_factor, np.asarray(arw_increments, float))
+    state = np.array([theta0, energy0, quadrature0 if controls.quadrature != "ideal" else 0.0,
+                      2 * params.mean_decay_rate, 0.0])
+    out = np.empty((t.size, 5))
+    out[0] = state
+    # Blocks bound the memory of the half-step grid and drive the progress bar; the state
+    # (theta and the loop integrators) carries over exactly from block to block.
+    starts = range(0, t.size - 1, block_samples)
+    bar = None
+    if progress and t.size > block_samples:
+        from tqdm import tqdm
+
+        bar = tqdm(total=t.size - 1, unit="sample", unit_scale=True, desc="averaged model", leave=False, disable=None)
+    for i0 in starts:
+        i1 = min(i0 + block_samples, t.size - 1)
+        half_grid = t[i0] + 0.5 * h * np.arange((i1 - i0) * substeps * 2 + 1)
+        alpha_half = np.asarray(alpha_of_t(half_grid), dtype=float)
+        block = integrate(alpha_half, int(substeps), state, p, params.bryan_factor, arw_increments[i0:i1])
+        out[i0 + 1 : i1 + 1] = block[1:]
+        state = block[-1].copy()
+        if bar is not None:
+            bar.update(i1 - i0)
+    if bar is not None:
+        bar.close()
+    return out

@@ -173,3 +173,15 @@ def test_free_averaged_equations_match_the_fast_pendulum():
     assert pred[0] == pytest.approx(end[0], rel=5e-3)
     assert pred[1] == pytest.approx(end[1], abs=5e-3 * abs(end[1] - start[1]) + 1e-4)
     assert pred[2] == pytest.approx(end[2], abs=5e-3 * abs(end[2] - start[2]) + 1e-4)
+
+
+def test_blocks_carry_the_state_exactly():
+    """Integrating in blocks (bounded memory, progress) gives the one-block answer."""
+    from cvgnav.profiles import SineRate
+
+    prof = SineRate(60 * DEG, 50 * DEG, 3.0)
+    t = np.arange(5001) / 500.0
+    ctl = ControlLoops(amplitude="loop", quadrature="loop")
+    whole = averaged.run(QUIET, prof.angle, t, controls=ctl, quadrature0=0.05)
+    blocks = averaged.run(QUIET, prof.angle, t, controls=ctl, quadrature0=0.05, block_samples=777)
+    np.testing.assert_allclose(blocks, whole, rtol=0, atol=1e-12)
