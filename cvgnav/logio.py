@@ -281,8 +281,10 @@ def _read_meta(path: Path) -> tuple[GyroParameters, dict]:
         raise InputError(f"{path}: cannot read simulator sidecar: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
         raise InputError(f"{path}: not a cvgnav simulator sidecar (expected format {SIDECAR_FORMAT!r})")
-    params = GyroParameters.from_dict(meta.get("gyro", {}), source=str(path))
-    return params, dict(meta.get("settings", {}))
+    gyro, settings = meta.get("gyro", {}), meta.get("settings", {})
+    if not isinstance(gyro, dict) or not isinstance(settings, dict):
+        raise InputError(f"{path}: 'gyro' and 'settings' must be JSON objects")
+    return GyroParameters.from_dict(gyro, source=str(path)), dict(settings)
 
 
 def _read_table(path: Path) -> pd.DataFrame:

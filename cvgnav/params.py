@@ -297,6 +297,8 @@ class GyroParameters:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise InputError(f"{path}: cannot read gyro parameters: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise InputError(f"{path}: gyro parameters are not UTF-8 text") from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:

@@ -106,6 +106,12 @@ def test_bad_sidecar_is_refused(tmp_path, sim):
     meta.write_text('{"format": "something-else"}')
     with pytest.raises(InputError, match="not a cvgnav simulator sidecar"):
         read_log(path)
+    meta.write_text('{"format": "cvgnav-sim/1", "gyro": []}')
+    with pytest.raises(InputError, match="must be JSON objects"):
+        read_log(path)
+    meta.write_text('{"format": "cvgnav-sim/1", "gyro": {"resonator": {"quality_factor": "x"}}}')
+    with pytest.raises(InputError, match="quality_factor must be a number"):
+        read_log(path)
 
 
 def test_nothing_is_overwritten(tmp_path, sim):
