@@ -1,0 +1,328 @@
+"""Filter consistency: NEES, NIS, their chi-square bounds, and a Monte Carlo runner.
+
+A filter is consistent when its errors are as large as its covariance says.
+Two statistics test it (Bar-Shalom, Li and Kirubarajan 2001, sec. 5.4):
+
+NEES (normalised estimation error squared), needs the truth
+    eps_k = (x_k - x_hat_k)^T P_k^{-1} (x_k - x_hat_k) ~ chi2(n). Averaged
+    over M independent runs, M * mean(eps_k) ~ chi2(M n), so the two-sided
+    95 % bounds of the average are chi2.ppf(0.025, M n)/M and
+    chi2.ppf(0.975, M n)/M.
+NIS (normalised innovation squared), needs only the data
+    nu_k = y_k^2 / S_k ~ chi2(1), independent over k for a consistent filter;
+    the time average over N updates has bounds chi2.ppf(., N)/N.
+
+The truth for the NEES is the simulator's, mapped onto the filter's states
+by :func:`cvgnav.ekf.true_states` (angle error from the true pattern and case
+angles, c and s from the true Delta(1/tau) and theta_tau, the true drift).
+
+Monte Carlo runs go over any ``concurrent.futures.Executor`` (a dask
+cluster's included). Each run draws all its randomness from its own
+``numpy.random.SeedSequence`` child, spawned from one root seed, and the
+results are collected in run order, so the numbers do not depend on the
+number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from cvgnav import ekf
+from cvgnav.errors import InputError
+from cvgnav.params import DEG, SEED_GYRO, GyroParameters
+from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
+
+
+def chi2_bounds(dof: int, runs: int = 1, *, probability: float = 0.95) -> tuple[float, float]:
+    """Two-sided bounds of the average of ``runs`` chi2(dof) variables.
+
+    Returns
+    -------
+    (low, high) : float
+        chi2.ppf((1 -+ probability)/2, runs dof) / runs.
+    """
+    if dof < 1 or runs < 1:
+        raise InputError("dof and runs must be >= 1")
+    tail = 0.5 * (1.0 - probability)
+    total = runs * dof
+    return float(stats.chi2.ppf(tail, total) / runs), float(stats.chi2.ppf(1.0 - tail, total) / runs)
+
+
+def nees(error: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """NEES of each epoch.
+
+    Parameters
+    ----------
+    error : ndarray, shape (N, n)
+        x_true - x_hat.
+    covariance : ndarray, shape (N, n, n)
+        P of each epoch.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        e^T P^{-1} e, solved through a Cholesky factor.
+    """
+    error = np.asarray(error, float)
+    L = np.linalg.cholesky(np.asarray(covariance, float))
+    w = np.linalg.solve(L, error[..., None])[..., 0]
+    return np.sum(w * w, axis=-1)
+
+
+def nis(innovation: np.ndarray, innovation_variance: np.ndarray) -> np.ndarray:
+    """NIS y^2 / S of each updated sample (NaN where not updated)."""
+    return np.asarray(innovation, float) ** 2 / np.asarray(innovation_variance, float)
+
+
+@dataclass(frozen=True)
+class NisTest:
+    """NIS of one run.
+
+    Attributes
+    ----------
+    mean : float
+        Time-average NIS over the N updates.
+    bounds : (float, float)
+        Its two-sided 95 % bounds chi2.ppf(., N)/N.
+    window_fraction_inside : float
+        Fraction of consecutive windows of ``window`` updates whose average
+        NIS lies inside its own 95 % bounds (about 0.95 when consistent).
+    updates, window : int
+    """
+
+    mean: float
+    bounds: tuple
+    window_fraction_inside: float
+    updates: int
+    window: int
+
+    @property
+    def inside(self) -> bool:
+        return self.bounds[0] <= self.mean <= self.bounds[1]
+
+
+def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window: int = 500) -> NisTest:
+    """Test the NIS of one run, overall and over windows of ``window`` updates."""
+    v = nis(innovation, innovation_variance)
+    v = v[np.isfinite(v)]
+    if v.size < window:
+        raise InputError(f"need at least {window} updates, got {v.size}")
+    lo, hi = chi2_bounds(1, v.size)
+    m = v.size // window
+    means = v[: m * window].reshape(m, window).mean(axis=1)
+    wlo, whi = chi2_bounds(1, window)
+    frac = float(np.mean((means >= wlo) & (means <= whi)))
+    return NisTest(mean=float(v.mean()), bounds=(lo, hi), window_fraction_inside=frac, updates=int(v.size),
+                   window=window)
+
+
+# --- Monte Carlo --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """One Monte Carlo experiment: the gyro, the run, the filter, and what is random.
+
+    Parameters
+    ----------
+    params : GyroParameters
+        Base gyro (truth) of every run.
+    profile : Profile
+        Table rate profile.
+    duration, sample_rate : float
+        s and Hz.
+    reference : ReferenceSegments
+        Where the table angle is logged.
+    settings : EkfSettings
+        The filter's knobs.
+    truth_from_prior : bool
+        Draw each run's truth (c, s, D and a table offset) from the filter's
+        own prior: the Bayesian setting in which the NEES is chi2(n) at every
+        epoch, the first included. Otherwise the base gyro's Delta(1/tau) and
+        drift are kept and only theta_tau is drawn (uniform), with no offset.
+    epoch_stride : int
+        Evaluate the NEES every ``epoch_stride`` samples.
+    """
+
+    params: GyroParameters = SEED_GYRO
+    profile: Profile = ConstantRate(180.0 * DEG)
+    duration: float = 20.0
+    sample_rate: float = 100.0
+    reference: ReferenceSegments = ReferenceSegments(None)
+    settings: ekf.EkfSettings = field(default_factory=ekf.EkfSettings)
+    truth_from_prior: bool = True
+    epoch_stride: int = 10
+
+
+@dataclass(frozen=True, eq=False)
+class RunStatistics:
+    """NEES and NIS of one Monte Carlo run at the spec's epochs."""
+
+    time: np.ndarray
+    nees: np.ndarray
+    nis: np.ndarray
+    damping_mismatch_error: float
+    theta_tau_error: float
+
+
+def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float) -> float:
+    """The Delta Q that gives a damping mismatch Delta(1/tau) (1/s) at the params' f_r and Q.
+
+    Notes
+    -----
+    Delta(1/tau) = pi f_r Delta Q / (Q^2 - Delta Q^2 / 4); the positive root of
+    (Delta/4) dQ^2 + pi f_r dQ - Delta Q^2 = 0.
+    """
+    d = float(damping_mismatch)
+    if d == 0.0:
+        return 0.0
+    pf = math.pi * params.resonant_frequency
+    q = params.quality_factor
+    return (-pf + math.sqrt(pf * pf + d * d * q * q)) / (0.5 * d)
+
+
+def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroParameters, float]:
+    """One run's gyro and table offset (rad), per ``spec.truth_from_prior``."""
+    s = spec.settings
+    if spec.truth_from_prior:
+        c, sn = rng.normal(0.0, s.damping_mismatch_prior_sigma_per_s, 2)
+        drift = rng.normal(0.0, s.drift_prior_sigma_deg_per_h) * ekf.DEG_PER_H
+        offset = rng.normal(0.0, s.angle_prior_sigma_deg) * DEG
+        amp = math.hypot(c, sn)
+        theta_tau = 0.5 * math.atan2(sn, c)
+        params = spec.params.replace(quality_factor_mismatch=quality_factor_mismatch_for(spec.params, amp),
+                                     theta_tau=theta_tau, drift=drift)
+        return params, offset
+    theta_tau = rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
+    return spec.params.replace(theta_tau=theta_tau), 0.0
+
+
+def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistics:
+    """Simulate one seeded run, filter it, return its NEES and NIS at the epochs."""
+    from cvgnav.simulate import simulate
+
+    rng = np.random.default_rng(seed)
+    params, offset = draw_truth(spec, rng)
+    result = simulate(params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate,
+                      reference=spec.reference, rng=rng)
+    table = result.table_angle + offset
+    k = params.bryan_factor
+    settings = spec.settings
+    sigma = (ekf.estimate_readout_noise(result.gyro_angle) if settings.readout_noise_deg is None
+             else settings.readout_noise_deg * DEG)
+    model = ekf.EkfModel.from_settings(settings, bryan_factor=k, readout_noise=sigma,
+                                       theta_origin=float(result.measured_pattern_angle[0]))
+    run = ekf.run_filter(model, time=result.time, gyro_angle=result.gyro_angle,
+                         pattern_angle=result.measured_pattern_angle, table_angle=table, keep_full=True)
+    truth = ekf.true_states(result, model, table_offset=offset)
+    idx = np.arange(0, result.time.size, spec.epoch_stride)
+    eps = nees(truth[idx] - run.x[idx], run.P[idx])
+    nu = nis(run.innovation[idx], run.innovation_variance[idx])
+    est = ekf.damping_mismatch_estimate(run.final_state.x, run.final_state.P)
+    dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    return RunStatistics(time=result.time[idx], nees=eps, nis=nu,
+                         damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch)
+                         / est["damping_mismatch_sigma"],
+                         theta_tau_error=dth / est["theta_tau_sigma"])
+
+
+def _run_star(args):
+    return run_once(*args)
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """NEES and NIS over M runs at each epoch.
+
+    Attributes
+    ----------
+    time : ndarray, shape (E,)
+        Epoch times, s.
+    nees, nis : ndarray, shape (M, E)
+        Per run and epoch (NIS NaN where not updated).
+    damping_mismatch_error, theta_tau_error : ndarray, shape (M,)
+        Final estimate minus truth over the reported 1 sigma.
+    dim : int
+        Number of states n.
+    seed : int
+    """
+
+    time: np.ndarray
+    nees: np.ndarray
+    nis: np.ndarray
+    damping_mismatch_error: np.ndarray
+    theta_tau_error: np.ndarray
+    dim: int
+    seed: int
+
+    @property
+    def runs(self) -> int:
+        return self.nees.shape[0]
+
+    @property
+    def average_nees(self) -> np.ndarray:
+        """Average NEES over the runs at each epoch, shape (E,)."""
+        return self.nees.mean(axis=0)
+
+    def nees_bounds(self, probability: float = 0.95) -> tuple[float, float]:
+        """Two-sided bounds of the average NEES: chi2.ppf(., M n)/M."""
+        return chi2_bounds(self.dim, self.runs, probability=probability)
+
+    def nees_fraction_inside(self, probability: float = 0.95) -> float:
+        """Fraction of epochs whose average NEES lies inside the bounds."""
+        lo, hi = self.nees_bounds(probability)
+        a = self.average_nees
+        return float(np.mean((a >= lo) & (a <= hi)))
+
+    def nis_fraction_inside(self, probability: float = 0.95) -> float:
+        """Fraction of updated epochs whose run-average NIS lies inside chi2(M)/M bounds."""
+        lo, hi = chi2_bounds(1, self.runs, probability=probability)
+        ok = np.all(np.isfinite(self.nis), axis=0)
+        a = self.nis[:, ok].mean(axis=0)
+        return float(np.mean((a >= lo) & (a <= hi)))
+
+    def to_frame(self) -> pd.DataFrame:
+        lo, hi = self.nees_bounds()
+        return pd.DataFrame({"time_s": self.time, "average_nees": self.average_nees, "nees_low": lo,
+                             "nees_high": hi, "average_nis": np.nanmean(self.nis, axis=0)})
+
+
+def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
+                    executor: Executor | None = None) -> MonteCarloResult:
+    """Run ``runs`` seeded Monte Carlo runs, serially or over an Executor.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+    runs : int
+        M.
+    seed : int
+        Root of ``numpy.random.SeedSequence(seed).spawn(runs)``; run i always
+        gets child i.
+    executor : concurrent.futures.Executor, optional
+        Where the runs go (``ProcessPoolExecutor``, a dask client's
+        executor...); results are taken in run order, so they do not depend
+        on the number of workers. None: in this process.
+
+    Returns
+    -------
+    MonteCarloResult
+    """
+    if runs < 1:
+        raise InputError(f"runs must be >= 1, got {runs}")
+    children = np.random.SeedSequence(seed).spawn(runs)
+    jobs = [(spec, child) for child in children]
+    if executor is None:
+        stats_ = [_run_star(job) for job in jobs]
+    else:
+        stats_ = list(executor.map(_run_star, jobs))
+    n = 4 + 2 * spec.settings.harmonic4 + int(spec.settings.estimate_bryan_factor_error)
+    return MonteCarloResult(
+        time=stats_[0].time, nees=np.vstack([s.nees for s in stats_]), nis=np.vstack([s.nis for s in stats_]),
+        damping_mismatch_error=np.array([s.damping_mismatch_error for s in stats_]),
+        theta_tau_error=np.array([s.theta_tau_error for s in stats_]), dim=n, seed=seed,
+    )
