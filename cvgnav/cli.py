@@ -207,12 +207,42 @@ def cmd_correct(args) -> int:
     from cvgnav.logio import check_writable, read_log, write_json, write_table
 
     targets = [Path(args.out), Path(args.summary)]
+    if args.save_calibration:
+        targets.append(Path(args.save_calibration))
+    if len(set(map(str, targets))) != len(targets):
+        raise InputError("--out, --summary and --save-calibration must be different files")
     check_writable(targets, force=args.force)
+    if args.log in map(str, targets):
+        raise InputError(f"{args.log}: the log itself is an output target; choose other output names")
     if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
         raise InputError(f"{args.plots}: exists and is not a folder")
+    if args.plots and args.method == "ekf":
+        raise InputError("--plots draws the thesis's figures for --method batch or lsq; use 'cvgnav compare' for the filter")
+    if args.method == "batch" and (args.calibration or args.save_calibration):
+        raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
+    calibration = None
+    if args.calibration:
+        from cvgnav.calibration import Calibration
+
+        calibration = Calibration.load(args.calibration)
     log = read_log(args.log)
     k = log.bryan_factor(args.bryan_factor)
-    if args.method == "batch":
+    has_reference = bool(log.reference_mask.any())
+    if args.method in ("lsq", "ekf") and not has_reference and calibration is None:
+        raise InputError(
+            f"{log.name}: no reference samples (table_angle_deg is empty or absent): --method {args.method} "
+            "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
+        )
+    if calibration is not None:
+        from cvgnav.calibration import apply_calibration
+
+        if args.method == "lsq" and has_reference:
+            raise InputError("refining a calibration on reference segments is the filter's job: use --method ekf")
+        # on a log without reference both methods apply the calibrated model the same way: the
+        # filter's prediction, which also propagates the calibration's covariance
+        result = apply_calibration(log, calibration, bryan_factor=k, smooth=args.smooth,
+                                   inflation=args.calibration_inflation)
+    elif args.method == "batch":
         from cvgnav.batch import correct_thesis
 
         result = correct_thesis(log)
@@ -228,15 +258,27 @@ def cmd_correct(args) -> int:
         print(f"cvgnav: warning: {warning}", file=sys.stderr)
     frame = result.to_frame()
     summary = result.summary()
+    if calibration is not None:
+        summary["calibration"] = str(args.calibration)
+        summary["calibration_refined"] = has_reference
+    saved = None
+    if args.save_calibration:
+        from cvgnav.calibration import Calibration
+
+        saved = (Calibration.from_lsq(result, log) if args.method == "lsq" and calibration is None
+                 else Calibration.from_ekf(result, log))
     if args.plots:
         from cvgnav.plots import thesis_figures
 
         Path(args.plots).mkdir(parents=True, exist_ok=True)
-        for path in thesis_figures(result, Path(args.plots)):
+        for path in thesis_figures(result, Path(args.plots), force=args.force):
             print(f"  wrote {path}")
     write_table(frame, targets[0], force=args.force)
     write_json(summary, targets[1], force=args.force)
     print(f"corrected {log.name} with {args.method}: wrote {targets[0]} and {targets[1]}")
+    if saved is not None:
+        saved.save(targets[2], force=args.force)
+        print(f"saved calibration {targets[2]}")
     return 0
 
 
@@ -277,6 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Bryan factor (default: from the simulator's sidecar, else the seed gyro's)")
     p.add_argument("--plots", metavar="DIR", help="write the thesis's figures 3.2-3.7 as PNG (batch)")
     p.add_argument("--smooth", action="store_true", help="add a Rauch-Tung-Striebel pass (ekf, offline)")
+    p.add_argument("--calibration", metavar="CAL.json",
+                   help="a saved calibration: applied to a log without reference, refined (ekf) on one with")
+    p.add_argument("--calibration-inflation", type=_positive_float, default=1.0, metavar="F",
+                   help="scale the calibration's 1-sigma by F (an aged calibration; default 1)")
+    p.add_argument("--save-calibration", metavar="CAL.json",
+                   help="save the estimated bias parameters with their covariance (ekf, lsq)")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_correct)
 

@@ -1,0 +1,426 @@
+"""Calibrations that travel: save the periodic-bias parameters, apply them, refine them in run.
+
+A navigation engineer calibrates a gyro on the turntable once, then uses it
+where there is no turntable. A :class:`Calibration` is the estimate of the
+gyro's periodic-bias parameters with their full covariance, in the EKF's
+parameterisation (``cvgnav.ekf``):
+
+=========================  =====  ==========================================
+state                      unit   meaning
+=========================  =====  ==========================================
+``damping_mismatch_cos``   1/s    c = Delta(1/tau) cos 2 theta_tau
+``damping_mismatch_sin``   1/s    s = Delta(1/tau) sin 2 theta_tau
+``drift``                  rad/s  constant drift of the indicated angle
+``harmonic4_cos/sin``      1/s    optional 4-theta term
+``bryan_factor_error``     1      optional relative error of k
+=========================  =====  ==========================================
+
+File format (JSON, ``"format": "cvgnav-calibration"``, ``"version": 1``)
+------------------------------------------------------------------------
+``states`` (names above, in order), ``units``, ``estimate`` (SI, same
+order), ``covariance`` (full, SI), ``bryan_factor`` (k the parameters were
+estimated with), ``theta_reference`` (``"pattern_angle_deg"``: theta_tau is
+measured from the X electrode, the log had the pattern angle; or
+``"first_sample"``: theta_tau is relative to the pattern angle at the log's
+first sample), ``readout_noise_deg``, ``method`` (``ekf`` or ``lsq``),
+``filter_settings``, ``source_log`` and ``source_log_sha256``,
+``created_utc``, and a human-readable ``summary`` (DESIGN 5.2 keys).
+Readers refuse any other format or a version they do not know.
+
+Applying (:func:`apply_calibration`)
+------------------------------------
+The calibration becomes the EKF's prior: x0 = (0, estimate), P0 =
+blockdiag(sigma_e0^2, covariance). On a log with reference segments the
+filter refines it (in-run calibration). On a log with no reference the
+filter only predicts: the corrected angle is alpha_g - e_hat with e_hat
+integrated from the calibrated bias model, and the parameter covariance
+propagates into ``corrected_angle_sigma_deg`` (var = R + P_ee). There the
+angle is relative to the first sample (alpha(0) = 0 = alpha_g(0) up to
+readout noise), so sigma_e0 is zero up to a numerical floor.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from cvgnav import ekf
+from cvgnav.errors import InputError
+from cvgnav.params import DEG, DEG_PER_H
+
+FORMAT = "cvgnav-calibration"
+VERSION = 1
+UNITS = {
+    "damping_mismatch_cos": "1/s",
+    "damping_mismatch_sin": "1/s",
+    "drift": "rad/s",
+    "harmonic4_cos": "1/s",
+    "harmonic4_sin": "1/s",
+    "bryan_factor_error": "1",
+}
+BRYAN_FACTOR_TOLERANCE = 1e-6
+"""Relative difference of k above which a calibration does not fit a log."""
+ANGLE_FLOOR = 1e-9
+"""Prior 1 sigma of the angle error at the first sample of a log without reference, rad."""
+
+
+def _theta_reference(log) -> str:
+    return "pattern_angle_deg" if log.has_pattern_angle else "first_sample"
+
+
+def file_digest(path: Path | None) -> str | None:
+    """SHA-256 of a file, or None."""
+    if path is None or not Path(path).is_file():
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Periodic-bias parameters of one gyro with their full covariance (SI).
+
+    Attributes
+    ----------
+    states : tuple of str
+        Parameter names, in order (module table).
+    estimate : ndarray, shape (m,)
+        Estimates, SI.
+    covariance : ndarray, shape (m, m)
+        Full covariance, SI.
+    bryan_factor : float
+        k the parameters were estimated with.
+    theta_reference : str
+        ``"pattern_angle_deg"`` or ``"first_sample"`` (what theta_tau is measured from).
+    readout_noise : float
+        Readout noise of the calibration log, rad.
+    method : str
+        ``"ekf"`` or ``"lsq"``.
+    filter_settings : dict
+        The EKF knobs used (empty for lsq).
+    source_log, source_log_sha256, created_utc : str or None
+        Where the calibration came from, and when.
+    """
+
+    states: tuple[str, ...]
+    estimate: np.ndarray
+    covariance: np.ndarray
+    bryan_factor: float
+    theta_reference: str
+    readout_noise: float
+    method: str
+    filter_settings: dict = field(default_factory=dict)
+    source_log: str | None = None
+    source_log_sha256: str | None = None
+    created_utc: str | None = None
+
+    def __post_init__(self):
+        m = len(self.states)
+        est = np.asarray(self.estimate, dtype=float)
+        cov = np.asarray(self.covariance, dtype=float)
+        if list(self.states[:3]) != ["damping_mismatch_cos", "damping_mismatch_sin", "drift"]:
+            raise InputError("calibration states must start with damping_mismatch_cos, damping_mismatch_sin, drift")
+        unknown = [s for s in self.states if s not in UNITS]
+        if unknown:
+            raise InputError(f"calibration has an unknown state {unknown[0]!r}")
+        if est.shape != (m,) or cov.shape != (m, m):
+            raise InputError(f"calibration estimate/covariance must have shapes ({m},) and ({m}, {m})")
+        if not (np.all(np.isfinite(est)) and np.all(np.isfinite(cov))):
+            raise InputError("calibration estimate and covariance must be finite")
+        if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-300) or np.min(np.linalg.eigvalsh(cov)) < -1e-12 * max(
+            np.max(np.abs(np.diag(cov))), 1e-300
+        ):
+            raise InputError("calibration covariance must be symmetric positive semi-definite")
+        if not 0.0 < self.bryan_factor <= 1.0:
+            raise InputError(f"calibration Bryan factor must lie in (0, 1], got {self.bryan_factor}")
+        if self.theta_reference not in ("pattern_angle_deg", "first_sample"):
+            raise InputError(f"calibration theta_reference {self.theta_reference!r} is not known")
+        object.__setattr__(self, "estimate", est)
+        object.__setattr__(self, "covariance", 0.5 * (cov + cov.T))
+
+    # --- the parameters in user terms ------------------------------------------------
+    def _full(self) -> tuple[np.ndarray, np.ndarray]:
+        m = len(self.states)
+        x = np.concatenate([[0.0], self.estimate])
+        P = np.zeros((m + 1, m + 1))
+        P[1:, 1:] = self.covariance
+        return x, P
+
+    def summary(self) -> dict:
+        """DESIGN 5.2 keys: Delta(1/tau), theta_tau, drift and their 1 sigma."""
+        x, P = self._full()
+        est = ekf.damping_mismatch_estimate(x, P)
+        return {
+            "method": self.method,
+            "damping_mismatch_per_s": est["damping_mismatch"],
+            "damping_mismatch_sigma_per_s": est["damping_mismatch_sigma"],
+            "theta_tau_deg": est["theta_tau"] / DEG,
+            "theta_tau_sigma_deg": est["theta_tau_sigma"] / DEG,
+            "drift_deg_per_h": float(self.estimate[2]) / DEG_PER_H,
+            "drift_sigma_deg_per_h": math.sqrt(self.covariance[2, 2]) / DEG_PER_H,
+            "bryan_factor": self.bryan_factor,
+            "theta_reference": self.theta_reference,
+        }
+
+    # --- construction ------------------------------------------------------------------
+    @classmethod
+    def from_ekf(cls, correction: "ekf.EkfCorrection", log=None) -> "Calibration":
+        """The parameter block of an EKF run's final estimate (the angle error is dropped)."""
+        x, P = correction.parameter_estimate()
+        names = correction.model.state_names
+        keep = [i for i, n in enumerate(names) if n != "angle_error"]
+        settings = {k: v for k, v in correction.settings.__dict__.items()}
+        return cls(
+            states=tuple(names[i] for i in keep),
+            estimate=x[keep],
+            covariance=P[np.ix_(keep, keep)],
+            bryan_factor=correction.model.bryan_factor,
+            theta_reference="pattern_angle_deg" if correction.pattern_angle_logged else "first_sample",
+            readout_noise=correction.model.readout_noise,
+            method="ekf",
+            filter_settings=settings,
+            **_provenance(log),
+        )
+
+    @classmethod
+    def from_lsq(cls, result, log=None) -> "Calibration":
+        """From a :class:`cvgnav.batch.LsqResult`: (Delta, theta_tau, D) mapped to (c, s, D).
+
+        The covariance goes through the Jacobian of c = Delta cos 2 theta_tau,
+        s = Delta sin 2 theta_tau (first order). The fitted offset (and scale,
+        when fitted) belong to that log and are not carried.
+        """
+        names = list(result.parameter_names)
+        idx = [names.index(n) for n in ("damping_mismatch", "theta_tau", "drift")]
+        amp, th, drift = (float(result.parameters[i]) for i in idx)
+        cov = np.asarray(result.covariance, dtype=float)[np.ix_(idx, idx)]
+        c2, s2 = math.cos(2 * th), math.sin(2 * th)
+        J = np.array([[c2, -2 * amp * s2, 0.0], [s2, 2 * amp * c2, 0.0], [0.0, 0.0, 1.0]])
+        return cls(
+            states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
+            estimate=np.array([amp * c2, amp * s2, drift]),
+            covariance=J @ cov @ J.T,
+            bryan_factor=float(result.bryan_factor),
+            theta_reference="pattern_angle_deg" if result.theta_tau_origin == "logged pattern angle" else "first_sample",
+            readout_noise=float(result.residual_std),
+            method="lsq",
+            **_provenance(log),
+        )
+
+    # --- files ---------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """The JSON document (module notes)."""
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "created_utc": self.created_utc,
+            "method": self.method,
+            "source_log": self.source_log,
+            "source_log_sha256": self.source_log_sha256,
+            "bryan_factor": self.bryan_factor,
+            "theta_reference": self.theta_reference,
+            "readout_noise_deg": self.readout_noise / DEG,
+            "states": list(self.states),
+            "units": {s: UNITS[s] for s in self.states},
+            "estimate": [float(v) for v in self.estimate],
+            "covariance": [[float(v) for v in row] for row in self.covariance],
+            "filter_settings": self.filter_settings,
+            "summary": self.summary(),
+        }
+
+    def save(self, path: str | Path, *, force: bool = False) -> Path:
+        """Write the calibration JSON atomically (never over a file without ``force``)."""
+        from cvgnav.logio import write_json
+
+        return write_json(self.to_dict(), path, force=force)
+
+    @classmethod
+    def from_dict(cls, data, *, source: str = "calibration") -> "Calibration":
+        """Parse and check a calibration document."""
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise InputError(f"{source}: not a cvgnav calibration (no \"format\": \"{FORMAT}\")")
+        version = data.get("version")
+        if version != VERSION:
+            raise InputError(f"{source}: calibration format version {version!r} is not known "
+                             f"(this cvgnav reads version {VERSION})")
+        try:
+            return cls(
+                states=tuple(str(s) for s in data["states"]),
+                estimate=np.asarray(data["estimate"], dtype=float),
+                covariance=np.asarray(data["covariance"], dtype=float),
+                bryan_factor=float(data["bryan_factor"]),
+                theta_reference=str(data["theta_reference"]),
+                readout_noise=float(data.get("readout_noise_deg") or 0.0) * DEG,
+                method=str(data.get("method", "unknown")),
+                filter_settings=dict(data.get("filter_settings") or {}),
+                source_log=data.get("source_log"),
+                source_log_sha256=data.get("source_log_sha256"),
+                created_utc=data.get("created_utc"),
+            )
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from None
+        except KeyError as exc:
+            raise InputError(f"{source}: calibration lacks the key {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{source}: malformed calibration: {str(exc).splitlines()[0]}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        """Read a calibration file; one clear error for anything that is not one."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise InputError(f"{path}: calibration file not found") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: not a cvgnav calibration (not readable JSON: "
+                             f"{str(exc).splitlines()[0]})") from None
+        return cls.from_dict(data, source=str(path))
+
+    # --- fitting a log -----------------------------------------------------------------
+    def check_fits(self, log, bryan_factor: float) -> None:
+        """Refuse (InputError) a log this calibration does not describe."""
+        if abs(bryan_factor - self.bryan_factor) > BRYAN_FACTOR_TOLERANCE * self.bryan_factor:
+            raise InputError(
+                f"calibration was made with Bryan factor k = {self.bryan_factor:.6g} but the log "
+                f"{log.name} uses k = {bryan_factor:.6g}: not the same gyro model (give --bryan-factor "
+                "if the log's k is wrong)"
+            )
+        if self.theta_reference == "pattern_angle_deg" and not log.has_pattern_angle:
+            raise InputError(
+                f"calibration measures theta_tau from the X electrode (its log had pattern_angle_deg) but "
+                f"{log.name} has no pattern_angle_deg: the bias cannot be placed in this log's pattern angle"
+            )
+        if self.theta_reference == "first_sample" and log.has_pattern_angle:
+            raise InputError(
+                f"calibration measures theta_tau from its log's first pattern angle (that log had no "
+                f"pattern_angle_deg) but {log.name} logs the pattern angle: recalibrate on a log with "
+                "pattern_angle_deg"
+            )
+
+    def prior(self, settings: "ekf.EkfSettings", *, has_reference: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, P0) of the EKF for ``settings``, with this calibration as the parameter prior."""
+        names = ["angle_error", "damping_mismatch_cos", "damping_mismatch_sin", "drift"]
+        if settings.harmonic4:
+            names += ["harmonic4_cos", "harmonic4_sin"]
+        if settings.estimate_bryan_factor_error:
+            names.append("bryan_factor_error")
+        sigma_default = {
+            "harmonic4_cos": settings.damping_mismatch_prior_sigma_per_s,
+            "harmonic4_sin": settings.damping_mismatch_prior_sigma_per_s,
+            "bryan_factor_error": settings.bryan_factor_error_prior_sigma,
+        }
+        n = len(names)
+        x0 = np.zeros(n)
+        P0 = np.zeros((n, n))
+        P0[0, 0] = (settings.angle_prior_sigma_deg * DEG) ** 2 if has_reference else ANGLE_FLOOR**2
+        where = {s: i for i, s in enumerate(self.states)}
+        for i, name in enumerate(names[1:], start=1):
+            if name in where:
+                x0[i] = self.estimate[where[name]]
+                for j, other in enumerate(names[1:], start=1):
+                    if other in where:
+                        P0[i, j] = self.covariance[where[name], where[other]]
+            else:
+                P0[i, i] = sigma_default[name] ** 2
+        return x0, P0
+
+
+def start_filter(calibration: Calibration, *, readout_noise: float, has_reference: bool = False,
+                 settings: "ekf.EkfSettings | None" = None, theta_origin: float = 0.0,
+                 inflation: float = 1.0) -> tuple["ekf.EkfModel", "ekf.FilterState"]:
+    """An EKF model and prior state from a calibration, for sample-by-sample use.
+
+    Feed the result to :func:`cvgnav.ekf.step` one sample at a time (inside a
+    navigation filter, say); it gives the numbers :func:`apply_calibration`
+    gives on the whole log.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    readout_noise : float
+        sigma_r of the gyro's indicated angle, rad.
+    has_reference : bool
+        Whether reference samples will come (diffuse angle prior) or not
+        (angle relative to the first sample).
+    settings : EkfSettings, optional
+    theta_origin : float
+        Pattern angle of the first sample, rad (used by the Bryan-factor-error state).
+    inflation : float
+        Scale of the calibration's 1 sigma.
+
+    Returns
+    -------
+    (EkfModel, FilterState)
+    """
+    settings = (settings or ekf.EkfSettings()).replace(readout_noise_deg=readout_noise / DEG)
+    settings = settings.replace(
+        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
+        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
+    )
+    model = ekf.EkfModel.from_settings(settings, bryan_factor=calibration.bryan_factor,
+                                       readout_noise=readout_noise, theta_origin=theta_origin)
+    x0, P0 = calibration.prior(settings, has_reference=has_reference)
+    P0[1:, 1:] *= inflation**2
+    return model, ekf.initial_state(model, x0, P0)
+
+
+def _provenance(log) -> dict:
+    path = getattr(log, "path", None)
+    return {
+        "source_log": str(path) if path is not None else (None if log is None else log.name),
+        "source_log_sha256": file_digest(path),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def apply_calibration(log, calibration: Calibration, *, bryan_factor: float | None = None,
+                      settings: "ekf.EkfSettings | None" = None, smooth: bool = False,
+                      inflation: float = 1.0) -> "ekf.EkfCorrection":
+    """Correct a log with a saved calibration as the filter's prior.
+
+    Parameters
+    ----------
+    log : TurntableLog
+        With reference segments the calibration is refined (in-run
+        calibration); with none it is applied, and its covariance propagates
+        into the corrected angle's sigma.
+    calibration : Calibration
+    bryan_factor : float, optional
+        k of the log (default ``log.bryan_factor()``); must match the calibration's.
+    settings : EkfSettings, optional
+        Filter knobs; by default the defaults, with the optional states the
+        calibration carries switched on.
+    smooth : bool
+        Add the RTS pass.
+    inflation : float
+        Scale the calibration's 1 sigma by this factor (covariance by its
+        square), for a calibration that may have aged.
+
+    Returns
+    -------
+    EkfCorrection
+    """
+    if not inflation > 0:
+        raise InputError(f"calibration inflation must be positive, got {inflation}")
+    k = log.bryan_factor(bryan_factor)
+    calibration.check_fits(log, k)
+    settings = settings or ekf.EkfSettings()
+    settings = settings.replace(
+        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
+        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
+    )
+    has_reference = bool(np.any(log.reference_mask))
+    x0, P0 = calibration.prior(settings, has_reference=has_reference)
+    P0[1:, 1:] *= inflation**2
+    prior = (x0, P0)
+    return ekf.correct_log(log, bryan_factor=k, smooth=smooth, settings=settings, prior=prior)
