@@ -142,3 +142,16 @@ def test_from_simulation_matches_disk(tmp_path, sim):
     a, b = TurntableLog.from_simulation(sim), read_log(path)
     np.testing.assert_array_equal(a.table_angle, b.table_angle)
     np.testing.assert_array_equal(a.pattern_angle(), b.pattern_angle())
+
+
+def test_the_committed_sample_is_what_its_command_makes(tmp_path):
+    """data/README.md says how data/sample_steps.csv was made; check it still is."""
+    from pathlib import Path
+
+    from cvgnav.cli import main
+
+    sample = Path(__file__).resolve().parents[1] / "data" / "sample_steps.csv"
+    out = tmp_path / "again.csv"
+    assert main(["simulate", "--profile", "steps:90,-180,270@10", "--duration", "30", "--sample-rate", "50",
+                 "--reference", "0-12", "--seed", "7", "--out", str(out)]) == 0
+    pd.testing.assert_frame_equal(read_log(out).frame, read_log(sample).frame, check_exact=False, rtol=1e-12)
