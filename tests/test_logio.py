@@ -155,3 +155,13 @@ def test_the_committed_sample_is_what_its_command_makes(tmp_path):
     assert main(["simulate", "--profile", "steps:90,-180,270@10", "--duration", "30", "--sample-rate", "50",
                  "--reference", "0-12", "--seed", "7", "--out", str(out)]) == 0
     pd.testing.assert_frame_equal(read_log(out).frame, read_log(sample).frame, check_exact=False, rtol=1e-12)
+
+
+def test_outputs_get_ordinary_permissions(tmp_path, sim):
+    import os
+
+    path = tmp_path / "run.csv"
+    write_log(sim, path)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (path.stat().st_mode & 0o777) == (0o666 & ~umask)
