@@ -175,14 +175,13 @@ def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float)
     Notes
     -----
     Delta(1/tau) = pi f_r Delta Q / (Q^2 - Delta Q^2 / 4); the positive root of
-    (Delta/4) dQ^2 + pi f_r dQ - Delta Q^2 = 0.
+    (Delta/4) dQ^2 + pi f_r dQ - Delta Q^2 = 0, in the form without cancellation
+    dQ = 2 Delta Q^2 / (pi f_r + sqrt((pi f_r)^2 + Delta^2 Q^2)).
     """
     d = float(damping_mismatch)
-    if d == 0.0:
-        return 0.0
     pf = math.pi * params.resonant_frequency
     q = params.quality_factor
-    return (-pf + math.sqrt(pf * pf + d * d * q * q)) / (0.5 * d)
+    return 2.0 * d * q * q / (pf + math.sqrt(pf * pf + d * d * q * q))
 
 
 def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroParameters, float]:

@@ -993,19 +993,22 @@ def estimate_readout_noise(gyro_angle: np.ndarray) -> float:
     Notes
     -----
     Second differences of alpha_g cancel the smooth true angle and leave
-    v_{i+1} - 2 v_i + v_{i-1}, of variance 6 sigma^2; the median absolute
-    deviation makes rate steps harmless:
-    sigma = 1.4826 MAD(Delta^2 alpha_g) / sqrt(6). Exact for uniform sampling.
+    v_{i+1} - 2 v_i + v_{i-1}, of variance 6 sigma^2. A first robust estimate
+    sigma_0 = 1.4826 MAD(Delta^2 alpha_g) / sqrt(6) sets a 5-sigma clip (rate
+    steps and glitches), then the RMS of the kept differences gives
+    sigma = RMS / sqrt(6), which is about twice as efficient as the MAD
+    (relative standard error about 1.6/sqrt(N)). Exact for uniform sampling
+    and white noise; quantisation adds its LSB^2/12 to sigma^2, which is what
+    the filter should use anyway.
     """
     a = np.asarray(gyro_angle, float)
     if a.size < 10:
         raise InputError("need at least 10 samples to estimate the readout noise")
     d2 = np.diff(a, 2)
     mad = np.median(np.abs(d2 - np.median(d2)))
-    sigma = 1.4826 * mad / math.sqrt(6.0)
-    if not sigma > 0:
-        # quantised or noise-free: fall back to the RMS of the second differences
-        sigma = float(np.sqrt(np.mean(d2 * d2) / 6.0))
+    sigma0 = 1.4826 * mad / math.sqrt(6.0)
+    keep = np.abs(d2) <= 5.0 * math.sqrt(6.0) * sigma0 if sigma0 > 0 else np.ones(d2.shape, bool)
+    sigma = float(np.sqrt(np.mean(d2[keep] ** 2) / 6.0))
     if not sigma > 0:
         raise InputError("the gyro angle has no measurable noise: give readout_noise_deg")
     return float(sigma)
