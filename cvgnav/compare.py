@@ -1,0 +1,239 @@
+"""Compare the correction methods on one log: thesis batch, physics least squares, EKF.
+
+Every method corrects the same log; each is scored by the RMS of its
+corrected angle minus the table reference on the reference samples (and,
+when the simulator's truth is beside the log, minus the true case angle on
+every sample). ``rms_detrended`` forgives each method a line (offset and
+rate error) against the reference, to show the periodic part alone. The improvement ratio is the uncorrected gyro's RMS over the
+method's; ``vs_thesis`` is the thesis method's RMS over the method's.
+
+The thesis method uses no reference (DESIGN 3): its line through the gyro
+angle keeps the second-order scale-factor error -1/2 (Delta(1/tau)/(2k Omega))^2,
+which the reference exposes. That is the method as published, not a straw man.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from cvgnav.errors import InputError
+from cvgnav.params import DEG
+
+
+@dataclass(frozen=True, eq=False)
+class MethodScore:
+    """One method's result on the log (SI inside, degrees in :meth:`Comparison.to_frame`).
+
+    Attributes
+    ----------
+    method : str
+    corrected : ndarray, shape (N,) or None
+        Corrected case angle, rad (None when the method failed).
+    sigma : ndarray or None
+        Its 1 sigma, rad, when the method gives one.
+    summary : dict
+        The method's flat summary (DESIGN 5.2 keys).
+    error : str or None
+        Why the method could not run on this log.
+    """
+
+    method: str
+    corrected: np.ndarray | None
+    sigma: np.ndarray | None
+    summary: dict
+    error: str | None = None
+
+
+def _rms(values: np.ndarray) -> float:
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
+
+
+def _rms_detrended(time: np.ndarray, residual: np.ndarray) -> float:
+    """RMS after removing the least-squares line through the residual (offset and slope forgiven)."""
+    ok = np.isfinite(residual)
+    if np.count_nonzero(ok) < 3:
+        return float("nan")
+    A = np.column_stack([np.ones(np.count_nonzero(ok)), time[ok] - time[ok].mean()])
+    coef, *_ = np.linalg.lstsq(A, residual[ok], rcond=None)
+    return _rms(residual[ok] - A @ coef)
+
+
+@dataclass(frozen=True, eq=False)
+class Comparison:
+    """Scores of every method on one log.
+
+    Attributes
+    ----------
+    time, gyro_angle, table_angle : ndarray, shape (N,)
+        s, rad, rad (NaN outside reference).
+    true_angle : ndarray or None
+        The simulator's true case angle, rad, when known.
+    scores : tuple of MethodScore
+    log_name : str
+    """
+
+    time: np.ndarray
+    gyro_angle: np.ndarray
+    table_angle: np.ndarray
+    true_angle: np.ndarray | None
+    scores: tuple
+    log_name: str
+
+    def _row(self, name, corrected, summary, error):
+        raw_ref = _rms(self.gyro_angle - self.table_angle)
+        row = {"method": name}
+        if corrected is None:
+            row["note"] = error
+            return row
+        ref = _rms(corrected - self.table_angle)
+        row["rms_vs_reference_deg"] = ref / DEG
+        if self.true_angle is not None:
+            row["rms_vs_truth_deg"] = _rms(corrected - self.true_angle) / DEG
+        row["improvement"] = raw_ref / ref if ref > 0 else math.inf
+        row["rms_detrended_deg"] = _rms_detrended(self.time, corrected - self.table_angle) / DEG
+        for key in ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s", "theta_tau_deg",
+                    "theta_tau_sigma_deg", "drift_deg_per_h", "drift_sigma_deg_per_h"):
+            value = summary.get(key)
+            row[key] = float(value) if value is not None else float("nan")
+        row["note"] = error or ""
+        return row
+
+    def to_frame(self) -> pd.DataFrame:
+        """One row per method (and the uncorrected gyro): RMS in deg, ratios, estimated parameters."""
+        rows = [self._row("gyro (uncorrected)", self.gyro_angle, {}, None)]
+        rows += [self._row(s.method, s.corrected, s.summary, s.error) for s in self.scores]
+        frame = pd.DataFrame(rows).set_index("method")
+        thesis = frame["rms_vs_reference_deg"].get("batch", float("nan")) if "rms_vs_reference_deg" in frame else np.nan
+        if "rms_vs_reference_deg" in frame:
+            frame.insert(frame.columns.get_loc("improvement") + 1, "vs_thesis",
+                         thesis / frame["rms_vs_reference_deg"])
+        return frame
+
+    def format_table(self) -> str:
+        """The table as text, for the terminal."""
+        frame = self.to_frame()
+        with pd.option_context("display.width", 200, "display.max_columns", 30,
+                               "display.float_format", lambda v: f"{v:.5g}"):
+            return f"{self.log_name}\n{frame.to_string()}"
+
+    def plot(self, path, *, force: bool = False):
+        """Overlay of corrected minus reference for every method, full scale and zoomed; PNG at ``path``."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from cvgnav.logio import _atomic_write, check_writable
+
+        check_writable([path], force=force)
+        ref = np.isfinite(self.table_angle)
+        fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+        colours = {"batch": "tab:orange", "lsq": "tab:green", "ekf": "tab:blue"}
+        raw = (self.gyro_angle - self.table_angle) / DEG
+        axes[0].plot(self.time[ref], raw[ref], color="0.6", lw=0.6, label="gyro (uncorrected)")
+        # bottom panel: 0.5 s running means, so that the systematic residual shows under the noise
+        dt = float(np.median(np.diff(self.time))) if self.time.size > 1 else 1.0
+        width = max(1, int(round(0.5 / dt)))
+        kernel = np.ones(width) / width
+        spread = []
+        for s in self.scores:
+            if s.corrected is None:
+                continue
+            err = (s.corrected - self.table_angle) / DEG
+            label = {"batch": "thesis batch", "lsq": "least squares", "ekf": "EKF"}.get(s.method, s.method)
+            axes[0].plot(self.time[ref], err[ref], color=colours.get(s.method), lw=0.6, label=label)
+            filled = np.where(ref, err, 0.0)
+            counts = np.convolve(ref.astype(float), kernel, mode="same")
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.convolve(filled, kernel, mode="same") / counts
+            mean[counts < 0.5 / width] = np.nan
+            axes[1].plot(self.time, mean, color=colours.get(s.method), lw=1.0, label=f"{label}, 0.5 s mean")
+            if s.method != "batch":
+                spread.append(np.nanpercentile(np.abs(mean), 99.5))
+        if spread:
+            zoom = 3.0 * max(spread)
+            axes[1].set_ylim(-zoom, zoom)
+        axes[0].set_ylabel("corrected - reference, deg")
+        axes[1].set_ylabel("0.5 s running mean, deg")
+        axes[1].set_xlabel("time, s")
+        axes[0].set_title(f"{self.log_name}: correction methods against the table reference")
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[1].legend(loc="upper right", fontsize=8)
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        _atomic_write(_as_path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        plt.close(fig)
+        return _as_path(path)
+
+
+def _as_path(path):
+    from pathlib import Path
+
+    return Path(path)
+
+
+def compare_log(log, *, bryan_factor: float | None = None, ekf_settings=None) -> Comparison:
+    """Run the thesis batch method, the least squares and the EKF on ``log`` and score them.
+
+    Parameters
+    ----------
+    log : TurntableLog
+        Must have reference samples. Its simulator truth, when present, is
+        used for scoring only.
+    bryan_factor : float, optional
+        k, default ``log.bryan_factor()``.
+    ekf_settings : EkfSettings, optional
+
+    Returns
+    -------
+    Comparison
+    """
+    from cvgnav import ekf
+
+    if not np.any(log.reference_mask):
+        raise InputError(f"{log.name}: compare needs reference samples (table_angle_deg) to score the methods")
+    k = log.bryan_factor(bryan_factor)
+    scores = []
+    try:
+        from cvgnav import batch
+    except ImportError:  # pragma: no cover - batch.py is another module's
+        batch = None
+    runners = []
+    if batch is not None:
+        runners.append(("batch", lambda: batch.correct_thesis(log)))
+        runners.append(("lsq", lambda: batch.correct_lsq(log, bryan_factor=k)))
+    runners.append(("ekf", lambda: ekf.correct_log(log, bryan_factor=k, settings=ekf_settings)))
+    for name, run in runners:
+        try:
+            result = run()
+        except InputError as exc:
+            scores.append(MethodScore(name, None, None, {}, error=str(exc)))
+            continue
+        frame = result.to_frame()
+        corrected = frame["corrected_angle_deg"].to_numpy(float) * DEG
+        sigma = (frame["corrected_angle_sigma_deg"].to_numpy(float) * DEG
+                 if "corrected_angle_sigma_deg" in frame else None)
+        note = "; ".join(getattr(result, "warnings", ())) or None
+        scores.append(MethodScore(name, corrected, sigma, result.summary(), error=note))
+    return Comparison(time=log.time, gyro_angle=log.gyro_angle, table_angle=log.table_angle,
+                      true_angle=log.true_case_angle(), scores=tuple(scores), log_name=log.name)
+
+
+def run_compare(args) -> int:
+    """The ``cvgnav compare LOG [--bryan-factor K] [--plot PNG] [--force]`` handler."""
+    from cvgnav.logio import check_writable, read_log
+
+    if args.plot:
+        check_writable([args.plot], force=args.force)
+    log = read_log(args.log)
+    comparison = compare_log(log, bryan_factor=args.bryan_factor)
+    print(comparison.format_table())
+    if args.plot:
+        print(f"wrote {comparison.plot(args.plot, force=args.force)}")
+    return 0

@@ -1,0 +1,84 @@
+"""cvgnav compare: the three methods on one log, scored against the reference."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cvgnav.cli import main
+from cvgnav.compare import compare_log
+from cvgnav.logio import TurntableLog, write_log
+from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
+from cvgnav.simulate import simulate
+
+SIGMA_DEG = SEED_GYRO.readout_noise / DEG
+
+
+def log_of(profile, *, reference=None, duration=60.0, seed=1):
+    res = simulate(SEED_GYRO, profile, duration=duration, sample_rate=500.0,
+                   reference=reference or ReferenceSegments(None), rng=np.random.default_rng(seed))
+    return res, TurntableLog.from_simulation(res)
+
+
+def test_thesis_like_run_ekf_beats_the_thesis_method():
+    _, log = log_of(ConstantRate(180.0 * DEG))
+    table = compare_log(log).to_frame()
+    ekf, thesis = table.loc["ekf"], table.loc["batch"]
+    assert ekf["rms_vs_reference_deg"] < 1.1 * SIGMA_DEG
+    # the thesis's line keeps the offset and the second-order scale-factor error: about 3.6x worse
+    assert thesis["rms_vs_reference_deg"] > 3.0 * ekf["rms_vs_reference_deg"]
+    assert ekf["vs_thesis"] == pytest.approx(thesis["rms_vs_reference_deg"] / ekf["rms_vs_reference_deg"])
+    # forgiven a line, the thesis method is within a fraction of a percent: its sinusoid is right at 180 deg/s
+    assert ekf["rms_detrended_deg"] < thesis["rms_detrended_deg"] < 1.01 * ekf["rms_detrended_deg"]
+    assert table.loc["gyro (uncorrected)", "improvement"] == 1.0
+    assert ekf["improvement"] > 5.0
+    for method in ("batch", "lsq", "ekf"):
+        assert abs(table.loc[method, "damping_mismatch_per_s"] - SEED_GYRO.damping_mismatch) < 1e-3
+
+
+def test_varying_rate_ekf_beats_the_thesis_method_by_far():
+    _, log = log_of(SineRate(120.0 * DEG, 90.0 * DEG, 10.0))
+    table = compare_log(log).to_frame()
+    assert table.loc["ekf", "rms_vs_reference_deg"] < 1.1 * SIGMA_DEG
+    assert table.loc["ekf", "vs_thesis"] > 100.0
+    assert "constant table rate" in table.loc["batch", "note"]
+
+
+def test_rms_against_the_truth_where_the_reference_stops():
+    res, log = log_of(SineRate(120.0 * DEG, 90.0 * DEG, 10.0), reference=ReferenceSegments(((0.0, 20.0),)))
+    comparison = compare_log(log)
+    table = comparison.to_frame()
+    assert table.loc["ekf", "rms_vs_truth_deg"] < 1.5 * SIGMA_DEG
+    ekf = next(s for s in comparison.scores if s.method == "ekf")
+    assert ekf.sigma is not None and ekf.sigma.shape == res.time.shape
+
+
+def test_cli_compare_and_correct(tmp_path, capsys):
+    res, _ = log_of(ConstantRate(180.0 * DEG), duration=10.0)
+    path = tmp_path / "run.csv"
+    write_log(res, path)
+    png = tmp_path / "overlay.png"
+    assert main(["compare", str(path), "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "rms_vs_reference_deg" in out and "ekf" in out and png.stat().st_size > 10_000
+    assert main(["compare", str(path), "--plot", str(png)]) == 2
+    assert "exists" in capsys.readouterr().err
+    out_csv, summary = tmp_path / "ekf.csv", tmp_path / "ekf.json"
+    assert main(["correct", str(path), "--method", "ekf", "--out", str(out_csv), "--summary", str(summary),
+                 "--smooth"]) == 0
+    frame = pd.read_csv(out_csv)
+    assert {"time_s", "corrected_angle_deg", "corrected_angle_sigma_deg", "lock_in"} <= set(frame.columns)
+    data = json.loads(summary.read_text())
+    assert data["method"] == "ekf" and data["smoothed"] is True
+    assert abs(data["damping_mismatch_per_s"] - SEED_GYRO.damping_mismatch) < 3 * data["damping_mismatch_sigma_per_s"]
+
+
+def test_cli_compare_refuses_a_log_without_reference(tmp_path, capsys):
+    res = simulate(SEED_GYRO, ConstantRate(180.0 * DEG), duration=2.0, sample_rate=100.0,
+                   reference=ReferenceSegments(()), rng=np.random.default_rng(0))
+    path = tmp_path / "noref.csv"
+    write_log(res, path)
+    assert main(["compare", str(path)]) == 2
+    assert "needs reference samples" in capsys.readouterr().err
