@@ -315,11 +315,13 @@ def fit_sinusoid(
     x_start = np.array([a0, w0, phi0 + w0 * t_mid])
     sol = least_squares(residual, x_start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
                         max_nfev=2000, x_scale="jac")
-    amp, w, phi_c = (float(v) for v in sol.x)
+    x = _gauss_newton_polish(residual, jacobian, sol.x)
+    amp, w, phi_c = (float(v) for v in x)
     # covariance of (A, w, phi_c) from the Jacobian at the optimum and the residual variance
-    jac = jacobian(sol.x)
+    jac = jacobian(x)
+    cost = 0.5 * float(np.sum(residual(x) ** 2))
     dof = max(t.size - 3, 1)
-    variance = 2.0 * float(sol.cost) / dof
+    variance = 2.0 * cost / dof
     cov_c = variance * np.linalg.pinv(jac.T @ jac)
     # phi = phi_c - w t_mid: linear map of the parameters
     m = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -t_mid, 1.0]])
@@ -340,11 +342,36 @@ def fit_sinusoid(
         angular_frequency=w_n,
         phase=phi_n,
         covariance=cov,
-        cost=float(sol.cost),
+        cost=cost,
         start=(a0, w0, phi0),
         converged=bool(sol.status > 0),
         evaluations=int(sol.nfev),
     )
+
+
+def _gauss_newton_polish(residual, jacobian, x: np.ndarray, steps: int = 4) -> np.ndarray:
+    """A few Gauss-Newton steps from a converged point, each kept only if the cost does not rise.
+
+    Levenberg-Marquardt stops on the relative cost change, which near the
+    optimum is quadratic in the distance to it; these steps take the
+    gradient itself down to rounding, so that the result is the stationary
+    point of the least-squares cost and not a point near it.
+    """
+    x = np.array(x, dtype=float)
+    r = residual(x)
+    cost = float(r @ r)
+    for _ in range(steps):
+        j = jacobian(x)
+        norms = np.sqrt(np.sum(j**2, axis=0))
+        norms[norms == 0] = 1.0
+        step, *_ = np.linalg.lstsq(j / norms, -r, rcond=None)
+        trial = x + step / norms
+        r_trial = residual(trial)
+        cost_trial = float(r_trial @ r_trial)
+        if not cost_trial <= cost:
+            break
+        x, r, cost = trial, r_trial, cost_trial
+    return x
 
 
 # --------------------------------------------------------------------------
@@ -449,22 +476,21 @@ class ThesisResult:
 
 
 def thesis_physical_parameters(
-    fit: SinusoidFit, *, bryan_factor: float, rate_sign: float, pattern_angle0: float = 0.0, time0: float = 0.0
+    sinusoid_fit: SinusoidFit, line_fit: LineFit, *, bryan_factor: float, pattern_offset: float = 0.0
 ) -> tuple[float, float, float, float]:
-    """Delta(1/tau) and theta_tau implied by the thesis's sinusoid (closed form of DESIGN 2.4).
+    r"""Delta(1/tau) and theta_tau implied by the thesis's line and sinusoid (closed form of DESIGN 2.4).
 
     Parameters
     ----------
-    fit : SinusoidFit
+    sinusoid_fit : SinusoidFit
         The sinusoid A sin(w t + phi) of the indicated-angle error, rad.
+    line_fit : LineFit
+        The line a t + b through the gyro angle (its sign gives the rate's).
     bryan_factor : float
         k.
-    rate_sign : float
-        Sign of the table rate (+1 or -1).
-    pattern_angle0 : float
-        Pattern angle theta_0 at ``time0``, rad.
-    time0 : float
-        Time of the first sample, s.
+    pattern_offset : float
+        theta_ref = theta + k alpha_g, the constant that ties the logged
+        pattern angle to the gyro angle (theta_0 of DESIGN 2.4), rad.
 
     Returns
     -------
@@ -473,27 +499,35 @@ def thesis_physical_parameters(
 
     Notes
     -----
-    Under a constant rate Omega the case-angle error is
-    :math:`-\\frac{\\Delta(1/\\tau)}{4k^2\\Omega}\\cos 2(\\theta(t)-\\theta_\\tau)`
-    with :math:`\\theta(t) = \\theta_0 - k\\Omega (t - t_0)` and
-    :math:`w = 2k|\\Omega|`, hence :math:`\\Delta(1/\\tau) = 2 k w A` and, for
-    Omega > 0, :math:`\\theta_\\tau = \\theta_0 + (\\phi + w t_0 + \\pi/2)/2`;
-    for Omega < 0, :math:`\\theta_\\tau = \\theta_0 - (\\phi + w t_0 - \\pi/2)/2`.
-    Sigmas by first-order propagation of the fit's covariance.
+    Under a constant rate Omega the error is, to first order in
+    epsilon = Delta(1/tau)/(2 k Omega),
+    :math:`-\frac{\Delta(1/\tau)}{4k^2\Omega}\cos 2(\bar\theta(t)-\theta_\tau)`
+    about the mean ramp of the pattern angle, which the line gives:
+    :math:`\bar\theta(t) = \theta_{ref} - k (a t + b)`, with
+    :math:`w = 2k|a|`. Hence :math:`\Delta(1/\tau) = 2 k w A` and
+    :math:`\theta_\tau = \theta_{ref} - k b + (\phi + \pi/2)/2` for
+    Omega > 0, :math:`\theta_{ref} - k b - (\phi - \pi/2)/2` for Omega < 0.
+    The ramp matters: the pattern's mean ramp starts
+    :math:`(\epsilon/2)\cos 2(\theta_0-\theta_\tau)` away from
+    theta_0 (the constant of the first-order solution, which the line's b
+    holds), and referring the phase to theta_0 instead would bias theta_tau
+    by that much (0.15 deg at 180 deg/s for the seed gyro). Sigmas by
+    first-order propagation, the line and sinusoid taken as independent.
     """
     k = float(bryan_factor)
-    amp, w, phi = fit.amplitude, fit.angular_frequency, fit.phase
-    cov = fit.covariance
+    amp, w, phi = sinusoid_fit.amplitude, sinusoid_fit.angular_frequency, sinusoid_fit.phase
+    cov = sinusoid_fit.covariance
     dmis = 2.0 * k * w * amp
     g_d = np.array([2.0 * k * w, 2.0 * k * amp, 0.0])
-    if rate_sign >= 0:
-        theta_tau = pattern_angle0 + 0.5 * (phi + w * time0 + 0.5 * math.pi)
-        g_t = np.array([0.0, 0.5 * time0, 0.5])
+    ramp0 = pattern_offset - k * line_fit.intercept
+    if line_fit.slope >= 0:
+        theta_tau = ramp0 + 0.5 * (phi + 0.5 * math.pi)
+        g_t = np.array([0.0, 0.0, 0.5])
     else:
-        theta_tau = pattern_angle0 - 0.5 * (phi + w * time0 - 0.5 * math.pi)
-        g_t = np.array([0.0, -0.5 * time0, -0.5])
+        theta_tau = ramp0 - 0.5 * (phi - 0.5 * math.pi)
+        g_t = np.array([0.0, 0.0, -0.5])
     sig_d = math.sqrt(max(float(g_d @ cov @ g_d), 0.0))
-    sig_t = math.sqrt(max(float(g_t @ cov @ g_t), 0.0))
+    sig_t = math.sqrt(max(float(g_t @ cov @ g_t), 0.0) + (k * line_fit.intercept_sigma) ** 2)
     return dmis, sig_d, _wrap_half_pi(theta_tau), sig_t
 
 
@@ -502,7 +536,7 @@ def thesis_fit(
     z: np.ndarray,
     *,
     bryan_factor: float = SEED_GYRO.bryan_factor,
-    pattern_angle0: float = 0.0,
+    pattern_offset: float = 0.0,
     start: tuple[float, float, float] | None = None,
 ) -> ThesisResult:
     """The thesis's batch method on one record (thesis Section 3.2, Appendix 2; DESIGN 3).
@@ -515,8 +549,9 @@ def thesis_fit(
         Gyro angle, rad, under a constant table rate.
     bryan_factor : float
         k, only to express the sinusoid as Delta(1/tau) and theta_tau.
-    pattern_angle0 : float
-        Pattern angle at the first sample, rad (for theta_tau).
+    pattern_offset : float
+        theta + k z, rad: what ties the pattern angle to z (0 when theta is
+        taken as -k z); only for theta_tau.
     start : tuple of float, optional
         Starting guess of the sinusoid; default the spectral estimate.
 
@@ -545,9 +580,8 @@ def thesis_fit(
     err1 = err - y
     err1_std = float(np.std(err1, ddof=1))
     merit = float(np.std(err, ddof=1)) / err1_std if err1_std > 0 else math.inf
-    rate_sign = 1.0 if line_fit.slope >= 0 else -1.0
     dmis, dmis_sig, theta_tau, theta_tau_sig = thesis_physical_parameters(
-        sin_fit, bryan_factor=bryan_factor, rate_sign=rate_sign, pattern_angle0=pattern_angle0, time0=float(t[0])
+        sin_fit, line_fit, bryan_factor=bryan_factor, pattern_offset=pattern_offset
     )
     warnings = ()
     if not sin_fit.converged:
@@ -689,7 +723,9 @@ def correct_thesis(log, *, bryan_factor: float | None = None) -> ThesisResult:
     time = log.time
     gyro = log.gyro_angle
     theta = log.pattern_angle(k)
-    result = thesis_fit(time, gyro, bryan_factor=k, pattern_angle0=float(theta[0]))
+    # theta_0 of DESIGN 2.4 (exact when the columns agree), averaged modulo pi: a readout may wrap theta
+    offset = 0.5 * float(np.angle(np.mean(np.exp(2j * (theta + k * gyro)))))
+    result = thesis_fit(time, gyro, bryan_factor=k, pattern_offset=offset)
     warnings = _thesis_warnings(time, gyro, log.table_angle) + list(result.warnings)
     return _replace(result, warnings=tuple(warnings))
 
