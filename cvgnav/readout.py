@@ -1,0 +1,209 @@
+"""Demodulating readout of the whole-angle gyro (DESIGN 2.3, thesis 3.1 and 3.7).
+
+The electronics see the two pick-offs x(t), y(t) at the carrier. They
+demodulate each against the reference cos phi_r, sin phi_r of the phase-locked
+loop, low-pass filter the products, and obtain the four slow variables
+
+.. math::
+
+    x = C_x \\cos\\varphi_r + S_x \\sin\\varphi_r, \\qquad
+    y = C_y \\cos\\varphi_r + S_y \\sin\\varphi_r .
+
+The low-pass filter here is the boxcar over exactly one reference period
+(integrate and dump): with ``N`` equally spaced samples per period the
+discrete sums of cos^2, sin^2 and cos sin are N/2, N/2 and 0 exactly, so a
+pure carrier is demodulated without ripple.
+
+From the slow variables (thesis eq. 3.7, DESIGN 2.3), all rotation
+invariant except R and S:
+
+.. math::
+
+    E &= C_x^2 + S_x^2 + C_y^2 + S_y^2 = a^2 + q^2 \\\\
+    Q &= 2 (C_x S_y - C_y S_x) = 2 a q \\\\
+    R &= C_x^2 + S_x^2 - C_y^2 - S_y^2, \\qquad S = 2 (C_x C_y + S_x S_y) \\\\
+    \\theta &= \\tfrac12 \\operatorname{atan2}(S, R) \\\\
+    \\delta &= -\\tfrac12 \\operatorname{atan2}\\big(2 (C_x S_x + C_y S_y),\\;
+               C_x^2 - S_x^2 + C_y^2 - S_y^2\\big)
+
+with the orbit written as a cos(phi_r + delta) along the pattern axis
+e = (cos theta, sin theta) and q sin(phi_r + delta) across it,
+n = (-sin theta, cos theta). delta is the phase of the oscillation ahead of
+the reference: the phase detector of the PLL. (The thesis writes phi' with
+the opposite sign because its eq. 3.1 swaps the roles of C and S.)
+
+All functions are plain numba-compiled scalar functions, so the compiled
+fast-variable loop (``cvgnav.fast``) and vectorised post-processing use the
+same formulas.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def pendulum_variables(cx: float, sx: float, cy: float, sy: float) -> tuple:
+    """Pendulum variables from the four demodulated slow variables.
+
+    Parameters
+    ----------
+    cx, sx, cy, sy : float
+        Slow variables C_x, S_x, C_y, S_y (displacement units).
+
+    Returns
+    -------
+    tuple of float
+        (E, Q, R, S, theta, delta): energy a^2 + q^2, quadrature 2 a q,
+        R, S (displacement^2), pattern angle theta in [-pi/2, pi/2) (rad)
+        and PLL phase error delta (rad).
+
+    Notes
+    -----
+    Thesis eq. 3.7 in the naming of DESIGN 2.3; see the module docstring.
+    """
+    energy = cx * cx + sx * sx + cy * cy + sy * sy
+    quad = 2.0 * (cx * sy - cy * sx)
+    r = cx * cx + sx * sx - cy * cy - sy * sy
+    s = 2.0 * (cx * cy + sx * sy)
+    theta = 0.5 * math.atan2(s, r)
+    delta = -0.5 * math.atan2(2.0 * (cx * sx + cy * sy), cx * cx - sx * sx + cy * cy - sy * sy)
+    return energy, quad, r, s, theta, delta
+
+
+@njit(cache=True)
+def amplitude_and_quadrature(energy: float, quad: float) -> tuple:
+    """Amplitude a and quadrature q of the orbit from E and Q.
+
+    Parameters
+    ----------
+    energy, quad : float
+        E = a^2 + q^2 and Q = 2 a q.
+
+    Returns
+    -------
+    tuple of float
+        (a, q), a >= |q|, q with the sign of Q.
+
+    Notes
+    -----
+    Thesis eq. 3.7: :math:`a^2 = (E + \\sqrt{E^2 - Q^2})/2`,
+    :math:`q^2 = (E - \\sqrt{E^2 - Q^2})/2`.
+    """
+    root = math.sqrt(max(energy * energy - quad * quad, 0.0))
+    a = math.sqrt(0.5 * (energy + root))
+    q = math.copysign(math.sqrt(max(0.5 * (energy - root), 0.0)), quad)
+    return a, q
+
+
+@njit(cache=True)
+def unwrap_pattern_angle(theta: float, previous: float) -> float:
+    """The representative of theta (mod pi) closest to ``previous``, rad.
+
+    theta is defined modulo pi (a standing wave and its opposite are the same
+    pattern), so the continuous pattern angle is kept by adding multiples of
+    pi; valid while the pattern turns by less than pi/2 between two calls.
+    """
+    return theta + math.pi * math.floor((previous - theta) / math.pi + 0.5)
+
+
+def slow_variables(
+    x: np.ndarray, y: np.ndarray, phase: np.ndarray, samples_per_period: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Demodulate sampled pick-offs, integrate and dump over each period.
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (M,)
+        Pick-off displacements at uniformly spaced sample times.
+    phase : ndarray, shape (M,)
+        Reference phase phi_r at the same times, rad.
+    samples_per_period : int
+        N, samples in one reference period; M is cut to a multiple of N.
+
+    Returns
+    -------
+    tuple of ndarray, each shape (M // N,)
+        C_x, S_x, C_y, S_y: one value per period,
+        :math:`C_x = \\frac{2}{N}\\sum x_n \\cos\\varphi_n` and likewise.
+    """
+    n = int(samples_per_period)
+    m = (len(x) // n) * n
+    c = np.cos(phase[:m]).reshape(-1, n)
+    s = np.sin(phase[:m]).reshape(-1, n)
+    xs = np.asarray(x[:m], dtype=float).reshape(-1, n)
+    ys = np.asarray(y[:m], dtype=float).reshape(-1, n)
+    scale = 2.0 / n
+    return (
+        scale * (xs * c).sum(axis=1),
+        scale * (xs * s).sum(axis=1),
+        scale * (ys * c).sum(axis=1),
+        scale * (ys * s).sum(axis=1),
+    )
+
+
+def pendulum_frame(cx, sx, cy, sy) -> dict[str, np.ndarray]:
+    """Vectorised :func:`pendulum_variables` (and a, q) on arrays of slow variables.
+
+    Returns
+    -------
+    dict of ndarray
+        ``energy``, ``quadrature``, ``r``, ``s``, ``theta`` (unwrapped, rad),
+        ``phase_error`` (rad), ``amplitude``, ``quadrature_amplitude``.
+    """
+    cx, sx, cy, sy = (np.asarray(v, dtype=float) for v in (cx, sx, cy, sy))
+    energy = cx**2 + sx**2 + cy**2 + sy**2
+    quad = 2.0 * (cx * sy - cy * sx)
+    r = cx**2 + sx**2 - cy**2 - sy**2
+    s = 2.0 * (cx * cy + sx * sy)
+    theta = 0.5 * np.unwrap(np.arctan2(s, r))
+    delta = -0.5 * np.arctan2(2.0 * (cx * sx + cy * sy), cx**2 - sx**2 + cy**2 - sy**2)
+    root = np.sqrt(np.maximum(energy**2 - quad**2, 0.0))
+    return {
+        "energy": energy,
+        "quadrature": quad,
+        "r": r,
+        "s": s,
+        "theta": theta,
+        "phase_error": delta,
+        "amplitude": np.sqrt(0.5 * (energy + root)),
+        "quadrature_amplitude": np.sign(quad) * np.sqrt(np.maximum(0.5 * (energy - root), 0.0)),
+    }
+
+
+def cycle_averages(x, y, vx, vy, omega: float, samples_per_period: int) -> dict[str, np.ndarray]:
+    """E, Q, R, S and theta from cycle-averaged quadratic forms of the state.
+
+    The reference-free check of DESIGN 2.4: over each period,
+    E = <x^2 + y^2> + <vx^2 + vy^2>/w^2, R = <x^2 - y^2> + <vx^2 - vy^2>/w^2,
+    S = 2(<xy> + <vx vy>/w^2), Q = 2<x vy - y vx>/w.
+
+    Parameters
+    ----------
+    x, y, vx, vy : ndarray, shape (M,)
+        State samples (displacement, velocity) uniformly spaced in time.
+    omega : float
+        Carrier angular frequency w, rad/s.
+    samples_per_period : int
+        Samples per period N.
+
+    Returns
+    -------
+    dict of ndarray, each shape (M // N,)
+        ``energy``, ``quadrature``, ``r``, ``s``, ``theta`` (unwrapped, rad).
+    """
+    n = int(samples_per_period)
+    m = (len(x) // n) * n
+
+    def mean(v):
+        return np.asarray(v[:m], dtype=float).reshape(-1, n).mean(axis=1)
+
+    w2 = omega * omega
+    energy = mean(x * x + y * y) + mean(vx * vx + vy * vy) / w2
+    r = mean(x * x - y * y) + mean(vx * vx - vy * vy) / w2
+    s = 2.0 * (mean(x * y) + mean(vx * vy) / w2)
+    quad = 2.0 * mean(x * vy - y * vx) / omega
+    return {"energy": energy, "quadrature": quad, "r": r, "s": s, "theta": 0.5 * np.unwrap(np.arctan2(s, r))}
