@@ -245,7 +245,7 @@ def cmd_correct(args) -> int:
     elif args.method == "batch":
         from cvgnav.batch import correct_thesis
 
-        result = correct_thesis(log)
+        result = correct_thesis(log, bryan_factor=k)
     elif args.method == "lsq":
         from cvgnav.batch import correct_lsq
 
