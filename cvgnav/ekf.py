@@ -55,9 +55,13 @@ c, s, c4, s4, D and epsilon are constant plus optional white-noise rates.
 
 Process noise (per step of length dt)
     Q = diag(N^2 dt, q_cs dt, q_cs dt, q_D dt, [q_cs dt, q_cs dt], [0]) plus
-    the input-noise term G Sigma_theta G^T of the two pattern-angle samples
-    (sigma_theta = k * readout noise), G = d e_1 / d(theta_0, theta_1).
-    N is the angle random walk (rad/sqrt(s)).
+    the input-noise term sigma_theta^2 (G_0 + G_1)^2 on e, with
+    G = d e_1 / d(theta_0, theta_1) and sigma_theta = k * readout noise: each
+    pattern-angle sample error enters two consecutive steps, so over many
+    steps it accumulates as a random walk of that rate (the one-step MA(1)
+    correlation is neglected). This term scales with Delta(1/tau): for
+    Delta(1/tau) = 0.3 1/s at 100 Hz it is several times P_00. N is the angle
+    random walk (rad/sqrt(s)).
 
 Measurement (only where the table angle alpha_T is logged)
     z = alpha_g - alpha_T = e + v, v ~ N(0, R), R = sigma_r^2 + sigma_T^2,
@@ -394,7 +398,10 @@ def _process_noise(dt, G, p, n, Q):
         for j in range(n):
             Q[i, j] = 0.0
     sig_th2 = p[5] * p[5]
-    Q[0, 0] = p[2] * dt + sig_th2 * (G[0] * G[0] + G[1] * G[1])
+    # a pattern-angle sample error enters two consecutive steps (as theta1, then theta0): its
+    # accumulated effect on e is (G0 + G1) d theta, the random-walk rate of this input noise
+    gs = G[0] + G[1]
+    Q[0, 0] = p[2] * dt + sig_th2 * gs * gs
     Q[1, 1] = p[3] * dt
     Q[2, 2] = p[3] * dt
     Q[3, 3] = p[4] * dt
