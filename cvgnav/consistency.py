@@ -286,8 +286,11 @@ class MonteCarloResult:
 
     def to_frame(self) -> pd.DataFrame:
         lo, hi = self.nees_bounds()
+        counts = np.sum(np.isfinite(self.nis), axis=0)
+        sums = np.nansum(self.nis, axis=0)
+        average_nis = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
         return pd.DataFrame({"time_s": self.time, "average_nees": self.average_nees, "nees_low": lo,
-                             "nees_high": hi, "average_nis": np.nanmean(self.nis, axis=0)})
+                             "nees_high": hi, "average_nis": average_nis})
 
 
 def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
