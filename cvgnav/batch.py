@@ -21,6 +21,7 @@ All arrays are SI (s, rad); degrees appear only in ``to_frame`` and
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -727,13 +728,7 @@ def correct_thesis(log, *, bryan_factor: float | None = None) -> ThesisResult:
     offset = 0.5 * float(np.angle(np.mean(np.exp(2j * (theta + k * gyro)))))
     result = thesis_fit(time, gyro, bryan_factor=k, pattern_offset=offset)
     warnings = _thesis_warnings(time, gyro, log.table_angle) + list(result.warnings)
-    return _replace(result, warnings=tuple(warnings))
-
-
-def _replace(obj, **changes):
-    import dataclasses
-
-    return dataclasses.replace(obj, **changes)
+    return dataclasses.replace(result, warnings=tuple(warnings))
 
 
 # --------------------------------------------------------------------------
