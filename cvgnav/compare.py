@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -115,14 +116,58 @@ class Comparison:
         return frame
 
     def format_table(self) -> str:
-        """The table as text, for the terminal."""
+        """The table as aligned text for the terminal, notes as footnotes below it."""
         frame = self.to_frame()
-        with pd.option_context("display.width", 200, "display.max_columns", 30,
-                               "display.float_format", lambda v: f"{v:.5g}"):
-            return f"{self.log_name}\n{frame.to_string()}"
+        has_truth = "rms_vs_truth_deg" in frame
+        head = ["method", "RMS vs ref", "RMS vs truth" if has_truth else None, "improvement", "vs thesis",
+                "Delta(1/tau) 1/s", "theta_tau deg", "drift deg/h"]
+        head = [h for h in head if h is not None]
+        units = ["", "deg", "deg" if has_truth else None, "x", "x", "+- 1 sigma", "+- 1 sigma", "+- 1 sigma"]
+        units = [u for u in units if u is not None]
+
+        def num(value, fmt):
+            return "-" if value is None or not np.isfinite(value) else format(value, fmt)
+
+        def pm(row, key, sigma_key, fmt):
+            v, sv = row.get(key), row.get(sigma_key)
+            if v is None or not np.isfinite(v):
+                return "-"
+            return f"{format(v, fmt)} +- {num(sv, '.2g')}"
+
+        rows, notes = [], []
+        for name, row in frame.iterrows():
+            row = row.to_dict()
+            label = name
+            if row.get("note"):
+                notes.append(row["note"])
+                label = f"{name} [{len(notes)}]"
+            cells = [label, num(row.get("rms_vs_reference_deg"), ".4f")]
+            if has_truth:
+                cells.append(num(row.get("rms_vs_truth_deg"), ".4f"))
+            cells += [num(row.get("improvement"), ".3g"), num(row.get("vs_thesis"), ".3g"),
+                      pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", ".5f"),
+                      pm(row, "theta_tau_deg", "theta_tau_sigma_deg", ".2f"),
+                      pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", ".3g")]
+            rows.append(cells)
+        widths = [max(len(str(r[i])) for r in [head, units] + rows) for i in range(len(head))]
+
+        def line(cells):
+            return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
+        out = [self.log_name, line(head), line(units), "  ".join("-" * w for w in widths)]
+        out += [line(r) for r in rows]
+        for i, note in enumerate(notes, start=1):
+            out.append(f"[{i}] {note}")
+        return "\n".join(out)
 
     def plot(self, path, *, force: bool = False):
-        """Overlay of corrected minus reference for every method, full scale and zoomed; PNG at ``path``."""
+        """Overlay of every method's error, full scale and zoomed; PNG at ``path``.
+
+        The error is against the simulator's truth over the whole run when
+        the log has it (so the correction between reference segments shows),
+        else against the table reference on the reference samples. Reference
+        segments are shaded.
+        """
         import matplotlib
 
         matplotlib.use("Agg")
@@ -132,50 +177,56 @@ class Comparison:
 
         check_writable([path], force=force)
         ref = np.isfinite(self.table_angle)
+        if self.true_angle is not None:
+            against, shown, what = self.true_angle, np.ones_like(ref), "truth"
+        else:
+            against, shown, what = self.table_angle, ref, "reference"
         fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
         colours = {"batch": "tab:orange", "lsq": "tab:green", "ekf": "tab:blue"}
-        raw = (self.gyro_angle - self.table_angle) / DEG
-        axes[0].plot(self.time[ref], raw[ref], color="0.6", lw=0.6, label="gyro (uncorrected)")
+        raw = (self.gyro_angle - against) / DEG
+        axes[0].plot(self.time[shown], raw[shown], color="0.6", lw=0.6, label="gyro (uncorrected)")
         # bottom panel: 0.5 s running means, so that the systematic residual shows under the noise
         dt = float(np.median(np.diff(self.time))) if self.time.size > 1 else 1.0
         width = max(1, int(round(0.5 / dt)))
         kernel = np.ones(width) / width
-        spread = []
+        spread, off_scale = [], []
+        top = 1.5 * max(np.nanmax(np.abs(raw[shown])), 1e-9)
         for s in self.scores:
             if s.corrected is None:
                 continue
-            err = (s.corrected - self.table_angle) / DEG
+            err = (s.corrected - against) / DEG
             label = {"batch": "thesis batch", "lsq": "least squares", "ekf": "EKF"}.get(s.method, s.method)
-            axes[0].plot(self.time[ref], err[ref], color=colours.get(s.method), lw=0.6, label=label)
-            filled = np.where(ref, err, 0.0)
-            counts = np.convolve(ref.astype(float), kernel, mode="same")
+            if np.nanmax(np.abs(err[shown])) > top:
+                off_scale.append(label)
+                label += " (off scale)"
+            axes[0].plot(self.time[shown], err[shown], color=colours.get(s.method), lw=0.6, label=label)
+            filled = np.where(shown, err, 0.0)
+            counts = np.convolve(shown.astype(float), kernel, mode="same")
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = np.convolve(filled, kernel, mode="same") / counts
-            mean[counts < 0.5 / width] = np.nan
+            mean[counts < 0.999] = np.nan
             axes[1].plot(self.time, mean, color=colours.get(s.method), lw=1.0, label=f"{label}, 0.5 s mean")
             if s.method != "batch":
                 spread.append(np.nanpercentile(np.abs(mean), 99.5))
+        axes[0].set_ylim(-top, top)
         if spread:
             zoom = 3.0 * max(spread)
             axes[1].set_ylim(-zoom, zoom)
-        axes[0].set_ylabel("corrected - reference, deg")
+        for ax in axes:
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], ref.astype(int), [0]])))
+            for a, b in zip(edges[::2], edges[1::2]):
+                ax.axvspan(self.time[a], self.time[b - 1], color="gold", alpha=0.15, lw=0)
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel(f"corrected - {what}, deg")
         axes[1].set_ylabel("0.5 s running mean, deg")
-        axes[1].set_xlabel("time, s")
-        axes[0].set_title(f"{self.log_name}: correction methods against the table reference")
+        axes[1].set_xlabel("time, s  (shaded: reference segments)")
+        axes[0].set_title(f"{Path(self.log_name).name}: correction methods against the {what}")
         axes[0].legend(loc="upper right", fontsize=8)
         axes[1].legend(loc="upper right", fontsize=8)
-        for ax in axes:
-            ax.grid(alpha=0.3)
         fig.tight_layout()
-        _atomic_write(_as_path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        _atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
         plt.close(fig)
-        return _as_path(path)
-
-
-def _as_path(path):
-    from pathlib import Path
-
-    return Path(path)
+        return Path(path)
 
 
 def compare_log(log, *, bryan_factor: float | None = None, ekf_settings=None) -> Comparison:
