@@ -62,7 +62,7 @@ def test_cli_compare_and_correct(tmp_path, capsys):
     png = tmp_path / "overlay.png"
     assert main(["compare", str(path), "--plot", str(png)]) == 0
     out = capsys.readouterr().out
-    assert "rms_vs_reference_deg" in out and "ekf" in out and png.stat().st_size > 10_000
+    assert "RMS vs ref" in out and "RMS vs truth" in out and "ekf" in out and png.stat().st_size > 10_000
     assert main(["compare", str(path), "--plot", str(png)]) == 2
     assert "exists" in capsys.readouterr().err
     out_csv, summary = tmp_path / "ekf.csv", tmp_path / "ekf.json"
