@@ -189,7 +189,7 @@ class Comparison:
         dt = float(np.median(np.diff(self.time))) if self.time.size > 1 else 1.0
         width = max(1, int(round(0.5 / dt)))
         kernel = np.ones(width) / width
-        spread, off_scale = [], []
+        spread = []
         top = 1.5 * max(np.nanmax(np.abs(raw[shown])), 1e-9)
         for s in self.scores:
             if s.corrected is None:
@@ -197,8 +197,11 @@ class Comparison:
             err = (s.corrected - against) / DEG
             label = {"batch": "thesis batch", "lsq": "least squares", "ekf": "EKF"}.get(s.method, s.method)
             if np.nanmax(np.abs(err[shown])) > top:
-                off_scale.append(label)
-                label += " (off scale)"
+                # a method far worse than the uncorrected gyro would hide the others: named, not drawn
+                rms = _rms(err[shown] * DEG) / DEG
+                axes[0].plot([], [], color=colours.get(s.method), lw=0.6,
+                             label=f"{label}: off scale (RMS {rms:.3g} deg), not drawn")
+                continue
             axes[0].plot(self.time[shown], err[shown], color=colours.get(s.method), lw=0.6, label=label)
             filled = np.where(shown, err, 0.0)
             counts = np.convolve(shown.astype(float), kernel, mode="same")

@@ -71,3 +71,16 @@ def test_help_names_every_command():
     assert proc.returncode == 0
     for command in ("simulate", "correct", "compare", "params", "demo"):
         assert command in proc.stdout
+
+
+def test_demo_runs_and_never_reuses_a_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "figure of merit" in out and "ekf" in out
+    demo = tmp_path / "cvgnav-demo"
+    for name in ("thesis_run.csv", "varying_run.csv", "compare_thesis_run.png", "compare_varying_run.png",
+                 "periodic_error.png", "thesis_figures/fig3_7_measurement_correction.png"):
+        assert (demo / name).is_file(), name
+    assert main(["demo"]) == 0
+    assert (tmp_path / "cvgnav-demo-2" / "thesis_run.csv").is_file()
