@@ -25,7 +25,8 @@ examples:
   cvgnav simulate --profile steps:60,-120,240@20 --reference 0-20 --out steps.csv
   cvgnav correct run.csv --method batch --out corrected.csv --summary summary.json --plots figs/
   cvgnav correct run.csv --method ekf --out ekf.csv --summary ekf.json
-  cvgnav compare run.csv
+  cvgnav compare run.csv --plot compare.png
+  cvgnav report run.csv --out report.html
 
 Angles are in degrees, rates in deg/s, drifts in deg/h; see README.md.
 """
@@ -282,6 +283,20 @@ def cmd_correct(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from cvgnav.logio import check_writable, read_log
+    from cvgnav.report import build_report
+
+    check_writable([Path(args.out)], force=args.force)
+    log = read_log(args.log)
+    if not log.reference_mask.any():
+        raise InputError(f"{log.name}: the report scores the methods against the table reference, "
+                         "and this log has no reference samples (table_angle_deg)")
+    path = build_report(log, bryan_factor=args.bryan_factor).save(args.out, force=args.force)
+    print(f"wrote {path}")
+    return 0
+
+
 def cmd_compare(args) -> int:
     from cvgnav.compare import run_compare
 
@@ -334,6 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PNG", help="overlay plot (default: none)")
     p.add_argument("--force", action="store_true", help="replace an existing plot")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("report", help="one self-contained HTML page: the log, every method, figures")
+    p.add_argument("log", metavar="LOG")
+    p.add_argument("--out", required=True, metavar="REPORT.html")
+    p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
+    p.add_argument("--force", action="store_true", help="replace an existing report")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("params", help="show the seed gyro (or a TOML file) and derived quantities")
     p.add_argument("--params", type=Path, metavar="GYRO.toml")
