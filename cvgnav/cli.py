@@ -152,6 +152,12 @@ def cmd_simulate(args) -> int:
 
     out = Path(args.out)
     check_writable([out, *sidecar_paths(out)], force=args.force)
+    if args.model == "fast":
+        steps = args.duration * SEED_GYRO.resonant_frequency * 64
+        if steps > 2e8:
+            # one compiled call, no progress bar inside it: say what is coming
+            print(f"fast model: about {steps / 1e6:.0f} M integration steps "
+                  f"(~{steps / 5e7:.0f} s at 50 M steps/s)...", file=sys.stderr, flush=True)
     result = _simulate_from_args(args)
     written = write_log(result, out, force=args.force)
     n = result.time.size

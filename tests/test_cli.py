@@ -69,7 +69,7 @@ def test_params_table_and_toml(tmp_path, monkeypatch, capsys):
 def test_help_names_every_command():
     proc = subprocess.run([sys.executable, "-m", "cvgnav.cli", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0
-    for command in ("simulate", "correct", "compare", "params", "demo"):
+    for command in ("simulate", "correct", "compare", "report", "params", "demo"):
         assert command in proc.stdout
 
 
