@@ -27,13 +27,8 @@ from cvgnav.profiles import ConstantRate
 
 
 def _rhs_factory(p, rate):
-    w, dm, dw, k = p.omega, p.damping_mismatch, p.frequency_mismatch_rad, p.bryan_factor
-    dxx = 2 * p.mean_decay_rate + dm * math.cos(2 * p.theta_tau)
-    dyy = 2 * p.mean_decay_rate - dm * math.cos(2 * p.theta_tau)
-    dxy = dm * math.sin(2 * p.theta_tau)
-    kxx = w * w - w * dw * math.cos(2 * p.theta_omega)
-    kyy = w * w + w * dw * math.cos(2 * p.theta_omega)
-    kxy = -w * dw * math.sin(2 * p.theta_omega)
+    k = p.bryan_factor
+    dxx, dyy, dxy, kxx, kyy, kxy = p.pendulum_coefficients()
 
     def rhs(_t, s):
         x, y, vx, vy = s

@@ -39,34 +39,24 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
+def _number(check, requirement: str):
+    """An argparse type: a finite float that passes ``check``, else one clear error."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not np.isfinite(value) or not check(value):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {requirement}")
+        return value
+
+    return parse
 
 
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not np.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
-    return value
-
-
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not np.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
-    return value
+_positive_float = _number(lambda v: v > 0, "a positive number")
+_nonnegative_float = _number(lambda v: v >= 0, "a number >= 0")
+_finite_float = _number(lambda v: True, "finite")
 
 
 def _add_simulation_options(p: argparse.ArgumentParser) -> None:
@@ -122,12 +112,11 @@ def _gyro_from_args(args) -> GyroParameters:
     return params.replace(**changes) if changes else params
 
 
-def _simulate_from_args(args):
+def _simulate_from_args(args, params: GyroParameters):
     from cvgnav.averaged import ControlLoops
     from cvgnav.profiles import ReferenceSegments, parse_profile
     from cvgnav.simulate import simulate
 
-    params = _gyro_from_args(args)
     controls = ControlLoops(amplitude=args.amplitude_control, quadrature=args.quadrature_control,
                             amplitude_bandwidth=args.loop_bandwidth_hz,
                             quadrature_bandwidth=args.loop_bandwidth_hz)
@@ -152,13 +141,16 @@ def cmd_simulate(args) -> int:
 
     out = Path(args.out)
     check_writable([out, *sidecar_paths(out)], force=args.force)
+    params = _gyro_from_args(args)
     if args.model == "fast":
-        steps = args.duration * SEED_GYRO.resonant_frequency * 64
+        from cvgnav.fast import FastOptions
+
+        steps = args.duration * params.resonant_frequency * FastOptions().steps_per_cycle
         if steps > 2e8:
             # one compiled call, no progress bar inside it: say what is coming
             print(f"fast model: about {steps / 1e6:.0f} M integration steps "
                   f"(~{steps / 5e7:.0f} s at 50 M steps/s)...", file=sys.stderr, flush=True)
-    result = _simulate_from_args(args)
+    result = _simulate_from_args(args, params)
     written = write_log(result, out, force=args.force)
     n = result.time.size
     print(f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "

@@ -195,6 +195,22 @@ class GyroParameters:
             return 0.0
         return -math.copysign(math.sqrt(kw * kw - half * half), rate)
 
+    def pendulum_coefficients(self) -> tuple[float, float, float, float, float, float]:
+        """Damping and stiffness coefficients of the fast equations (DESIGN 2.2).
+
+        Returns
+        -------
+        (d_xx, d_yy, d_xy, k_xx, k_yy, k_xy)
+            1/s and rad^2/s^2:
+            d_xx = 2/tau + Delta(1/tau) cos 2 theta_tau, d_yy = 2/tau - Delta(1/tau) cos 2 theta_tau,
+            d_xy = Delta(1/tau) sin 2 theta_tau, k_xx = w^2 - w Delta w cos 2 theta_w,
+            k_yy = w^2 + w Delta w cos 2 theta_w, k_xy = -w Delta w sin 2 theta_w.
+        """
+        d, dm, w, dw = 2 * self.mean_decay_rate, self.damping_mismatch, self.omega, self.frequency_mismatch_rad
+        c2t, s2t = math.cos(2 * self.theta_tau), math.sin(2 * self.theta_tau)
+        c2w, s2w = math.cos(2 * self.theta_omega), math.sin(2 * self.theta_omega)
+        return (d + dm * c2t, d - dm * c2t, dm * s2t, w * w - w * dw * c2w, w * w + w * dw * c2w, -w * dw * s2w)
+
     def replace(self, **changes: float) -> "GyroParameters":
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)

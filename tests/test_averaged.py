@@ -125,11 +125,8 @@ SCALED = GyroParameters(resonant_frequency=50.0, quality_factor=785.0, quality_f
 
 
 def _fast_rhs(params, rate):
-    k, w = params.bryan_factor, params.omega
-    d, dm, th = 2 * params.mean_decay_rate, params.damping_mismatch, params.theta_tau
-    dw, tw = params.frequency_mismatch_rad, params.theta_omega
-    dxx, dyy, dxy = d + dm * math.cos(2 * th), d - dm * math.cos(2 * th), dm * math.sin(2 * th)
-    kxx, kyy, kxy = w * w - w * dw * math.cos(2 * tw), w * w + w * dw * math.cos(2 * tw), -w * dw * math.sin(2 * tw)
+    k = params.bryan_factor
+    dxx, dyy, dxy, kxx, kyy, kxy = params.pendulum_coefficients()
 
     def rhs(t, s):
         x, y, vx, vy = s

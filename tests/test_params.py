@@ -76,3 +76,19 @@ def test_parameters_are_frozen_and_validated():
         GyroParameters(bryan_factor=1.5)
     with pytest.raises(InputError, match="finite"):
         GyroParameters(quality_factor=float("nan"))
+
+
+def test_pendulum_coefficients_follow_design_2_2():
+    p = SEED_GYRO.replace(theta_tau=0.3, theta_omega=-0.7)
+    dxx, dyy, dxy, kxx, kyy, kxy = p.pendulum_coefficients()
+    # the damping tensor has eigenvalues 2/tau1, 2/tau2 with the tau1 axis at theta_tau
+    D = [[dxx, dxy], [dxy, dyy]]
+    axis = [math.cos(p.theta_tau), math.sin(p.theta_tau)]
+    Dv = [D[0][0] * axis[0] + D[0][1] * axis[1], D[1][0] * axis[0] + D[1][1] * axis[1]]
+    assert Dv[0] == pytest.approx(2 / p.tau_1 * axis[0]) and Dv[1] == pytest.approx(2 / p.tau_1 * axis[1])
+    # the stiffness tensor's lower eigenvalue w^2 - w dw lies along theta_omega
+    K = [[kxx, kxy], [kxy, kyy]]
+    axis = [math.cos(p.theta_omega), math.sin(p.theta_omega)]
+    Kv = [K[0][0] * axis[0] + K[0][1] * axis[1], K[1][0] * axis[0] + K[1][1] * axis[1]]
+    low = p.omega**2 - p.omega * p.frequency_mismatch_rad
+    assert Kv[0] == pytest.approx(low * axis[0], rel=1e-12) and Kv[1] == pytest.approx(low * axis[1], rel=1e-12)
