@@ -144,7 +144,7 @@ def _convergence_figure(ekf_frame, truth_params, k: float) -> str:
         axes[0].axhline(truth_params.damping_mismatch, color="k", lw=1, label="simulated truth")
         axes[1].axhline(truth_params.theta_tau / DEG, color="k", lw=1)
     final = amp[-1]
-    axes[0].set_ylim(max(0.0, final - 12 * max(sig[-1], 1e-9)) * 0.0, max(final + 12 * sig[-1], 2 * final, 1e-6))
+    axes[0].set_ylim(0.0, max(final + 12 * sig[-1], 2 * final, 1e-6))  # the early, wide estimate runs off the top
     axes[1].set_ylim(theta[-1] - 15, theta[-1] + 15)
     axes[0].set_ylabel(r"$\Delta(1/\tau)$, 1/s")
     axes[1].set_ylabel(r"$\theta_\tau$, deg")

@@ -86,6 +86,13 @@ def main() -> None:
         ax.plot(rates / DEG, ratio, marker=".", label=name)
     ax.axvline(p.dead_zone_rate / DEG, color="k", ls="--", lw=0.8, label=r"$\Delta\omega/(2k)$")
     ax.axvline(p.lock_in_rate / DEG, color="grey", ls=":", lw=0.8, label=r"$\Delta(1/\tau)/(2k)$")
+    # below this rate the 60 s window holds less than one period pi/(k Omega) of the sin 2 theta
+    # terms, so the windowed mean is phase-dependent, not the mean precession (and a lock-in
+    # transient, of time constant ~1/Delta(1/tau) = 70 s, is not over): read the curves there
+    # as "does it move", not as a rate
+    short = np.pi / (p.bryan_factor * DURATION)
+    ax.axvspan(0, short / DEG, color="0.85", alpha=0.5, lw=0,
+               label=f"window < one period of $\\sin 2\\theta$ (< {short / DEG:.0f} deg/s)")
     ax.set_xlabel("table rate, deg/s")
     ax.set_ylabel(r"mean |precession| / $k\Omega$ over 60 s")
     ax.set_title(r"Dead zones, fast model, seed gyro, start on $\theta_\omega$")
