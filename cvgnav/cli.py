@@ -215,8 +215,9 @@ def cmd_correct(args) -> int:
         raise InputError(f"{args.log}: the log itself is an output target; choose other output names")
     if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
         raise InputError(f"{args.plots}: exists and is not a folder")
-    if args.plots and args.method == "ekf":
-        raise InputError("--plots draws the thesis's figures for --method batch or lsq; use 'cvgnav compare' for the filter")
+    if args.plots and (args.method == "ekf" or args.calibration):
+        raise InputError("--plots draws the thesis's figures for --method batch or lsq without a calibration; "
+                         "use 'cvgnav compare' or 'cvgnav report' for the filter")
     if args.method == "batch" and (args.calibration or args.save_calibration):
         raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
     calibration = None

@@ -165,6 +165,11 @@ def test_command_line_save_apply_refuse(tmp_path, monkeypatch, capsys):
                  "--out", "g.csv", "--summary", "g.json"]) == 2
     assert "not a cvgnav calibration" in capsys.readouterr().err
     assert not (tmp_path / "g.csv").exists()
+    # the thesis figures are for the batch fits: refused before anything is written
+    assert main(["correct", "field.csv", "--method", "lsq", "--calibration", "cal.json", "--plots", "figs",
+                 "--out", "g.csv", "--summary", "g.json"]) == 2
+    assert "--plots" in capsys.readouterr().err
+    assert not (tmp_path / "figs").exists() and not (tmp_path / "g.csv").exists()
 
 
 def read_log_like(path):
