@@ -220,6 +220,11 @@ def cmd_correct(args) -> int:
                          "use 'cvgnav compare' or 'cvgnav report' for the filter")
     if args.method == "batch" and (args.calibration or args.save_calibration):
         raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
+    from cvgnav.ekf import EkfSettings
+
+    settings = EkfSettings.from_pairs(args.ekf) if args.ekf else None
+    if settings is not None and args.method != "ekf" and not args.calibration:
+        raise InputError("--ekf settings tune the filter: use them with --method ekf (or --calibration)")
     calibration = None
     if args.calibration:
         from cvgnav.calibration import Calibration
@@ -241,7 +246,7 @@ def cmd_correct(args) -> int:
         # on a log without reference both methods apply the calibrated model the same way: the
         # filter's prediction, which also propagates the calibration's covariance
         result = apply_calibration(log, calibration, bryan_factor=k, smooth=args.smooth,
-                                   inflation=args.calibration_inflation)
+                                   settings=settings, inflation=args.calibration_inflation)
     elif args.method == "batch":
         from cvgnav.batch import correct_thesis
 
@@ -253,7 +258,7 @@ def cmd_correct(args) -> int:
     else:
         from cvgnav.ekf import correct_log
 
-        result = correct_log(log, bryan_factor=k, smooth=args.smooth)
+        result = correct_log(log, bryan_factor=k, smooth=args.smooth, settings=settings)
     for warning in getattr(result, "warnings", ()):
         print(f"cvgnav: warning: {warning}", file=sys.stderr)
     frame = result.to_frame()
@@ -333,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Bryan factor (default: from the simulator's sidecar, else the seed gyro's)")
     p.add_argument("--plots", metavar="DIR", help="write the thesis's figures 3.2-3.7 as PNG (batch)")
     p.add_argument("--smooth", action="store_true", help="add a Rauch-Tung-Striebel pass (ekf, offline)")
+    p.add_argument("--ekf", action="append", metavar="KEY=VALUE",
+                   help="a filter knob in user units, repeatable, e.g. --ekf readout_noise_deg=0.05 "
+                        "--ekf harmonic4=true (the knobs: cvgnav.ekf.EkfSettings, docs/ekf.md)")
     p.add_argument("--calibration", metavar="CAL.json",
                    help="a saved calibration: applied to a log without reference, refined (ekf) on one with")
     p.add_argument("--calibration-inflation", type=_positive_float, default=1.0, metavar="F",
@@ -345,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="thesis batch, lsq and EKF on the same log: table and plot")
     p.add_argument("log", metavar="LOG")
     p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
+    p.add_argument("--ekf", action="append", metavar="KEY=VALUE", help="a filter knob, as for 'correct'")
     p.add_argument("--plot", metavar="PNG", help="overlay plot (default: none)")
     p.add_argument("--force", action="store_true", help="replace an existing plot")
     p.set_defaults(func=cmd_compare)

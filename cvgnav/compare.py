@@ -286,7 +286,10 @@ def run_compare(args) -> int:
     if args.plot:
         check_writable([args.plot], force=args.force)
     log = read_log(args.log)
-    comparison = compare_log(log, bryan_factor=args.bryan_factor)
+    from cvgnav.ekf import EkfSettings
+
+    settings = EkfSettings.from_pairs(args.ekf) if getattr(args, "ekf", None) else None
+    comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=settings)
     print(comparison.format_table())
     if args.plot:
         print(f"wrote {comparison.plot(args.plot, force=args.force)}")

@@ -184,6 +184,32 @@ class EkfSettings:
             if not getattr(self, name) > 0:
                 raise InputError(f"EKF setting {name} must be positive, got {getattr(self, name)}")
 
+    @classmethod
+    def from_pairs(cls, pairs) -> "EkfSettings":
+        """Settings from ``KEY=VALUE`` strings (the command line's ``--ekf``), user units.
+
+        Booleans take true/false (or 1/0, yes/no); every other knob a number.
+        """
+        import dataclasses
+
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        changes = {}
+        for pair in pairs:
+            key, sep, text = str(pair).partition("=")
+            key, text = key.strip(), text.strip()
+            if not sep or key not in fields:
+                raise InputError(f"--ekf {pair!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+            if isinstance(fields[key].default, bool):
+                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise InputError(f"--ekf {key}: expected true or false, got {text!r}")
+                changes[key] = text.lower() in ("true", "1", "yes")
+                continue
+            try:
+                changes[key] = float(text)
+            except ValueError:
+                raise InputError(f"--ekf {key}: {text!r} is not a number") from None
+        return cls(**changes)
+
     def replace(self, **changes) -> "EkfSettings":
         """A copy with some knobs changed."""
         import dataclasses
@@ -1017,7 +1043,8 @@ def estimate_readout_noise(gyro_angle: np.ndarray) -> float:
     keep = np.abs(d2) <= 5.0 * math.sqrt(6.0) * sigma0 if sigma0 > 0 else np.ones(d2.shape, bool)
     sigma = float(np.sqrt(np.mean(d2[keep] ** 2) / 6.0))
     if not sigma > 0:
-        raise InputError("the gyro angle has no measurable noise: give readout_noise_deg")
+        raise InputError("the gyro angle has no measurable noise: give the readout noise "
+                         "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)")
     return float(sigma)
 
 

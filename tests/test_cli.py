@@ -84,3 +84,21 @@ def test_demo_runs_and_never_reuses_a_folder(tmp_path, monkeypatch, capsys):
         assert (demo / name).is_file(), name
     assert main(["demo"]) == 0
     assert (tmp_path / "cvgnav-demo-2" / "thesis_run.csv").is_file()
+
+
+def test_ekf_knobs_from_the_command_line(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--duration", "10", "--sample-rate", "100", "--out", "run.csv"]) == 0
+    assert main(["correct", "run.csv", "--method", "ekf", "--ekf", "readout_noise_deg=0.05", "--ekf", "harmonic4=true",
+                 "--out", "o.csv", "--summary", "s.json"]) == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["setting_readout_noise_deg"] == 0.05 and summary["setting_harmonic4"] is True
+    assert "harmonic4_cos_per_s" in pd.read_csv(tmp_path / "o.csv").columns
+    capsys.readouterr()
+    for bad, message in ((["--ekf", "nonsense=1"], "expected KEY=VALUE"), (["--ekf", "harmonic4=maybe"], "true or false"),
+                         (["--ekf", "readout_noise_deg=abc"], "is not a number")):
+        assert main(["correct", "run.csv", "--method", "ekf", *bad, "--out", "p.csv", "--summary", "p.json"]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "p.csv").exists()
