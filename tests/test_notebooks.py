@@ -14,15 +14,37 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     matplotlib.use("Agg")
     monkeypatch.chdir(tmp_path)
     cells = json.loads(path.read_text())["cells"]
+    import matplotlib.pyplot as plt
+
     namespace = {"__name__": "__notebook__"}
-    for i, cell in enumerate(cells):
-        if cell["cell_type"] != "code":
-            continue
-        source = "".join(cell["source"])
-        exec(compile(source, f"{path.name}[cell {i}]", "exec"), namespace)
+    code = [c for c in cells if c["cell_type"] == "code"]
+    ran = 0
+    for i, cell in enumerate(code):
+        exec(compile("".join(cell["source"]), f"{path.name}[code cell {i}]", "exec"), namespace)
+        ran += 1
+    figures = len(plt.get_fignums())
+    plt.close("all")
+    assert ran == len(code) > 0
+    assert figures >= 1  # a notebook that shows nothing is not a notebook
+
+
+def test_quickstart_tells_the_truth(tmp_path, monkeypatch):
+    """The quickstart's story holds: the calibration carried to a run without reference works."""
+    import numpy as np
+
+    matplotlib.use("Agg")
+    monkeypatch.chdir(tmp_path)
+    path = next(p for p in NOTEBOOKS if p.name == "quickstart.ipynb")
+    namespace = {"__name__": "__notebook__"}
+    for cell in json.loads(path.read_text())["cells"]:
+        if cell["cell_type"] == "code":
+            exec("".join(cell["source"]), namespace)
     import matplotlib.pyplot as plt
 
     plt.close("all")
+    err, gyro, out = namespace["err"], namespace["gyro"], namespace["out"]
+    assert np.sqrt(np.mean(err**2)) < 1.5 * gyro.readout_noise
+    assert 0.6 < np.mean(np.abs(err) <= out.corrected_angle_sigma) < 0.76
 
 
 def test_there_is_a_notebook():
