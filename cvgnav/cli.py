@@ -230,6 +230,8 @@ def cmd_correct(args) -> int:
         from cvgnav.calibration import Calibration
 
         calibration = Calibration.load(args.calibration)
+    if args.stream:
+        return _correct_streamed(args, targets, settings, calibration)
     log = read_log(args.log)
     k = log.bryan_factor(args.bryan_factor)
     has_reference = bool(log.reference_mask.any())
@@ -283,6 +285,52 @@ def cmd_correct(args) -> int:
     print(f"corrected {log.name} with {args.method}: wrote {targets[0]} and {targets[1]}")
     if saved is not None:
         saved.save(targets[2], force=args.force)
+        print(f"saved calibration {targets[2]}")
+    return 0
+
+
+def _correct_streamed(args, targets, settings, calibration) -> int:
+    """``correct --method ekf --stream``: bounded memory, for logs of any length."""
+    from cvgnav.ekf import EkfSettings
+    from cvgnav.logio import has_reference_samples, peek_log, write_json
+    from cvgnav.stream import correct_stream
+
+    if args.method != "ekf":
+        raise InputError("--stream is for --method ekf (the batch fits need the whole log at once)")
+    if args.smooth:
+        raise InputError("--smooth needs the whole log (a backward pass); it cannot be combined with --stream")
+    head = peek_log(args.log)
+    k = head.bryan_factor(args.bryan_factor)
+    has_reference = has_reference_samples(args.log)
+    prior = None
+    if calibration is not None:
+        calibration.check_fits(head, k)
+        settings = settings or EkfSettings()
+        settings = settings.replace(
+            harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
+            estimate_bryan_factor_error=settings.estimate_bryan_factor_error
+            or "bryan_factor_error" in calibration.states)
+        x0, P0 = calibration.prior(settings, has_reference=has_reference)
+        P0[1:, 1:] *= args.calibration_inflation**2
+        prior = (x0, P0)
+    elif not has_reference:
+        raise InputError(f"{args.log}: no reference samples (table_angle_deg is empty or absent): --method ekf "
+                         "needs turntable reference segments to estimate the bias, or --calibration CAL.json")
+    result = correct_stream(args.log, targets[0], bryan_factor=k, settings=settings, prior=prior,
+                            chunk_rows=args.chunk_rows, force=args.force)
+    for warning in result.warnings:
+        print(f"cvgnav: warning: {warning}", file=sys.stderr)
+    summary = result.summary()
+    if calibration is not None:
+        summary["calibration"] = str(args.calibration)
+        summary["calibration_refined"] = has_reference
+    write_json(summary, targets[1], force=args.force)
+    print(f"corrected {args.log} with ekf, streamed in chunks of {args.chunk_rows} rows: "
+          f"wrote {targets[0]} and {targets[1]}")
+    if args.save_calibration:
+        from cvgnav.calibration import Calibration
+
+        Calibration.from_ekf(result.last, head).save(targets[2], force=args.force)
         print(f"saved calibration {targets[2]}")
     return 0
 
@@ -347,6 +395,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale the calibration's 1-sigma by F (an aged calibration; default 1)")
     p.add_argument("--save-calibration", metavar="CAL.json",
                    help="save the estimated bias parameters with their covariance (ekf, lsq)")
+    p.add_argument("--stream", action="store_true",
+                   help="ekf: read, filter and write chunk by chunk in bounded memory (logs of any length)")
+    p.add_argument("--chunk-rows", type=int, default=200_000, metavar="N",
+                   help="rows per chunk with --stream (default 200000)")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_correct)
 

@@ -239,6 +239,38 @@ def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> I
         raise InputError(f"{path}: the log has a header but no rows")
 
 
+def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
+    """The first rows of a log (validated) with its sidecar: its columns and Bryan factor, cheaply."""
+    path = Path(path)
+    first = next(iter_log_chunks(path, rows))
+    params, settings = read_sidecar(path)
+    return TurntableLog(frame=first.reset_index(drop=True), path=path, params=params, settings=settings)
+
+
+def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> bool:
+    """Whether any row of a log has a table angle (reads that column only)."""
+    path = Path(path)
+    try:
+        if _kind(path) == "csv":
+            header = pd.read_csv(path, nrows=0).columns
+            if "table_angle_deg" not in header:
+                return False
+            chunks = pd.read_csv(path, usecols=["table_angle_deg"], chunksize=chunk_rows)
+            return any(pd.to_numeric(c["table_angle_deg"], errors="coerce").notna().any() for c in chunks)
+        import pyarrow.parquet as pq
+
+        pf = pq.ParquetFile(path)
+        if "table_angle_deg" not in pf.schema_arrow.names:
+            return False
+        return any(b.column(0).null_count < b.num_rows and
+                   np.isfinite(b.column(0).to_numpy(zero_copy_only=False).astype(float)).any()
+                   for b in pf.iter_batches(batch_size=chunk_rows, columns=["table_angle_deg"]))
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{path}: cannot read: {str(exc).splitlines()[0]}") from None
+
+
 def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
     """Read and validate a turntable log (CSV or Parquet).
 
@@ -266,12 +298,20 @@ def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
     params = truth = settings = None
     meta_path, truth_path = sidecar_paths(path)
     if sidecar and meta_path.is_file():
-        params, settings = _read_meta(meta_path)
+        params, settings = read_sidecar(path)
         if truth_path.is_file():
             truth = _read_table(truth_path)
             if len(truth) != len(frame) or not np.allclose(truth["time_s"].to_numpy(float), frame["time_s"].to_numpy()):
                 raise InputError(f"{truth_path}: truth file does not match the rows of {path}")
     return TurntableLog(frame=frame, path=path, params=params, truth=truth, settings=settings)
+
+
+def read_sidecar(path: str | Path) -> tuple[GyroParameters | None, dict | None]:
+    """The simulator's gyro parameters and settings beside a log, or (None, None)."""
+    meta_path, _ = sidecar_paths(path)
+    if not meta_path.is_file():
+        return None, None
+    return _read_meta(meta_path)
 
 
 def _read_meta(path: Path) -> tuple[GyroParameters, dict]:
@@ -309,20 +349,72 @@ def check_writable(paths, *, force: bool = False) -> None:
             raise InputError(f"{path}: folder {path.parent} does not exist")
 
 
+def _ordinary_permissions(path) -> None:
+    """mkstemp makes a file private (0600); give it the permissions a plain open() would."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
 def _atomic_write(path: Path, write) -> None:
     """Write through a temporary file in the target's folder, then rename."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         write(Path(tmp))
-        # mkstemp makes the file private (0600); give it the permissions a plain open() would
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        _ordinary_permissions(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+class TableWriter:
+    """Write a table chunk by chunk (CSV or Parquet by suffix), atomically.
+
+    Use as a context manager: the rows go to a temporary file beside the
+    target, which is renamed over it only when the ``with`` block ends
+    without an error; on an error the temporary file is removed.
+    """
+
+    def __init__(self, path: str | Path, *, force: bool = False):
+        self.path = Path(path)
+        self.kind = _kind(self.path)
+        self.force = force
+        self._tmp = None
+        self._parquet = None
+        self._rows = 0
+
+    def __enter__(self) -> "TableWriter":
+        check_writable([self.path], force=self.force)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        return self
+
+    def write(self, frame: pd.DataFrame) -> None:
+        """Append rows (the first call fixes the columns)."""
+        if self.kind == "csv":
+            frame.to_csv(self._tmp, mode="w" if self._rows == 0 else "a", header=self._rows == 0, index=False)
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.Table.from_pandas(frame, preserve_index=False)
+            if self._parquet is None:
+                self._parquet = pq.ParquetWriter(self._tmp, table.schema)
+            self._parquet.write_table(table)
+        self._rows += len(frame)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self._parquet is not None:
+            self._parquet.close()
+        if exc_type is not None:
+            self._tmp.unlink(missing_ok=True)
+            return False
+        _ordinary_permissions(self._tmp)
+        os.replace(self._tmp, self.path)
+        return False
 
 
 def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False) -> Path:

@@ -1,0 +1,70 @@
+"""Streaming EKF correction: bounded memory, the whole-log numbers, nothing left on failure."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cvgnav import ekf
+from cvgnav.cli import main
+from cvgnav.errors import InputError
+from cvgnav.logio import read_log, write_log
+from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.profiles import ReferenceSegments, SineRate
+from cvgnav.simulate import simulate
+from cvgnav.stream import correct_stream
+
+
+@pytest.fixture
+def log_path(tmp_path):
+    sim = simulate(SEED_GYRO, SineRate(120 * DEG, 80 * DEG, 6.0), duration=20, sample_rate=200,
+                   reference=ReferenceSegments(((0.0, 8.0),)), rng=np.random.default_rng(4))
+    path = tmp_path / "run.csv"
+    write_log(sim, path)
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_streamed_output_is_the_whole_log_output(tmp_path, log_path, suffix):
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    whole = ekf.correct_log(read_log(log_path), settings=settings)
+    out = tmp_path / f"streamed{suffix}"
+    res = correct_stream(log_path, out, settings=settings, chunk_rows=777, progress=False)
+    streamed = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    expected = whole.to_frame()
+    assert list(streamed.columns) == list(expected.columns)
+    np.testing.assert_allclose(streamed["corrected_angle_deg"], expected["corrected_angle_deg"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(streamed["corrected_angle_sigma_deg"], expected["corrected_angle_sigma_deg"], rtol=1e-12)
+    s, w = res.summary(), whole.summary()
+    for key in ("damping_mismatch_per_s", "theta_tau_deg", "drift_deg_per_h", "samples", "reference_samples"):
+        assert s[key] == pytest.approx(w[key], rel=1e-12), key
+    assert s["mean_nis"] == pytest.approx(w["mean_nis"], rel=1e-9)
+
+
+def test_chunk_size_does_not_change_the_numbers(tmp_path, log_path):
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    a = correct_stream(log_path, tmp_path / "a.csv", settings=settings, chunk_rows=100, progress=False)
+    b = correct_stream(log_path, tmp_path / "b.csv", settings=settings, chunk_rows=3001, progress=False)
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv"))
+    assert a.summary()["damping_mismatch_per_s"] == b.summary()["damping_mismatch_per_s"]
+
+
+def test_failure_leaves_nothing(tmp_path):
+    bad = tmp_path / "bad.csv"
+    rows = "".join(f"{0.01 * i},{i}\n" for i in range(50)) + "0.2,7\n"  # time goes back at row 51
+    bad.write_text("time_s,gyro_angle_deg,table_angle_deg\n" + rows.replace("\n", ",0\n"))
+    with pytest.raises(InputError, match="row 51"):
+        correct_stream(bad, tmp_path / "o.csv", chunk_rows=20, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
+
+
+def test_command_line_stream(tmp_path, log_path, capsys):
+    out, summary = tmp_path / "o.csv", tmp_path / "s.json"
+    assert main(["correct", str(log_path), "--method", "ekf", "--stream", "--chunk-rows", "500",
+                 "--out", str(out), "--summary", str(summary)]) == 0
+    truth = read_log(log_path).true_case_angle() / DEG
+    corrected = pd.read_csv(out)["corrected_angle_deg"].to_numpy()
+    assert np.sqrt(np.mean((corrected - truth) ** 2)) < 1.5 * 0.087
+    capsys.readouterr()
+    assert main(["correct", str(log_path), "--method", "ekf", "--stream", "--smooth",
+                 "--out", str(tmp_path / "x.csv"), "--summary", str(tmp_path / "x.json")]) == 2
+    assert "--smooth" in capsys.readouterr().err
