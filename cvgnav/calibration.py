@@ -335,6 +335,25 @@ class Calibration:
         return x0, P0
 
 
+def filter_prior(calibration: Calibration, settings: "ekf.EkfSettings | None" = None, *, has_reference: bool,
+                 inflation: float = 1.0) -> tuple["ekf.EkfSettings", tuple[np.ndarray, np.ndarray]]:
+    """The filter settings and prior (x0, P0) that put ``calibration`` in front of a log.
+
+    The optional states the calibration carries are switched on; its
+    covariance is scaled by ``inflation`` squared (an aged calibration).
+    """
+    if not inflation > 0:
+        raise InputError(f"calibration inflation must be positive, got {inflation}")
+    settings = settings or ekf.EkfSettings()
+    settings = settings.replace(
+        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
+        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
+    )
+    x0, P0 = calibration.prior(settings, has_reference=has_reference)
+    P0[1:, 1:] *= inflation**2
+    return settings, (x0, P0)
+
+
 def start_filter(calibration: Calibration, *, readout_noise: float, has_reference: bool = False,
                  settings: "ekf.EkfSettings | None" = None, theta_origin: float = 0.0,
                  inflation: float = 1.0) -> tuple["ekf.EkfModel", "ekf.FilterState"]:
@@ -363,14 +382,9 @@ def start_filter(calibration: Calibration, *, readout_noise: float, has_referenc
     (EkfModel, FilterState)
     """
     settings = (settings or ekf.EkfSettings()).replace(readout_noise_deg=readout_noise / DEG)
-    settings = settings.replace(
-        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
-        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
-    )
+    settings, (x0, P0) = filter_prior(calibration, settings, has_reference=has_reference, inflation=inflation)
     model = ekf.EkfModel.from_settings(settings, bryan_factor=calibration.bryan_factor,
                                        readout_noise=readout_noise, theta_origin=theta_origin)
-    x0, P0 = calibration.prior(settings, has_reference=has_reference)
-    P0[1:, 1:] *= inflation**2
     return model, ekf.initial_state(model, x0, P0)
 
 
@@ -410,17 +424,8 @@ def apply_calibration(log, calibration: Calibration, *, bryan_factor: float | No
     -------
     EkfCorrection
     """
-    if not inflation > 0:
-        raise InputError(f"calibration inflation must be positive, got {inflation}")
     k = log.bryan_factor(bryan_factor)
     calibration.check_fits(log, k)
-    settings = settings or ekf.EkfSettings()
-    settings = settings.replace(
-        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
-        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
-    )
-    has_reference = bool(np.any(log.reference_mask))
-    x0, P0 = calibration.prior(settings, has_reference=has_reference)
-    P0[1:, 1:] *= inflation**2
-    prior = (x0, P0)
+    settings, prior = filter_prior(calibration, settings, has_reference=bool(np.any(log.reference_mask)),
+                                   inflation=inflation)
     return ekf.correct_log(log, bryan_factor=k, smooth=smooth, settings=settings, prior=prior)

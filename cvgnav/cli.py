@@ -202,6 +202,13 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _no_reference(name, method: str) -> InputError:
+    return InputError(
+        f"{name}: no reference samples (table_angle_deg is empty or absent): --method {method} "
+        "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
+    )
+
+
 def cmd_correct(args) -> int:
     from cvgnav.logio import check_writable, read_log, write_json, write_table
 
@@ -236,10 +243,7 @@ def cmd_correct(args) -> int:
     k = log.bryan_factor(args.bryan_factor)
     has_reference = bool(log.reference_mask.any())
     if args.method in ("lsq", "ekf") and not has_reference and calibration is None:
-        raise InputError(
-            f"{log.name}: no reference samples (table_angle_deg is empty or absent): --method {args.method} "
-            "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
-        )
+        raise _no_reference(log.name, args.method)
     if calibration is not None:
         from cvgnav.calibration import apply_calibration
 
@@ -291,7 +295,6 @@ def cmd_correct(args) -> int:
 
 def _correct_streamed(args, targets, settings, calibration) -> int:
     """``correct --method ekf --stream``: bounded memory, for logs of any length."""
-    from cvgnav.ekf import EkfSettings
     from cvgnav.logio import has_reference_samples, peek_log, write_json
     from cvgnav.stream import correct_stream
 
@@ -304,18 +307,13 @@ def _correct_streamed(args, targets, settings, calibration) -> int:
     has_reference = has_reference_samples(args.log)
     prior = None
     if calibration is not None:
+        from cvgnav.calibration import filter_prior
+
         calibration.check_fits(head, k)
-        settings = settings or EkfSettings()
-        settings = settings.replace(
-            harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
-            estimate_bryan_factor_error=settings.estimate_bryan_factor_error
-            or "bryan_factor_error" in calibration.states)
-        x0, P0 = calibration.prior(settings, has_reference=has_reference)
-        P0[1:, 1:] *= args.calibration_inflation**2
-        prior = (x0, P0)
+        settings, prior = filter_prior(calibration, settings, has_reference=has_reference,
+                                       inflation=args.calibration_inflation)
     elif not has_reference:
-        raise InputError(f"{args.log}: no reference samples (table_angle_deg is empty or absent): --method ekf "
-                         "needs turntable reference segments to estimate the bias, or --calibration CAL.json")
+        raise _no_reference(args.log, args.method)
     result = correct_stream(args.log, targets[0], bryan_factor=k, settings=settings, prior=prior,
                             chunk_rows=args.chunk_rows, force=args.force)
     for warning in result.warnings:

@@ -68,3 +68,22 @@ def test_command_line_stream(tmp_path, log_path, capsys):
     assert main(["correct", str(log_path), "--method", "ekf", "--stream", "--smooth",
                  "--out", str(tmp_path / "x.csv"), "--summary", str(tmp_path / "x.json")]) == 2
     assert "--smooth" in capsys.readouterr().err
+
+
+def test_streamed_calibration_equals_the_whole_log(tmp_path, log_path):
+    from cvgnav.calibration import Calibration, apply_calibration
+
+    cal_log = read_log(log_path)
+    cal = Calibration.from_ekf(ekf.correct_log(cal_log), cal_log)
+    cal.save(tmp_path / "cal.json")
+    sim = simulate(SEED_GYRO, SineRate(-90 * DEG, 40 * DEG, 4.0), duration=10, sample_rate=200,
+                   reference=ReferenceSegments(()), rng=np.random.default_rng(9))
+    field = tmp_path / "field.parquet"
+    write_log(sim, field)
+    assert main(["correct", str(field), "--method", "ekf", "--stream", "--chunk-rows", "333", "--calibration",
+                 str(tmp_path / "cal.json"), "--ekf", "readout_noise_deg=0.087",
+                 "--out", str(tmp_path / "o.csv"), "--summary", str(tmp_path / "o.json")]) == 0
+    whole = apply_calibration(read_log(field), cal, settings=ekf.EkfSettings(readout_noise_deg=0.087))
+    streamed = pd.read_csv(tmp_path / "o.csv")
+    np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(streamed["corrected_angle_sigma_deg"], whole.corrected_angle_sigma / DEG, rtol=1e-12)
