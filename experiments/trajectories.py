@@ -55,6 +55,18 @@ def trajectory(quadrature_ratio: float, q_mismatch: float, theta0: float = 0.0):
     return res.trajectory, rate
 
 
+def _axis(points: np.ndarray) -> float:
+    """Direction of the major axis of one cycle's orbit, deg."""
+    w, v = np.linalg.eigh(points.T @ points)
+    major = v[:, np.argmax(w)]
+    return float(np.degrees(np.arctan2(major[1], major[0])))
+
+
+def _size(points: np.ndarray) -> float:
+    """RMS radius of one cycle's orbit."""
+    return float(np.sqrt(np.mean(np.sum(points**2, axis=1))))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/trajectories", help="output directory")
@@ -62,14 +74,24 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fig_all, axes = plt.subplots(2, 3, figsize=(12, 8))
+    ideal, _ = trajectory(0.0, 0.0)
+    ideal_last = ideal[(CYCLES - 1) * STEPS:CYCLES * STEPS]
     for ax_all, (name, (title, qr, dq)) in zip(axes.flat, CASES.items()):
         traj, rate = trajectory(qr, dq)
         fig, ax = plt.subplots(figsize=(5, 5))
+        last = traj[(CYCLES - 1) * STEPS:CYCLES * STEPS]
+        lag = (_axis(last[:, 1:3]) - _axis(ideal_last[:, 1:3]) + 90.0) % 180.0 - 90.0
         for a in (ax, ax_all):
             colours = plt.cm.viridis(np.linspace(0, 1, CYCLES))
             for c in range(CYCLES):
                 seg = traj[max(c * STEPS - 1, 0):(c + 1) * STEPS]
                 a.plot(seg[:, 1], seg[:, 2], color=colours[c], lw=0.9)
+            if dq > 0:
+                # the damping mismatch is a small effect at a visible scale: show the ideal
+                # resonator's last cycle beside this one, and by how much the pattern differs
+                a.plot(ideal_last[:, 1], ideal_last[:, 2], color="k", ls="--", lw=0.9)
+                a.text(-1.05, -1.02, f"dashed: ideal resonator, last cycle\npattern {lag:+.1f} deg from it, "
+                       f"amplitude x{_size(last[:, 1:3]) / _size(ideal_last[:, 1:3]):.2f}", fontsize=8)
             a.set_aspect("equal")
             a.set_xlim(-1.1, 1.1)
             a.set_ylim(-1.1, 1.1)
