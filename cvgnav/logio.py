@@ -417,15 +417,31 @@ class TableWriter:
         return False
 
 
-def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False) -> Path:
-    """Write a table as CSV or Parquet (by suffix), atomically."""
+WRITE_CHUNK_ROWS = 100_000
+
+
+def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False, progress: bool = True) -> Path:
+    """Write a table as CSV or Parquet (by suffix), atomically.
+
+    Large tables go out in chunks of :data:`WRITE_CHUNK_ROWS` rows behind a
+    progress bar (on a terminal): writing a long CSV takes longer than
+    simulating it.
+    """
     path = Path(path)
-    kind = _kind(path)
-    check_writable([path], force=force)
-    if kind == "csv":
-        _atomic_write(path, lambda p: frame.to_csv(p, index=False))
-    else:
-        _atomic_write(path, lambda p: frame.to_parquet(p, index=False))
+    _kind(path)
+    bar = None
+    if progress and len(frame) > 5 * WRITE_CHUNK_ROWS:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(frame), unit="row", unit_scale=True, desc=f"writing {path.name}", leave=False,
+                   disable=None)
+    with TableWriter(path, force=force) as writer:
+        for start in range(0, max(len(frame), 1), WRITE_CHUNK_ROWS):
+            writer.write(frame.iloc[start:start + WRITE_CHUNK_ROWS])
+            if bar is not None:
+                bar.update(min(WRITE_CHUNK_ROWS, len(frame) - start))
+    if bar is not None:
+        bar.close()
     return path
 
 

@@ -126,14 +126,35 @@ def test_nothing_is_overwritten(tmp_path, sim):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv", "run.sim.json", "run.truth.csv"]
 
 
-def test_failed_write_leaves_no_partial_file(tmp_path):
-    class Boom(pd.DataFrame):
-        def to_csv(self, *a, **k):
-            raise RuntimeError("disk full")
+def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
+    """A write that fails half-way (here: on the second chunk) leaves neither the target nor a temp file."""
+    import cvgnav.logio as logio
 
-    with pytest.raises(RuntimeError):
-        write_table(Boom({"a": [1]}), tmp_path / "out.csv")
-    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(logio, "WRITE_CHUNK_ROWS", 10)
+    real = pd.DataFrame.to_csv
+    calls = []
+
+    def flaky(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("disk full")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", flaky)
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_table(pd.DataFrame({"a": range(35)}), tmp_path / "out.csv")
+    assert len(calls) == 2 and list(tmp_path.iterdir()) == []
+
+
+def test_chunked_write_is_the_plain_write(tmp_path, monkeypatch, sim):
+    import cvgnav.logio as logio
+
+    monkeypatch.setattr(logio, "WRITE_CHUNK_ROWS", 37)
+    frame = sim.to_frame()
+    for suffix in (".csv", ".parquet"):
+        path = write_table(frame, tmp_path / f"chunked{suffix}")
+        back = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+        pd.testing.assert_frame_equal(back, frame, check_exact=True)
 
 
 def test_from_simulation_matches_disk(tmp_path, sim):
