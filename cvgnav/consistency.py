@@ -294,7 +294,7 @@ class MonteCarloResult:
 
 
 def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
-                    executor: Executor | None = None) -> MonteCarloResult:
+                    executor: Executor | None = None, progress: bool = True) -> MonteCarloResult:
     """Run ``runs`` seeded Monte Carlo runs, serially or over an Executor.
 
     Parameters
@@ -309,6 +309,8 @@ def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
         Where the runs go (``ProcessPoolExecutor``, a dask client's
         executor...); results are taken in run order, so they do not depend
         on the number of workers. None: in this process.
+    progress : bool
+        Show a progress bar over the runs (on a terminal).
 
     Returns
     -------
@@ -318,10 +320,13 @@ def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
         raise InputError(f"runs must be >= 1, got {runs}")
     children = np.random.SeedSequence(seed).spawn(runs)
     jobs = [(spec, child) for child in children]
-    if executor is None:
-        stats_ = [_run_star(job) for job in jobs]
-    else:
-        stats_ = list(executor.map(_run_star, jobs))
+    results = map(_run_star, jobs) if executor is None else executor.map(_run_star, jobs)
+    if progress:
+        from tqdm import tqdm
+
+        # executor.map yields in run order, so the bar never reorders the results
+        results = tqdm(results, total=runs, unit="run", desc="Monte Carlo", leave=False, disable=None)
+    stats_ = list(results)
     n = 4 + 2 * spec.settings.harmonic4 + int(spec.settings.estimate_bryan_factor_error)
     return MonteCarloResult(
         time=stats_[0].time, nees=np.vstack([s.nees for s in stats_]), nis=np.vstack([s.nis for s in stats_]),
