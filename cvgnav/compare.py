@@ -215,10 +215,10 @@ class Comparison:
         if spread:
             zoom = 3.0 * max(spread)
             axes[1].set_ylim(-zoom, zoom)
+        from cvgnav.plots import shade_reference
+
         for ax in axes:
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], ref.astype(int), [0]])))
-            for a, b in zip(edges[::2], edges[1::2]):
-                ax.axvspan(self.time[a], self.time[b - 1], color="gold", alpha=0.15, lw=0)
+            shade_reference(ax, self.time, ref)
             ax.grid(alpha=0.3)
         axes[0].set_ylabel(f"corrected - {what}, deg")
         axes[1].set_ylabel("0.5 s running mean, deg")

@@ -1207,6 +1207,17 @@ class EkfCorrection:
         return out
 
 
+def filter_warnings(lock_in_samples: int, samples: int, final_state: FilterState) -> list[str]:
+    """What a user must be told after a filter pass: lock-in samples, an undetermined theta_tau."""
+    warnings = []
+    if lock_in_samples:
+        warnings.append(f"{100 * lock_in_samples / samples:.1f} % of samples are inside the lock-in zone (flagged "
+                        "in column lock_in); the correction there is not reliable")
+    if not damping_mismatch_estimate(final_state.x, final_state.P)["theta_tau_determined"]:
+        warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
+    return warnings
+
+
 def correct(*, time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarray, table_angle: np.ndarray,
             bryan_factor: float, settings: EkfSettings | None = None, smooth: bool = False,
             pattern_angle_logged: bool = True, prior: tuple[np.ndarray, np.ndarray] | None = None) -> EkfCorrection:
@@ -1247,13 +1258,7 @@ def correct(*, time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarr
     run = run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, state=state,
                      keep_full=smooth)
     smoothed = rts_smooth(run) if smooth else None
-    if np.any(run.lock_in):
-        frac = np.count_nonzero(run.lock_in) / run.lock_in.size
-        warnings.append(f"{100 * frac:.1f} % of samples are inside the lock-in zone (flagged in column lock_in); "
-                        "the correction there is not reliable")
-    est = damping_mismatch_estimate(run.final_state.x, run.final_state.P)
-    if not est["theta_tau_determined"]:
-        warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
+    warnings += filter_warnings(int(np.count_nonzero(run.lock_in)), run.lock_in.size, run.final_state)
     return EkfCorrection(run=run, smoothed=smoothed, settings=settings, readout_noise_estimated=estimated,
                          pattern_angle_logged=pattern_angle_logged, warnings=tuple(warnings))
 

@@ -217,3 +217,10 @@ def rate_sweep_figure(rates_deg_s, series: dict, path: str | Path, *, sigmas: di
     ax_ratio.xaxis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     return _save(fig, Path(path), force=force)
+
+
+def shade_reference(ax, time, mask) -> None:
+    """Shade the reference segments (runs of True in ``mask``) of a time axis."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask).astype(int), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        ax.axvspan(time[a], time[b - 1], color="gold", alpha=0.15, lw=0)

@@ -113,10 +113,10 @@ def _overview_figure(log) -> str:
         axes[1].step(t[idx[:-1]], rate, where="post", lw=0.8, color="C0")
     axes[1].set_ylabel("gyro rate (0.1 s), deg/s")
     axes[1].set_xlabel("time, s  (shaded: reference segments)")
+    from cvgnav.plots import shade_reference
+
     for ax in axes:
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], ref.astype(int), [0]])))
-        for a, b in zip(edges[::2], edges[1::2]):
-            ax.axvspan(t[a], t[b - 1], color="gold", alpha=0.15, lw=0)
+        shade_reference(ax, t, ref)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     return _png(fig)

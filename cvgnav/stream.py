@@ -17,7 +17,6 @@ smoother needs the whole log and is not available here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,14 +143,6 @@ def correct_stream(path: str | Path, out: str | Path, *, bryan_factor: float | N
                              "the EKF has nothing to learn the bias from")
     if bar is not None:
         bar.close()
-    warnings = []
-    if lock:
-        warnings.append(f"{100 * lock / samples:.1f} % of samples are inside the lock-in zone (flagged in column "
-                        "lock_in); the correction there is not reliable")
-    est = ekf.damping_mismatch_estimate(state.x, state.P)
-    if not est["theta_tau_determined"]:
-        warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
-    if not math.isfinite(state.x[0]):
-        raise InputError(f"{path}: the filter diverged")  # pragma: no cover - guarded by the model
+    warnings = ekf.filter_warnings(lock, samples, state)
     return StreamResult(last=last, samples=samples, reference_samples=reference, lock_in_samples=lock,
                         nis_sum=nis_sum, warnings=tuple(warnings))
