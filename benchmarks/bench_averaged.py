@@ -14,9 +14,10 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cvgnav.params import DEG, SEED_GYRO
-from cvgnav.profiles import ConstantRate, SineRate
+from cvgnav.params import SEED_GYRO
+from cvgnav.profiles import SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 
 def _timed(fn, repeat=3):

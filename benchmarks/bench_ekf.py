@@ -1,6 +1,6 @@
 """Throughput of the EKF paths: compiled kernel, pure numpy, filterpy reference.
 
-    .venv/bin/python benchmarks/bench_ekf.py [--samples 300000]
+.venv/bin/python benchmarks/bench_ekf.py [--samples 300000]
 """
 
 import argparse
@@ -9,21 +9,29 @@ import time
 import numpy as np
 
 from cvgnav import ekf
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--samples", type=int, default=300_000)
     args = parser.parse_args(argv)
-    res = simulate(SEED_GYRO, SineRate(120 * DEG, 90 * DEG, 10.0), duration=args.samples / 500.0,
-                   sample_rate=500.0, rng=np.random.default_rng(0))
-    model = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor,
-                                       readout_noise=SEED_GYRO.readout_noise)
-    inputs = dict(time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle,
-                  table_angle=res.table_angle)
+    res = simulate(
+        SEED_GYRO,
+        SineRate(120 * DEG, 90 * DEG, 10.0),
+        duration=args.samples / 500.0,
+        sample_rate=500.0,
+        rng=np.random.default_rng(0),
+    )
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
+    )
+    inputs = dict(
+        time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle, table_angle=res.table_angle
+    )
     ekf.run_filter(model, **{k: v[:10] for k, v in inputs.items()})  # compile / load the cache
     for backend, n in (("compiled", res.time.size), ("numpy", 20_000), ("filterpy", 20_000)):
         sub = {k: v[:n] for k, v in inputs.items()}

@@ -14,7 +14,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
@@ -22,8 +21,9 @@ from scipy.integrate import solve_ivp
 
 from cvgnav import fast
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate
+from cvgnav.units import DEG
 
 
 def _rhs_factory(p, rate):
@@ -32,9 +32,12 @@ def _rhs_factory(p, rate):
 
     def rhs(_t, s):
         x, y, vx, vy = s
-        return [vx, vy,
-                2 * k * rate * vy - dxx * vx - dxy * vy - kxx * x - kxy * y,
-                -2 * k * rate * vx - dxy * vx - dyy * vy - kxy * x - kyy * y]
+        return [
+            vx,
+            vy,
+            2 * k * rate * vy - dxx * vx - dxy * vy - kxx * x - kxy * y,
+            -2 * k * rate * vx - dxy * vx - dyy * vy - kxy * x - kyy * y,
+        ]
 
     return rhs
 
@@ -51,8 +54,10 @@ def main() -> None:
     t0 = time.perf_counter()
     res = fast.run(p, rate, t)
     wall = time.perf_counter() - t0
-    print(f"cvgnav.fast, loops + readout closed: {res.steps:,} steps ({args.seconds:g} s of carrier, "
-          f"64 steps/cycle) in {wall:.3f} s = {res.steps / wall / 1e6:.1f} M steps/s")
+    print(
+        f"cvgnav.fast, loops + readout closed: {res.steps:,} steps ({args.seconds:g} s of carrier, "
+        f"64 steps/cycle) in {wall:.3f} s = {res.steps / wall / 1e6:.1f} M steps/s"
+    )
 
     # same short run, free resonator, both integrators
     state0, _ = fast.initial_orbit(0.3, 1.0, 0.1, p.omega)
@@ -63,16 +68,17 @@ def main() -> None:
     sol = solve_ivp(_rhs_factory(p, 180 * DEG), (0.0, t_end), state0, method="DOP853", rtol=1e-10, atol=1e-12)
     wall_ivp = time.perf_counter() - t0
     t0 = time.perf_counter()
-    r = fast.run(p, rate, np.array([0.0, t_end]), controls=free, theta0=0.3, quadrature_ratio=0.1,
-                 record_steps=n_steps)
+    r = fast.run(p, rate, np.array([0.0, t_end]), controls=free, theta0=0.3, quadrature_ratio=0.1, record_steps=n_steps)
     wall_fast = time.perf_counter() - t0
     final_fast = r.trajectory[-1, 1:]
     final_ivp = sol.y[:, -1]
     scale = np.array([1, 1, p.omega, p.omega])
     diff = np.abs((final_fast - final_ivp) / scale).max()
-    print(f"short run {t_end:g} s ({n_steps:,} steps of the 64/cycle grid): solve_ivp DOP853 {wall_ivp:.3f} s "
-          f"({sol.nfev:,} evaluations), cvgnav.fast {wall_fast * 1e3:.2f} ms (recording every step); "
-          f"ratio {wall_ivp / wall_fast:.0f}x; final state agrees to {diff:.1e} (amplitude 1)")
+    print(
+        f"short run {t_end:g} s ({n_steps:,} steps of the 64/cycle grid): solve_ivp DOP853 {wall_ivp:.3f} s "
+        f"({sol.nfev:,} evaluations), cvgnav.fast {wall_fast * 1e3:.2f} ms (recording every step); "
+        f"ratio {wall_ivp / wall_fast:.0f}x; final state agrees to {diff:.1e} (amplitude 1)"
+    )
 
 
 if __name__ == "__main__":

@@ -238,7 +238,12 @@ def integrate(alpha_half, n_sub, state0, p, bryan_factor, arw_increments):
 
 
 def derivatives(
-    theta: float, energy: float, quadrature: float, rate: float, params: GyroParameters, controls: ControlLoops | None = None
+    theta: float,
+    energy: float,
+    quadrature: float,
+    rate: float,
+    params: GyroParameters,
+    controls: ControlLoops | None = None,
 ) -> tuple[float, float, float]:
     """Free averaged rates (dtheta/dt, dE/dt, dQ/dt) at one state, SI units.
 
@@ -308,8 +313,9 @@ def run(
         arw_increments = np.zeros(t.size - 1)
     arw_increments = np.asarray(arw_increments, dtype=float)
     p = np.append(pack_parameters(params, controls, energy0), h)
-    state = np.array([theta0, energy0, quadrature0 if controls.quadrature != "ideal" else 0.0,
-                      2 * params.mean_decay_rate, 0.0])
+    state = np.array(
+        [theta0, energy0, quadrature0 if controls.quadrature != "ideal" else 0.0, 2 * params.mean_decay_rate, 0.0]
+    )
     out = np.empty((t.size, 5))
     out[0] = state
     # Blocks bound the memory of the half-step grid and drive the progress bar; the state

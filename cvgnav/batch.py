@@ -30,7 +30,8 @@ import pandas as pd
 from scipy.optimize import least_squares
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, DEG_PER_H, SEED_GYRO
+from cvgnav.params import SEED_GYRO
+from cvgnav.units import DEG, DEG_PER_H
 
 #: Relative spread of the windowed table rate above which the thesis method
 #: warns that its constant-rate assumption does not hold (table reference).
@@ -154,7 +155,7 @@ def fit_line(time: np.ndarray, z: np.ndarray) -> LineFit:
 # Thesis method, step 4: the least-squares sinusoid
 # --------------------------------------------------------------------------
 def sinusoid(time: np.ndarray, amplitude: float, angular_frequency: float, phase: float) -> np.ndarray:
-    """y = A sin(w t + phi) (thesis Appendix 2, step 4), in the unit of A."""
+    """Y = A sin(w t + phi) (thesis Appendix 2, step 4), in the unit of A."""
     return amplitude * np.sin(angular_frequency * np.asarray(time, dtype=float) + phase)
 
 
@@ -270,9 +271,7 @@ def spectral_estimate(time: np.ndarray, error: np.ndarray) -> tuple[float, float
     return a0, w0, phi0
 
 
-def fit_sinusoid(
-    time: np.ndarray, error: np.ndarray, start: tuple[float, float, float] | None = None
-) -> SinusoidFit:
+def fit_sinusoid(time: np.ndarray, error: np.ndarray, start: tuple[float, float, float] | None = None) -> SinusoidFit:
     """Least-squares sinusoid A sin(w t + phi) through err, all three free (thesis step 4).
 
     Parameters
@@ -314,8 +313,9 @@ def fit_sinusoid(
         return np.column_stack([s, x[0] * tc * c, x[0] * c])
 
     x_start = np.array([a0, w0, phi0 + w0 * t_mid])
-    sol = least_squares(residual, x_start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                        max_nfev=2000, x_scale="jac")
+    sol = least_squares(
+        residual, x_start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000, x_scale="jac"
+    )
     x = _gauss_newton_polish(residual, jacobian, sol.x)
     amp, w, phi_c = (float(v) for v in x)
     # covariance of (A, w, phi_c) from the Jacobian at the optimum and the residual variance
@@ -688,7 +688,9 @@ def _thesis_warnings(time: np.ndarray, gyro: np.ndarray, table: np.ndarray) -> l
     warnings = []
     steps = np.diff(time)
     if steps.size and np.ptp(steps) > 1e-6 * np.median(steps):
-        warnings.append("the thesis method assumes uniform sampling (t_i = i dt); this log's sample times are not uniform")
+        warnings.append(
+            "the thesis method assumes uniform sampling (t_i = i dt); this log's sample times are not uniform"
+        )
     if np.count_nonzero(np.isfinite(table)) >= 0.5 * table.size:
         rate, spread = rate_variation(time, table)
         source, tol = "table", CONSTANT_RATE_TOLERANCE
@@ -862,6 +864,7 @@ class LsqResult:
 
     def summary(self) -> dict:
         """Flat summary, DESIGN 5.2 keys plus the offset and scale with their units."""
+
         def maybe(x: float):
             return None if not math.isfinite(x) else float(x)
 
@@ -970,8 +973,10 @@ def lsq_fit(
     if fit_scale is None:
         fit_scale = bool(ref.sum() > 10 and _scale_identifiable(t[ref], table[ref]))
         if not fit_scale:
-            warnings.append("scale-factor error not fitted: the reference rate is too nearly constant to tell "
-                            "it from a drift (the drift holds both)")
+            warnings.append(
+                "scale-factor error not fitted: the reference rate is too nearly constant to tell "
+                "it from a drift (the drift holds both)"
+            )
     names = ["damping_mismatch", "theta_tau", "drift", "offset"] + (["scale_factor_error"] if fit_scale else [])
     p = len(names)
     if ref.sum() < p + 2:
@@ -1012,8 +1017,9 @@ def lsq_fit(
             j.append(ar)
         return np.column_stack(j)
 
-    sol = least_squares(residual, start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                        max_nfev=200, x_scale="jac")
+    sol = least_squares(
+        residual, start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200, x_scale="jac"
+    )
     x = sol.x.copy()
     if x[0] < 0:  # (-Delta, theta_tau) is (Delta, theta_tau + 90 deg)
         x[0], x[1] = -x[0], x[1] + 0.5 * math.pi
@@ -1069,5 +1075,6 @@ def correct_lsq(log, *, bryan_factor: float | None = None, fit_scale: bool | Non
     """
     k = log.bryan_factor(bryan_factor)
     origin = "logged pattern angle" if log.has_pattern_angle else "initial pattern angle"
-    return lsq_fit(log.time, log.gyro_angle, log.table_angle, log.pattern_angle(k), k,
-                   fit_scale=fit_scale, theta_tau_origin=origin)
+    return lsq_fit(
+        log.time, log.gyro_angle, log.table_angle, log.pattern_angle(k), k, fit_scale=fit_scale, theta_tau_origin=origin
+    )

@@ -52,7 +52,7 @@ import numpy as np
 
 from cvgnav import ekf
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, DEG_PER_H
+from cvgnav.units import DEG, DEG_PER_H
 
 FORMAT = "cvgnav-calibration"
 VERSION = 1
@@ -210,7 +210,9 @@ class Calibration:
             estimate=np.array([amp * c2, amp * s2, drift]),
             covariance=J @ cov @ J.T,
             bryan_factor=float(result.bryan_factor),
-            theta_reference="pattern_angle_deg" if result.theta_tau_origin == "logged pattern angle" else "first_sample",
+            theta_reference="pattern_angle_deg"
+            if result.theta_tau_origin == "logged pattern angle"
+            else "first_sample",
             readout_noise=float(result.residual_std),
             method="lsq",
             **_provenance(log),
@@ -247,11 +249,12 @@ class Calibration:
     def from_dict(cls, data, *, source: str = "calibration") -> "Calibration":
         """Parse and check a calibration document."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise InputError(f"{source}: not a cvgnav calibration (no \"format\": \"{FORMAT}\")")
+            raise InputError(f'{source}: not a cvgnav calibration (no "format": "{FORMAT}")')
         version = data.get("version")
         if version != VERSION:
-            raise InputError(f"{source}: calibration format version {version!r} is not known "
-                             f"(this cvgnav reads version {VERSION})")
+            raise InputError(
+                f"{source}: calibration format version {version!r} is not known (this cvgnav reads version {VERSION})"
+            )
         try:
             return cls(
                 states=tuple(str(s) for s in data["states"]),
@@ -282,8 +285,9 @@ class Calibration:
         except FileNotFoundError:
             raise InputError(f"{path}: calibration file not found") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{path}: not a cvgnav calibration (not readable JSON: "
-                             f"{str(exc).splitlines()[0]})") from None
+            raise InputError(
+                f"{path}: not a cvgnav calibration (not readable JSON: {str(exc).splitlines()[0]})"
+            ) from None
         return cls.from_dict(data, source=str(path))
 
     # --- fitting a log -----------------------------------------------------------------
@@ -335,8 +339,9 @@ class Calibration:
         return x0, P0
 
 
-def filter_prior(calibration: Calibration, settings: "ekf.EkfSettings | None" = None, *, has_reference: bool,
-                 inflation: float = 1.0) -> tuple["ekf.EkfSettings", tuple[np.ndarray, np.ndarray]]:
+def filter_prior(
+    calibration: Calibration, settings: "ekf.EkfSettings | None" = None, *, has_reference: bool, inflation: float = 1.0
+) -> tuple["ekf.EkfSettings", tuple[np.ndarray, np.ndarray]]:
     """The filter settings and prior (x0, P0) that put ``calibration`` in front of a log.
 
     The optional states the calibration carries are switched on; its
@@ -354,9 +359,15 @@ def filter_prior(calibration: Calibration, settings: "ekf.EkfSettings | None" = 
     return settings, (x0, P0)
 
 
-def start_filter(calibration: Calibration, *, readout_noise: float, has_reference: bool = False,
-                 settings: "ekf.EkfSettings | None" = None, theta_origin: float = 0.0,
-                 inflation: float = 1.0) -> tuple["ekf.EkfModel", "ekf.FilterState"]:
+def start_filter(
+    calibration: Calibration,
+    *,
+    readout_noise: float,
+    has_reference: bool = False,
+    settings: "ekf.EkfSettings | None" = None,
+    theta_origin: float = 0.0,
+    inflation: float = 1.0,
+) -> tuple["ekf.EkfModel", "ekf.FilterState"]:
     """An EKF model and prior state from a calibration, for sample-by-sample use.
 
     Feed the result to :func:`cvgnav.ekf.step` one sample at a time (inside a
@@ -383,8 +394,9 @@ def start_filter(calibration: Calibration, *, readout_noise: float, has_referenc
     """
     settings = (settings or ekf.EkfSettings()).replace(readout_noise_deg=readout_noise / DEG)
     settings, (x0, P0) = filter_prior(calibration, settings, has_reference=has_reference, inflation=inflation)
-    model = ekf.EkfModel.from_settings(settings, bryan_factor=calibration.bryan_factor,
-                                       readout_noise=readout_noise, theta_origin=theta_origin)
+    model = ekf.EkfModel.from_settings(
+        settings, bryan_factor=calibration.bryan_factor, readout_noise=readout_noise, theta_origin=theta_origin
+    )
     return model, ekf.initial_state(model, x0, P0)
 
 
@@ -397,9 +409,15 @@ def _provenance(log) -> dict:
     }
 
 
-def apply_calibration(log, calibration: Calibration, *, bryan_factor: float | None = None,
-                      settings: "ekf.EkfSettings | None" = None, smooth: bool = False,
-                      inflation: float = 1.0) -> "ekf.EkfCorrection":
+def apply_calibration(
+    log,
+    calibration: Calibration,
+    *,
+    bryan_factor: float | None = None,
+    settings: "ekf.EkfSettings | None" = None,
+    smooth: bool = False,
+    inflation: float = 1.0,
+) -> "ekf.EkfCorrection":
     """Correct a log with a saved calibration as the filter's prior.
 
     Parameters
@@ -426,6 +444,7 @@ def apply_calibration(log, calibration: Calibration, *, bryan_factor: float | No
     """
     k = log.bryan_factor(bryan_factor)
     calibration.check_fits(log, k)
-    settings, prior = filter_prior(calibration, settings, has_reference=bool(np.any(log.reference_mask)),
-                                   inflation=inflation)
+    settings, prior = filter_prior(
+        calibration, settings, has_reference=bool(np.any(log.reference_mask)), inflation=inflation
+    )
     return ekf.correct_log(log, bryan_factor=k, smooth=smooth, settings=settings, prior=prior)

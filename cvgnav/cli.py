@@ -15,7 +15,8 @@ import numpy as np
 
 from cvgnav import __version__
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, DEG_PER_H, DEG_PER_RT_H, SEED_GYRO, GyroParameters
+from cvgnav.params import SEED_GYRO, GyroParameters
+from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
 EPILOG = """\
 examples:
@@ -61,39 +62,85 @@ _finite_float = _number(lambda v: True, "finite")
 
 def _add_simulation_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("run")
-    g.add_argument("--model", choices=("averaged", "fast"), default="averaged",
-                   help="averaged slow-variable model (default) or the fast 2-D pendulum at f_r")
-    g.add_argument("--profile", default="constant:180", metavar="SPEC",
-                   help="constant:RATE | steps:R1,R2,...@SECONDS | sine:MEAN,AMPLITUDE,PERIOD (deg/s, s) "
-                        "| a CSV table with time_s and rate_deg_s or angle_deg (default constant:180)")
+    g.add_argument(
+        "--model",
+        choices=("averaged", "fast"),
+        default="averaged",
+        help="averaged slow-variable model (default) or the fast 2-D pendulum at f_r",
+    )
+    g.add_argument(
+        "--profile",
+        default="constant:180",
+        metavar="SPEC",
+        help="constant:RATE | steps:R1,R2,...@SECONDS | sine:MEAN,AMPLITUDE,PERIOD (deg/s, s) "
+        "| a CSV table with time_s and rate_deg_s or angle_deg (default constant:180)",
+    )
     g.add_argument("--duration", type=_positive_float, default=60.0, metavar="S", help="run length, s (default 60)")
-    g.add_argument("--sample-rate", type=_positive_float, default=500.0, metavar="HZ",
-                   help="log rate, Hz (default 500)")
-    g.add_argument("--reference", default="all", metavar="SEGMENTS",
-                   help="where the table angle is logged: all | none | START-END[,START-END...] s (default all)")
+    g.add_argument(
+        "--sample-rate", type=_positive_float, default=500.0, metavar="HZ", help="log rate, Hz (default 500)"
+    )
+    g.add_argument(
+        "--reference",
+        default="all",
+        metavar="SEGMENTS",
+        help="where the table angle is logged: all | none | START-END[,START-END...] s (default all)",
+    )
     g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    g.add_argument("--theta0-deg", type=_finite_float, default=0.0, metavar="DEG",
-                   help="pattern angle at start, deg (default 0)")
-    g.add_argument("--table-noise-deg", type=_nonnegative_float, default=0.0, metavar="DEG",
-                   help="white noise of the table reference angle, deg (default 0)")
+    g.add_argument(
+        "--theta0-deg", type=_finite_float, default=0.0, metavar="DEG", help="pattern angle at start, deg (default 0)"
+    )
+    g.add_argument(
+        "--table-noise-deg",
+        type=_nonnegative_float,
+        default=0.0,
+        metavar="DEG",
+        help="white noise of the table reference angle, deg (default 0)",
+    )
     g = p.add_argument_group("gyro (defaults: the thesis's gyro; see `cvgnav params`)")
     g.add_argument("--params", type=Path, metavar="GYRO.toml", help="gyro parameters from a TOML file")
     g.add_argument("--bryan-factor", type=_positive_float, metavar="K", help="override the Bryan factor k")
-    g.add_argument("--noise-deg", type=_nonnegative_float, metavar="SIGMA",
-                   help="white readout noise on the indicated angle, deg 1-sigma (default 0.087, thesis-like)")
-    g.add_argument("--arw-deg-rt-h", type=_nonnegative_float, metavar="ARW",
-                   help="angle random walk, deg/sqrt(h) (default 0)")
-    g.add_argument("--quantization-deg", type=_nonnegative_float, metavar="LSB",
-                   help="quantisation step of the indicated angle, deg (default 0)")
+    g.add_argument(
+        "--noise-deg",
+        type=_nonnegative_float,
+        metavar="SIGMA",
+        help="white readout noise on the indicated angle, deg 1-sigma (default 0.087, thesis-like)",
+    )
+    g.add_argument(
+        "--arw-deg-rt-h", type=_nonnegative_float, metavar="ARW", help="angle random walk, deg/sqrt(h) (default 0)"
+    )
+    g.add_argument(
+        "--quantization-deg",
+        type=_nonnegative_float,
+        metavar="LSB",
+        help="quantisation step of the indicated angle, deg (default 0)",
+    )
     g.add_argument("--drift-deg-h", type=_finite_float, metavar="D", help="constant drift, deg/h (default 0)")
-    g.add_argument("--amplitude-control", choices=("ideal", "loop", "off"), default="ideal",
-                   help="amplitude control: held exactly, PI loop, or free decay (default ideal)")
-    g.add_argument("--quadrature-control", choices=("ideal", "loop", "off"), default="ideal",
-                   help="quadrature control: held at 0, PI loop, or off (default ideal)")
-    g.add_argument("--loop-bandwidth-hz", type=_positive_float, default=10.0, metavar="HZ",
-                   help="natural frequency of the PI loops, Hz (default 10)")
-    g.add_argument("--quadrature-ratio", type=_nonnegative_float, default=0.0, metavar="Q_OVER_A",
-                   help="initial q/a when quadrature control is not ideal (default 0)")
+    g.add_argument(
+        "--amplitude-control",
+        choices=("ideal", "loop", "off"),
+        default="ideal",
+        help="amplitude control: held exactly, PI loop, or free decay (default ideal)",
+    )
+    g.add_argument(
+        "--quadrature-control",
+        choices=("ideal", "loop", "off"),
+        default="ideal",
+        help="quadrature control: held at 0, PI loop, or off (default ideal)",
+    )
+    g.add_argument(
+        "--loop-bandwidth-hz",
+        type=_positive_float,
+        default=10.0,
+        metavar="HZ",
+        help="natural frequency of the PI loops, Hz (default 10)",
+    )
+    g.add_argument(
+        "--quadrature-ratio",
+        type=_nonnegative_float,
+        default=0.0,
+        metavar="Q_OVER_A",
+        help="initial q/a when quadrature control is not ideal (default 0)",
+    )
 
 
 def _gyro_from_args(args) -> GyroParameters:
@@ -117,9 +164,12 @@ def _simulate_from_args(args, params: GyroParameters):
     from cvgnav.profiles import ReferenceSegments, parse_profile
     from cvgnav.simulate import simulate
 
-    controls = ControlLoops(amplitude=args.amplitude_control, quadrature=args.quadrature_control,
-                            amplitude_bandwidth=args.loop_bandwidth_hz,
-                            quadrature_bandwidth=args.loop_bandwidth_hz)
+    controls = ControlLoops(
+        amplitude=args.amplitude_control,
+        quadrature=args.quadrature_control,
+        amplitude_bandwidth=args.loop_bandwidth_hz,
+        quadrature_bandwidth=args.loop_bandwidth_hz,
+    )
     return simulate(
         params,
         parse_profile(args.profile),
@@ -148,13 +198,18 @@ def cmd_simulate(args) -> int:
         steps = args.duration * params.resonant_frequency * FastOptions().steps_per_cycle
         if steps > 2e8:
             # one compiled call, no progress bar inside it: say what is coming
-            print(f"fast model: about {steps / 1e6:.0f} M integration steps "
-                  f"(~{steps / 5e7:.0f} s at 50 M steps/s)...", file=sys.stderr, flush=True)
+            print(
+                f"fast model: about {steps / 1e6:.0f} M integration steps (~{steps / 5e7:.0f} s at 50 M steps/s)...",
+                file=sys.stderr,
+                flush=True,
+            )
     result = _simulate_from_args(args, params)
     written = write_log(result, out, force=args.force)
     n = result.time.size
-    print(f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
-          f"({n} samples, {args.model} model)")
+    print(
+        f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
+        f"({n} samples, {args.model} model)"
+    )
     for path in written:
         print(f"  wrote {path}")
     return 0
@@ -223,8 +278,10 @@ def cmd_correct(args) -> int:
     if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
         raise InputError(f"{args.plots}: exists and is not a folder")
     if args.plots and (args.method == "ekf" or args.calibration):
-        raise InputError("--plots draws the thesis's figures for --method batch or lsq without a calibration; "
-                         "use 'cvgnav compare' or 'cvgnav report' for the filter")
+        raise InputError(
+            "--plots draws the thesis's figures for --method batch or lsq without a calibration; "
+            "use 'cvgnav compare' or 'cvgnav report' for the filter"
+        )
     if args.method == "batch" and (args.calibration or args.save_calibration):
         raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
     from cvgnav.ekf import EkfSettings
@@ -251,8 +308,14 @@ def cmd_correct(args) -> int:
             raise InputError("refining a calibration on reference segments is the filter's job: use --method ekf")
         # on a log without reference both methods apply the calibrated model the same way: the
         # filter's prediction, which also propagates the calibration's covariance
-        result = apply_calibration(log, calibration, bryan_factor=k, smooth=args.smooth,
-                                   settings=settings, inflation=args.calibration_inflation)
+        result = apply_calibration(
+            log,
+            calibration,
+            bryan_factor=k,
+            smooth=args.smooth,
+            settings=settings,
+            inflation=args.calibration_inflation,
+        )
     elif args.method == "batch":
         from cvgnav.batch import correct_thesis
 
@@ -276,8 +339,11 @@ def cmd_correct(args) -> int:
     if args.save_calibration:
         from cvgnav.calibration import Calibration
 
-        saved = (Calibration.from_lsq(result, log) if args.method == "lsq" and calibration is None
-                 else Calibration.from_ekf(result, log))
+        saved = (
+            Calibration.from_lsq(result, log)
+            if args.method == "lsq" and calibration is None
+            else Calibration.from_ekf(result, log)
+        )
     if args.plots:
         from cvgnav.plots import thesis_figures
 
@@ -310,12 +376,20 @@ def _correct_streamed(args, targets, settings, calibration) -> int:
         from cvgnav.calibration import filter_prior
 
         calibration.check_fits(head, k)
-        settings, prior = filter_prior(calibration, settings, has_reference=has_reference,
-                                       inflation=args.calibration_inflation)
+        settings, prior = filter_prior(
+            calibration, settings, has_reference=has_reference, inflation=args.calibration_inflation
+        )
     elif not has_reference:
         raise _no_reference(args.log, args.method)
-    result = correct_stream(args.log, targets[0], bryan_factor=k, settings=settings, prior=prior,
-                            chunk_rows=args.chunk_rows, force=args.force)
+    result = correct_stream(
+        args.log,
+        targets[0],
+        bryan_factor=k,
+        settings=settings,
+        prior=prior,
+        chunk_rows=args.chunk_rows,
+        force=args.force,
+    )
     for warning in result.warnings:
         print(f"cvgnav: warning: {warning}", file=sys.stderr)
     summary = result.summary()
@@ -323,8 +397,10 @@ def _correct_streamed(args, targets, settings, calibration) -> int:
         summary["calibration"] = str(args.calibration)
         summary["calibration_refined"] = has_reference
     write_json(summary, targets[1], force=args.force)
-    print(f"corrected {args.log} with ekf, streamed in chunks of {args.chunk_rows} rows: "
-          f"wrote {targets[0]} and {targets[1]}")
+    print(
+        f"corrected {args.log} with ekf, streamed in chunks of {args.chunk_rows} rows: "
+        f"wrote {targets[0]} and {targets[1]}"
+    )
     if args.save_calibration:
         from cvgnav.calibration import Calibration
 
@@ -340,8 +416,10 @@ def cmd_report(args) -> int:
     check_writable([Path(args.out)], force=args.force)
     log = read_log(args.log)
     if not log.reference_mask.any():
-        raise InputError(f"{log.name}: the report scores the methods against the table reference, "
-                         "and this log has no reference samples (table_angle_deg)")
+        raise InputError(
+            f"{log.name}: the report scores the methods against the table reference, "
+            "and this log has no reference samples (table_angle_deg)"
+        )
     path = build_report(log, bryan_factor=args.bryan_factor).save(args.out, force=args.force)
     print(f"wrote {path}")
     return 0
@@ -357,46 +435,75 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="cvgnav",
         description="Whole-angle vibratory gyroscope: simulate it on a turntable and correct its "
-                    "periodic bias (thesis batch fit, physics least squares, augmented-state EKF).",
+        "periodic bias (thesis batch fit, physics least squares, augmented-state EKF).",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"cvgnav {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    p = sub.add_parser("simulate", help="simulate a gyro on a turntable and write a log",
-                       description="Simulate a whole-angle gyro on a turntable; writes LOG, LOG.sim.json "
-                                   "(parameters, settings) and LOG.truth.csv beside it.")
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a gyro on a turntable and write a log",
+        description="Simulate a whole-angle gyro on a turntable; writes LOG, LOG.sim.json "
+        "(parameters, settings) and LOG.truth.csv beside it.",
+    )
     _add_simulation_options(p)
     p.add_argument("--out", required=True, metavar="LOG", help="output log, .csv or .parquet")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("correct", help="correct the periodic bias of a log",
-                       description="Correct a turntable log's periodic bias: 'batch' is the thesis's "
-                                   "line + sinusoid fit, 'lsq' the physics-model least squares, "
-                                   "'ekf' the augmented-state Kalman filter.")
+    p = sub.add_parser(
+        "correct",
+        help="correct the periodic bias of a log",
+        description="Correct a turntable log's periodic bias: 'batch' is the thesis's "
+        "line + sinusoid fit, 'lsq' the physics-model least squares, "
+        "'ekf' the augmented-state Kalman filter.",
+    )
     p.add_argument("log", metavar="LOG", help="turntable log (.csv or .parquet)")
     p.add_argument("--method", choices=("batch", "lsq", "ekf"), required=True)
     p.add_argument("--out", required=True, metavar="OUT.csv", help="corrected angle (time_s, corrected_angle_deg, ...)")
     p.add_argument("--summary", required=True, metavar="SUMMARY.json", help="fitted parameters with their 1-sigma")
-    p.add_argument("--bryan-factor", type=_positive_float, metavar="K",
-                   help="Bryan factor (default: from the simulator's sidecar, else the seed gyro's)")
+    p.add_argument(
+        "--bryan-factor",
+        type=_positive_float,
+        metavar="K",
+        help="Bryan factor (default: from the simulator's sidecar, else the seed gyro's)",
+    )
     p.add_argument("--plots", metavar="DIR", help="write the thesis's figures 3.2-3.7 as PNG (batch)")
     p.add_argument("--smooth", action="store_true", help="add a Rauch-Tung-Striebel pass (ekf, offline)")
-    p.add_argument("--ekf", action="append", metavar="KEY=VALUE",
-                   help="a filter knob in user units, repeatable, e.g. --ekf readout_noise_deg=0.05 "
-                        "--ekf harmonic4=true (the knobs: cvgnav.ekf.EkfSettings, docs/ekf.md)")
-    p.add_argument("--calibration", metavar="CAL.json",
-                   help="a saved calibration: applied to a log without reference, refined (ekf) on one with")
-    p.add_argument("--calibration-inflation", type=_positive_float, default=1.0, metavar="F",
-                   help="scale the calibration's 1-sigma by F (an aged calibration; default 1)")
-    p.add_argument("--save-calibration", metavar="CAL.json",
-                   help="save the estimated bias parameters with their covariance (ekf, lsq)")
-    p.add_argument("--stream", action="store_true",
-                   help="ekf: read, filter and write chunk by chunk in bounded memory (logs of any length)")
-    p.add_argument("--chunk-rows", type=int, default=200_000, metavar="N",
-                   help="rows per chunk with --stream (default 200000)")
+    p.add_argument(
+        "--ekf",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a filter knob in user units, repeatable, e.g. --ekf readout_noise_deg=0.05 "
+        "--ekf harmonic4=true (the knobs: cvgnav.ekf.EkfSettings, docs/ekf.md)",
+    )
+    p.add_argument(
+        "--calibration",
+        metavar="CAL.json",
+        help="a saved calibration: applied to a log without reference, refined (ekf) on one with",
+    )
+    p.add_argument(
+        "--calibration-inflation",
+        type=_positive_float,
+        default=1.0,
+        metavar="F",
+        help="scale the calibration's 1-sigma by F (an aged calibration; default 1)",
+    )
+    p.add_argument(
+        "--save-calibration",
+        metavar="CAL.json",
+        help="save the estimated bias parameters with their covariance (ekf, lsq)",
+    )
+    p.add_argument(
+        "--stream",
+        action="store_true",
+        help="ekf: read, filter and write chunk by chunk in bounded memory (logs of any length)",
+    )
+    p.add_argument(
+        "--chunk-rows", type=int, default=200_000, metavar="N", help="rows per chunk with --stream (default 200000)"
+    )
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=cmd_correct)
 

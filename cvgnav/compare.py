@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG
+from cvgnav.units import DEG
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,8 +97,14 @@ class Comparison:
             row["rms_vs_truth_deg"] = _rms(corrected - self.true_angle) / DEG
         row["improvement"] = raw_ref / ref if ref > 0 else math.inf
         row["rms_detrended_deg"] = _rms_detrended(self.time, corrected - self.table_angle) / DEG
-        for key in ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s", "theta_tau_deg",
-                    "theta_tau_sigma_deg", "drift_deg_per_h", "drift_sigma_deg_per_h"):
+        for key in (
+            "damping_mismatch_per_s",
+            "damping_mismatch_sigma_per_s",
+            "theta_tau_deg",
+            "theta_tau_sigma_deg",
+            "drift_deg_per_h",
+            "drift_sigma_deg_per_h",
+        ):
             value = summary.get(key)
             row[key] = float(value) if value is not None else float("nan")
         row["note"] = error or ""
@@ -111,16 +117,23 @@ class Comparison:
         frame = pd.DataFrame(rows).set_index("method")
         thesis = frame["rms_vs_reference_deg"].get("batch", float("nan")) if "rms_vs_reference_deg" in frame else np.nan
         if "rms_vs_reference_deg" in frame:
-            frame.insert(frame.columns.get_loc("improvement") + 1, "vs_thesis",
-                         thesis / frame["rms_vs_reference_deg"])
+            frame.insert(frame.columns.get_loc("improvement") + 1, "vs_thesis", thesis / frame["rms_vs_reference_deg"])
         return frame
 
     def format_table(self) -> str:
         """The table as aligned text for the terminal, notes as footnotes below it."""
         frame = self.to_frame()
         has_truth = "rms_vs_truth_deg" in frame
-        head = ["method", "RMS vs ref", "RMS vs truth" if has_truth else None, "improvement", "vs thesis",
-                "Delta(1/tau) 1/s", "theta_tau deg", "drift deg/h"]
+        head = [
+            "method",
+            "RMS vs ref",
+            "RMS vs truth" if has_truth else None,
+            "improvement",
+            "vs thesis",
+            "Delta(1/tau) 1/s",
+            "theta_tau deg",
+            "drift deg/h",
+        ]
         head = [h for h in head if h is not None]
         units = ["", "deg", "deg" if has_truth else None, "x", "x", "+- 1 sigma", "+- 1 sigma", "+- 1 sigma"]
         units = [u for u in units if u is not None]
@@ -144,15 +157,20 @@ class Comparison:
             cells = [label, num(row.get("rms_vs_reference_deg"), ".4f")]
             if has_truth:
                 cells.append(num(row.get("rms_vs_truth_deg"), ".4f"))
-            cells += [num(row.get("improvement"), ".3g"), num(row.get("vs_thesis"), ".3g"),
-                      pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", ".5f"),
-                      pm(row, "theta_tau_deg", "theta_tau_sigma_deg", ".2f"),
-                      pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", ".3g")]
+            cells += [
+                num(row.get("improvement"), ".3g"),
+                num(row.get("vs_thesis"), ".3g"),
+                pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", ".5f"),
+                pm(row, "theta_tau_deg", "theta_tau_sigma_deg", ".2f"),
+                pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", ".3g"),
+            ]
             rows.append(cells)
         widths = [max(len(str(r[i])) for r in [head, units] + rows) for i in range(len(head))]
 
         def line(cells):
-            return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+            return "  ".join(
+                str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, widths))
+            )
 
         out = [self.log_name, line(head), line(units), "  ".join("-" * w for w in widths)]
         out += [line(r) for r in rows]
@@ -199,8 +217,13 @@ class Comparison:
             if np.nanmax(np.abs(err[shown])) > top:
                 # a method far worse than the uncorrected gyro would hide the others: named, not drawn
                 rms = _rms(err[shown] * DEG) / DEG
-                axes[0].plot([], [], color=colours.get(s.method), lw=0.6,
-                             label=f"{label}: off scale (RMS {rms:.3g} deg), not drawn")
+                axes[0].plot(
+                    [],
+                    [],
+                    color=colours.get(s.method),
+                    lw=0.6,
+                    label=f"{label}: off scale (RMS {rms:.3g} deg), not drawn",
+                )
                 continue
             axes[0].plot(self.time[shown], err[shown], color=colours.get(s.method), lw=0.6, label=label)
             filled = np.where(shown, err, 0.0)
@@ -271,12 +294,19 @@ def compare_log(log, *, bryan_factor: float | None = None, ekf_settings=None) ->
             continue
         frame = result.to_frame()
         corrected = frame["corrected_angle_deg"].to_numpy(float) * DEG
-        sigma = (frame["corrected_angle_sigma_deg"].to_numpy(float) * DEG
-                 if "corrected_angle_sigma_deg" in frame else None)
+        sigma = (
+            frame["corrected_angle_sigma_deg"].to_numpy(float) * DEG if "corrected_angle_sigma_deg" in frame else None
+        )
         note = "; ".join(getattr(result, "warnings", ())) or None
         scores.append(MethodScore(name, corrected, sigma, result.summary(), error=note))
-    return Comparison(time=log.time, gyro_angle=log.gyro_angle, table_angle=log.table_angle,
-                      true_angle=log.true_case_angle(), scores=tuple(scores), log_name=log.name)
+    return Comparison(
+        time=log.time,
+        gyro_angle=log.gyro_angle,
+        table_angle=log.table_angle,
+        true_angle=log.true_case_angle(),
+        scores=tuple(scores),
+        log_name=log.name,
+    )
 
 
 def run_compare(args) -> int:

@@ -35,8 +35,9 @@ from scipy import stats
 
 from cvgnav import ekf
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, SEED_GYRO, GyroParameters
+from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
+from cvgnav.units import DEG
 
 
 def chi2_bounds(dof: int, runs: int = 1, *, probability: float = 0.95) -> tuple[float, float]:
@@ -118,8 +119,9 @@ def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window:
     means = v[: m * window].reshape(m, window).mean(axis=1)
     wlo, whi = chi2_bounds(1, window)
     frac = float(np.mean((means >= wlo) & (means <= whi)))
-    return NisTest(mean=float(v.mean()), bounds=(lo, hi), window_fraction_inside=frac, updates=int(v.size),
-                   window=window)
+    return NisTest(
+        mean=float(v.mean()), bounds=(lo, hi), window_fraction_inside=frac, updates=int(v.size), window=window
+    )
 
 
 # --- Monte Carlo --------------------------------------------------------------------------
@@ -193,8 +195,9 @@ def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroPara
         offset = rng.normal(0.0, s.angle_prior_sigma_deg) * DEG
         amp = math.hypot(c, sn)
         theta_tau = 0.5 * math.atan2(sn, c)
-        params = spec.params.replace(quality_factor_mismatch=quality_factor_mismatch_for(spec.params, amp),
-                                     theta_tau=theta_tau, drift=drift)
+        params = spec.params.replace(
+            quality_factor_mismatch=quality_factor_mismatch_for(spec.params, amp), theta_tau=theta_tau, drift=drift
+        )
         return params, offset
     theta_tau = rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
     return spec.params.replace(theta_tau=theta_tau), 0.0
@@ -206,27 +209,41 @@ def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistic
 
     rng = np.random.default_rng(seed)
     params, offset = draw_truth(spec, rng)
-    result = simulate(params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate,
-                      reference=spec.reference, rng=rng)
+    result = simulate(
+        params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference, rng=rng
+    )
     table = result.table_angle + offset
     k = params.bryan_factor
     settings = spec.settings
-    sigma = (ekf.estimate_readout_noise(result.gyro_angle) if settings.readout_noise_deg is None
-             else settings.readout_noise_deg * DEG)
-    model = ekf.EkfModel.from_settings(settings, bryan_factor=k, readout_noise=sigma,
-                                       theta_origin=float(result.measured_pattern_angle[0]))
-    run = ekf.run_filter(model, time=result.time, gyro_angle=result.gyro_angle,
-                         pattern_angle=result.measured_pattern_angle, table_angle=table, keep_full=True)
+    sigma = (
+        ekf.estimate_readout_noise(result.gyro_angle)
+        if settings.readout_noise_deg is None
+        else settings.readout_noise_deg * DEG
+    )
+    model = ekf.EkfModel.from_settings(
+        settings, bryan_factor=k, readout_noise=sigma, theta_origin=float(result.measured_pattern_angle[0])
+    )
+    run = ekf.run_filter(
+        model,
+        time=result.time,
+        gyro_angle=result.gyro_angle,
+        pattern_angle=result.measured_pattern_angle,
+        table_angle=table,
+        keep_full=True,
+    )
     truth = ekf.true_states(result, model, table_offset=offset)
     idx = np.arange(0, result.time.size, spec.epoch_stride)
     eps = nees(truth[idx] - run.x[idx], run.P[idx])
     nu = nis(run.innovation[idx], run.innovation_variance[idx])
     est = ekf.damping_mismatch_estimate(run.final_state.x, run.final_state.P)
     dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
-    return RunStatistics(time=result.time[idx], nees=eps, nis=nu,
-                         damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch)
-                         / est["damping_mismatch_sigma"],
-                         theta_tau_error=dth / est["theta_tau_sigma"])
+    return RunStatistics(
+        time=result.time[idx],
+        nees=eps,
+        nis=nu,
+        damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch) / est["damping_mismatch_sigma"],
+        theta_tau_error=dth / est["theta_tau_sigma"],
+    )
 
 
 def _run_star(args):
@@ -289,12 +306,20 @@ class MonteCarloResult:
         counts = np.sum(np.isfinite(self.nis), axis=0)
         sums = np.nansum(self.nis, axis=0)
         average_nis = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
-        return pd.DataFrame({"time_s": self.time, "average_nees": self.average_nees, "nees_low": lo,
-                             "nees_high": hi, "average_nis": average_nis})
+        return pd.DataFrame(
+            {
+                "time_s": self.time,
+                "average_nees": self.average_nees,
+                "nees_low": lo,
+                "nees_high": hi,
+                "average_nis": average_nis,
+            }
+        )
 
 
-def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
-                    executor: Executor | None = None, progress: bool = True) -> MonteCarloResult:
+def run_monte_carlo(
+    spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0, executor: Executor | None = None, progress: bool = True
+) -> MonteCarloResult:
     """Run ``runs`` seeded Monte Carlo runs, serially or over an Executor.
 
     Parameters
@@ -329,7 +354,11 @@ def run_monte_carlo(spec: MonteCarloSpec, *, runs: int = 50, seed: int = 0,
     stats_ = list(results)
     n = 4 + 2 * spec.settings.harmonic4 + int(spec.settings.estimate_bryan_factor_error)
     return MonteCarloResult(
-        time=stats_[0].time, nees=np.vstack([s.nees for s in stats_]), nis=np.vstack([s.nis for s in stats_]),
+        time=stats_[0].time,
+        nees=np.vstack([s.nees for s in stats_]),
+        nis=np.vstack([s.nis for s in stats_]),
         damping_mismatch_error=np.array([s.damping_mismatch_error for s in stats_]),
-        theta_tau_error=np.array([s.theta_tau_error for s in stats_]), dim=n, seed=seed,
+        theta_tau_error=np.array([s.theta_tau_error for s in stats_]),
+        dim=n,
+        seed=seed,
     )

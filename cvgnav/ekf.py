@@ -110,12 +110,7 @@ import pandas as pd
 from numba import njit
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, DEG_PER_H, DEG_PER_RT_H
-
-DEG_PER_H_PER_RT_H = DEG_PER_H / 60.0
-"""One deg/h/sqrt(h) in rad/s/sqrt(s)."""
-PER_S_PER_RT_H = 1.0 / 60.0
-"""One (1/s)/sqrt(h) in (1/s)/sqrt(s)."""
+from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
 
 
 # --- the model ----------------------------------------------------------------
@@ -179,8 +174,12 @@ class EkfSettings:
                 raise InputError(f"EKF setting {name} must be a finite number >= 0, got {value!r}")
         if self.readout_noise_deg is not None and not self.readout_noise_deg > 0:
             raise InputError(f"EKF setting readout_noise_deg must be positive, got {self.readout_noise_deg}")
-        for name in ("angle_prior_sigma_deg", "damping_mismatch_prior_sigma_per_s",
-                     "drift_prior_sigma_deg_per_h", "lock_in_window_s"):
+        for name in (
+            "angle_prior_sigma_deg",
+            "damping_mismatch_prior_sigma_per_s",
+            "drift_prior_sigma_deg_per_h",
+            "lock_in_window_s",
+        ):
             if not getattr(self, name) > 0:
                 raise InputError(f"EKF setting {name} must be positive, got {getattr(self, name)}")
 
@@ -258,15 +257,20 @@ class EkfModel:
     theta_origin: float = 0.0
 
     @classmethod
-    def from_settings(cls, settings: EkfSettings, *, bryan_factor: float, readout_noise: float,
-                      theta_origin: float = 0.0) -> "EkfModel":
+    def from_settings(
+        cls, settings: EkfSettings, *, bryan_factor: float, readout_noise: float, theta_origin: float = 0.0
+    ) -> "EkfModel":
         """The model for ``settings``, a Bryan factor and a readout noise (rad)."""
         if not 0.0 < bryan_factor <= 1.0:
             raise InputError(f"Bryan factor must lie in (0, 1], got {bryan_factor}")
         if not readout_noise > 0:
             raise InputError(f"readout noise must be positive, got {readout_noise}")
-        prior = [settings.angle_prior_sigma_deg * DEG, settings.damping_mismatch_prior_sigma_per_s,
-                 settings.damping_mismatch_prior_sigma_per_s, settings.drift_prior_sigma_deg_per_h * DEG_PER_H]
+        prior = [
+            settings.angle_prior_sigma_deg * DEG,
+            settings.damping_mismatch_prior_sigma_per_s,
+            settings.damping_mismatch_prior_sigma_per_s,
+            settings.drift_prior_sigma_deg_per_h * DEG_PER_H,
+        ]
         if settings.harmonic4:
             prior += [settings.damping_mismatch_prior_sigma_per_s] * 2
         if settings.estimate_bryan_factor_error:
@@ -312,16 +316,27 @@ class EkfModel:
 
     def packed(self) -> np.ndarray:
         """Model constants as the float vector of the compiled kernels."""
-        return np.array([self.bryan_factor, self.measurement_variance, self.arw_psd, self.cs_psd,
-                         self.drift_psd, self.bryan_factor * self.readout_noise, float(self.harmonic4),
-                         float(self.bryan_factor_error), self.theta_origin, self.lock_in_window,
-                         self.lock_in_margin])
+        return np.array(
+            [
+                self.bryan_factor,
+                self.measurement_variance,
+                self.arw_psd,
+                self.cs_psd,
+                self.drift_psd,
+                self.bryan_factor * self.readout_noise,
+                float(self.harmonic4),
+                float(self.bryan_factor_error),
+                self.theta_origin,
+                self.lock_in_window,
+                self.lock_in_margin,
+            ]
+        )
 
 
 # --- per-step mathematics (compiled; callable from Python too) ---------------
 @njit(cache=True)
 def _sinc_and_derivative(h):
-    """sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
+    """Sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
     if abs(h) < 1e-4:
         h2 = h * h
         return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0
@@ -377,8 +392,8 @@ def _process(x, dt, theta0, theta1, p, F, G):
     g = 1.0 + eps
     a0 = origin + g * (theta0 - origin)
     a1 = origin + g * (theta1 - origin)
-    dm_deps = (theta0 + theta1 - 2.0 * origin)  # d(phi mean)/d eps for phi = 2 theta
-    dh_deps = (theta1 - theta0)                 # d(phi half-difference)/d eps
+    dm_deps = theta0 + theta1 - 2.0 * origin  # d(phi mean)/d eps for phi = 2 theta
+    dh_deps = theta1 - theta0  # d(phi half-difference)/d eps
     c = x[1]
     s = x[2]
     Is, Ic, dIs_dm, dIs_dh, dIc_dm, dIc_dh = _bias_integrals(2.0 * a0, 2.0 * a1, dt)
@@ -439,12 +454,14 @@ def _process_noise(dt, G, p, n, Q):
 def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
     """The process function f(x) of one step (module notes), shape (n,)."""
     n = model.dim
-    return _process(np.asarray(x, float), float(dt), float(theta0), float(theta1), model.packed(),
-                    np.empty((n, n)), np.empty(2))
+    return _process(
+        np.asarray(x, float), float(dt), float(theta0), float(theta1), model.packed(), np.empty((n, n)), np.empty(2)
+    )
 
 
-def process_jacobian(x: np.ndarray, *, dt: float, theta0: float, theta1: float,
-                     model: EkfModel) -> tuple[np.ndarray, np.ndarray]:
+def process_jacobian(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
     """F = df/dx, shape (n, n), and G = df_0/d(theta0, theta1), shape (2,)."""
     n = model.dim
     F = np.empty((n, n))
@@ -474,8 +491,9 @@ def measurement_function(x: np.ndarray) -> np.ndarray:
     return np.asarray(x, float)[:1].copy()
 
 
-def predict(x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float,
-            model: EkfModel) -> tuple[np.ndarray, np.ndarray]:
+def predict(
+    x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
     """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
 
     Parameters
@@ -538,8 +556,28 @@ def update(x: np.ndarray, P: np.ndarray, z: float, model: EkfModel) -> tuple[np.
 
 # --- the compiled whole-log kernel -----------------------------------------------
 @njit(cache=True)
-def _run_kernel(t, theta, gyro, z, p, x, P, carry, store_full,
-                xs, Pd, Ps_post, xs_prior, Ps_prior, Fs, Qs, innov, innov_var, lock, updated):
+def _run_kernel(
+    t,
+    theta,
+    gyro,
+    z,
+    p,
+    x,
+    P,
+    carry,
+    store_full,
+    xs,
+    Pd,
+    Ps_post,
+    xs_prior,
+    Ps_prior,
+    Fs,
+    Qs,
+    innov,
+    innov_var,
+    lock,
+    updated,
+):
     """Filter a chunk of samples; ``x``, ``P`` and ``carry`` are updated in place.
 
     carry = [t_prev, theta_prev, block_t0, block_angle0, block_rate, started].
@@ -721,7 +759,7 @@ class FilterRun:
 
     @property
     def normalized_innovation(self) -> np.ndarray:
-        """y / sqrt(S), dimensionless, NaN where not updated."""
+        """Y / sqrt(S), dimensionless, NaN where not updated."""
         return self.innovation / np.sqrt(self.innovation_variance)
 
     @property
@@ -750,9 +788,17 @@ def _check_inputs(time, gyro, theta, table):
     return arrays
 
 
-def run_filter(model: EkfModel, *, time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarray,
-               table_angle: np.ndarray, state: FilterState | None = None, keep_full: bool = False,
-               backend: str = "compiled") -> FilterRun:
+def run_filter(
+    model: EkfModel,
+    *,
+    time: np.ndarray,
+    gyro_angle: np.ndarray,
+    pattern_angle: np.ndarray,
+    table_angle: np.ndarray,
+    state: FilterState | None = None,
+    keep_full: bool = False,
+    backend: str = "compiled",
+) -> FilterRun:
     """Run the EKF over samples (a whole log or one chunk of a stream).
 
     Parameters
@@ -807,14 +853,45 @@ def _run_compiled(model, t, gyro, theta, table, state, keep_full):
     lock = np.empty(N, dtype=np.bool_)
     updated = np.empty(N, dtype=np.bool_)
     z = gyro - table
-    _run_kernel(t, theta, gyro, z, model.packed(), x, P, carry, keep_full,
-                xs, Pd, Ps, xs_prior, Ps_prior, Fs, Qs, innov, innov_var, lock, updated)
+    _run_kernel(
+        t,
+        theta,
+        gyro,
+        z,
+        model.packed(),
+        x,
+        P,
+        carry,
+        keep_full,
+        xs,
+        Pd,
+        Ps,
+        xs_prior,
+        Ps_prior,
+        Fs,
+        Qs,
+        innov,
+        innov_var,
+        lock,
+        updated,
+    )
     return FilterRun(
-        time=t, gyro_angle=gyro, pattern_angle=theta, x=xs, variance=Pd, innovation=innov,
-        innovation_variance=innov_var, updated=updated, lock_in=lock, model=model,
+        time=t,
+        gyro_angle=gyro,
+        pattern_angle=theta,
+        x=xs,
+        variance=Pd,
+        innovation=innov,
+        innovation_variance=innov_var,
+        updated=updated,
+        lock_in=lock,
+        model=model,
         final_state=FilterState(x=x, P=P, carry=carry),
-        P=Ps if keep_full else None, x_prior=xs_prior if keep_full else None,
-        P_prior=Ps_prior if keep_full else None, F=Fs if keep_full else None, Q=Qs if keep_full else None,
+        P=Ps if keep_full else None,
+        x_prior=xs_prior if keep_full else None,
+        P_prior=Ps_prior if keep_full else None,
+        F=Fs if keep_full else None,
+        Q=Qs if keep_full else None,
     )
 
 
@@ -863,7 +940,7 @@ class ReferenceEkf:
         self.ekf.predict()
 
     def update(self, z: float) -> tuple[float, float]:
-        """filterpy's ``update()``; returns (y, S)."""
+        """Filterpy's ``update()``; returns (y, S)."""
         self.ekf.update(np.array([z]), measurement_jacobian, measurement_function)
         return float(self.ekf.y[0]), float(self.ekf.S[0, 0])
 
@@ -903,9 +980,18 @@ def _run_python(model, t, gyro, theta, table, state, backend):
     # the lock-in flag is bookkeeping, not filtering: take it from the compiled kernel
     lock = _run_compiled(model, t, gyro, theta, table, state, False).lock_in
     return FilterRun(
-        time=t, gyro_angle=gyro, pattern_angle=theta, x=xs, variance=np.einsum("nii->ni", Ps).copy(),
-        innovation=innov, innovation_variance=innov_var, updated=updated, lock_in=lock, model=model,
-        final_state=FilterState(x=x, P=P, carry=carry), P=Ps,
+        time=t,
+        gyro_angle=gyro,
+        pattern_angle=theta,
+        x=xs,
+        variance=np.einsum("nii->ni", Ps).copy(),
+        innovation=innov,
+        innovation_variance=innov_var,
+        updated=updated,
+        lock_in=lock,
+        model=model,
+        final_state=FilterState(x=x, P=P, carry=carry),
+        P=Ps,
     )
 
 
@@ -933,8 +1019,15 @@ class StepOutput:
     lock_in: bool
 
 
-def step(state: FilterState, model: EkfModel, *, time: float, gyro_angle: float, pattern_angle: float,
-         table_angle: float = float("nan")) -> tuple[FilterState, StepOutput]:
+def step(
+    state: FilterState,
+    model: EkfModel,
+    *,
+    time: float,
+    gyro_angle: float,
+    pattern_angle: float,
+    table_angle: float = float("nan"),
+) -> tuple[FilterState, StepOutput]:
     """One online sample: predict to ``time``, update if ``table_angle`` is finite.
 
     Runs the same compiled kernel as :func:`run_filter` on one sample, so a
@@ -958,12 +1051,22 @@ def step(state: FilterState, model: EkfModel, *, time: float, gyro_angle: float,
     """
     if state.carry[5] > 0.5 and not time > state.carry[0]:
         raise InputError(f"time must increase: {time} after {state.carry[0]}")
-    run = run_filter(model, time=np.array([time]), gyro_angle=np.array([gyro_angle]),
-                     pattern_angle=np.array([pattern_angle]), table_angle=np.array([table_angle]), state=state)
+    run = run_filter(
+        model,
+        time=np.array([time]),
+        gyro_angle=np.array([gyro_angle]),
+        pattern_angle=np.array([pattern_angle]),
+        table_angle=np.array([table_angle]),
+        state=state,
+    )
     out = StepOutput(
-        corrected_angle=float(run.corrected_angle[0]), corrected_angle_sigma=float(run.corrected_angle_sigma[0]),
-        x=run.x[0].copy(), variance=run.variance[0].copy(), innovation=float(run.innovation[0]),
-        innovation_variance=float(run.innovation_variance[0]), lock_in=bool(run.lock_in[0]),
+        corrected_angle=float(run.corrected_angle[0]),
+        corrected_angle_sigma=float(run.corrected_angle_sigma[0]),
+        x=run.x[0].copy(),
+        variance=run.variance[0].copy(),
+        innovation=float(run.innovation[0]),
+        innovation_variance=float(run.innovation_variance[0]),
+        lock_in=bool(run.lock_in[0]),
     )
     return run.final_state, out
 
@@ -1043,8 +1146,10 @@ def estimate_readout_noise(gyro_angle: np.ndarray) -> float:
     keep = np.abs(d2) <= 5.0 * math.sqrt(6.0) * sigma0 if sigma0 > 0 else np.ones(d2.shape, bool)
     sigma = float(np.sqrt(np.mean(d2[keep] ** 2) / 6.0))
     if not sigma > 0:
-        raise InputError("the gyro angle has no measurable noise: give the readout noise "
-                         "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)")
+        raise InputError(
+            "the gyro angle has no measurable noise: give the readout noise "
+            "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)"
+        )
     return float(sigma)
 
 
@@ -1078,8 +1183,13 @@ def damping_mismatch_estimate(x: np.ndarray, P: np.ndarray) -> dict:
         sig_amp = math.sqrt(max(float(np.max(np.linalg.eigvalsh(Pcs))), 0.0))
         sig_th = math.inf
     cap = math.pi / math.sqrt(12.0)
-    return {"damping_mismatch": amp, "damping_mismatch_sigma": sig_amp, "theta_tau": th,
-            "theta_tau_sigma": min(sig_th, cap), "theta_tau_determined": amp > 2 * sig_amp}
+    return {
+        "damping_mismatch": amp,
+        "damping_mismatch_sigma": sig_amp,
+        "theta_tau": th,
+        "theta_tau_sigma": min(sig_th, cap),
+        "theta_tau_determined": amp > 2 * sig_amp,
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -1143,13 +1253,20 @@ class EkfCorrection:
     def to_frame(self) -> pd.DataFrame:
         """Output table: time_s, corrected angle and sigma (deg), states and 1 sigma, innovations, lock-in."""
         names = self.model.state_names
-        units = {"angle_error": ("angle_error_deg", DEG), "drift": ("drift_deg_per_h", DEG_PER_H),
-                 "damping_mismatch_cos": ("damping_mismatch_cos_per_s", 1.0),
-                 "damping_mismatch_sin": ("damping_mismatch_sin_per_s", 1.0),
-                 "harmonic4_cos": ("harmonic4_cos_per_s", 1.0), "harmonic4_sin": ("harmonic4_sin_per_s", 1.0),
-                 "bryan_factor_error": ("bryan_factor_error", 1.0)}
-        data = {"time_s": self.run.time, "corrected_angle_deg": self.corrected_angle / DEG,
-                "corrected_angle_sigma_deg": self.corrected_angle_sigma / DEG}
+        units = {
+            "angle_error": ("angle_error_deg", DEG),
+            "drift": ("drift_deg_per_h", DEG_PER_H),
+            "damping_mismatch_cos": ("damping_mismatch_cos_per_s", 1.0),
+            "damping_mismatch_sin": ("damping_mismatch_sin_per_s", 1.0),
+            "harmonic4_cos": ("harmonic4_cos_per_s", 1.0),
+            "harmonic4_sin": ("harmonic4_sin_per_s", 1.0),
+            "bryan_factor_error": ("bryan_factor_error", 1.0),
+        }
+        data = {
+            "time_s": self.run.time,
+            "corrected_angle_deg": self.corrected_angle / DEG,
+            "corrected_angle_sigma_deg": self.corrected_angle_sigma / DEG,
+        }
         x = self.states
         sd = np.sqrt(np.maximum(self.state_variance, 0.0))
         for j, name in enumerate(names):
@@ -1179,7 +1296,8 @@ class EkfCorrection:
             "damping_mismatch_sigma_per_s": est["damping_mismatch_sigma"],
             "theta_tau_deg": est["theta_tau"] / DEG,
             "theta_tau_sigma_deg": est["theta_tau_sigma"] / DEG,
-            "theta_tau_reference": "pattern_angle_deg" if self.pattern_angle_logged
+            "theta_tau_reference": "pattern_angle_deg"
+            if self.pattern_angle_logged
             else "pattern angle at the first sample",
             "drift_deg_per_h": float(x[3]) / DEG_PER_H,
             "drift_sigma_deg_per_h": math.sqrt(P[3, 3]) / DEG_PER_H,
@@ -1211,16 +1329,27 @@ def filter_warnings(lock_in_samples: int, samples: int, final_state: FilterState
     """What a user must be told after a filter pass: lock-in samples, an undetermined theta_tau."""
     warnings = []
     if lock_in_samples:
-        warnings.append(f"{100 * lock_in_samples / samples:.1f} % of samples are inside the lock-in zone (flagged "
-                        "in column lock_in); the correction there is not reliable")
+        warnings.append(
+            f"{100 * lock_in_samples / samples:.1f} % of samples are inside the lock-in zone (flagged "
+            "in column lock_in); the correction there is not reliable"
+        )
     if not damping_mismatch_estimate(final_state.x, final_state.P)["theta_tau_determined"]:
         warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
     return warnings
 
 
-def correct(*, time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarray, table_angle: np.ndarray,
-            bryan_factor: float, settings: EkfSettings | None = None, smooth: bool = False,
-            pattern_angle_logged: bool = True, prior: tuple[np.ndarray, np.ndarray] | None = None) -> EkfCorrection:
+def correct(
+    *,
+    time: np.ndarray,
+    gyro_angle: np.ndarray,
+    pattern_angle: np.ndarray,
+    table_angle: np.ndarray,
+    bryan_factor: float,
+    settings: EkfSettings | None = None,
+    smooth: bool = False,
+    pattern_angle_logged: bool = True,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+) -> EkfCorrection:
     """Correct arrays (SI) with the EKF; :func:`correct_log` for a :class:`TurntableLog`.
 
     Parameters
@@ -1248,24 +1377,39 @@ def correct(*, time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarr
     estimated = settings.readout_noise_deg is None
     sigma = estimate_readout_noise(gyro) if estimated else settings.readout_noise_deg * DEG
     settings = settings.replace(readout_noise_deg=sigma / DEG)
-    model = EkfModel.from_settings(settings, bryan_factor=bryan_factor, readout_noise=sigma,
-                                   theta_origin=float(theta[0]))
+    model = EkfModel.from_settings(
+        settings, bryan_factor=bryan_factor, readout_noise=sigma, theta_origin=float(theta[0])
+    )
     n_ref = int(np.count_nonzero(np.isfinite(table)))
     if n_ref == 0 and prior is None:
-        raise InputError("the log has no reference samples (table_angle_deg is empty) and no calibration "
-                         "was given: the EKF has nothing to learn the bias from")
+        raise InputError(
+            "the log has no reference samples (table_angle_deg is empty) and no calibration "
+            "was given: the EKF has nothing to learn the bias from"
+        )
     state = initial_state(model, *(prior if prior is not None else (None, None)))
-    run = run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, state=state,
-                     keep_full=smooth)
+    run = run_filter(
+        model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, state=state, keep_full=smooth
+    )
     smoothed = rts_smooth(run) if smooth else None
     warnings += filter_warnings(int(np.count_nonzero(run.lock_in)), run.lock_in.size, run.final_state)
-    return EkfCorrection(run=run, smoothed=smoothed, settings=settings, readout_noise_estimated=estimated,
-                         pattern_angle_logged=pattern_angle_logged, warnings=tuple(warnings))
+    return EkfCorrection(
+        run=run,
+        smoothed=smoothed,
+        settings=settings,
+        readout_noise_estimated=estimated,
+        pattern_angle_logged=pattern_angle_logged,
+        warnings=tuple(warnings),
+    )
 
 
-def correct_log(log, *, bryan_factor: float | None = None, smooth: bool = False,
-                settings: EkfSettings | None = None,
-                prior: tuple[np.ndarray, np.ndarray] | None = None) -> EkfCorrection:
+def correct_log(
+    log,
+    *,
+    bryan_factor: float | None = None,
+    smooth: bool = False,
+    settings: EkfSettings | None = None,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+) -> EkfCorrection:
     """Correct a :class:`cvgnav.logio.TurntableLog` with the EKF.
 
     Parameters
@@ -1287,9 +1431,17 @@ def correct_log(log, *, bryan_factor: float | None = None, smooth: bool = False,
     EkfCorrection
     """
     k = log.bryan_factor(bryan_factor)
-    return correct(time=log.time, gyro_angle=log.gyro_angle, pattern_angle=log.pattern_angle(k),
-                   table_angle=log.table_angle, bryan_factor=k, settings=settings, smooth=smooth,
-                   pattern_angle_logged=log.has_pattern_angle, prior=prior)
+    return correct(
+        time=log.time,
+        gyro_angle=log.gyro_angle,
+        pattern_angle=log.pattern_angle(k),
+        table_angle=log.table_angle,
+        bryan_factor=k,
+        settings=settings,
+        smooth=smooth,
+        pattern_angle_logged=log.has_pattern_angle,
+        prior=prior,
+    )
 
 
 def true_states(result, model: EkfModel, *, pattern_angle_logged: bool = True, table_offset: float = 0.0) -> np.ndarray:
@@ -1316,8 +1468,12 @@ def true_states(result, model: EkfModel, *, pattern_angle_logged: bool = True, t
     theta0 = result.pattern_angle[0]
     e = -(result.pattern_angle - theta0) / p.bryan_factor - result.case_angle - table_offset
     th = p.theta_tau if pattern_angle_logged else p.theta_tau - theta0
-    cols = [e, np.full_like(e, p.damping_mismatch * math.cos(2 * th)),
-            np.full_like(e, p.damping_mismatch * math.sin(2 * th)), np.full_like(e, p.drift)]
+    cols = [
+        e,
+        np.full_like(e, p.damping_mismatch * math.cos(2 * th)),
+        np.full_like(e, p.damping_mismatch * math.sin(2 * th)),
+        np.full_like(e, p.drift),
+    ]
     if model.harmonic4:
         cols += [np.zeros_like(e), np.zeros_like(e)]
     if model.bryan_factor_error:

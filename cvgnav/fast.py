@@ -71,7 +71,7 @@ from numba import njit
 
 from cvgnav.averaged import ControlLoops
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, GyroParameters
+from cvgnav.params import GyroParameters
 from cvgnav.profiles import Profile
 from cvgnav.readout import pendulum_variables, unwrap_pattern_angle
 
@@ -286,8 +286,20 @@ def _forces(cx, sx, cy, sy, axis, g, u, wr, wref, isotropic):
 
 
 @njit(cache=True)
-def integrate(p, ctrl, n_steps_per_cycle, h, cycle_rate, cycle_accel, state0, slow0, arw, sample_times,
-              record_cycles, record_steps):
+def integrate(
+    p,
+    ctrl,
+    n_steps_per_cycle,
+    h,
+    cycle_rate,
+    cycle_accel,
+    state0,
+    slow0,
+    arw,
+    sample_times,
+    record_cycles,
+    record_steps,
+):
     """Run the pendulum and its electronics; the compiled loop.
 
     Parameters
@@ -328,7 +340,16 @@ def integrate(p, ctrl, n_steps_per_cycle, h, cycle_rate, cycle_accel, state0, sl
     T = N * h
     w0 = p[0]
     eref, kpa, kia, kpq, kiq, kpp, kip, kpr, kir = (
-        ctrl[0], ctrl[1], ctrl[2], ctrl[3], ctrl[4], ctrl[5], ctrl[6], ctrl[7], ctrl[8])
+        ctrl[0],
+        ctrl[1],
+        ctrl[2],
+        ctrl[3],
+        ctrl[4],
+        ctrl[5],
+        ctrl[6],
+        ctrl[7],
+        ctrl[8],
+    )
     amp_on = ctrl[9] > 0.5
     quad_on = ctrl[10] > 0.5
     mode = int(ctrl[11])
@@ -643,18 +664,42 @@ def run(
     state0, slow0 = initial_orbit(theta0, e_ref, quadrature_ratio, params.omega)
     ctrl = np.array(
         [
-            e_ref, kpa, kia, kpq, kiq, 2 * z * wp, wp * wp, 2 * controls.damping_ratio * wr, wr * wr,
-            1.0 if amp_on else 0.0, 1.0 if quad_on else 0.0, float(mode), float(options.reference_angle),
-            2 * params.mean_decay_rate if amp_on else 0.0, 0.0, float(theta0),
+            e_ref,
+            kpa,
+            kia,
+            kpq,
+            kiq,
+            2 * z * wp,
+            wp * wp,
+            2 * controls.damping_ratio * wr,
+            wr * wr,
+            1.0 if amp_on else 0.0,
+            1.0 if quad_on else 0.0,
+            float(mode),
+            float(options.reference_angle),
+            2 * params.mean_decay_rate if amp_on else 0.0,
+            0.0,
+            float(theta0),
             1.0 if options.amplitude_force == "isotropic" else 0.0,
         ]
     )
     samples, cycle_time, cycles, traj = integrate(
-        resonator_vector(params, options), ctrl, n, h, cycle_rate, cycle_accel, state0, slow0, arw, t,
-        bool(record_cycles), int(record_steps),
+        resonator_vector(params, options),
+        ctrl,
+        n,
+        h,
+        cycle_rate,
+        cycle_accel,
+        state0,
+        slow0,
+        arw,
+        t,
+        bool(record_cycles),
+        int(record_steps),
     )
-    return FastResult(time=t, samples=samples, cycle_time=cycle_time, cycles=cycles, trajectory=traj,
-                      steps=n_cycles * n)
+    return FastResult(
+        time=t, samples=samples, cycle_time=cycle_time, cycles=cycles, trajectory=traj, steps=n_cycles * n
+    )
 
 
 def simulate_slow_states(
@@ -678,7 +723,14 @@ def simulate_slow_states(
     theta, energy, quadrature : ndarray, shape (M,)
         Measured pattern angle (rad, continuous), E and Q.
     """
-    result = run(params, profile, time, controls=controls, options=options, theta0=theta0,
-                 quadrature_ratio=quadrature_ratio, rng=rng)
+    result = run(
+        params,
+        profile,
+        time,
+        controls=controls,
+        options=options,
+        theta0=theta0,
+        quadrature_ratio=quadrature_ratio,
+        rng=rng,
+    )
     return result.column("theta"), result.column("energy"), result.column("quadrature")
-

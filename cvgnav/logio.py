@@ -32,7 +32,8 @@ import numpy as np
 import pandas as pd
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, SEED_GYRO, GyroParameters
+from cvgnav.params import SEED_GYRO, GyroParameters
+from cvgnav.units import DEG
 
 REQUIRED = ("time_s", "gyro_angle_deg")
 OPTIONAL = ("table_angle_deg", "pattern_angle_deg")
@@ -137,14 +138,17 @@ class TurntableLog:
     @classmethod
     def from_simulation(cls, result) -> "TurntableLog":
         """Wrap a :class:`~cvgnav.simulate.SimulationResult` without touching disk."""
-        return cls(frame=result.to_frame(), params=result.params, truth=result.truth_frame(),
-                   settings=dict(result.settings))
+        return cls(
+            frame=result.to_frame(), params=result.params, truth=result.truth_frame(), settings=dict(result.settings)
+        )
 
 
 # --- reading -----------------------------------------------------------------
 
-def _validate_chunk(chunk: pd.DataFrame, path: Path, first_row: int, last_time: float | None,
-                    columns: list[str]) -> pd.DataFrame:
+
+def _validate_chunk(
+    chunk: pd.DataFrame, path: Path, first_row: int, last_time: float | None, columns: list[str]
+) -> pd.DataFrame:
     """Check one chunk; returns it with the log columns as float."""
     for name in REQUIRED:
         if name not in columns:
@@ -262,9 +266,11 @@ def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS
         pf = pq.ParquetFile(path)
         if "table_angle_deg" not in pf.schema_arrow.names:
             return False
-        return any(b.column(0).null_count < b.num_rows and
-                   np.isfinite(b.column(0).to_numpy(zero_copy_only=False).astype(float)).any()
-                   for b in pf.iter_batches(batch_size=chunk_rows, columns=["table_angle_deg"]))
+        return any(
+            b.column(0).null_count < b.num_rows
+            and np.isfinite(b.column(0).to_numpy(zero_copy_only=False).astype(float)).any()
+            for b in pf.iter_batches(batch_size=chunk_rows, columns=["table_angle_deg"])
+        )
     except InputError:
         raise
     except Exception as exc:
@@ -340,6 +346,7 @@ def _read_table(path: Path) -> pd.DataFrame:
 
 # --- writing -----------------------------------------------------------------
 
+
 def check_writable(paths, *, force: bool = False) -> None:
     """Refuse (one line) if any target exists and ``force`` is not given, or its folder is missing."""
     for path in map(Path, paths):
@@ -350,7 +357,7 @@ def check_writable(paths, *, force: bool = False) -> None:
 
 
 def _ordinary_permissions(path) -> None:
-    """mkstemp makes a file private (0600); give it the permissions a plain open() would."""
+    """Mkstemp makes a file private (0600); give it the permissions a plain open() would."""
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, 0o666 & ~umask)
@@ -433,11 +440,12 @@ def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False, p
     if progress and len(frame) > 5 * WRITE_CHUNK_ROWS:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(frame), unit="row", unit_scale=True, desc=f"writing {path.name}", leave=False,
-                   disable=None)
+        bar = tqdm(
+            total=len(frame), unit="row", unit_scale=True, desc=f"writing {path.name}", leave=False, disable=None
+        )
     with TableWriter(path, force=force) as writer:
         for start in range(0, max(len(frame), 1), WRITE_CHUNK_ROWS):
-            writer.write(frame.iloc[start:start + WRITE_CHUNK_ROWS])
+            writer.write(frame.iloc[start : start + WRITE_CHUNK_ROWS])
             if bar is not None:
                 bar.update(min(WRITE_CHUNK_ROWS, len(frame) - start))
     if bar is not None:

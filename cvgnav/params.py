@@ -17,13 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cvgnav.errors import InputError
-
-DEG = math.pi / 180.0
-"""One degree in radians."""
-DEG_PER_H = DEG / 3600.0
-"""One deg/h in rad/s."""
-DEG_PER_RT_H = DEG / 60.0
-"""One deg/sqrt(h) in rad/sqrt(s) (sqrt(3600 s) = 60 sqrt(s))."""
+from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H  # noqa: F401  (re-exported for old imports)
 
 
 def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 0.020) -> float:

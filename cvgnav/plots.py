@@ -17,7 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG
+from cvgnav.units import DEG
 
 #: Matlab's default line colours, which the thesis's figures show.
 MATLAB_BLUE = (0.0, 0.447, 0.741)
@@ -62,7 +62,7 @@ def _panel(title: str, xlabel: str, ylabel: str, series, *, legend=None, legend_
     """One Matlab-like panel: thick lines, grid, title, optional legend."""
     fig = _new_figure()
     ax = fig.add_subplot(1, 1, 1)
-    for (x, y, color) in series:
+    for x, y, color in series:
         ax.plot(x, y, color=color, linewidth=2)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -121,15 +121,28 @@ def _thesis_panels(r) -> list[Figure]:
     z = r.gyro_angle / DEG
     return [
         _panel("Measurement Data", "Time (s)", "Measurement (deg)", [(t, z, MATLAB_BLUE)]),
-        _panel("Measurement Data with Least Squares Line", "Time (s)", "Measurement (deg)",
-               [(t, z, MATLAB_BLUE), (t, r.line / DEG, "r")], legend=["Measured data", "LSM line"],
-               legend_loc="upper left"),
+        _panel(
+            "Measurement Data with Least Squares Line",
+            "Time (s)",
+            "Measurement (deg)",
+            [(t, z, MATLAB_BLUE), (t, r.line / DEG, "r")],
+            legend=["Measured data", "LSM line"],
+            legend_loc="upper left",
+        ),
         _panel("Periodic Error", "Time (s)", "Difference (err), deg", [(t, r.error / DEG, MATLAB_BLUE)]),
-        _panel("Approximated Periodic Error", "Time (s)", "Error (deg)",
-               [(t, r.error / DEG, MATLAB_BLUE), (t, r.approximation / DEG, MATLAB_ORANGE)],
-               legend=["Periodic Error", "Approximated Periodic Error"]),
-        _panel(f"Subtracted value of the sinusoidal function (ratio {r.figure_of_merit:.4g})", "Time (s)",
-               "Error (deg)", [(t, r.residual / DEG, MATLAB_BLUE)]),
+        _panel(
+            "Approximated Periodic Error",
+            "Time (s)",
+            "Error (deg)",
+            [(t, r.error / DEG, MATLAB_BLUE), (t, r.approximation / DEG, MATLAB_ORANGE)],
+            legend=["Periodic Error", "Approximated Periodic Error"],
+        ),
+        _panel(
+            f"Subtracted value of the sinusoidal function (ratio {r.figure_of_merit:.4g})",
+            "Time (s)",
+            "Error (deg)",
+            [(t, r.residual / DEG, MATLAB_BLUE)],
+        ),
         _panel("Measurement Correction", "Time (s)", "Measurement (deg)", [(t, r.corrected / DEG, MATLAB_BLUE)]),
     ]
 
@@ -141,23 +154,36 @@ def _lsq_panels(r) -> list[Figure]:
     error = np.where(ref, r.gyro_angle - r.table_angle, np.nan) / DEG
     return [
         _panel("Measurement Data", "Time (s)", "Measurement (deg)", [(t, z, MATLAB_BLUE)]),
-        _panel("Measurement Data with Table Reference", "Time (s)", "Measurement (deg)",
-               [(t, z, MATLAB_BLUE), (t, r.table_angle / DEG, "r")], legend=["Measured data", "Table angle"],
-               legend_loc="upper left"),
-        _panel("Angle Error on the Reference (gyro - table)", "Time (s)", "Error (deg)",
-               [(t, error, MATLAB_BLUE)]),
-        _panel("Angle Error and the Physics Model (lsq)", "Time (s)", "Error (deg)",
-               [(t, error, MATLAB_BLUE), (t, r.modelled_error / DEG, MATLAB_ORANGE)],
-               legend=["Angle error", "Model e(t), DESIGN 2.4"]),
-        _panel("Residual after the Physics Model", "Time (s)", "Error (deg)",
-               [(t, r.residual / DEG, MATLAB_BLUE)]),
-        _panel("Measurement Correction (lsq)", "Time (s)", "Measurement (deg)",
-               [(t, r.corrected / DEG, MATLAB_BLUE)]),
+        _panel(
+            "Measurement Data with Table Reference",
+            "Time (s)",
+            "Measurement (deg)",
+            [(t, z, MATLAB_BLUE), (t, r.table_angle / DEG, "r")],
+            legend=["Measured data", "Table angle"],
+            legend_loc="upper left",
+        ),
+        _panel("Angle Error on the Reference (gyro - table)", "Time (s)", "Error (deg)", [(t, error, MATLAB_BLUE)]),
+        _panel(
+            "Angle Error and the Physics Model (lsq)",
+            "Time (s)",
+            "Error (deg)",
+            [(t, error, MATLAB_BLUE), (t, r.modelled_error / DEG, MATLAB_ORANGE)],
+            legend=["Angle error", "Model e(t), DESIGN 2.4"],
+        ),
+        _panel("Residual after the Physics Model", "Time (s)", "Error (deg)", [(t, r.residual / DEG, MATLAB_BLUE)]),
+        _panel("Measurement Correction (lsq)", "Time (s)", "Measurement (deg)", [(t, r.corrected / DEG, MATLAB_BLUE)]),
     ]
 
 
-def rate_sweep_figure(rates_deg_s, series: dict, path: str | Path, *, sigmas: dict | None = None,
-                      force: bool = False, title: str = "Periodic error amplitude against table rate") -> Path:
+def rate_sweep_figure(
+    rates_deg_s,
+    series: dict,
+    path: str | Path,
+    *,
+    sigmas: dict | None = None,
+    force: bool = False,
+    title: str = "Periodic error amplitude against table rate",
+) -> Path:
     """Fitted periodic-error amplitude against table rate, log-log, with the closed form.
 
     Parameters
@@ -200,8 +226,17 @@ def rate_sweep_figure(rates_deg_s, series: dict, path: str | Path, *, sigmas: di
         if closed is not None:
             rel = 100.0 * (values / closed - 1.0)
             err = 100.0 * np.asarray(sigmas[label], float) / closed if label in sigmas else None
-            ax_ratio.errorbar(rates, rel, yerr=err, fmt=marker + "-", color=line.get_color(), markersize=6,
-                              fillstyle="none", capsize=3, linewidth=1)
+            ax_ratio.errorbar(
+                rates,
+                rel,
+                yerr=err,
+                fmt=marker + "-",
+                color=line.get_color(),
+                markersize=6,
+                fillstyle="none",
+                capsize=3,
+                linewidth=1,
+            )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_ylabel("Amplitude (deg)")

@@ -19,7 +19,7 @@ import pandas as pd
 from scipy.interpolate import PchipInterpolator
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG
+from cvgnav.units import DEG
 
 
 class Profile:
@@ -287,8 +287,6 @@ class ReferenceSegments:
             except ValueError:
                 a = b = float("nan")
             if not sep or not (np.isfinite(a) and np.isfinite(b)) or b < a:
-                raise InputError(
-                    f"bad reference segment {part!r}: expected START-END in seconds with START <= END"
-                )
+                raise InputError(f"bad reference segment {part!r}: expected START-END in seconds with START <= END")
             intervals.append((a, b))
         return cls(tuple(intervals))

@@ -37,8 +37,9 @@ from scipy.integrate import cumulative_trapezoid
 
 from cvgnav import fast
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, GyroParameters
+from cvgnav.params import GyroParameters
 from cvgnav.profiles import Profile
+from cvgnav.units import DEG
 
 
 @dataclass(frozen=True, eq=False)

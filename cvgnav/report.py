@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from cvgnav import __version__
-from cvgnav.params import DEG, DEG_PER_H
+from cvgnav.units import DEG, DEG_PER_H
 
 STYLE = """
 body { font-family: -apple-system, 'Segoe UI', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px;
@@ -186,8 +186,13 @@ def _pattern_figure(log, k: float, lsq_summary) -> str:
             drift = (lsq_summary.get("drift_deg_per_h") or 0.0) * DEG_PER_H
             grid = np.linspace(0, np.pi, 361)
             model = -amp / (2 * k) * np.sin(2 * (grid - th)) + drift
-            ax.plot(np.degrees(grid), model / DEG * 3600, color="C3", lw=1.5,
-                    label=r"lsq model $-\Delta(1/\tau)/(2k)\,\sin 2(\theta-\theta_\tau) + D$")
+            ax.plot(
+                np.degrees(grid),
+                model / DEG * 3600,
+                color="C3",
+                lw=1.5,
+                label=r"lsq model $-\Delta(1/\tau)/(2k)\,\sin 2(\theta-\theta_\tau) + D$",
+            )
         ax.legend(fontsize=8)
     ax.set_xlabel(r"pattern angle $\theta$ mod 180, deg")
     ax.set_ylabel("error rate, deg/h")
@@ -217,36 +222,51 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
     from cvgnav.compare import compare_log
 
     k = log.bryan_factor(bryan_factor)
-    k_source = ("--bryan-factor" if bryan_factor is not None else
-                "simulator sidecar" if log.params is not None else "seed gyro (default)")
+    k_source = (
+        "--bryan-factor"
+        if bryan_factor is not None
+        else "simulator sidecar"
+        if log.params is not None
+        else "seed gyro (default)"
+    )
     comparison = compare_log(log, bryan_factor=bryan_factor)
     frame = comparison.to_frame()
     t = log.time
     dt = np.diff(t)
     ref = log.reference_mask
-    parts = [f"<h1>cvgnav report: {html.escape(Path(log.name).name)}</h1>",
-             f'<p class="small">cvgnav {__version__}, {datetime.now(timezone.utc).isoformat(timespec="seconds")}'
-             f", log <code>{html.escape(log.name)}</code></p>"]
+    parts = [
+        f"<h1>cvgnav report: {html.escape(Path(log.name).name)}</h1>",
+        f'<p class="small">cvgnav {__version__}, {datetime.now(timezone.utc).isoformat(timespec="seconds")}'
+        f", log <code>{html.escape(log.name)}</code></p>",
+    ]
 
     rows = [
         ("samples", _fmt(int(t.size))),
         ("duration", f"{_fmt(float(t[-1] - t[0]))} s"),
-        ("sample rate (median)", f"{_fmt(1.0 / float(np.median(dt)))} Hz"
-         + (" (irregular)" if np.ptp(dt) > 1e-6 * np.median(dt) else "")),
+        (
+            "sample rate (median)",
+            f"{_fmt(1.0 / float(np.median(dt)))} Hz" + (" (irregular)" if np.ptp(dt) > 1e-6 * np.median(dt) else ""),
+        ),
         ("mean gyro rate", f"{_fmt(float((log.gyro_angle[-1] - log.gyro_angle[0]) / (t[-1] - t[0]) / DEG))} deg/s"),
         ("reference samples", f"{_fmt(int(ref.sum()))} ({100 * ref.mean():.1f} %)"),
         ("Bryan factor k", f"{k:.6g} ({k_source})"),
-        ("pattern angle", "logged (pattern_angle_deg)" if log.has_pattern_angle else
-         "derived as -k &times; gyro angle (theta_tau relative to the first sample)"),
+        (
+            "pattern angle",
+            "logged (pattern_angle_deg)"
+            if log.has_pattern_angle
+            else "derived as -k &times; gyro angle (theta_tau relative to the first sample)",
+        ),
     ]
     parts.append("<h2>The log</h2>" + _table(["", "value"], rows))
     parts.append(_img(_overview_figure(log), "the run"))
 
     parts.append("<h2>The corrections</h2>")
-    parts.append("<p>RMS of the corrected angle minus the table reference on the reference samples"
-                 + (", and minus the simulator's true case angle on every sample" if comparison.true_angle is not None
-                    else "") + ". <em>improvement</em> is the uncorrected gyro's RMS over the method's; "
-                 "<em>vs thesis</em> the thesis method's over the method's.</p>")
+    parts.append(
+        "<p>RMS of the corrected angle minus the table reference on the reference samples"
+        + (", and minus the simulator's true case angle on every sample" if comparison.true_angle is not None else "")
+        + ". <em>improvement</em> is the uncorrected gyro's RMS over the method's; "
+        "<em>vs thesis</em> the thesis method's over the method's.</p>"
+    )
     header = ["method", "RMS vs ref, deg"]
     has_truth = "rms_vs_truth_deg" in frame
     if has_truth:
@@ -265,10 +285,13 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
         cells = [html.escape(str(name)), _fmt(row.get("rms_vs_reference_deg"))]
         if has_truth:
             cells.append(_fmt(row.get("rms_vs_truth_deg")))
-        cells += [_fmt(row.get("improvement"), 3), _fmt(row.get("vs_thesis"), 3),
-                  pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", 5),
-                  pm(row, "theta_tau_deg", "theta_tau_sigma_deg", 4),
-                  pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", 3)]
+        cells += [
+            _fmt(row.get("improvement"), 3),
+            _fmt(row.get("vs_thesis"), 3),
+            pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", 5),
+            pm(row, "theta_tau_deg", "theta_tau_sigma_deg", 4),
+            pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", 3),
+        ]
         rows.append(cells)
         if row.get("note"):
             notes.append(f"<b>{html.escape(str(name))}</b>: {html.escape(str(row['note']))}")
@@ -276,9 +299,11 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
     parts += [f'<div class="warn">{n}</div>' for n in notes]
     if log.params is not None:
         p = log.params
-        parts.append(f'<p class="small">Simulated truth (sidecar): Δ(1/τ) = {p.damping_mismatch:.5g} 1/s, '
-                     f"θ_τ = {p.theta_tau / DEG:.4g} deg, drift = {p.drift / DEG_PER_H:.3g} deg/h, "
-                     f"readout noise {p.readout_noise / DEG:.3g} deg.</p>")
+        parts.append(
+            f'<p class="small">Simulated truth (sidecar): Δ(1/τ) = {p.damping_mismatch:.5g} 1/s, '
+            f"θ_τ = {p.theta_tau / DEG:.4g} deg, drift = {p.drift / DEG_PER_H:.3g} deg/h, "
+            f"readout noise {p.readout_noise / DEG:.3g} deg.</p>"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         png = comparison.plot(Path(tmp) / "compare.png")
         parts.append(_img(base64.b64encode(png.read_bytes()).decode("ascii"), "methods compared"))
@@ -294,7 +319,9 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
     parts.append("<h2>The periodic bias against the pattern angle</h2>")
     parts.append(_img(_pattern_figure(log, k, lsq), "error rate against pattern angle"))
     body = "\n".join(parts)
-    page = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-            f"<title>cvgnav report: {html.escape(Path(log.name).name)}</title><style>{STYLE}</style></head>"
-            f"<body>{body}</body></html>\n")
+    page = (
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+        f"<title>cvgnav report: {html.escape(Path(log.name).name)}</title><style>{STYLE}</style></head>"
+        f"<body>{body}</body></html>\n"
+    )
     return Report(html=page, log_name=log.name)

@@ -16,8 +16,9 @@ import pandas as pd
 from cvgnav import averaged
 from cvgnav.averaged import ControlLoops
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, GyroParameters
+from cvgnav.params import GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
+from cvgnav.units import DEG
 
 MAX_SAMPLES = 50_000_000
 
@@ -187,8 +188,15 @@ def simulate(
         energy0 = 1.0
         q0 = 2.0 * quadrature_ratio / (1.0 + quadrature_ratio**2) * energy0
         states = averaged.run(
-            params, profile.angle, time, controls=controls, theta0=theta0, energy0=energy0,
-            quadrature0=q0, arw_increments=arw, substeps=substeps,
+            params,
+            profile.angle,
+            time,
+            controls=controls,
+            theta0=theta0,
+            energy0=energy0,
+            quadrature0=q0,
+            arw_increments=arw,
+            substeps=substeps,
         )
         theta, energy, quad = states[:, 0], states[:, 1], states[:, 2]
     elif model == "fast":

@@ -25,7 +25,8 @@ import numpy as np
 from cvgnav import ekf
 from cvgnav.errors import InputError
 from cvgnav.logio import TableWriter, iter_log_chunks, read_sidecar
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
+from cvgnav.units import DEG
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,8 +54,12 @@ class StreamResult:
     def summary(self) -> dict:
         """The whole-log summary (DESIGN 5.2 keys); counts and mean NIS over every chunk."""
         out = self.last.summary()
-        out.update(samples=self.samples, reference_samples=self.reference_samples,
-                   lock_in_samples=self.lock_in_samples, streamed=True)
+        out.update(
+            samples=self.samples,
+            reference_samples=self.reference_samples,
+            lock_in_samples=self.lock_in_samples,
+            streamed=True,
+        )
         out["mean_nis"] = self.nis_sum / self.reference_samples if self.reference_samples else None
         return out
 
@@ -62,9 +67,17 @@ class StreamResult:
         return self.last.parameter_estimate()
 
 
-def correct_stream(path: str | Path, out: str | Path, *, bryan_factor: float | None = None,
-                   settings: "ekf.EkfSettings | None" = None, prior=None, chunk_rows: int = 200_000,
-                   force: bool = False, progress: bool = True) -> StreamResult:
+def correct_stream(
+    path: str | Path,
+    out: str | Path,
+    *,
+    bryan_factor: float | None = None,
+    settings: "ekf.EkfSettings | None" = None,
+    prior=None,
+    chunk_rows: int = 200_000,
+    force: bool = False,
+    progress: bool = True,
+) -> StreamResult:
     """Correct a log with the EKF chunk by chunk, writing ``out`` as it goes.
 
     Parameters
@@ -115,21 +128,33 @@ def correct_stream(path: str | Path, out: str | Path, *, bryan_factor: float | N
         for chunk in iter_log_chunks(path, chunk_rows):
             t = chunk["time_s"].to_numpy(float)
             gyro = chunk["gyro_angle_deg"].to_numpy(float) * DEG
-            table = (chunk["table_angle_deg"].to_numpy(float) * DEG if "table_angle_deg" in chunk
-                     else np.full(t.size, np.nan))
+            table = (
+                chunk["table_angle_deg"].to_numpy(float) * DEG
+                if "table_angle_deg" in chunk
+                else np.full(t.size, np.nan)
+            )
             has_pattern = "pattern_angle_deg" in chunk
             theta = chunk["pattern_angle_deg"].to_numpy(float) * DEG if has_pattern else -k * gyro
             if model is None:
                 logged_pattern = has_pattern
                 if settings.readout_noise_deg is None:
                     settings = settings.replace(readout_noise_deg=ekf.estimate_readout_noise(gyro) / DEG)
-                model = ekf.EkfModel.from_settings(settings, bryan_factor=k, readout_noise=settings.readout_noise_deg * DEG,
-                                                   theta_origin=float(theta[0]))
+                model = ekf.EkfModel.from_settings(
+                    settings,
+                    bryan_factor=k,
+                    readout_noise=settings.readout_noise_deg * DEG,
+                    theta_origin=float(theta[0]),
+                )
                 state = ekf.initial_state(model, *(prior if prior is not None else (None, None)))
             run = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, state=state)
             state = run.final_state
-            last = ekf.EkfCorrection(run=run, smoothed=None, settings=settings, readout_noise_estimated=estimated,
-                                     pattern_angle_logged=logged_pattern)
+            last = ekf.EkfCorrection(
+                run=run,
+                smoothed=None,
+                settings=settings,
+                readout_noise_estimated=estimated,
+                pattern_angle_logged=logged_pattern,
+            )
             writer.write(last.to_frame())
             samples += t.size
             reference += int(np.count_nonzero(run.updated))
@@ -139,10 +164,18 @@ def correct_stream(path: str | Path, out: str | Path, *, bryan_factor: float | N
             if bar is not None:
                 bar.update(t.size)
         if reference == 0 and prior is None:
-            raise InputError(f"{path}: no reference samples (table_angle_deg is empty) and no calibration: "
-                             "the EKF has nothing to learn the bias from")
+            raise InputError(
+                f"{path}: no reference samples (table_angle_deg is empty) and no calibration: "
+                "the EKF has nothing to learn the bias from"
+            )
     if bar is not None:
         bar.close()
     warnings = ekf.filter_warnings(lock, samples, state)
-    return StreamResult(last=last, samples=samples, reference_samples=reference, lock_in_samples=lock,
-                        nis_sum=nis_sum, warnings=tuple(warnings))
+    return StreamResult(
+        last=last,
+        samples=samples,
+        reference_samples=reference,
+        lock_in_samples=lock,
+        nis_sum=nis_sum,
+        warnings=tuple(warnings),
+    )

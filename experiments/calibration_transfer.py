@@ -27,9 +27,10 @@ from tqdm import tqdm
 from cvgnav import ekf
 from cvgnav.calibration import Calibration, apply_calibration
 from cvgnav.logio import TurntableLog
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 FIELD_PROFILES = {
     "constant -75 deg/s": ConstantRate(-75 * DEG),
@@ -45,12 +46,17 @@ def transfer(seeds: int, out: Path) -> None:
     for name, profile in FIELD_PROFILES.items():
         ratios, cover, raw = [], [], []
         for seed in tqdm(range(seeds), desc=name, leave=False, disable=None):
-            cal_sim = simulate(gyro, RateSteps((60 * DEG, -90 * DEG, 150 * DEG), 20.0), duration=60,
-                               rng=np.random.default_rng([1, seed]))
+            cal_sim = simulate(
+                gyro,
+                RateSteps((60 * DEG, -90 * DEG, 150 * DEG), 20.0),
+                duration=60,
+                rng=np.random.default_rng([1, seed]),
+            )
             cal_log = TurntableLog.from_simulation(cal_sim)
             cal = Calibration.from_ekf(ekf.correct_log(cal_log), cal_log)
-            field = simulate(gyro, profile, duration=60, reference=ReferenceSegments(()),
-                             rng=np.random.default_rng([2, seed]))
+            field = simulate(
+                gyro, profile, duration=60, reference=ReferenceSegments(()), rng=np.random.default_rng([2, seed])
+            )
             res = apply_calibration(TurntableLog.from_simulation(field), cal)
             err = res.corrected_angle - field.case_angle
             ratios.append(math.sqrt(np.mean(err**2)) / gyro.readout_noise)
@@ -58,8 +64,10 @@ def transfer(seeds: int, out: Path) -> None:
             raw.append(math.sqrt(np.mean((field.gyro_angle - field.case_angle) ** 2)) / gyro.readout_noise)
             if example is None and name.startswith("sine"):
                 example = (field, res, err)
-        print(f"{name:<28}{np.mean(ratios):>14.3f}{np.max(ratios):>8.3f}{100 * np.mean(cover):>15.1f}%"
-              f"{np.mean(raw):>23.1f}")
+        print(
+            f"{name:<28}{np.mean(ratios):>14.3f}{np.max(ratios):>8.3f}{100 * np.mean(cover):>15.1f}%"
+            f"{np.mean(raw):>23.1f}"
+        )
     field, res, err = example
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.plot(field.time, (field.gyro_angle - field.case_angle) / DEG, color="0.75", lw=0.5, label="uncorrected")
@@ -68,8 +76,14 @@ def transfer(seeds: int, out: Path) -> None:
     running = np.sqrt(np.convolve(err**2, np.ones(window) / window, mode="same"))
     ax.plot(field.time, running / DEG, color="C2", lw=1.2, label="running RMS of the corrected error (0.5 s)")
     for sign in (-1, 1):
-        ax.plot(field.time, sign * res.corrected_angle_sigma / DEG, color="C1", lw=1.5, ls="--",
-                label="reported 1 sigma" if sign > 0 else None)
+        ax.plot(
+            field.time,
+            sign * res.corrected_angle_sigma / DEG,
+            color="C1",
+            lw=1.5,
+            ls="--",
+            label="reported 1 sigma" if sign > 0 else None,
+        )
     ax.set_ylim(-1.5, 1.5)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("angle error (deg)")
@@ -85,23 +99,33 @@ def transfer(seeds: int, out: Path) -> None:
 def refinement(out: Path) -> None:
     gyro = SEED_GYRO
     wrong_amp, wrong_theta = 1.6 * gyro.damping_mismatch, gyro.theta_tau + 25 * DEG
-    wrong = Calibration(states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
-                        estimate=np.array([wrong_amp * math.cos(2 * wrong_theta),
-                                           wrong_amp * math.sin(2 * wrong_theta), 0.0]),
-                        covariance=np.diag([0.01**2, 0.01**2, (5 * DEG / 3600) ** 2]),
-                        bryan_factor=gyro.bryan_factor, theta_reference="pattern_angle_deg",
-                        readout_noise=gyro.readout_noise, method="ekf")
+    wrong = Calibration(
+        states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
+        estimate=np.array([wrong_amp * math.cos(2 * wrong_theta), wrong_amp * math.sin(2 * wrong_theta), 0.0]),
+        covariance=np.diag([0.01**2, 0.01**2, (5 * DEG / 3600) ** 2]),
+        bryan_factor=gyro.bryan_factor,
+        theta_reference="pattern_angle_deg",
+        readout_noise=gyro.readout_noise,
+        method="ekf",
+    )
     lengths = [0.5, 1, 2, 4, 8, 15, 30]
     rows = []
     print(f"\n{'reference (s)':>14}{'Delta(1/tau) (1/s)':>22}{'1 sigma':>10}{'theta_tau (deg)':>17}{'1 sigma':>9}")
     for length in lengths:
-        field = simulate(gyro, SineRate(120 * DEG, 80 * DEG, 7.0), duration=60,
-                         reference=ReferenceSegments(((0.0, length),)), rng=np.random.default_rng(30))
+        field = simulate(
+            gyro,
+            SineRate(120 * DEG, 80 * DEG, 7.0),
+            duration=60,
+            reference=ReferenceSegments(((0.0, length),)),
+            rng=np.random.default_rng(30),
+        )
         log = TurntableLog.from_simulation(field)
         s = Calibration.from_ekf(apply_calibration(log, wrong), log).summary()
         rows.append(s)
-        print(f"{length:>14g}{s['damping_mismatch_per_s']:>22.6f}{s['damping_mismatch_sigma_per_s']:>10.1e}"
-              f"{s['theta_tau_deg']:>17.3f}{s['theta_tau_sigma_deg']:>9.3f}")
+        print(
+            f"{length:>14g}{s['damping_mismatch_per_s']:>22.6f}{s['damping_mismatch_sigma_per_s']:>10.1e}"
+            f"{s['theta_tau_deg']:>17.3f}{s['theta_tau_sigma_deg']:>9.3f}"
+        )
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, key, truth, label in (
         (axes[0], "damping_mismatch", gyro.damping_mismatch, r"$\Delta(1/\tau)$ (1/s)"),

@@ -32,8 +32,9 @@ import numpy as np
 
 from cvgnav import fast
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate
+from cvgnav.units import DEG
 
 DURATION = 60.0
 
@@ -53,7 +54,10 @@ def threshold(params, theta0, options, controls, hi=30 * DEG, n=10):
 
 
 CONFIGS = {
-    "quadrature free, isotropic energy loop": (fast.FastOptions(amplitude_force="isotropic"), ControlLoops("loop", "off")),
+    "quadrature free, isotropic energy loop": (
+        fast.FastOptions(amplitude_force="isotropic"),
+        ControlLoops("loop", "off"),
+    ),
     "quadrature free, pattern-axis energy loop": (fast.FastOptions(), ControlLoops("loop", "off")),
     "quadrature loop on": (fast.FastOptions(), ControlLoops("loop", "loop")),
 }
@@ -67,17 +71,21 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     p = SEED_GYRO
     k = p.bryan_factor
-    print(f"seed gyro: Delta w/(2k) = {p.dead_zone_rate / DEG:.2f} deg/s, "
-          f"Delta w/(2 sqrt2 k) = {p.dead_zone_rate / math.sqrt(2) / DEG:.2f} deg/s, "
-          f"lock-in Delta(1/tau)/(2k) = {p.lock_in_rate / DEG:.2f} deg/s")
+    print(
+        f"seed gyro: Delta w/(2k) = {p.dead_zone_rate / DEG:.2f} deg/s, "
+        f"Delta w/(2 sqrt2 k) = {p.dead_zone_rate / math.sqrt(2) / DEG:.2f} deg/s, "
+        f"lock-in Delta(1/tau)/(2k) = {p.lock_in_rate / DEG:.2f} deg/s"
+    )
     for gyro_name, gyro in (("Delta Q = 0", p.replace(quality_factor_mismatch=0.0)), ("seed (Delta Q = 1000)", p)):
         for name, (opts, ctl) in CONFIGS.items():
             for offset in (0.0, 22.5, 45.0, 90.0):
                 th0 = gyro.theta_omega + offset * DEG
                 thr = threshold(gyro, th0, opts, ctl)
                 formula = gyro.dead_zone_rate * abs(math.cos(2 * offset * DEG))
-                print(f"{gyro_name:22s} | {name:42s} | theta0 - theta_w = {offset:5.1f} deg | "
-                      f"stops below {thr / DEG:6.2f} deg/s | Delta w|cos2(.)|/(2k) = {formula / DEG:6.2f}")
+                print(
+                    f"{gyro_name:22s} | {name:42s} | theta0 - theta_w = {offset:5.1f} deg | "
+                    f"stops below {thr / DEG:6.2f} deg/s | Delta w|cos2(.)|/(2k) = {formula / DEG:6.2f}"
+                )
     # curve of mean rate against table rate, start on the stiffness axis
     rates = np.linspace(0.5, 30, 60) * DEG
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -91,8 +99,14 @@ def main() -> None:
     # transient, of time constant ~1/Delta(1/tau) = 70 s, is not over): read the curves there
     # as "does it move", not as a rate
     short = np.pi / (p.bryan_factor * DURATION)
-    ax.axvspan(0, short / DEG, color="0.85", alpha=0.5, lw=0,
-               label=f"window < one period of $\\sin 2\\theta$ (< {short / DEG:.0f} deg/s)")
+    ax.axvspan(
+        0,
+        short / DEG,
+        color="0.85",
+        alpha=0.5,
+        lw=0,
+        label=f"window < one period of $\\sin 2\\theta$ (< {short / DEG:.0f} deg/s)",
+    )
     ax.set_xlabel("table rate, deg/s")
     ax.set_ylabel(r"mean |precession| / $k\Omega$ over 60 s")
     ax.set_title(r"Dead zones, fast model, seed gyro, start on $\theta_\omega$")

@@ -23,8 +23,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cvgnav import fast, ratemode
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import RateSteps, SineRate
+from cvgnav.units import DEG
 
 
 def main() -> None:
@@ -42,12 +43,16 @@ def main() -> None:
     rm = ratemode.simulate_rate_mode(p, prof, t, reference_angle=0.0)
     truth = prof.angle(t)
     bias = ratemode.rate_bias(p, 0.0)
-    print(f"sine profile 60 +- 120 deg/s, period 10 s, 30 s:")
-    print(f"  whole-angle: angle error peak-to-peak {np.ptp(wa_angle - truth) / DEG:.3f} deg "
-          f"(periodic in theta, grows where the rate is low)")
-    print(f"  rate mode:   rate error mean {np.mean(rm.measured_rate - rm.rate) / DEG:.4f} deg/s "
-          f"(closed form bias {bias / DEG:.4f} deg/s), integrated angle error after 30 s "
-          f"{(rm.integrated_angle[-1] - truth[-1]) / DEG:.3f} deg (bias x 30 s = {bias * 30 / DEG:.3f})")
+    print("sine profile 60 +- 120 deg/s, period 10 s, 30 s:")
+    print(
+        f"  whole-angle: angle error peak-to-peak {np.ptp(wa_angle - truth) / DEG:.3f} deg "
+        f"(periodic in theta, grows where the rate is low)"
+    )
+    print(
+        f"  rate mode:   rate error mean {np.mean(rm.measured_rate - rm.rate) / DEG:.4f} deg/s "
+        f"(closed form bias {bias / DEG:.4f} deg/s), integrated angle error after 30 s "
+        f"{(rm.integrated_angle[-1] - truth[-1]) / DEG:.3f} deg (bias x 30 s = {bias * 30 / DEG:.3f})"
+    )
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 9))
     axes[0].plot(t, prof.rate(t) / DEG, label="table rate")
@@ -71,8 +76,10 @@ def main() -> None:
         t63 = ts[np.argmax((frac > 1 - np.exp(-1)) & (ts > 1.0))] - 1.0
         print(f"  step 0 -> 10 deg/s, {name}: 63 % after {t63 * 1e3:.1f} ms, final reading {after / DEG:.3f} deg/s")
         axes[2].plot(ts, y / DEG, label=f"{name}: 63 % at {t63:.3g} s")
-    print(f"  (open-loop time constant expected tau = {p.tau:.3f} s, i.e. bandwidth 1/(2 pi tau) = "
-          f"{1 / (2 * np.pi * p.tau):.3f} Hz)")
+    print(
+        f"  (open-loop time constant expected tau = {p.tau:.3f} s, i.e. bandwidth 1/(2 pi tau) = "
+        f"{1 / (2 * np.pi * p.tau):.3f} Hz)"
+    )
     axes[2].plot(ts, step.rate(ts) / DEG, "k:", label="table rate")
     axes[2].set_xlabel("time, s")
     axes[2].set_ylabel("rate reading, deg/s")

@@ -30,8 +30,9 @@ import numpy as np
 
 from cvgnav import fast
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, GyroParameters
+from cvgnav.params import GyroParameters
 from cvgnav.profiles import ConstantRate
+from cvgnav.units import DEG
 
 F_R, QF, CYCLES, STEPS = 20.0, 200.0, 16, 64
 CASES = {
@@ -44,14 +45,26 @@ CASES = {
 
 
 def trajectory(quadrature_ratio: float, q_mismatch: float, theta0: float = 0.0):
-    gyro = GyroParameters(resonant_frequency=F_R, quality_factor=QF, quality_factor_mismatch=q_mismatch,
-                          frequency_mismatch=0.0, theta_tau=30 * DEG, readout_noise=0.0)
+    gyro = GyroParameters(
+        resonant_frequency=F_R,
+        quality_factor=QF,
+        quality_factor_mismatch=q_mismatch,
+        frequency_mismatch=0.0,
+        theta_tau=30 * DEG,
+        readout_noise=0.0,
+    )
     duration = CYCLES / F_R
     rate = (60 * DEG / duration) / gyro.bryan_factor  # the pattern turns by about 60 deg
-    res = fast.run(gyro, ConstantRate(rate), np.array([0.0, duration]),
-                   controls=ControlLoops(amplitude="off", quadrature="off"),
-                   options=fast.FastOptions(steps_per_cycle=STEPS), theta0=theta0,
-                   quadrature_ratio=quadrature_ratio, record_steps=CYCLES * STEPS)
+    res = fast.run(
+        gyro,
+        ConstantRate(rate),
+        np.array([0.0, duration]),
+        controls=ControlLoops(amplitude="off", quadrature="off"),
+        options=fast.FastOptions(steps_per_cycle=STEPS),
+        theta0=theta0,
+        quadrature_ratio=quadrature_ratio,
+        record_steps=CYCLES * STEPS,
+    )
     return res.trajectory, rate
 
 
@@ -75,23 +88,28 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     fig_all, axes = plt.subplots(2, 3, figsize=(12, 8))
     ideal, _ = trajectory(0.0, 0.0)
-    ideal_last = ideal[(CYCLES - 1) * STEPS:CYCLES * STEPS]
+    ideal_last = ideal[(CYCLES - 1) * STEPS : CYCLES * STEPS]
     for ax_all, (name, (title, qr, dq)) in zip(axes.flat, CASES.items()):
         traj, rate = trajectory(qr, dq)
         fig, ax = plt.subplots(figsize=(5, 5))
-        last = traj[(CYCLES - 1) * STEPS:CYCLES * STEPS]
+        last = traj[(CYCLES - 1) * STEPS : CYCLES * STEPS]
         lag = (_axis(last[:, 1:3]) - _axis(ideal_last[:, 1:3]) + 90.0) % 180.0 - 90.0
         for a in (ax, ax_all):
             colours = plt.cm.viridis(np.linspace(0, 1, CYCLES))
             for c in range(CYCLES):
-                seg = traj[max(c * STEPS - 1, 0):(c + 1) * STEPS]
+                seg = traj[max(c * STEPS - 1, 0) : (c + 1) * STEPS]
                 a.plot(seg[:, 1], seg[:, 2], color=colours[c], lw=0.9)
             if dq > 0:
                 # the damping mismatch is a small effect at a visible scale: show the ideal
                 # resonator's last cycle beside this one, and by how much the pattern differs
                 a.plot(ideal_last[:, 1], ideal_last[:, 2], color="k", ls="--", lw=0.9)
-                a.text(-1.05, -1.02, f"dashed: ideal resonator, last cycle\npattern {lag:+.1f} deg from it, "
-                       f"amplitude x{_size(last[:, 1:3]) / _size(ideal_last[:, 1:3]):.2f}", fontsize=8)
+                a.text(
+                    -1.05,
+                    -1.02,
+                    f"dashed: ideal resonator, last cycle\npattern {lag:+.1f} deg from it, "
+                    f"amplitude x{_size(last[:, 1:3]) / _size(ideal_last[:, 1:3]):.2f}",
+                    fontsize=8,
+                )
             a.set_aspect("equal")
             a.set_xlim(-1.1, 1.1)
             a.set_ylim(-1.1, 1.1)
@@ -102,12 +120,19 @@ def main() -> None:
         fig.tight_layout()
         fig.savefig(out / f"{name}.png", dpi=110)
         plt.close(fig)
-        print(f"{name}: q/a = {qr:g}, Delta Q/Q = {dq / QF:g}, table rate {rate / DEG:.1f} deg/s, "
-              f"{CYCLES} cycles at {F_R:g} Hz -> {out / (name + '.png')}")
+        print(
+            f"{name}: q/a = {qr:g}, Delta Q/Q = {dq / QF:g}, table rate {rate / DEG:.1f} deg/s, "
+            f"{CYCLES} cycles at {F_R:g} Hz -> {out / (name + '.png')}"
+        )
     axes.flat[-1].axis("off")
-    axes.flat[-1].text(0.0, 0.5, f"free resonator, f = {F_R:g} Hz, Q = {QF:g},\n"
-                       f"k = 0.376, table turning so that the\npattern turns by about 60 deg in {CYCLES} cycles;\n"
-                       "colour: cycle number (dark first)", fontsize=10)
+    axes.flat[-1].text(
+        0.0,
+        0.5,
+        f"free resonator, f = {F_R:g} Hz, Q = {QF:g},\n"
+        f"k = 0.376, table turning so that the\npattern turns by about 60 deg in {CYCLES} cycles;\n"
+        "colour: cycle number (dark first)",
+        fontsize=10,
+    )
     fig_all.tight_layout()
     fig_all.savefig(out / "trajectories.png", dpi=100)
     print(f"wrote {out / 'trajectories.png'}")

@@ -8,16 +8,18 @@ from scipy.integrate import solve_ivp
 
 from cvgnav import averaged
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, SEED_GYRO, GyroParameters
+from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 QUIET = SEED_GYRO.replace(readout_noise=0.0)
 
 
 def _run(params, rate, duration, sample_rate, **kw):
-    return simulate(params, ConstantRate(rate), duration=duration, sample_rate=sample_rate,
-                    rng=np.random.default_rng(1), **kw)
+    return simulate(
+        params, ConstantRate(rate), duration=duration, sample_rate=sample_rate, rng=np.random.default_rng(1), **kw
+    )
 
 
 @pytest.mark.parametrize("factor, locked", [(0.9, True), (1.1, False)])
@@ -59,7 +61,9 @@ def test_case_angle_error_follows_the_closed_form_shape():
     omega = 180 * DEG
     r = _run(QUIET, omega, duration=20.0, sample_rate=500.0)
     th, t = r.pattern_angle, r.time
-    closed = -QUIET.error_amplitude(omega) * (np.cos(2 * (th - QUIET.theta_tau)) - np.cos(2 * (th[0] - QUIET.theta_tau)))
+    closed = -QUIET.error_amplitude(omega) * (
+        np.cos(2 * (th - QUIET.theta_tau)) - np.cos(2 * (th[0] - QUIET.theta_tau))
+    )
     residual = r.indicated_error - closed
     residual -= np.polyval(np.polyfit(t, residual, 1), t)
     assert np.max(np.abs(residual)) < 0.01 * QUIET.error_amplitude(omega)
@@ -94,34 +98,54 @@ def test_mean_precession_rate_is_adler(factor):
 
 
 def test_energy_decays_at_two_over_tau_without_amplitude_control():
-    r = _run(QUIET, 180 * DEG, duration=10.0, sample_rate=200.0,
-             controls=ControlLoops(amplitude="off", quadrature="ideal"))
+    r = _run(
+        QUIET, 180 * DEG, duration=10.0, sample_rate=200.0, controls=ControlLoops(amplitude="off", quadrature="ideal")
+    )
     # over whole turns of the pattern the cos 2(theta - theta_tau) term averages out
     slope = np.polyfit(r.time, np.log(r.energy), 1)[0]
     assert slope == pytest.approx(-2 / QUIET.tau, rel=2e-3)
     # with no mismatch the decay is exactly exp(-2t/tau)
     ideal = QUIET.replace(quality_factor_mismatch=0.0)
-    r = _run(ideal, 180 * DEG, duration=10.0, sample_rate=200.0,
-             controls=ControlLoops(amplitude="off", quadrature="ideal"))
+    r = _run(
+        ideal, 180 * DEG, duration=10.0, sample_rate=200.0, controls=ControlLoops(amplitude="off", quadrature="ideal")
+    )
     assert np.max(np.abs(r.energy - np.exp(-2 * r.time / ideal.tau))) < 1e-9
 
 
 def test_loops_hold_energy_and_null_quadrature():
-    r = _run(SEED_GYRO.replace(readout_noise=0.0), 30 * DEG, duration=20.0, sample_rate=500.0,
-             controls=ControlLoops(amplitude="loop", quadrature="loop"), quadrature_ratio=0.1)
+    r = _run(
+        SEED_GYRO.replace(readout_noise=0.0),
+        30 * DEG,
+        duration=20.0,
+        sample_rate=500.0,
+        controls=ControlLoops(amplitude="loop", quadrature="loop"),
+        quadrature_ratio=0.1,
+    )
     late = r.time > 5.0
     assert np.max(np.abs(r.energy[late] - 1.0)) < 1e-4
     assert np.max(np.abs(r.quadrature[late])) < 1e-3
     # with quadrature off, a frequency split builds quadrature
-    r = _run(SEED_GYRO.replace(readout_noise=0.0), 30 * DEG, duration=5.0, sample_rate=500.0,
-             controls=ControlLoops(amplitude="loop", quadrature="off"))
+    r = _run(
+        SEED_GYRO.replace(readout_noise=0.0),
+        30 * DEG,
+        duration=5.0,
+        sample_rate=500.0,
+        controls=ControlLoops(amplitude="loop", quadrature="off"),
+    )
     assert np.max(np.abs(r.quadrature)) > 0.05
 
 
 # --- the averaged equations against the fast-variable pendulum (DESIGN 2.2, 2.4) -------------
 
-SCALED = GyroParameters(resonant_frequency=50.0, quality_factor=785.0, quality_factor_mismatch=300.0,
-                        frequency_mismatch=0.05, theta_tau=25 * DEG, theta_omega=-40 * DEG, readout_noise=0.0)
+SCALED = GyroParameters(
+    resonant_frequency=50.0,
+    quality_factor=785.0,
+    quality_factor_mismatch=300.0,
+    frequency_mismatch=0.05,
+    theta_tau=25 * DEG,
+    theta_omega=-40 * DEG,
+    readout_noise=0.0,
+)
 
 
 def _fast_rhs(params, rate):

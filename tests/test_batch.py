@@ -13,17 +13,24 @@ from scipy.optimize import least_squares
 from cvgnav import batch
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
-from cvgnav.params import DEG, DEG_PER_H, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG, DEG_PER_H
 
 SWEEP_RATES_DEG_S = (30, 45, 60, 90, 120, 180, 270, 360, 540, 720)
 FS = 500.0
 
 
 def sim_log(params=SEED_GYRO, profile=None, *, seed=1, duration=60.0, **kwargs) -> TurntableLog:
-    result = simulate(params, profile or ConstantRate(180 * DEG), duration=duration, sample_rate=FS,
-                      rng=np.random.default_rng(seed), **kwargs)
+    result = simulate(
+        params,
+        profile or ConstantRate(180 * DEG),
+        duration=duration,
+        sample_rate=FS,
+        rng=np.random.default_rng(seed),
+        **kwargs,
+    )
     return TurntableLog.from_simulation(result)
 
 
@@ -102,10 +109,14 @@ def test_no_better_sinusoid_from_perturbed_starts(thesis_run):
     rng = np.random.default_rng(5)
     bin_w = 2 * math.pi / (t[-1] - t[0])
     for _ in range(12):
-        x0 = (fit.amplitude * rng.uniform(0.5, 1.5), fit.angular_frequency + bin_w * rng.uniform(-0.5, 0.5),
-              fit.phase + rng.uniform(-1.0, 1.0))
-        other = least_squares(lambda x: x[0] * np.sin(x[1] * t + x[2]) - err, x0, method="trf",
-                              xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        x0 = (
+            fit.amplitude * rng.uniform(0.5, 1.5),
+            fit.angular_frequency + bin_w * rng.uniform(-0.5, 0.5),
+            fit.phase + rng.uniform(-1.0, 1.0),
+        )
+        other = least_squares(
+            lambda x: x[0] * np.sin(x[1] * t + x[2]) - err, x0, method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14
+        )
         assert other.cost >= best * (1 - 1e-12)
     # and no frequency on a fine grid (A, phi optimal at each) does better
     grid = fit.angular_frequency + bin_w * np.linspace(-3, 3, 121)
@@ -229,10 +240,21 @@ def test_thesis_rate_check_uses_the_gyro_without_reference():
 def test_thesis_summary_and_frame(thesis_run):
     _, res = thesis_run
     summary = res.summary()
-    for key in ("method", "figure_of_merit", "damping_mismatch_per_s", "damping_mismatch_sigma_per_s",
-                "theta_tau_deg", "theta_tau_sigma_deg", "drift_deg_per_h", "drift_sigma_deg_per_h",
-                "line_slope_deg_per_s", "line_intercept_deg", "sine_amplitude_deg",
-                "sine_angular_frequency_rad_per_s", "sine_phase_rad"):
+    for key in (
+        "method",
+        "figure_of_merit",
+        "damping_mismatch_per_s",
+        "damping_mismatch_sigma_per_s",
+        "theta_tau_deg",
+        "theta_tau_sigma_deg",
+        "drift_deg_per_h",
+        "drift_sigma_deg_per_h",
+        "line_slope_deg_per_s",
+        "line_intercept_deg",
+        "sine_amplitude_deg",
+        "sine_angular_frequency_rad_per_s",
+        "sine_phase_rad",
+    ):
         assert key in summary
     assert summary["method"] == "batch"
     assert summary["figure_of_merit"] == pytest.approx(np.std(res.error, ddof=1) / np.std(res.residual, ddof=1))
@@ -279,8 +301,11 @@ def test_lsq_recovers_damping_mismatch_and_axis_within_3_sigma(name):
     params = SEED_GYRO.replace(drift=20 * DEG_PER_H)
     res = batch.correct_lsq(sim_log(params, PROFILES[name], seed=32, theta0=0.4))
     assert res.converged
-    for key, truth in (("damping_mismatch", params.damping_mismatch), ("theta_tau", params.theta_tau),
-                       ("drift", params.drift)):
+    for key, truth in (
+        ("damping_mismatch", params.damping_mismatch),
+        ("theta_tau", params.theta_tau),
+        ("drift", params.drift),
+    ):
         assert abs(res.value(key) - truth) < 3 * res.sigma(key), key
     assert res.residual_std == pytest.approx(params.readout_noise, rel=0.02)
     if name != "constant":
@@ -302,8 +327,12 @@ def test_lsq_sigmas_are_calibrated():
     z2 = []
     for seed in range(30):
         res = batch.correct_lsq(sim_log(truth, PROFILES["stepped"], seed=seed, duration=30.0))
-        z2.append([((res.value(k) - getattr(truth, k)) / res.sigma(k)) ** 2
-                   for k in ("damping_mismatch", "theta_tau", "drift")])
+        z2.append(
+            [
+                ((res.value(k) - getattr(truth, k)) / res.sigma(k)) ** 2
+                for k in ("damping_mismatch", "theta_tau", "drift")
+            ]
+        )
     total = np.sum(z2, axis=0)
     lo, hi = stats.chi2.ppf([0.001, 0.999], len(z2))
     assert np.all((total > lo) & (total < hi)), total
@@ -311,8 +340,9 @@ def test_lsq_sigmas_are_calibrated():
 
 def test_lsq_with_reference_segments_and_no_pattern_column():
     theta0 = 0.5
-    log = sim_log(profile=PROFILES["sinusoidal"], seed=8, theta0=theta0,
-                  reference=ReferenceSegments(((0.0, 15.0), (40.0, 60.0))))
+    log = sim_log(
+        profile=PROFILES["sinusoidal"], seed=8, theta0=theta0, reference=ReferenceSegments(((0.0, 15.0), (40.0, 60.0)))
+    )
     res = batch.correct_lsq(log)
     assert res.n_reference < log.time.size
     assert abs(res.theta_tau - SEED_GYRO.theta_tau) < 3 * res.sigma("theta_tau")
@@ -345,8 +375,15 @@ def test_lsq_summary_frame_and_scale_warning():
     assert any("scale-factor error not fitted" in w for w in res.warnings)
     summary = res.summary()
     assert summary["method"] == "lsq" and summary["scale_factor_error_ppm"] is None
-    for key in ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s", "theta_tau_deg", "theta_tau_sigma_deg",
-                "drift_deg_per_h", "drift_sigma_deg_per_h", "offset_deg"):
+    for key in (
+        "damping_mismatch_per_s",
+        "damping_mismatch_sigma_per_s",
+        "theta_tau_deg",
+        "theta_tau_sigma_deg",
+        "drift_deg_per_h",
+        "drift_sigma_deg_per_h",
+        "offset_deg",
+    ):
         assert math.isfinite(summary[key])
     json.dumps(summary, allow_nan=False)
     frame = res.to_frame()

@@ -10,23 +10,26 @@ from cvgnav import ekf
 from cvgnav.calibration import Calibration, apply_calibration, start_filter
 from cvgnav.cli import main
 from cvgnav.errors import InputError
-from cvgnav.logio import TurntableLog, read_log, write_log
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.logio import TurntableLog, read_log
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 GYRO = SEED_GYRO
 
 
 def _calibration_log(seed=1):
-    sim = simulate(GYRO, RateSteps((60 * DEG, -90 * DEG, 150 * DEG), 20.0), duration=60,
-                   rng=np.random.default_rng(seed))
+    sim = simulate(
+        GYRO, RateSteps((60 * DEG, -90 * DEG, 150 * DEG), 20.0), duration=60, rng=np.random.default_rng(seed)
+    )
     return TurntableLog.from_simulation(sim)
 
 
 def _field_run(seed, reference=ReferenceSegments(())):
-    sim = simulate(GYRO, SineRate(120 * DEG, 80 * DEG, 7.0), duration=60, reference=reference,
-                   rng=np.random.default_rng(seed))
+    sim = simulate(
+        GYRO, SineRate(120 * DEG, 80 * DEG, 7.0), duration=60, reference=reference, rng=np.random.default_rng(seed)
+    )
     return sim, TurntableLog.from_simulation(sim)
 
 
@@ -64,11 +67,15 @@ def test_propagated_sigma_grows_with_the_calibration_covariance(calibration):
 def test_refining_a_wrong_prior_converges_to_the_truth(calibration):
     wrong_amp, wrong_theta = 1.6 * GYRO.damping_mismatch, GYRO.theta_tau + 25 * DEG
     cov = np.diag([0.01**2, 0.01**2, (5 * DEG / 3600) ** 2])
-    wrong = Calibration(states=calibration.states,
-                        estimate=np.array([wrong_amp * math.cos(2 * wrong_theta),
-                                           wrong_amp * math.sin(2 * wrong_theta), 0.0]),
-                        covariance=cov, bryan_factor=GYRO.bryan_factor, theta_reference="pattern_angle_deg",
-                        readout_noise=GYRO.readout_noise, method="ekf")
+    wrong = Calibration(
+        states=calibration.states,
+        estimate=np.array([wrong_amp * math.cos(2 * wrong_theta), wrong_amp * math.sin(2 * wrong_theta), 0.0]),
+        covariance=cov,
+        bryan_factor=GYRO.bryan_factor,
+        theta_reference="pattern_angle_deg",
+        readout_noise=GYRO.readout_noise,
+        method="ekf",
+    )
     sim, log = _field_run(30, reference=ReferenceSegments(((0.0, 15.0),)))
     out = apply_calibration(log, wrong)
     refined = Calibration.from_ekf(out, log).summary()
@@ -138,12 +145,47 @@ def test_online_steps_equal_the_whole_log(calibration):
 
 def test_command_line_save_apply_refuse(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["simulate", "--profile", "steps:60,-90,150@20", "--duration", "60", "--seed", "1",
-                 "--out", "cal_run.csv"]) == 0
-    assert main(["simulate", "--profile", "sine:120,80,7", "--duration", "60", "--reference", "none",
-                 "--seed", "2", "--out", "field.csv"]) == 0
-    assert main(["correct", "cal_run.csv", "--method", "ekf", "--out", "c.csv", "--summary", "c.json",
-                 "--save-calibration", "cal.json"]) == 0
+    assert (
+        main(
+            ["simulate", "--profile", "steps:60,-90,150@20", "--duration", "60", "--seed", "1", "--out", "cal_run.csv"]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "simulate",
+                "--profile",
+                "sine:120,80,7",
+                "--duration",
+                "60",
+                "--reference",
+                "none",
+                "--seed",
+                "2",
+                "--out",
+                "field.csv",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "correct",
+                "cal_run.csv",
+                "--method",
+                "ekf",
+                "--out",
+                "c.csv",
+                "--summary",
+                "c.json",
+                "--save-calibration",
+                "cal.json",
+            ]
+        )
+        == 0
+    )
     doc = json.loads((tmp_path / "cal.json").read_text())
     assert doc["format"] == "cvgnav-calibration" and doc["version"] == 1 and len(doc["covariance"]) == 3
     assert doc["source_log"] == "cal_run.csv" and len(doc["source_log_sha256"]) == 64
@@ -153,21 +195,85 @@ def test_command_line_save_apply_refuse(tmp_path, monkeypatch, capsys):
         assert main(["correct", "field.csv", "--method", method, "--out", "f.csv", "--summary", "f.json"]) == 2
         assert "no reference samples" in capsys.readouterr().err
     assert not (tmp_path / "f.csv").exists()
-    assert main(["correct", "field.csv", "--method", "ekf", "--calibration", "cal.json",
-                 "--out", "f.csv", "--summary", "f.json"]) == 0
+    assert (
+        main(
+            [
+                "correct",
+                "field.csv",
+                "--method",
+                "ekf",
+                "--calibration",
+                "cal.json",
+                "--out",
+                "f.csv",
+                "--summary",
+                "f.json",
+            ]
+        )
+        == 0
+    )
     out = read_log_like(tmp_path / "f.csv")
     truth = read_log(tmp_path / "field.csv").true_case_angle() / DEG
     assert np.sqrt(np.mean((out["corrected_angle_deg"] - truth) ** 2)) < 1.5 * 0.087
-    assert main(["correct", "field.csv", "--method", "ekf", "--calibration", "cal.json", "--bryan-factor", "0.3",
-                 "--out", "g.csv", "--summary", "g.json"]) == 2
+    assert (
+        main(
+            [
+                "correct",
+                "field.csv",
+                "--method",
+                "ekf",
+                "--calibration",
+                "cal.json",
+                "--bryan-factor",
+                "0.3",
+                "--out",
+                "g.csv",
+                "--summary",
+                "g.json",
+            ]
+        )
+        == 2
+    )
     assert "Bryan factor" in capsys.readouterr().err
-    assert main(["correct", "field.csv", "--method", "ekf", "--calibration", "field.csv",
-                 "--out", "g.csv", "--summary", "g.json"]) == 2
+    assert (
+        main(
+            [
+                "correct",
+                "field.csv",
+                "--method",
+                "ekf",
+                "--calibration",
+                "field.csv",
+                "--out",
+                "g.csv",
+                "--summary",
+                "g.json",
+            ]
+        )
+        == 2
+    )
     assert "not a cvgnav calibration" in capsys.readouterr().err
     assert not (tmp_path / "g.csv").exists()
     # the thesis figures are for the batch fits: refused before anything is written
-    assert main(["correct", "field.csv", "--method", "lsq", "--calibration", "cal.json", "--plots", "figs",
-                 "--out", "g.csv", "--summary", "g.json"]) == 2
+    assert (
+        main(
+            [
+                "correct",
+                "field.csv",
+                "--method",
+                "lsq",
+                "--calibration",
+                "cal.json",
+                "--plots",
+                "figs",
+                "--out",
+                "g.csv",
+                "--summary",
+                "g.json",
+            ]
+        )
+        == 2
+    )
     assert "--plots" in capsys.readouterr().err
     assert not (tmp_path / "figs").exists() and not (tmp_path / "g.csv").exists()
 

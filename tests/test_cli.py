@@ -16,8 +16,28 @@ def run(*args, cwd):
 
 def test_simulate_writes_a_log_and_its_sidecars(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["simulate", "--profile", "steps:60,-120@5", "--duration", "10", "--sample-rate", "100",
-                 "--reference", "0-5", "--noise-deg", "0.01", "--seed", "3", "--out", "run.csv"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--profile",
+                "steps:60,-120@5",
+                "--duration",
+                "10",
+                "--sample-rate",
+                "100",
+                "--reference",
+                "0-5",
+                "--noise-deg",
+                "0.01",
+                "--seed",
+                "3",
+                "--out",
+                "run.csv",
+            ]
+        )
+        == 0
+    )
     frame = pd.read_csv(tmp_path / "run.csv")
     assert list(frame.columns) == ["time_s", "gyro_angle_deg", "table_angle_deg", "pattern_angle_deg"]
     assert len(frame) == 1001
@@ -35,8 +55,10 @@ def test_simulate_writes_a_log_and_its_sidecars(tmp_path, monkeypatch, capsys):
         (["simulate", "--params", "nope.toml", "--out", "x.csv"], "nope.toml: cannot read gyro parameters"),
         (["simulate", "--out", "x.txt"], "unknown log format"),
         (["simulate", "--duration", "-3", "--out", "x.csv"], "must be a positive number"),
-        (["correct", "missing.csv", "--method", "batch", "--out", "o.csv", "--summary", "s.json"],
-         "missing.csv: log file not found"),
+        (
+            ["correct", "missing.csv", "--method", "batch", "--out", "o.csv", "--summary", "s.json"],
+            "missing.csv: log file not found",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(tmp_path, args, message):
@@ -79,8 +101,14 @@ def test_demo_runs_and_never_reuses_a_folder(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "figure of merit" in out and "ekf" in out
     demo = tmp_path / "cvgnav-demo"
-    for name in ("thesis_run.csv", "varying_run.csv", "compare_thesis_run.png", "compare_varying_run.png",
-                 "periodic_error.png", "thesis_figures/fig3_7_measurement_correction.png"):
+    for name in (
+        "thesis_run.csv",
+        "varying_run.csv",
+        "compare_thesis_run.png",
+        "compare_varying_run.png",
+        "periodic_error.png",
+        "thesis_figures/fig3_7_measurement_correction.png",
+    ):
         assert (demo / name).is_file(), name
     assert main(["demo"]) == 0
     assert (tmp_path / "cvgnav-demo-2" / "thesis_run.csv").is_file()
@@ -91,14 +119,34 @@ def test_ekf_knobs_from_the_command_line(tmp_path, monkeypatch, capsys):
 
     monkeypatch.chdir(tmp_path)
     assert main(["simulate", "--duration", "10", "--sample-rate", "100", "--out", "run.csv"]) == 0
-    assert main(["correct", "run.csv", "--method", "ekf", "--ekf", "readout_noise_deg=0.05", "--ekf", "harmonic4=true",
-                 "--out", "o.csv", "--summary", "s.json"]) == 0
+    assert (
+        main(
+            [
+                "correct",
+                "run.csv",
+                "--method",
+                "ekf",
+                "--ekf",
+                "readout_noise_deg=0.05",
+                "--ekf",
+                "harmonic4=true",
+                "--out",
+                "o.csv",
+                "--summary",
+                "s.json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["setting_readout_noise_deg"] == 0.05 and summary["setting_harmonic4"] is True
     assert "harmonic4_cos_per_s" in pd.read_csv(tmp_path / "o.csv").columns
     capsys.readouterr()
-    for bad, message in ((["--ekf", "nonsense=1"], "expected KEY=VALUE"), (["--ekf", "harmonic4=maybe"], "true or false"),
-                         (["--ekf", "readout_noise_deg=abc"], "is not a number")):
+    for bad, message in (
+        (["--ekf", "nonsense=1"], "expected KEY=VALUE"),
+        (["--ekf", "harmonic4=maybe"], "true or false"),
+        (["--ekf", "readout_noise_deg=abc"], "is not a number"),
+    ):
         assert main(["correct", "run.csv", "--method", "ekf", *bad, "--out", "p.csv", "--summary", "p.json"]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "p.csv").exists()

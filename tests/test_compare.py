@@ -9,16 +9,23 @@ import pytest
 from cvgnav.cli import main
 from cvgnav.compare import compare_log
 from cvgnav.logio import TurntableLog, write_log
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 SIGMA_DEG = SEED_GYRO.readout_noise / DEG
 
 
 def log_of(profile, *, reference=None, duration=60.0, seed=1):
-    res = simulate(SEED_GYRO, profile, duration=duration, sample_rate=500.0,
-                   reference=reference or ReferenceSegments(None), rng=np.random.default_rng(seed))
+    res = simulate(
+        SEED_GYRO,
+        profile,
+        duration=duration,
+        sample_rate=500.0,
+        reference=reference or ReferenceSegments(None),
+        rng=np.random.default_rng(seed),
+    )
     return res, TurntableLog.from_simulation(res)
 
 
@@ -66,8 +73,10 @@ def test_cli_compare_and_correct(tmp_path, capsys):
     assert main(["compare", str(path), "--plot", str(png)]) == 2
     assert "exists" in capsys.readouterr().err
     out_csv, summary = tmp_path / "ekf.csv", tmp_path / "ekf.json"
-    assert main(["correct", str(path), "--method", "ekf", "--out", str(out_csv), "--summary", str(summary),
-                 "--smooth"]) == 0
+    assert (
+        main(["correct", str(path), "--method", "ekf", "--out", str(out_csv), "--summary", str(summary), "--smooth"])
+        == 0
+    )
     frame = pd.read_csv(out_csv)
     assert {"time_s", "corrected_angle_deg", "corrected_angle_sigma_deg", "lock_in"} <= set(frame.columns)
     data = json.loads(summary.read_text())
@@ -76,8 +85,14 @@ def test_cli_compare_and_correct(tmp_path, capsys):
 
 
 def test_cli_compare_refuses_a_log_without_reference(tmp_path, capsys):
-    res = simulate(SEED_GYRO, ConstantRate(180.0 * DEG), duration=2.0, sample_rate=100.0,
-                   reference=ReferenceSegments(()), rng=np.random.default_rng(0))
+    res = simulate(
+        SEED_GYRO,
+        ConstantRate(180.0 * DEG),
+        duration=2.0,
+        sample_rate=100.0,
+        reference=ReferenceSegments(()),
+        rng=np.random.default_rng(0),
+    )
     path = tmp_path / "noref.csv"
     write_log(res, path)
     assert main(["compare", str(path)]) == 2

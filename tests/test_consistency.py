@@ -10,9 +10,10 @@ from cvgnav import consistency as cs
 from cvgnav import ekf
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 SPEC = cs.MonteCarloSpec(duration=20.0, sample_rate=100.0)
 
@@ -56,16 +57,20 @@ def test_monte_carlo_nees_inside_the_chi2_bounds_truth_from_prior():
 def test_monte_carlo_nees_on_the_seed_gyro():
     # the thesis's gyro, theta_tau drawn at random: the diffuse prior makes the very first
     # epochs over-cautious (NEES below the band), which the 90 % criterion must absorb
-    spec = cs.MonteCarloSpec(duration=20.0, sample_rate=100.0, truth_from_prior=False,
-                             profile=SineRate(120 * DEG, 90 * DEG, 10.0))
+    spec = cs.MonteCarloSpec(
+        duration=20.0, sample_rate=100.0, truth_from_prior=False, profile=SineRate(120 * DEG, 90 * DEG, 10.0)
+    )
     result = cs.run_monte_carlo(spec, runs=50, seed=7)
     assert result.nees_fraction_inside() >= 0.90
 
 
 def test_an_overconfident_filter_fails_the_nees_test():
     # the test has teeth: tell the filter the readout noise is half what it is
-    spec = cs.MonteCarloSpec(duration=20.0, sample_rate=100.0,
-                             settings=ekf.EkfSettings(readout_noise_deg=0.5 * SEED_GYRO.readout_noise / DEG))
+    spec = cs.MonteCarloSpec(
+        duration=20.0,
+        sample_rate=100.0,
+        settings=ekf.EkfSettings(readout_noise_deg=0.5 * SEED_GYRO.readout_noise / DEG),
+    )
     result = cs.run_monte_carlo(spec, runs=50, seed=2024)
     assert result.nees_fraction_inside() < 0.2
     assert np.mean(result.average_nees) > result.nees_bounds()[1]
@@ -87,8 +92,14 @@ def test_monte_carlo_is_deterministic_whatever_the_executor():
 
 
 def test_nis_on_one_long_run():
-    res = simulate(SEED_GYRO, SineRate(120 * DEG, 90 * DEG, 10.0), duration=300.0, sample_rate=200.0,
-                   reference=ReferenceSegments(None), rng=np.random.default_rng(31))
+    res = simulate(
+        SEED_GYRO,
+        SineRate(120 * DEG, 90 * DEG, 10.0),
+        duration=300.0,
+        sample_rate=200.0,
+        reference=ReferenceSegments(None),
+        rng=np.random.default_rng(31),
+    )
     # the filter's R is the true readout noise here: with 60 000 updates the band on the mean NIS
     # is +-1.1 %, finer than the +-0.7 % (2 sigma) accuracy of the noise estimated from the log
     known = ekf.EkfSettings(readout_noise_deg=SEED_GYRO.readout_noise / DEG)
@@ -98,8 +109,10 @@ def test_nis_on_one_long_run():
     assert test.inside, (test.mean, test.bounds)
     assert test.window_fraction_inside >= 0.90
     # and fails when the filter's R is wrong by 20 %
-    bad = ekf.correct_log(TurntableLog.from_simulation(res),
-                          settings=ekf.EkfSettings(readout_noise_deg=0.8 * SEED_GYRO.readout_noise / DEG))
+    bad = ekf.correct_log(
+        TurntableLog.from_simulation(res),
+        settings=ekf.EkfSettings(readout_noise_deg=0.8 * SEED_GYRO.readout_noise / DEG),
+    )
     assert not cs.nis_test(bad.run.innovation, bad.run.innovation_variance).inside
     # with the estimated noise the NIS is right to the estimator's accuracy
     auto = ekf.correct_log(TurntableLog.from_simulation(res))

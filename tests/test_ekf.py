@@ -10,9 +10,10 @@ from scipy.integrate import quad
 from cvgnav import ekf
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 SIGMA = SEED_GYRO.readout_noise
 K = SEED_GYRO.bryan_factor
@@ -29,8 +30,14 @@ def full_model(**changes):
 
 
 def sim(profile, *, duration=60.0, rate=500.0, reference=None, seed=7, params=SEED_GYRO):
-    return simulate(params, profile, duration=duration, sample_rate=rate,
-                    reference=reference or ReferenceSegments(None), rng=np.random.default_rng(seed))
+    return simulate(
+        params,
+        profile,
+        duration=duration,
+        sample_rate=rate,
+        reference=reference or ReferenceSegments(None),
+        rng=np.random.default_rng(seed),
+    )
 
 
 # --- the model ------------------------------------------------------------------------------
@@ -47,16 +54,21 @@ def test_jacobians_match_finite_differences(dt, theta0, theta1):
             xp, xm = x.copy(), x.copy()
             xp[j] += h
             xm[j] -= h
-            Fn[:, j] = (ekf.process(xp, dt=dt, theta0=theta0, theta1=theta1, model=model)
-                        - ekf.process(xm, dt=dt, theta0=theta0, theta1=theta1, model=model)) / (2 * h)
+            Fn[:, j] = (
+                ekf.process(xp, dt=dt, theta0=theta0, theta1=theta1, model=model)
+                - ekf.process(xm, dt=dt, theta0=theta0, theta1=theta1, model=model)
+            ) / (2 * h)
         scale = np.maximum(np.abs(Fn), 1e-12)
         assert np.max(np.abs(F - Fn) / scale) < 1e-6
         # the input Jacobian with respect to the two pattern-angle samples
         h = 1e-5
-        for j, (a, b) in enumerate([((theta0 + h, theta1), (theta0 - h, theta1)),
-                                    ((theta0, theta1 + h), (theta0, theta1 - h))]):
-            num = (ekf.process(x, dt=dt, theta0=a[0], theta1=a[1], model=model)[0]
-                   - ekf.process(x, dt=dt, theta0=b[0], theta1=b[1], model=model)[0]) / (2 * h)
+        for j, (a, b) in enumerate(
+            [((theta0 + h, theta1), (theta0 - h, theta1)), ((theta0, theta1 + h), (theta0, theta1 - h))]
+        ):
+            num = (
+                ekf.process(x, dt=dt, theta0=a[0], theta1=a[1], model=model)[0]
+                - ekf.process(x, dt=dt, theta0=b[0], theta1=b[1], model=model)[0]
+            ) / (2 * h)
             assert G[j] == pytest.approx(num, rel=1e-6)
         H = ekf.measurement_jacobian(x)
         assert H.shape == (1, x.size) and H[0, 0] == 1.0 and np.all(H[0, 1:] == 0.0)
@@ -65,12 +77,15 @@ def test_jacobians_match_finite_differences(dt, theta0, theta1):
 def test_process_integrates_the_drift_exactly_for_a_linear_pattern_angle():
     model = ekf.EkfModel.from_settings(ekf.EkfSettings(harmonic4=True), bryan_factor=K, readout_noise=SIGMA)
     x = np.array([0.0, 0.012, -0.005, 2e-6, 0.003, 0.001])
-    dt, th0, th1 = 0.7, 0.2, -1.5   # a long step: the sinc factor matters
+    dt, th0, th1 = 0.7, 0.2, -1.5  # a long step: the sinc factor matters
 
     def rate(t):
         th = th0 + (th1 - th0) * t / dt
-        return (-(x[1] * math.sin(2 * th) - x[2] * math.cos(2 * th) + x[4] * math.sin(4 * th)
-                  - x[5] * math.cos(4 * th)) / (2 * K) + x[3])
+        return (
+            -(x[1] * math.sin(2 * th) - x[2] * math.cos(2 * th) + x[4] * math.sin(4 * th) - x[5] * math.cos(4 * th))
+            / (2 * K)
+            + x[3]
+        )
 
     exact, _ = quad(rate, 0.0, dt, epsabs=1e-15, epsrel=1e-13)
     assert ekf.process(x, dt=dt, theta0=th0, theta1=th1, model=model)[0] == pytest.approx(exact, rel=1e-11)
@@ -85,8 +100,13 @@ def test_drift_model_against_the_averaged_simulator_without_noise():
     x = truth[0].copy()
     e = [x[0]]
     for i in range(1, res.time.size):
-        x = ekf.process(x, dt=res.time[i] - res.time[i - 1], theta0=res.pattern_angle[i - 1],
-                        theta1=res.pattern_angle[i], model=model)
+        x = ekf.process(
+            x,
+            dt=res.time[i] - res.time[i - 1],
+            theta0=res.pattern_angle[i - 1],
+            theta1=res.pattern_angle[i],
+            model=model,
+        )
         e.append(x[0])
     amplitude = np.ptp(truth[:, 0])
     assert amplitude > 0.1 * DEG
@@ -96,11 +116,20 @@ def test_drift_model_against_the_averaged_simulator_without_noise():
 # --- implementations against each other --------------------------------------------------------
 def _irregular_inputs(n=1500, seed=3):
     rng = np.random.default_rng(seed)
-    res = sim(SineRate(100.0 * DEG, 60.0 * DEG, 5.0), duration=10.0, rate=200.0, seed=seed,
-              reference=ReferenceSegments(((0.0, 3.0), (5.0, 6.0))))
+    res = sim(
+        SineRate(100.0 * DEG, 60.0 * DEG, 5.0),
+        duration=10.0,
+        rate=200.0,
+        seed=seed,
+        reference=ReferenceSegments(((0.0, 3.0), (5.0, 6.0))),
+    )
     keep = np.sort(rng.choice(res.time.size, size=n, replace=False))
-    return dict(time=res.time[keep], gyro_angle=res.gyro_angle[keep],
-                pattern_angle=res.measured_pattern_angle[keep], table_angle=res.table_angle[keep])
+    return dict(
+        time=res.time[keep],
+        gyro_angle=res.gyro_angle[keep],
+        pattern_angle=res.measured_pattern_angle[keep],
+        table_angle=res.table_angle[keep],
+    )
 
 
 def _max_rel(a, b):
@@ -141,8 +170,14 @@ def test_online_steps_and_chunks_give_the_whole_log_numbers():
     whole = ekf.run_filter(model, **inputs)
     state = ekf.initial_state(model)
     for i in range(400):
-        state, out = ekf.step(state, model, time=inputs["time"][i], gyro_angle=inputs["gyro_angle"][i],
-                              pattern_angle=inputs["pattern_angle"][i], table_angle=inputs["table_angle"][i])
+        state, out = ekf.step(
+            state,
+            model,
+            time=inputs["time"][i],
+            gyro_angle=inputs["gyro_angle"][i],
+            pattern_angle=inputs["pattern_angle"][i],
+            table_angle=inputs["table_angle"][i],
+        )
         assert out.corrected_angle == whole.corrected_angle[i]
         assert out.corrected_angle_sigma == whole.corrected_angle_sigma[i]
         assert np.array_equal(out.x, whole.x[i]) and out.lock_in == whole.lock_in[i]
@@ -200,7 +235,7 @@ def test_reference_in_the_first_third_only(name):
     assert abs(s["theta_tau_deg"] - 15.0) < 3 * s["theta_tau_sigma_deg"]
     # the output is continuous where the reference stops: no jump beyond the noise
     i = np.searchsorted(res.time, 20.0, side="right")
-    jump = np.abs(np.diff(corr.states[i - 50:i + 50, 0]))
+    jump = np.abs(np.diff(corr.states[i - 50 : i + 50, 0]))
     assert np.max(jump) < 0.05 * SIGMA
     frame = corr.to_frame()
     assert frame["normalized_innovation"].isna().sum() == np.count_nonzero(res.time > 20.0)
@@ -222,8 +257,13 @@ def test_smoothing_helps_before_convergence_and_keeps_the_noise_level():
 
 def test_zero_damping_mismatch_gives_no_nan_and_no_lock_in():
     params = SEED_GYRO.replace(quality_factor_mismatch=0.0)
-    res = sim(RateSteps((180.0 * DEG, 0.5 * DEG, 90.0 * DEG), 10.0), duration=30.0, rate=200.0, params=params,
-              reference=ReferenceSegments(((0.0, 15.0),)))
+    res = sim(
+        RateSteps((180.0 * DEG, 0.5 * DEG, 90.0 * DEG), 10.0),
+        duration=30.0,
+        rate=200.0,
+        params=params,
+        reference=ReferenceSegments(((0.0, 15.0),)),
+    )
     corr = ekf.correct_log(TurntableLog.from_simulation(res))
     frame = corr.to_frame()
     assert not frame.drop(columns="normalized_innovation").isna().any().any()
@@ -268,8 +308,9 @@ def test_readout_noise_is_estimated_from_the_log():
 
 
 def test_without_pattern_angle_column_theta_tau_is_relative_to_the_start():
-    res = simulate(SEED_GYRO, ConstantRate(180.0 * DEG), duration=30.0, sample_rate=500.0, theta0=0.4,
-                   rng=np.random.default_rng(5))
+    res = simulate(
+        SEED_GYRO, ConstantRate(180.0 * DEG), duration=30.0, sample_rate=500.0, theta0=0.4, rng=np.random.default_rng(5)
+    )
     frame = res.to_frame().drop(columns="pattern_angle_deg")
     corr = ekf.correct_log(TurntableLog(frame=frame, params=res.params))
     s = corr.summary()
@@ -281,15 +322,34 @@ def test_outputs_carry_the_contract_columns_and_keys():
     res = sim(PROFILES["constant"], duration=5.0, rate=200.0)
     corr = ekf.correct_log(TurntableLog.from_simulation(res), settings=ekf.EkfSettings(harmonic4=True))
     frame = corr.to_frame()
-    for col in ("time_s", "corrected_angle_deg", "corrected_angle_sigma_deg", "angle_error_deg",
-                "angle_error_sigma_deg", "damping_mismatch_cos_per_s", "damping_mismatch_cos_sigma_per_s",
-                "damping_mismatch_sin_per_s", "drift_deg_per_h", "drift_sigma_deg_per_h", "harmonic4_cos_per_s",
-                "normalized_innovation", "lock_in"):
+    for col in (
+        "time_s",
+        "corrected_angle_deg",
+        "corrected_angle_sigma_deg",
+        "angle_error_deg",
+        "angle_error_sigma_deg",
+        "damping_mismatch_cos_per_s",
+        "damping_mismatch_cos_sigma_per_s",
+        "damping_mismatch_sin_per_s",
+        "drift_deg_per_h",
+        "drift_sigma_deg_per_h",
+        "harmonic4_cos_per_s",
+        "normalized_innovation",
+        "lock_in",
+    ):
         assert col in frame.columns
     assert len(frame) == res.time.size
     s = corr.summary()
-    for key in ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s", "theta_tau_deg", "theta_tau_sigma_deg",
-                "drift_deg_per_h", "drift_sigma_deg_per_h", "method", "setting_readout_noise_deg"):
+    for key in (
+        "damping_mismatch_per_s",
+        "damping_mismatch_sigma_per_s",
+        "theta_tau_deg",
+        "theta_tau_sigma_deg",
+        "drift_deg_per_h",
+        "drift_sigma_deg_per_h",
+        "method",
+        "setting_readout_noise_deg",
+    ):
         assert key in s
     assert s["method"] == "ekf" and s["damping_mismatch_per_s"] >= 0 and -90 <= s["theta_tau_deg"] < 90
     assert pd.Series(s).map(lambda v: isinstance(v, (int, float, str, bool))).all()
@@ -307,8 +367,9 @@ def test_bad_inputs_are_refused():
     with pytest.raises(InputError, match="prior must have shapes"):
         ekf.initial_state(model, np.zeros(3))
     with pytest.raises(InputError, match="strictly increasing"):
-        ekf.run_filter(model, time=np.array([0.0, 0.0]), gyro_angle=np.zeros(2), pattern_angle=np.zeros(2),
-                       table_angle=np.zeros(2))
+        ekf.run_filter(
+            model, time=np.array([0.0, 0.0]), gyro_angle=np.zeros(2), pattern_angle=np.zeros(2), table_angle=np.zeros(2)
+        )
 
 
 def test_prior_from_a_calibration_corrects_a_log_without_reference():

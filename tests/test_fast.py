@@ -8,9 +8,10 @@ from scipy.linalg import expm
 
 from cvgnav import averaged, fast
 from cvgnav.averaged import ControlLoops
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 K = SEED_GYRO.bryan_factor
 FREE = ControlLoops(amplitude="off", quadrature="off")
@@ -38,7 +39,11 @@ def _design_matrix(p, rate):
 
 def test_step_map_is_the_exact_exponential():
     """Phi = expm(A h) and Gamma = int expm(A s) B ds, against scipy (scaled state undone)."""
-    p, rate, n = SEED_GYRO.replace(quality_factor=300.0, quality_factor_mismatch=100.0, frequency_mismatch=20.0), 2.0, 64
+    p, rate, n = (
+        SEED_GYRO.replace(quality_factor=300.0, quality_factor_mismatch=100.0, frequency_mismatch=20.0),
+        2.0,
+        64,
+    )
     h = 1.0 / (p.resonant_frequency * n)
     phi, gam = np.empty((4, 4)), np.empty((4, 2))
     fast.step_matrices(fast.resonator_vector(p, fast.FastOptions()), rate, 0.0, h, phi, gam)
@@ -68,8 +73,9 @@ def test_free_averaged_rates_match_fast_model():
     """DESIGN 2.4 free equations: elliptical start (q/a = 0.3), 30 deg/s, both mismatches."""
     rate, theta0, ratio = 30 * DEG, 0.5, 0.3
     t = np.linspace(0, 0.05, 3)
-    r = fast.run(SEED_GYRO, ConstantRate(rate), t, controls=FREE, theta0=theta0, quadrature_ratio=ratio,
-                 record_cycles=True)
+    r = fast.run(
+        SEED_GYRO, ConstantRate(rate), t, controls=FREE, theta0=theta0, quadrature_ratio=ratio, record_cycles=True
+    )
     sel = r.cycle_time < 0.05
     rates = [np.polyfit(r.cycle_time[sel], r.cycles[sel, c], 2)[1] for c in range(3)]
     q0 = 2 * ratio / (1 + ratio**2)
@@ -88,8 +94,13 @@ def test_drift_rate_against_pattern_angle():
     theta = r.column("theta")
     drift = np.gradient(theta, t) + K * rate
     keep = t > 1.0
-    x = np.column_stack([np.sin(2 * (theta[keep] - SEED_GYRO.theta_tau)),
-                         np.cos(2 * (theta[keep] - SEED_GYRO.theta_tau)), np.ones(keep.sum())])
+    x = np.column_stack(
+        [
+            np.sin(2 * (theta[keep] - SEED_GYRO.theta_tau)),
+            np.cos(2 * (theta[keep] - SEED_GYRO.theta_tau)),
+            np.ones(keep.sum()),
+        ]
+    )
     (a_sin, a_cos, const), *_ = np.linalg.lstsq(x, drift[keep], rcond=None)
     expected = 0.5 * SEED_GYRO.damping_mismatch
     assert theta[-1] - theta[0] < -math.pi  # the pattern swept every angle
@@ -178,8 +189,9 @@ def _dead_zone_threshold(params, theta0, options, controls, hi, duration=60.0, n
     t = np.arange(0, duration, 0.05)
 
     def precesses(rate):
-        theta = fast.run(params, ConstantRate(rate), t, theta0=theta0, controls=controls,
-                         options=options).column("theta")
+        theta = fast.run(params, ConstantRate(rate), t, theta0=theta0, controls=controls, options=options).column(
+            "theta"
+        )
         return abs(theta[-1] - theta[0]) > 0.5 * params.bryan_factor * rate * duration
 
     lo = 0.0
@@ -240,12 +252,26 @@ def test_angle_random_walk_statistics():
 
 def test_simulate_fast_writes_the_usual_log():
     params = SEED_GYRO.replace(readout_noise=0.0)
-    res = simulate(params, ConstantRate(180 * DEG), duration=4.0, sample_rate=500.0, rng=np.random.default_rng(1),
-                   model="fast", theta0=0.3)
+    res = simulate(
+        params,
+        ConstantRate(180 * DEG),
+        duration=4.0,
+        sample_rate=500.0,
+        rng=np.random.default_rng(1),
+        model="fast",
+        theta0=0.3,
+    )
     frame = res.to_frame()
     assert list(frame.columns) == ["time_s", "gyro_angle_deg", "table_angle_deg", "pattern_angle_deg"]
     assert len(frame) == 2001 and res.settings["model"] == "fast"
-    ref = simulate(params, ConstantRate(180 * DEG), duration=4.0, sample_rate=500.0, rng=np.random.default_rng(1),
-                   model="averaged", theta0=0.3)
+    ref = simulate(
+        params,
+        ConstantRate(180 * DEG),
+        duration=4.0,
+        sample_rate=500.0,
+        rng=np.random.default_rng(1),
+        model="averaged",
+        theta0=0.3,
+    )
     amplitude = params.error_amplitude(180 * DEG)
     assert np.abs(res.gyro_angle - ref.gyro_angle).max() < 0.02 * amplitude

@@ -7,9 +7,8 @@ from cvgnav.errors import InputError
 from cvgnav.logio import read_log
 from cvgnav.params import GyroParameters
 
-VALID = (
-    "time_s,gyro_angle_deg,table_angle_deg,pattern_angle_deg\n"
-    + "".join(f"{0.01 * i:.2f},{1.8 * i:.4f},{'' if i % 3 else f'{1.8 * i:.4f}'},{-0.68 * i:.4f}\n" for i in range(40))
+VALID = "time_s,gyro_angle_deg,table_angle_deg,pattern_angle_deg\n" + "".join(
+    f"{0.01 * i:.2f},{1.8 * i:.4f},{'' if i % 3 else f'{1.8 * i:.4f}'},{-0.68 * i:.4f}\n" for i in range(40)
 )
 
 

@@ -6,9 +6,9 @@ import pytest
 
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog, iter_log_chunks, read_log, sidecar_paths, write_log, write_table
-from cvgnav.params import DEG
-from cvgnav.profiles import ReferenceSegments, RateSteps
+from cvgnav.profiles import RateSteps, ReferenceSegments
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 
 @pytest.fixture
@@ -16,7 +16,11 @@ def sim(rng):
     return simulate(
         __import__("cvgnav.params", fromlist=["SEED_GYRO"]).SEED_GYRO,
         RateSteps((60 * DEG, -90 * DEG), 2.0),
-        duration=4.0, sample_rate=100.0, reference=ReferenceSegments.parse("0-1,3-4"), rng=rng, seed=7,
+        duration=4.0,
+        sample_rate=100.0,
+        reference=ReferenceSegments.parse("0-1,3-4"),
+        rng=rng,
+        seed=7,
     )
 
 
@@ -71,7 +75,7 @@ BAD_CSV = [
     ("time_s,gyro_angle_deg\n0,1\n1,inf\n", "row 2, column 'gyro_angle_deg': infinite value"),
     ("time_s,gyro_angle_deg,table_angle_deg\n0,1,x\n1,2,\n", "row 1, column 'table_angle_deg'"),
     ("time_s,gyro_angle_deg,gyro_angle_deg\n0,1,1\n1,2,2\n", "appears twice"),
-    ('time_s,gyro_angle_deg\n0,1\n1,2,3,4\n', "cannot read CSV log"),
+    ("time_s,gyro_angle_deg\n0,1\n1,2,3,4\n", "cannot read CSV log"),
 ]
 
 
@@ -173,8 +177,26 @@ def test_the_committed_sample_is_what_its_command_makes(tmp_path):
 
     sample = Path(__file__).resolve().parents[1] / "data" / "sample_steps.csv"
     out = tmp_path / "again.csv"
-    assert main(["simulate", "--profile", "steps:90,-180,270@10", "--duration", "30", "--sample-rate", "50",
-                 "--reference", "0-12", "--seed", "7", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--profile",
+                "steps:90,-180,270@10",
+                "--duration",
+                "30",
+                "--sample-rate",
+                "50",
+                "--reference",
+                "0-12",
+                "--seed",
+                "7",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     pd.testing.assert_frame_equal(read_log(out).frame, read_log(sample).frame, check_exact=False, rtol=1e-12)
 
 

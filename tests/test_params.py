@@ -3,7 +3,8 @@ import math
 import pytest
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG, SEED_GYRO, GyroParameters, bryan_factor_cylinder
+from cvgnav.params import SEED_GYRO, GyroParameters, bryan_factor_cylinder
+from cvgnav.units import DEG
 
 
 def test_bryan_factor_of_the_thesis_cylinder():
@@ -41,8 +42,17 @@ def test_toml_round_trip(tmp_path):
     path = tmp_path / "gyro.toml"
     path.write_text(p.to_toml())
     q = GyroParameters.from_toml(path)
-    for name in ("resonant_frequency", "quality_factor", "quality_factor_mismatch", "frequency_mismatch",
-                 "bryan_factor", "theta_tau", "theta_omega", "drift", "readout_noise"):
+    for name in (
+        "resonant_frequency",
+        "quality_factor",
+        "quality_factor_mismatch",
+        "frequency_mismatch",
+        "bryan_factor",
+        "theta_tau",
+        "theta_omega",
+        "drift",
+        "readout_noise",
+    ):
         assert getattr(q, name) == pytest.approx(getattr(p, name), rel=1e-14, abs=1e-18)
 
 

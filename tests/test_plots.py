@@ -9,15 +9,17 @@ from matplotlib.image import imread
 from cvgnav import batch, plots
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG
 
 
 @pytest.fixture(scope="module")
 def log():
-    result = simulate(SEED_GYRO, ConstantRate(180 * DEG), duration=20.0, sample_rate=500.0,
-                      rng=np.random.default_rng(3))
+    result = simulate(
+        SEED_GYRO, ConstantRate(180 * DEG), duration=20.0, sample_rate=500.0, rng=np.random.default_rng(3)
+    )
     return TurntableLog.from_simulation(result)
 
 
@@ -64,8 +66,9 @@ def test_thesis_figures_reject_other_results_and_missing_folder(log, tmp_path):
 def test_rate_sweep_figure(tmp_path):
     rates = np.array([30.0, 60.0, 180.0, 720.0])
     closed = 1.0 / rates
-    path = plots.rate_sweep_figure(rates, {"closed form": closed, "fit": closed * 0.99}, tmp_path / "sweep.png",
-                                   sigmas={"fit": closed * 0.01})
+    path = plots.rate_sweep_figure(
+        rates, {"closed form": closed, "fit": closed * 0.99}, tmp_path / "sweep.png", sigmas={"fit": closed * 0.01}
+    )
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(InputError, match="already exists"):
         plots.rate_sweep_figure(rates, {"closed form": closed}, path)

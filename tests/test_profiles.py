@@ -3,8 +3,8 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from cvgnav.errors import InputError
-from cvgnav.params import DEG
-from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate, TabulatedProfile, parse_profile
+from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate, parse_profile
+from cvgnav.units import DEG
 
 
 @pytest.mark.parametrize(

@@ -5,8 +5,9 @@ import pytest
 from scipy import signal
 
 from cvgnav import ratemode
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, RateSteps
+from cvgnav.units import DEG
 
 
 @pytest.mark.parametrize("reference_angle", [0.0, 30 * DEG])
@@ -40,7 +41,9 @@ def test_bandwidth_closed_loop_is_the_loop_and_open_loop_is_tau():
     closed = ratemode.simulate_rate_mode(p, prof, t, bandwidth=20.0)
     # the PI loop's reading follows (K_p s + K_i) / (s^2 + K_p s + K_i), w_n = 2 pi 20 Hz, zeta = 0.7
     wn, zeta = 2 * np.pi * 20.0, 0.7
-    tt, yy = signal.step(signal.lti([2 * zeta * wn, wn * wn], [1, 2 * zeta * wn, wn * wn]), T=np.linspace(0, 0.1, 100001))
+    tt, yy = signal.step(
+        signal.lti([2 * zeta * wn, wn * wn], [1, 2 * zeta * wn, wn * wn]), T=np.linspace(0, 0.1, 100001)
+    )
     expected = tt[np.argmax(yy > 1 - np.exp(-1))]
     # to within one carrier period, the update interval of the digital loop
     assert _time_constant(closed, 0.5) == pytest.approx(expected, abs=1 / p.resonant_frequency)

@@ -3,8 +3,6 @@
 import re
 from pathlib import Path
 
-import pytest
-
 from cvgnav.cli import main
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample_steps.csv"
@@ -19,8 +17,15 @@ def test_report_is_self_contained_and_complete(tmp_path, capsys):
     assert not re.search(r'(src|href)="(http|//|file:)', page)
     images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert len(images) == 4 and all(len(i) > 10_000 for i in images)
-    for text in ("The log", "The corrections", "gyro (uncorrected)", "lsq", "ekf", "assumes a constant table rate",
-                 "simulator sidecar"):
+    for text in (
+        "The log",
+        "The corrections",
+        "gyro (uncorrected)",
+        "lsq",
+        "ekf",
+        "assumes a constant table rate",
+        "simulator sidecar",
+    ):
         assert text in page
     # a report is never written over an existing file
     assert main(["report", str(SAMPLE), "--out", str(out)]) == 2

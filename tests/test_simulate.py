@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
 
-from cvgnav.params import DEG, DEG_PER_H, DEG_PER_RT_H, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
+from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
 
 def test_same_seed_same_numbers():
@@ -46,8 +47,14 @@ def test_constant_drift_of_the_indicated_angle(rng):
 
 
 def test_reference_segments_in_the_log(rng):
-    r = simulate(SEED_GYRO, ConstantRate(10 * DEG), duration=10, sample_rate=10,
-                 reference=ReferenceSegments.parse("2-4"), rng=rng)
+    r = simulate(
+        SEED_GYRO,
+        ConstantRate(10 * DEG),
+        duration=10,
+        sample_rate=10,
+        reference=ReferenceSegments.parse("2-4"),
+        rng=rng,
+    )
     frame = r.to_frame()
     inside = frame["table_angle_deg"].notna()
     assert frame.loc[inside, "time_s"].min() == pytest.approx(2.0)

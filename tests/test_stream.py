@@ -8,16 +8,23 @@ from cvgnav import ekf
 from cvgnav.cli import main
 from cvgnav.errors import InputError
 from cvgnav.logio import read_log, write_log
-from cvgnav.params import DEG, SEED_GYRO
+from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.stream import correct_stream
+from cvgnav.units import DEG
 
 
 @pytest.fixture
 def log_path(tmp_path):
-    sim = simulate(SEED_GYRO, SineRate(120 * DEG, 80 * DEG, 6.0), duration=20, sample_rate=200,
-                   reference=ReferenceSegments(((0.0, 8.0),)), rng=np.random.default_rng(4))
+    sim = simulate(
+        SEED_GYRO,
+        SineRate(120 * DEG, 80 * DEG, 6.0),
+        duration=20,
+        sample_rate=200,
+        reference=ReferenceSegments(((0.0, 8.0),)),
+        rng=np.random.default_rng(4),
+    )
     path = tmp_path / "run.csv"
     write_log(sim, path)
     return path
@@ -59,14 +66,45 @@ def test_failure_leaves_nothing(tmp_path):
 
 def test_command_line_stream(tmp_path, log_path, capsys):
     out, summary = tmp_path / "o.csv", tmp_path / "s.json"
-    assert main(["correct", str(log_path), "--method", "ekf", "--stream", "--chunk-rows", "500",
-                 "--out", str(out), "--summary", str(summary)]) == 0
+    assert (
+        main(
+            [
+                "correct",
+                str(log_path),
+                "--method",
+                "ekf",
+                "--stream",
+                "--chunk-rows",
+                "500",
+                "--out",
+                str(out),
+                "--summary",
+                str(summary),
+            ]
+        )
+        == 0
+    )
     truth = read_log(log_path).true_case_angle() / DEG
     corrected = pd.read_csv(out)["corrected_angle_deg"].to_numpy()
     assert np.sqrt(np.mean((corrected - truth) ** 2)) < 1.5 * 0.087
     capsys.readouterr()
-    assert main(["correct", str(log_path), "--method", "ekf", "--stream", "--smooth",
-                 "--out", str(tmp_path / "x.csv"), "--summary", str(tmp_path / "x.json")]) == 2
+    assert (
+        main(
+            [
+                "correct",
+                str(log_path),
+                "--method",
+                "ekf",
+                "--stream",
+                "--smooth",
+                "--out",
+                str(tmp_path / "x.csv"),
+                "--summary",
+                str(tmp_path / "x.json"),
+            ]
+        )
+        == 2
+    )
     assert "--smooth" in capsys.readouterr().err
 
 
@@ -76,13 +114,38 @@ def test_streamed_calibration_equals_the_whole_log(tmp_path, log_path):
     cal_log = read_log(log_path)
     cal = Calibration.from_ekf(ekf.correct_log(cal_log), cal_log)
     cal.save(tmp_path / "cal.json")
-    sim = simulate(SEED_GYRO, SineRate(-90 * DEG, 40 * DEG, 4.0), duration=10, sample_rate=200,
-                   reference=ReferenceSegments(()), rng=np.random.default_rng(9))
+    sim = simulate(
+        SEED_GYRO,
+        SineRate(-90 * DEG, 40 * DEG, 4.0),
+        duration=10,
+        sample_rate=200,
+        reference=ReferenceSegments(()),
+        rng=np.random.default_rng(9),
+    )
     field = tmp_path / "field.parquet"
     write_log(sim, field)
-    assert main(["correct", str(field), "--method", "ekf", "--stream", "--chunk-rows", "333", "--calibration",
-                 str(tmp_path / "cal.json"), "--ekf", "readout_noise_deg=0.087",
-                 "--out", str(tmp_path / "o.csv"), "--summary", str(tmp_path / "o.json")]) == 0
+    assert (
+        main(
+            [
+                "correct",
+                str(field),
+                "--method",
+                "ekf",
+                "--stream",
+                "--chunk-rows",
+                "333",
+                "--calibration",
+                str(tmp_path / "cal.json"),
+                "--ekf",
+                "readout_noise_deg=0.087",
+                "--out",
+                str(tmp_path / "o.csv"),
+                "--summary",
+                str(tmp_path / "o.json"),
+            ]
+        )
+        == 0
+    )
     whole = apply_calibration(read_log(field), cal, settings=ekf.EkfSettings(readout_noise_deg=0.087))
     streamed = pd.read_csv(tmp_path / "o.csv")
     np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-12)
