@@ -1,0 +1,98 @@
+"""Checks shared by every entry point: each written once, each one clear line.
+
+A value a user gives (a Bryan factor, a setting, a parameter) is checked where
+it enters, against the range the model and the memory can take, and refused
+with an :class:`~cvgnav.errors.InputError` that names it; the command line
+turns that into one line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import math
+
+from cvgnav.errors import InputError
+
+BRYAN_FACTOR_RANGE = (1e-3, 1.0)
+"""Accepted Bryan factors: real resonators have 0.2-0.5 (ring, hemisphere,
+cylinder); below 1e-3 the indicated angle -theta/k overflows any log."""
+
+
+def finite(name: str, value: float, *, low: float | None = None, high: float | None = None) -> float:
+    """Check that ``value`` is a finite number inside [low, high].
+
+    Parameters
+    ----------
+    name : str
+        How the user knows the value (an option or key name), for the message.
+    value : float
+        The value.
+    low, high : float, optional
+        Inclusive bounds.
+
+    Returns
+    -------
+    float
+        ``value`` as a float.
+
+    Raises
+    ------
+    InputError
+        When ``value`` is not a number, not finite or out of range.
+    """
+    try:
+        number = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    if low is not None and number < low:
+        raise InputError(f"{name} must be at least {low:g}, got {number:g}")
+    if high is not None and number > high:
+        raise InputError(f"{name} must be at most {high:g}, got {number:g}")
+    return number
+
+
+def bryan_factor(value: float, *, source: str = "--bryan-factor") -> float:
+    """Check a Bryan factor k (DESIGN 2.1): finite and within :data:`BRYAN_FACTOR_RANGE`.
+
+    Parameters
+    ----------
+    value : float
+        k, dimensionless.
+    source : str
+        Where it came from (an option, a file), for the message.
+
+    Returns
+    -------
+    float
+        k.
+    """
+    low, high = BRYAN_FACTOR_RANGE
+    try:
+        k = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{source}: the Bryan factor must be a number, got {value!r}") from None
+    if not (math.isfinite(k) and low <= k <= high):
+        raise InputError(f"{source}: the Bryan factor must lie in [{low:g}, {high:g}], got {value!r}")
+    return k
+
+
+def no_reference(name: str, method: str) -> InputError:
+    """The one message for a method that needs reference samples and got none.
+
+    Parameters
+    ----------
+    name : str
+        The log's name.
+    method : str
+        The method or command that needs them.
+
+    Returns
+    -------
+    InputError
+        To be raised by the caller.
+    """
+    return InputError(
+        f"{name}: no reference samples (table_angle_deg is empty or absent): {method} "
+        "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
+    )
