@@ -1,21 +1,353 @@
-"""Writing cvgnav's outputs (tables, JSON documents, simulated logs).
+"""Writing cvgnav's outputs: output sets that are whole or absent (DESIGN 5, issue 10).
 
-Outputs are written to a temporary file beside the target and renamed, so
-a failure never leaves a half-written file, and an existing file is never
-replaced unless ``force`` is given.
+A run declares every file it will write (log, sidecars, table, summary,
+calibration, figures) up front as one :class:`OutputSet`. In the ``with``
+block each is written into a staging folder ``.cvgnav-tmp-<pid>-XXXXXXXX/``
+in the target's own folder (same filesystem). Only when the block ends
+without an exception are they moved in: the results in the order declared
+(table, summary, calibration; a log after its sidecars, so that it never
+exists without them), then the figures. On any exception, Ctrl-C, SIGTERM
+or SIGHUP the staging folder is removed and nothing is written.
+
+- **Without force** a target is created, never replaced. It is checked up
+  front (one line naming every existing target, before any work) and again
+  when it is moved in, by a hard link that fails if the file appeared in the
+  meantime; so of two concurrent runs with the same targets one writes its
+  whole set and the other is refused. If a later file of the set fails to
+  move in, those this run already moved in are taken out again.
+- **With force** existing files are replaced (``os.replace``); if a later
+  file fails, the earlier ones are put back as they were.
+- **Guards compare files, not strings**: a target that is an input of the
+  run (``protect``: the log, whose sidecars are added, profile tables,
+  calibrations read) is refused even with force, through any spelling,
+  symlink or hard link; so are two targets naming one file and a target that
+  is a folder. A dangling symlink counts as an existing file. A missing
+  target folder is refused unless ``create_folders`` (then the folders made
+  are removed again if the set is not written).
+- **A failed write** (disk full, no permission, read-only filesystem, out of
+  memory) is one :class:`OutputError` line naming the target.
+
+SIGKILL (the out-of-memory killer, ``kill -9``) and power loss cannot be
+caught: what is left is a hidden ``.cvgnav-tmp-<pid>-*`` folder. The next run
+that writes into the same folder removes it: every open set holds a lock on
+its staging folder (``flock``, released by the kernel when the process dies),
+and a staging folder nobody holds is stale. The staged files are not synced
+to disk before they are moved in.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import shutil
+import sys
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from cvgnav.errors import InputError
+from cvgnav.errors import CvgnavError, InputError
+from cvgnav.staging import (
+    STAGING_PREFIX,
+    Target,
+    check_targets,
+    create_exclusive,
+    folder_locks,
+    install_handlers,
+    lock_staging,
+    ordinary_permissions,
+    remove_stale,
+    restore_handlers,
+    signals_held,
+)
+from cvgnav.staging import Interrupted as Interrupted
+from cvgnav.staging import ordinary_permissions as _ordinary_permissions  # noqa: F401 (logio re-exports it)
+from cvgnav.staging import remove_stale_staging as remove_stale_staging
+
+# Interrupted (SIGTERM or SIGHUP in an open set) and remove_stale_staging are public here too.
+
+_PREVIOUS_PREFIX = ".cvgnav-previous-"
+WRITE_CHUNK_ROWS = 100_000
+_DEFAULT_WRITE_CHUNK_ROWS = WRITE_CHUNK_ROWS
+# errors that can only come from writing, whatever file they name
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
+
+
+class OutputError(InputError):
+    """A file of an output set could not be written: one line naming it; nothing of the set is left."""
+
+
+def check_writable(paths: Iterable[str | Path], *, force: bool = False, protect: Iterable[str | Path] = ()) -> None:
+    """Refuse, in one line, targets that cannot be written (the up-front checks of :class:`OutputSet`).
+
+    Parameters
+    ----------
+    paths : iterable of str or Path
+        The files a run will write.
+    force : bool
+        Existing files may be replaced.
+    protect : iterable of str or Path
+        The run's inputs (a log's sidecars are added), never to be written over.
+
+    Raises
+    ------
+    InputError
+        A target exists (without ``force``; a dangling symlink counts), is a
+        folder, is an input, is named twice, or its folder is missing or
+        not writable.
+    """
+    check_targets(paths, force=force, protect=protect)
+
+
+def _write_failure(target: str | Path, exc: BaseException) -> OutputError:
+    if isinstance(exc, MemoryError):
+        return OutputError(f"{target}: out of memory while writing it; nothing was written")
+    reason = os.strerror(exc.errno) if getattr(exc, "errno", None) else (str(exc) or type(exc).__name__)
+    return OutputError(f"{target}: cannot write: {reason}; nothing was written")
+
+
+# --- the output set ------------------------------------------------------------------
+
+_STAGED: dict[str, tuple["OutputSet", Target]] = {}
+
+
+class OutputSet:
+    """The files of one run, written whole or not at all (see the module notes).
+
+    Parameters
+    ----------
+    results : iterable of str or Path
+        The result files, moved in in this order (data table, summary,
+        calibration; for a log: :func:`log_outputs`).
+    figures : iterable of str or Path
+        Figures, moved in after every result.
+    force : bool
+        Replace existing files (never inputs, never folders).
+    protect : iterable of str or Path
+        The run's inputs: the log (its sidecars are added), profile tables,
+        calibrations read.
+    create_folders : bool
+        Make missing target folders (removed again if the set is not written)
+        instead of refusing.
+
+    Raises
+    ------
+    InputError
+        At construction, before any work: the refusals of :func:`check_writable`.
+
+    Examples
+    --------
+    >>> with OutputSet([out, summary], figures=pngs, protect=[log]) as outputs:  # doctest: +SKIP
+    ...     write_table(frame, out, into=outputs)
+    ...     write_json(doc, summary, into=outputs)
+    ...     fig.savefig(outputs.path(pngs[0]))
+    """
+
+    def __init__(
+        self,
+        results: Iterable[str | Path],
+        *,
+        figures: Iterable[str | Path] = (),
+        force: bool = False,
+        protect: Iterable[str | Path] = (),
+        create_folders: bool = False,
+    ):
+        self.force = bool(force)
+        declared = [*map(Path, results), *map(Path, figures)]
+        self._targets, self._folders = check_targets(
+            declared, force=self.force, protect=protect, create_folders=create_folders
+        )
+        self._staging: dict[Path, Path] = {}
+        self._locks: list[int] = []
+        self._made: list[Path] = []
+        self._handlers = False
+        self._state = "new"
+        self.written: list[Path] = []
+
+    @property
+    def targets(self) -> tuple[Path, ...]:
+        """The declared files as given, in the order they move in."""
+        return tuple(t.given for t in self._targets)
+
+    def _target(self, path: str | Path) -> Target:
+        path = Path(path)
+        location = path.parent.resolve() / path.name
+        for target in self._targets:
+            if target.location == location:
+                return target
+        raise ValueError(f"{path}: not a target of this output set ({', '.join(map(str, self.targets))})")
+
+    def path(self, target: str | Path) -> Path:
+        """Where to write ``target`` inside the ``with`` block (its staging file).
+
+        Parameters
+        ----------
+        target : str or Path
+            One of the declared files, in any spelling.
+
+        Returns
+        -------
+        Path
+            A file in the staging folder, with the target's name.
+        """
+        found = self._target(target)
+        if self._state != "open":
+            raise RuntimeError("OutputSet.path is for use inside the with block")
+        return self._staging[found.location.parent] / found.location.name
+
+    def folder(self, folder: str | Path) -> Path:
+        """The staging folder for the targets in ``folder`` (for writers that take a folder).
+
+        Parameters
+        ----------
+        folder : str or Path
+            The folder of some declared targets.
+
+        Returns
+        -------
+        Path
+            The staging folder; a file ``name`` written there becomes ``folder / name``.
+        """
+        if self._state != "open":
+            raise RuntimeError("OutputSet.folder is for use inside the with block")
+        try:
+            return self._staging[Path(folder).resolve()]
+        except KeyError:
+            raise ValueError(f"{folder}: no target of this output set is in it") from None
+
+    def __enter__(self) -> "OutputSet":
+        if self._state != "new":
+            raise RuntimeError("an OutputSet is entered once")
+        self._state = "open"
+        try:
+            with signals_held():
+                self._open()
+        except BaseException as exc:
+            with signals_held():
+                self._close()
+            if isinstance(exc, (OSError, MemoryError)) and not isinstance(exc, CvgnavError):
+                raise _write_failure(self._targets[0].given, exc) from None
+            raise
+        return self
+
+    def _open(self) -> None:
+        for folder in self._folders:
+            os.mkdir(folder)
+            self._made.append(folder)
+        folders = list(dict.fromkeys(t.location.parent for t in self._targets))
+        with folder_locks(folders):  # no stale-folder sweep between a mkdtemp and its lock
+            for folder in folders:
+                remove_stale(folder)
+                staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=folder))
+                self._staging[folder] = staging
+                self._locks.append(lock_staging(staging))
+        for target in self._targets:
+            _STAGED[str(self.path(target.given))] = (self, target)
+        self._handlers = install_handlers()
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        with signals_held():
+            try:
+                if exc_type is None:
+                    self._commit()
+            finally:
+                self._close()
+        if isinstance(exc, MemoryError):
+            raise _write_failure(self._names(), exc) from None
+        if isinstance(exc, OSError) and not isinstance(exc, CvgnavError):
+            target = self._staged_target(exc.filename) or self._staged_target(exc.filename2)
+            if target is not None or exc.errno in _WRITE_ERRNOS:
+                raise _write_failure(target or self._names(), exc) from None
+        return False
+
+    def _names(self) -> str:
+        return ", ".join(map(str, self.targets))
+
+    def _staged_target(self, filename) -> Path | None:
+        """The target whose staging file ``filename`` is (or is inside), if any."""
+        if not filename or not isinstance(filename, (str, os.PathLike)):
+            return None
+        path = Path(os.path.abspath(filename))
+        for staging in self._staging.values():
+            if staging in path.parents:
+                hit = _STAGED.get(str(staging / path.relative_to(staging).parts[0]))
+                return hit[1].given if hit is not None else None
+        return None
+
+    def _commit(self) -> None:
+        staged = [(target, self.path(target.given)) for target in self._targets]
+        for target, path in staged:
+            if not path.is_file():
+                raise RuntimeError(f"{target.given}: declared as an output but never written")
+            ordinary_permissions(path)
+        done = []
+        with folder_locks(self._staging):
+            try:
+                for target, path in staged:
+                    done.append(self._move_in(target, path))
+            except BaseException as exc:
+                self._roll_back(done)
+                failed = staged[len(done)][0].given
+                if isinstance(exc, FileExistsError):
+                    raise OutputError(
+                        f"{failed}: already exists (written by another run meanwhile); nothing of this run was written"
+                    ) from None
+                if isinstance(exc, (OSError, MemoryError)):
+                    raise _write_failure(failed, exc) from None
+                raise
+        self.written = [target.given for target in self._targets]
+
+    def _move_in(self, target: Target, staged: Path) -> tuple[Target, tuple[int, int], Path | None]:
+        """Move one file in; returns what undoing it needs (its identity, the file it replaced)."""
+        previous = None
+        if self.force:
+            if os.path.lexists(target.location):
+                previous = staged.with_name(_PREVIOUS_PREFIX + staged.name)
+                try:
+                    os.link(target.location, previous, follow_symlinks=False)
+                except OSError:
+                    previous = None  # no hard links here: an undo removes the new file only
+            os.replace(staged, target.location)
+        else:
+            create_exclusive(staged, target.location)
+        info = os.lstat(target.location)
+        return target, (info.st_dev, info.st_ino), previous
+
+    @staticmethod
+    def _roll_back(done) -> None:
+        for target, identity, previous in reversed(done):
+            with contextlib.suppress(OSError):
+                info = os.lstat(target.location)
+                if (info.st_dev, info.st_ino) != identity:
+                    continue  # not ours any more
+                if previous is not None:
+                    os.replace(previous, target.location)
+                else:
+                    os.unlink(target.location)
+
+    def _close(self) -> None:
+        for key in [key for key, (owner, _target) in _STAGED.items() if owner is self]:
+            del _STAGED[key]
+        for staging in self._staging.values():
+            shutil.rmtree(staging, ignore_errors=True)
+        for fd in self._locks:
+            os.close(fd)
+        self._locks.clear()
+        if not self.written:
+            for folder in reversed(self._made):
+                with contextlib.suppress(OSError):
+                    os.rmdir(folder)
+        if self._handlers:
+            self._handlers = False
+            restore_handlers()
+        self._state = "closed"
+
+
+# --- the single-file helpers ------------------------------------------------------------
 
 
 def _kind(path: Path) -> str:
@@ -24,60 +356,90 @@ def _kind(path: Path) -> str:
     return _kind(path)
 
 
-def check_writable(paths, *, force: bool = False) -> None:
-    """Refuse (one line) if any target exists and ``force`` is not given, or its folder is missing."""
-    for path in map(Path, paths):
-        if path.exists() and not force:
-            raise InputError(f"{path}: already exists; not overwritten (use --force to replace it)")
-        if not path.parent.is_dir():
-            raise InputError(f"{path}: folder {path.parent} does not exist")
+def _into(path: Path, into: OutputSet | None) -> tuple[Path, OutputSet | None]:
+    """The target and its set: ``into``'s, or the open set ``path`` is a staging file of."""
+    hit = _STAGED.get(os.path.abspath(path)) if into is None else None
+    if hit is not None:
+        return hit[1].given, hit[0]
+    return path, into
 
 
-def _ordinary_permissions(path) -> None:
-    """Mkstemp makes a file private (0600); give it the permissions a plain open() would."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the target's folder, then rename."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+@contextlib.contextmanager
+def _destination(path: str | Path, *, force: bool, into: OutputSet | None) -> Iterator[Path]:
+    """Where to write ``path``: its staging file in an open set, else in a set of its own."""
+    target, into = _into(Path(path), into)
+    if into is None:
+        with OutputSet([target], force=force) as outputs, _destination(target, force=force, into=outputs) as staged:
+            yield staged
+        return
+    staged = into.path(target)
     try:
-        write(Path(tmp))
-        _ordinary_permissions(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        yield staged
+    except BaseException as exc:
+        staged.unlink(missing_ok=True)  # never a partial file moved in later
+        if isinstance(exc, (OSError, MemoryError)) and not isinstance(exc, CvgnavError):
+            raise _write_failure(target, exc) from None
         raise
 
 
-class TableWriter:
-    """Write a table chunk by chunk (CSV or Parquet by suffix), atomically.
+def _atomic_write(path: str | Path, write: Callable[[Path], object], *, force: bool = True, into=None) -> None:
+    """Write ``path`` through ``write(staging_path)``, whole or not at all (replaces, as before, by default)."""
+    with _destination(path, force=force, into=into) as staged:
+        write(staged)
 
-    Use as a context manager: the rows go to a temporary file beside the
-    target, which is renamed over it only when the ``with`` block ends
-    without an error; on an error the temporary file is removed.
+
+class TableWriter:
+    """Write a table chunk by chunk (CSV or Parquet by suffix), whole or not at all.
+
+    Use as a context manager: the rows go to a staging file that becomes the
+    target only when the ``with`` block ends without an error (or, with
+    ``into``, when that set is written).
+
+    Parameters
+    ----------
+    path : str or Path
+        The target (.csv, .parquet or .pq).
+    force : bool
+        Replace an existing file (ignored with ``into``: the set decides).
+    into : OutputSet, optional
+        The output set ``path`` belongs to.
     """
 
-    def __init__(self, path: str | Path, *, force: bool = False):
+    def __init__(self, path: str | Path, *, force: bool = False, into: OutputSet | None = None):
         self.path = Path(path)
         self.kind = _kind(self.path)
         self.force = force
+        self.into = into
         self._tmp = None
         self._parquet = None
         self._rows = 0
+        self._stack = None
 
     def __enter__(self) -> "TableWriter":
-        check_writable([self.path], force=self.force)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
+        stack = contextlib.ExitStack()
+        self._tmp = stack.enter_context(_destination(self.path, force=self.force, into=self.into))
+        stack.callback(self._close_parquet)
+        self._stack = stack
+        try:
+            open(self._tmp, "wb").close()
+        except BaseException:
+            if not stack.__exit__(*sys.exc_info()):
+                raise
         return self
 
+    def _close_parquet(self) -> None:
+        if self._parquet is not None:
+            self._parquet.close()
+            self._parquet = None
+
     def write(self, frame: pd.DataFrame) -> None:
-        """Append rows (the first call fixes the columns)."""
+        """Append rows (the first call fixes the columns).
+
+        Parameters
+        ----------
+        frame : pandas.DataFrame
+            The next rows.
+        """
         if self.kind == "csv":
             frame.to_csv(self._tmp, mode="w" if self._rows == 0 else "a", header=self._rows == 0, index=False)
         else:
@@ -91,34 +453,41 @@ class TableWriter:
         self._rows += len(frame)
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        if self._parquet is not None:
-            self._parquet.close()
-        if exc_type is not None:
-            self._tmp.unlink(missing_ok=True)
-            return False
-        _ordinary_permissions(self._tmp)
-        os.replace(self._tmp, self.path)
-        return False
-
-
-WRITE_CHUNK_ROWS = 100_000
-_DEFAULT_WRITE_CHUNK_ROWS = WRITE_CHUNK_ROWS
+        return bool(self._stack.__exit__(exc_type, exc, tb))
 
 
 def _write_chunk_rows() -> int:
     """The chunk size in effect: this module's, unless an older caller set it on :mod:`cvgnav.logio`."""
-    import sys
-
     legacy = getattr(sys.modules.get("cvgnav.logio"), "WRITE_CHUNK_ROWS", _DEFAULT_WRITE_CHUNK_ROWS)
     return legacy if legacy != _DEFAULT_WRITE_CHUNK_ROWS else WRITE_CHUNK_ROWS
 
 
-def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False, progress: bool = True) -> Path:
-    """Write a table as CSV or Parquet (by suffix), atomically.
+def write_table(
+    frame: pd.DataFrame, path: str | Path, *, force: bool = False, progress: bool = True, into: OutputSet | None = None
+) -> Path:
+    """Write a table as CSV or Parquet (by suffix), whole or not at all.
 
     Large tables go out in chunks of :data:`WRITE_CHUNK_ROWS` rows behind a
     progress bar (on a terminal): writing a long CSV takes longer than
     simulating it.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table.
+    path : str or Path
+        The target (.csv, .parquet or .pq), or a staging path from :meth:`OutputSet.path`.
+    force : bool
+        Replace an existing file (ignored with ``into``).
+    progress : bool
+        Show a progress bar for large tables.
+    into : OutputSet, optional
+        The output set ``path`` belongs to.
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
     path = Path(path)
     _kind(path)
@@ -130,41 +499,81 @@ def write_table(frame: pd.DataFrame, path: str | Path, *, force: bool = False, p
         bar = tqdm(
             total=len(frame), unit="row", unit_scale=True, desc=f"writing {path.name}", leave=False, disable=None
         )
-    with TableWriter(path, force=force) as writer:
-        for start in range(0, max(len(frame), 1), rows):
-            writer.write(frame.iloc[start : start + rows])
-            if bar is not None:
-                bar.update(min(rows, len(frame) - start))
-    if bar is not None:
-        bar.close()
+    try:
+        with TableWriter(path, force=force, into=into) as writer:
+            for start in range(0, max(len(frame), 1), rows):
+                writer.write(frame.iloc[start : start + rows])
+                if bar is not None:
+                    bar.update(min(rows, len(frame) - start))
+    finally:
+        if bar is not None:
+            bar.close()
     return path
 
 
-def write_json(data: dict, path: str | Path, *, force: bool = False) -> Path:
-    """Write a JSON document atomically (NaN written as null)."""
+def _json_clean(value):
+    if isinstance(value, dict):
+        return {k: _json_clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def write_json(data: dict, path: str | Path, *, force: bool = False, into: OutputSet | None = None) -> Path:
+    """Write a JSON document (NaN written as null), whole or not at all.
+
+    Parameters
+    ----------
+    data : dict
+        The document (numpy scalars allowed).
+    path : str or Path
+        The target, or a staging path from :meth:`OutputSet.path`.
+    force : bool
+        Replace an existing file (ignored with ``into``).
+    into : OutputSet, optional
+        The output set ``path`` belongs to.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
-    check_writable([path], force=force)
-
-    def clean(value):
-        if isinstance(value, dict):
-            return {k: clean(v) for k, v in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [clean(v) for v in value]
-        if isinstance(value, (np.floating, float)):
-            return float(value) if np.isfinite(value) else None
-        if isinstance(value, np.integer):
-            return int(value)
-        if isinstance(value, np.bool_):
-            return bool(value)
-        return value
-
-    text = json.dumps(clean(data), indent=2, sort_keys=False) + "\n"
-    _atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
+    text = json.dumps(_json_clean(data), indent=2, sort_keys=False) + "\n"
+    _atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"), force=force, into=into)
     return path
 
 
-def write_log(result, path: str | Path, *, force: bool = False) -> list[Path]:
-    """Write a simulated run: the log, its ``.sim.json`` and its truth file.
+def log_outputs(path: str | Path) -> list[Path]:
+    """The files of a simulated log, in the order to declare them: sidecars first, the log last.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log (.csv or .parquet).
+
+    Returns
+    -------
+    list of Path
+        ``[LOG.sim.json, LOG.truth.<suffix>, LOG]``: moved in in this order,
+        a log never exists without its sidecars.
+    """
+    from cvgnav.logio import sidecar_paths
+
+    path = Path(path)
+    return [*sidecar_paths(path), path]
+
+
+def write_log(
+    result, path: str | Path, *, force: bool = False, into: OutputSet | None = None, protect: Iterable[str | Path] = ()
+) -> list[Path]:
+    """Write a simulated run as one output set: the log, its ``.sim.json`` and its truth file.
 
     Parameters
     ----------
@@ -173,26 +582,28 @@ def write_log(result, path: str | Path, *, force: bool = False) -> list[Path]:
     path : str or Path
         The log file (.csv or .parquet); the sidecars go beside it.
     force : bool
-        Replace existing files.
+        Replace existing files (ignored with ``into``).
+    into : OutputSet, optional
+        A set that declares the three files (:func:`log_outputs`); else the
+        three are a set of their own.
+    protect : iterable of str or Path
+        Inputs never to be written over (a profile table read).
 
     Returns
     -------
     list of Path
-        The three files written.
+        The log, its ``.sim.json`` and its truth file.
     """
-    path = Path(path)
-    _kind(path)
     from cvgnav.logio import SIDECAR_FORMAT, sidecar_paths
 
+    path, into = _into(Path(path), into)
+    _kind(path)
     meta_path, truth_path = sidecar_paths(path)
-    check_writable([path, meta_path, truth_path], force=force)
-    meta = {
-        "format": SIDECAR_FORMAT,
-        "log": path.name,
-        "gyro": result.params.to_dict(),
-        "settings": result.settings,
-    }
-    write_table(result.to_frame(), path, force=force)
-    write_table(result.truth_frame(), truth_path, force=force)
-    write_json(meta, meta_path, force=force)
+    meta = {"format": SIDECAR_FORMAT, "log": path.name, "gyro": result.params.to_dict(), "settings": result.settings}
+    with contextlib.ExitStack() as stack:
+        if into is None:
+            into = stack.enter_context(OutputSet(log_outputs(path), force=force, protect=protect))
+        write_table(result.to_frame(), path, into=into)
+        write_table(result.truth_frame(), truth_path, into=into)
+        write_json(meta, meta_path, into=into)
     return [path, meta_path, truth_path]
