@@ -178,14 +178,15 @@ class LsqResult:
         """Covariance of :attr:`parameters` (first-order propagation from (c, s_tau)), shape (P, P)."""
         return self._physical[1]
 
-    def _lookup(self, name: str) -> tuple[np.ndarray, np.ndarray, int] | None:
+    def _estimate(self, name: str) -> tuple[float, float]:
         for names, x, cov in (
             (self.parameter_names, self.parameters, self.covariance),
             (self.coefficient_names, self.coefficients, self.coefficient_covariance),
         ):
             if name in names:
-                return x, cov, names.index(name)
-        return None
+                i = names.index(name)
+                return float(x[i]), float(math.sqrt(max(cov[i, i], 0.0)))
+        return math.nan, math.nan
 
     def value(self, name: str) -> float:
         """Estimate of one parameter or coefficient, SI; NaN if it was not fitted.
@@ -199,23 +200,17 @@ class LsqResult:
         -------
         float
         """
-        found = self._lookup(name)
-        return math.nan if found is None else float(found[0][found[2]])
+        return self._estimate(name)[0]
 
     def sigma(self, name: str) -> float:
-        """1-sigma of one parameter or coefficient, SI; NaN if it was not fitted.
+        """1-sigma of :meth:`value` ``(name)``, same unit, from :attr:`covariance` or :attr:`coefficient_covariance`.
 
         Parameters
         ----------
         name : str
-            One of :data:`PARAMETER_NAMES` or :data:`COEFFICIENT_NAMES`.
-
-        Returns
-        -------
-        float
+            As for :meth:`value`.
         """
-        found = self._lookup(name)
-        return math.nan if found is None else float(math.sqrt(max(found[1][found[2], found[2]], 0.0)))
+        return self._estimate(name)[1]
 
     @property
     def damping_mismatch(self) -> float:

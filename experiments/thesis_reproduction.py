@@ -11,7 +11,7 @@ What it does
    noise at all (r is what a single sinusoid cannot describe). White noise
    sigma adds sigma^2 to both variances, so the figure of merit
    R = sqrt((s^2 + sigma^2) / (r^2 + sigma^2)) reaches the thesis's 3.79 at
-   sigma^2 = (s^2 - R^2 r^2) / (R^2 - 1) (``batch.noise_for_figure_of_merit``).
+   sigma^2 = (s^2 - R^2 r^2) / (R^2 - 1) (``thesis.noise_for_figure_of_merit``).
    This is printed beside the closed form sigma = A / sqrt(2 (R^2 - 1)) of
    ``params.THESIS_LIKE_READOUT_NOISE_DEG`` (pure sinusoid of amplitude A,
    nothing absorbed by the line).
@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cvgnav import batch
+from cvgnav import lsq, thesis
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO, THESIS_LIKE_READOUT_NOISE_DEG
 from cvgnav.plots import THESIS_FIGURE_NAMES, rate_sweep_figure, thesis_figures
@@ -76,7 +76,7 @@ def closed_form_sequential_amplitude(params, rate: float, time: np.ndarray) -> f
     amp = params.error_amplitude(rate)
     theta = -k * rate * time
     e = -amp * np.cos(2.0 * (theta - params.theta_tau))
-    return batch.thesis_fit(time, e, bryan_factor=k).sinusoid_fit.amplitude
+    return thesis.thesis_fit(time, e, bryan_factor=k).sinusoid_fit.amplitude
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,10 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     common = dict(duration=args.duration, sample_rate=args.sample_rate)
 
     # 1. readout noise for the thesis's figure of merit
-    clean = batch.correct_thesis(run_log(gyro.replace(readout_noise=0.0), args.rate, seed=0, **common))
+    clean = thesis.correct_thesis(run_log(gyro.replace(readout_noise=0.0), args.rate, seed=0, **common), bryan_factor=k)
     s = float(np.std(clean.error, ddof=1))
     r = float(np.std(clean.residual, ddof=1))
-    sigma = batch.noise_for_figure_of_merit(s, r, args.target)
+    sigma = thesis.noise_for_figure_of_merit(s, r, args.target)
     amp = gyro.error_amplitude(rate)
     sigma_closed = amp / math.sqrt(2.0 * (args.target**2 - 1.0))
     print(
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # 2. the thesis run
     log = run_log(gyro.replace(readout_noise=sigma), args.rate, seed=args.seed, **common)
-    result = batch.correct_thesis(log)
+    result = thesis.correct_thesis(log, bryan_factor=k)
     fit = result.sinusoid_fit
     sa, sw, sp = fit.sigmas
     print(
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         f"  implied Delta(1/tau) = {result.damping_mismatch:.6g} +- {result.damping_mismatch_sigma:.2g} 1/s, "
         f"theta_tau = {result.theta_tau / DEG:.3f} +- {result.theta_tau_sigma / DEG:.3f} deg"
     )
-    with_default = batch.correct_thesis(run_log(gyro, args.rate, seed=args.seed, **common))
+    with_default = thesis.correct_thesis(run_log(gyro, args.rate, seed=args.seed, **common), bryan_factor=k)
     print(
         f"  with the default noise {THESIS_LIKE_READOUT_NOISE_DEG} deg: figure of merit "
         f"{with_default.figure_of_merit:.4f}"
@@ -182,17 +182,18 @@ def main(argv: list[str] | None = None) -> int:
         w_rate = rate_deg * DEG
         noisy = run_log(noisy_gyro, rate_deg, seed=args.seed + 1000 + i, **common)
         noiseless = run_log(gyro.replace(readout_noise=0.0), rate_deg, seed=0, **common)
-        th = batch.correct_thesis(noisy)
-        th0 = batch.correct_thesis(noiseless)
-        ls = batch.correct_lsq(noisy)
-        short = batch.correct_thesis(
+        th = thesis.correct_thesis(noisy, bryan_factor=k)
+        th0 = thesis.correct_thesis(noiseless, bryan_factor=k)
+        ls = lsq.correct_lsq(noisy, bryan_factor=k)
+        short = thesis.correct_thesis(
             run_log(
                 gyro.replace(readout_noise=0.0),
                 rate_deg,
                 seed=0,
                 duration=args.short_duration,
                 sample_rate=args.sample_rate,
-            )
+            ),
+            bryan_factor=k,
         )
         closed = gyro.error_amplitude(w_rate)
         lsq_amp = ls.damping_mismatch / (4 * k**2 * w_rate)

@@ -122,15 +122,9 @@ def test_lsq_summary_frame_and_scale_warning():
     assert any("scale-factor error not fitted" in w for w in res.warnings)
     summary = res.summary()
     assert summary["method"] == "lsq" and summary["scale_factor_error_ppm"] is None
-    for key in (
-        "damping_mismatch_per_s",
-        "damping_mismatch_sigma_per_s",
-        "theta_tau_deg",
-        "theta_tau_sigma_deg",
-        "drift_deg_per_h",
-        "drift_sigma_deg_per_h",
-        "offset_deg",
-    ):
+    estimates = [key for key in results.COMMON_SUMMARY_KEYS if key.endswith(("_per_s", "_deg", "_per_h"))]
+    assert len(estimates) == 6  # Delta(1/tau), theta_tau and the drift with their sigmas (DESIGN 5.2)
+    for key in (*estimates, "offset_deg"):
         assert math.isfinite(summary[key])
     json.dumps(summary, allow_nan=False)
     frame = res.to_frame()

@@ -246,14 +246,8 @@ def test_thesis_summary_and_frame(thesis_run):
     _, res = thesis_run
     summary = res.summary()
     for key in (
-        "method",
+        *results.COMMON_SUMMARY_KEYS,
         "figure_of_merit",
-        "damping_mismatch_per_s",
-        "damping_mismatch_sigma_per_s",
-        "theta_tau_deg",
-        "theta_tau_sigma_deg",
-        "drift_deg_per_h",
-        "drift_sigma_deg_per_h",
         "line_slope_deg_per_s",
         "line_intercept_deg",
         "sine_amplitude_deg",
