@@ -15,8 +15,8 @@ or SIGHUP the staging folder is removed and nothing is written.
   meantime; so of two concurrent runs with the same targets one writes its
   whole set and the other is refused. If a later file of the set fails to
   move in, those this run already moved in are taken out again.
-- **With force** existing files are replaced (``os.replace``); if a later
-  file fails, the earlier ones are put back as they were.
+- **With force** files are replaced (``os.replace``); if a later file fails,
+  the earlier ones are put back as they were.
 - **Guards compare files, not strings**: a target that is an input of the
   run (``protect``: the log, whose sidecars are added, profile tables,
   calibrations read) is refused even with force, through any spelling,
@@ -27,18 +27,15 @@ or SIGHUP the staging folder is removed and nothing is written.
 - **A failed write** (disk full, no permission, read-only filesystem, out of
   memory) is one :class:`OutputError` line naming the target.
 
-SIGKILL (the out-of-memory killer, ``kill -9``) and power loss cannot be
-caught: what is left is a hidden ``.cvgnav-tmp-<pid>-*`` folder. The next run
-that writes into the same folder removes it: every open set holds a lock on
-its staging folder (``flock``, released by the kernel when the process dies),
-and a staging folder nobody holds is stale. The staged files are not synced
-to disk before they are moved in.
+SIGKILL (``kill -9``, the out-of-memory killer) and power loss cannot be
+caught: they leave a hidden ``.cvgnav-tmp-<pid>-*`` folder, which the next
+set writing into that folder removes (:mod:`cvgnav.staging`). Staged files
+are not synced to disk before they move in.
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import shutil
@@ -46,13 +43,15 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-from cvgnav.errors import CvgnavError, InputError
+from cvgnav.errors import CvgnavError
 from cvgnav.staging import (
     STAGING_PREFIX,
+    WRITE_ERRNOS,
     Target,
     check_targets,
     create_exclusive,
@@ -63,22 +62,19 @@ from cvgnav.staging import (
     remove_stale,
     restore_handlers,
     signals_held,
+    write_failure,
 )
 from cvgnav.staging import Interrupted as Interrupted
+from cvgnav.staging import OutputError as OutputError
 from cvgnav.staging import ordinary_permissions as _ordinary_permissions  # noqa: F401 (logio re-exports it)
 from cvgnav.staging import remove_stale_staging as remove_stale_staging
 
-# Interrupted (SIGTERM or SIGHUP in an open set) and remove_stale_staging are public here too.
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.simulate import SimulationResult
 
 _PREVIOUS_PREFIX = ".cvgnav-previous-"
 WRITE_CHUNK_ROWS = 100_000
 _DEFAULT_WRITE_CHUNK_ROWS = WRITE_CHUNK_ROWS
-# errors that can only come from writing, whatever file they name
-_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
-
-
-class OutputError(InputError):
-    """A file of an output set could not be written: one line naming it; nothing of the set is left."""
 
 
 def check_writable(paths: Iterable[str | Path], *, force: bool = False, protect: Iterable[str | Path] = ()) -> None:
@@ -101,13 +97,6 @@ def check_writable(paths: Iterable[str | Path], *, force: bool = False, protect:
         not writable.
     """
     check_targets(paths, force=force, protect=protect)
-
-
-def _write_failure(target: str | Path, exc: BaseException) -> OutputError:
-    if isinstance(exc, MemoryError):
-        return OutputError(f"{target}: out of memory while writing it; nothing was written")
-    reason = os.strerror(exc.errno) if getattr(exc, "errno", None) else (str(exc) or type(exc).__name__)
-    return OutputError(f"{target}: cannot write: {reason}; nothing was written")
 
 
 # --- the output set ------------------------------------------------------------------
@@ -197,7 +186,10 @@ class OutputSet:
         found = self._target(target)
         if self._state != "open":
             raise RuntimeError("OutputSet.path is for use inside the with block")
-        return self._staging[found.location.parent] / found.location.name
+        return self._staged_path(found)
+
+    def _staged_path(self, target: Target) -> Path:
+        return self._staging[target.location.parent] / target.location.name
 
     def folder(self, folder: str | Path) -> Path:
         """The staging folder for the targets in ``folder`` (for writers that take a folder).
@@ -230,7 +222,7 @@ class OutputSet:
             with signals_held():
                 self._close()
             if isinstance(exc, (OSError, MemoryError)) and not isinstance(exc, CvgnavError):
-                raise _write_failure(self._targets[0].given, exc) from None
+                raise write_failure(self._targets[0].given, exc) from None
             raise
         return self
 
@@ -246,7 +238,7 @@ class OutputSet:
                 self._staging[folder] = staging
                 self._locks.append(lock_staging(staging))
         for target in self._targets:
-            _STAGED[str(self.path(target.given))] = (self, target)
+            _STAGED[str(self._staged_path(target))] = (self, target)
         self._handlers = install_handlers()
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -256,16 +248,14 @@ class OutputSet:
                     self._commit()
             finally:
                 self._close()
+        everything = ", ".join(map(str, self.targets))
         if isinstance(exc, MemoryError):
-            raise _write_failure(self._names(), exc) from None
+            raise write_failure(everything, exc) from None
         if isinstance(exc, OSError) and not isinstance(exc, CvgnavError):
             target = self._staged_target(exc.filename) or self._staged_target(exc.filename2)
-            if target is not None or exc.errno in _WRITE_ERRNOS:
-                raise _write_failure(target or self._names(), exc) from None
+            if target is not None or exc.errno in WRITE_ERRNOS:
+                raise write_failure(target or everything, exc) from None
         return False
-
-    def _names(self) -> str:
-        return ", ".join(map(str, self.targets))
 
     def _staged_target(self, filename) -> Path | None:
         """The target whose staging file ``filename`` is (or is inside), if any."""
@@ -279,7 +269,7 @@ class OutputSet:
         return None
 
     def _commit(self) -> None:
-        staged = [(target, self.path(target.given)) for target in self._targets]
+        staged = [(target, self._staged_path(target)) for target in self._targets]
         for target, path in staged:
             if not path.is_file():
                 raise RuntimeError(f"{target.given}: declared as an output but never written")
@@ -297,7 +287,7 @@ class OutputSet:
                         f"{failed}: already exists (written by another run meanwhile); nothing of this run was written"
                     ) from None
                 if isinstance(exc, (OSError, MemoryError)):
-                    raise _write_failure(failed, exc) from None
+                    raise write_failure(failed, exc) from None
                 raise
         self.written = [target.given for target in self._targets]
 
@@ -319,6 +309,7 @@ class OutputSet:
 
     @staticmethod
     def _roll_back(done) -> None:
+        """Take out what this set moved in (only files still ours), putting back the ones it replaced."""
         for target, identity, previous in reversed(done):
             with contextlib.suppress(OSError):
                 info = os.lstat(target.location)
@@ -378,7 +369,7 @@ def _destination(path: str | Path, *, force: bool, into: OutputSet | None) -> It
     except BaseException as exc:
         staged.unlink(missing_ok=True)  # never a partial file moved in later
         if isinstance(exc, (OSError, MemoryError)) and not isinstance(exc, CvgnavError):
-            raise _write_failure(target, exc) from None
+            raise write_failure(target, exc) from None
         raise
 
 
@@ -410,16 +401,14 @@ class TableWriter:
         self.kind = _kind(self.path)
         self.force = force
         self.into = into
-        self._tmp = None
         self._parquet = None
         self._rows = 0
-        self._stack = None
 
     def __enter__(self) -> "TableWriter":
         stack = contextlib.ExitStack()
         self._tmp = stack.enter_context(_destination(self.path, force=self.force, into=self.into))
         stack.callback(self._close_parquet)
-        self._stack = stack
+        self._stack = stack  # closes the Parquet writer, then moves the file in (or removes it)
         try:
             open(self._tmp, "wb").close()
         except BaseException:
@@ -518,11 +507,7 @@ def _json_clean(value):
         return [_json_clean(v) for v in value]
     if isinstance(value, (np.floating, float)):
         return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
+    return value.item() if isinstance(value, (np.integer, np.bool_)) else value
 
 
 def write_json(data: dict, path: str | Path, *, force: bool = False, into: OutputSet | None = None) -> Path:
@@ -561,8 +546,7 @@ def log_outputs(path: str | Path) -> list[Path]:
     Returns
     -------
     list of Path
-        ``[LOG.sim.json, LOG.truth.<suffix>, LOG]``: moved in in this order,
-        a log never exists without its sidecars.
+        ``[LOG.sim.json, LOG.truth.<suffix>, LOG]``: so a log never exists without its sidecars.
     """
     from cvgnav.logio import sidecar_paths
 
@@ -571,7 +555,12 @@ def log_outputs(path: str | Path) -> list[Path]:
 
 
 def write_log(
-    result, path: str | Path, *, force: bool = False, into: OutputSet | None = None, protect: Iterable[str | Path] = ()
+    result: SimulationResult,
+    path: str | Path,
+    *,
+    force: bool = False,
+    into: OutputSet | None = None,
+    protect: Iterable[str | Path] = (),
 ) -> list[Path]:
     """Write a simulated run as one output set: the log, its ``.sim.json`` and its truth file.
 

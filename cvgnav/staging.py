@@ -35,8 +35,34 @@ except ImportError:  # pragma: no cover - not POSIX
 STAGING_PREFIX = ".cvgnav-tmp-"
 _CAUGHT = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 _HELD = (signal.SIGINT, *_CAUGHT)
+# errors that can only come from writing, whatever file they name
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
 # link() errors that mean "this filesystem has no hard links", not "you may not"
 _NO_HARD_LINKS = {errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP}
+
+
+class OutputError(InputError):
+    """A file of an output set could not be written: one line naming it; nothing of the set is left."""
+
+
+def write_failure(target: str | Path, exc: BaseException) -> OutputError:
+    """The one-line error for a failed write (disk full, no permission, read-only, out of memory).
+
+    Parameters
+    ----------
+    target : str or Path
+        The output (or outputs) that could not be written.
+    exc : BaseException
+        The OSError or MemoryError.
+
+    Returns
+    -------
+    OutputError
+    """
+    if isinstance(exc, MemoryError):
+        return OutputError(f"{target}: out of memory while writing it; nothing was written")
+    reason = os.strerror(exc.errno) if getattr(exc, "errno", None) else (str(exc) or type(exc).__name__)
+    return OutputError(f"{target}: cannot write: {reason}; nothing was written")
 
 
 class Interrupted(KeyboardInterrupt):
@@ -55,6 +81,9 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signum: int):
         self.signum = int(signum)
         super().__init__(f"interrupted by {signal.Signals(self.signum).name}")
+
+    def __reduce__(self):
+        return type(self), (self.signum,)
 
 
 # --- signals -------------------------------------------------------------------
@@ -321,11 +350,23 @@ class Target:
 
     @classmethod
     def of(cls, path: Path) -> "Target":
-        """The target ``path``."""
+        """The target ``path``.
+
+        Parameters
+        ----------
+        path : Path
+            An output file, in any spelling.
+        """
         return cls(path, path.parent.resolve() / path.name, path.resolve())
 
     def same_file(self, other: Path) -> bool:
-        """Whether ``other`` names this file: same place, same file through symlinks, or a hard link."""
+        """Whether ``other`` names this file: same place, same file through symlinks, or a hard link.
+
+        Parameters
+        ----------
+        other : Path
+            Another file, in any spelling.
+        """
         if self.location == other.parent.resolve() / other.name or self.real == other.resolve():
             return True
         try:

@@ -512,6 +512,10 @@ def test_a_failed_write_by_a_foreign_writer_names_its_target(tmp_path):
         with OutputSet([out], figures=[fig]) as outs:
             write_table(FRAME, out, into=outs)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(outs.path(fig)))
+    with pytest.raises(OutputError, match=r"out\.csv, .*fig\.png: out of memory while writing it"):
+        with OutputSet([out], figures=[fig]) as outs:
+            write_table(FRAME, out, into=outs)
+            raise MemoryError
     with pytest.raises(FileNotFoundError):  # an error that is not about the outputs passes through
         with OutputSet([out]) as outs:
             open(tmp_path / "missing-input.csv")
