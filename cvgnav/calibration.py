@@ -3,7 +3,8 @@
 A navigation engineer calibrates a gyro on the turntable once, then uses it
 where there is no turntable. A :class:`Calibration` is the estimate of the
 gyro's periodic-bias parameters with their full covariance, in the EKF's
-parameterisation (``cvgnav.ekf``):
+parameterisation: the rows of :data:`cvgnav.ekf_model.STATES` marked
+``parameter`` (names, order and SI units come from that table):
 
 =========================  =====  ==========================================
 state                      unit   meaning
@@ -50,32 +51,36 @@ from pathlib import Path
 
 import numpy as np
 
-from cvgnav import ekf
+from cvgnav import ekf, results, validate
+from cvgnav.ekf_model import STATES, EkfSettings, active_states, damping_mismatch_estimate
 from cvgnav.errors import InputError
 from cvgnav.units import DEG, DEG_PER_H
 
 FORMAT = "cvgnav-calibration"
 VERSION = 1
-UNITS = {
-    "damping_mismatch_cos": "1/s",
-    "damping_mismatch_sin": "1/s",
-    "drift": "rad/s",
-    "harmonic4_cos": "1/s",
-    "harmonic4_sin": "1/s",
-    "bryan_factor_error": "1",
-}
+UNITS = {spec.name: spec.unit for spec in STATES if spec.parameter}
+"""SI unit of every state a calibration may carry (from the state table)."""
+REQUIRED_STATES = tuple(spec.name for spec in STATES if spec.parameter and spec.option is None)
+"""The states every calibration carries, first and in this order."""
 BRYAN_FACTOR_TOLERANCE = 1e-6
 """Relative difference of k above which a calibration does not fit a log."""
 ANGLE_FLOOR = 1e-9
 """Prior 1 sigma of the angle error at the first sample of a log without reference, rad."""
 
 
-def _theta_reference(log) -> str:
-    return "pattern_angle_deg" if log.has_pattern_angle else "first_sample"
-
-
 def file_digest(path: Path | None) -> str | None:
-    """SHA-256 of a file, or None."""
+    """SHA-256 of a file, or None.
+
+    Parameters
+    ----------
+    path : Path or None
+        The file.
+
+    Returns
+    -------
+    str or None
+        Hex digest; None when there is no such file.
+    """
     if path is None or not Path(path).is_file():
         return None
     h = hashlib.sha256()
@@ -127,8 +132,8 @@ class Calibration:
         m = len(self.states)
         est = np.asarray(self.estimate, dtype=float)
         cov = np.asarray(self.covariance, dtype=float)
-        if list(self.states[:3]) != ["damping_mismatch_cos", "damping_mismatch_sin", "drift"]:
-            raise InputError("calibration states must start with damping_mismatch_cos, damping_mismatch_sin, drift")
+        if tuple(self.states[: len(REQUIRED_STATES)]) != REQUIRED_STATES:
+            raise InputError(f"calibration states must start with {', '.join(REQUIRED_STATES)}")
         unknown = [s for s in self.states if s not in UNITS]
         if unknown:
             raise InputError(f"calibration has an unknown state {unknown[0]!r}")
@@ -140,51 +145,63 @@ class Calibration:
             np.max(np.abs(np.diag(cov))), 1e-300
         ):
             raise InputError("calibration covariance must be symmetric positive semi-definite")
-        if not 0.0 < self.bryan_factor <= 1.0:
-            raise InputError(f"calibration Bryan factor must lie in (0, 1], got {self.bryan_factor}")
-        if self.theta_reference not in ("pattern_angle_deg", "first_sample"):
+        validate.bryan_factor(self.bryan_factor, source="calibration")
+        if self.theta_reference not in (results.PATTERN_ANGLE_LOGGED, results.FIRST_SAMPLE):
             raise InputError(f"calibration theta_reference {self.theta_reference!r} is not known")
         object.__setattr__(self, "estimate", est)
         object.__setattr__(self, "covariance", 0.5 * (cov + cov.T))
 
     # --- the parameters in user terms ------------------------------------------------
-    def _full(self) -> tuple[np.ndarray, np.ndarray]:
-        m = len(self.states)
-        x = np.concatenate([[0.0], self.estimate])
-        P = np.zeros((m + 1, m + 1))
-        P[1:, 1:] = self.covariance
-        return x, P
-
     def summary(self) -> dict:
-        """DESIGN 5.2 keys: Delta(1/tau), theta_tau, drift and their 1 sigma."""
-        x, P = self._full()
-        est = ekf.damping_mismatch_estimate(x, P)
+        """DESIGN 5.2 keys: Delta(1/tau), theta_tau, drift and their 1 sigma.
+
+        Returns
+        -------
+        dict
+            ``method``, ``damping_mismatch_per_s``, ``theta_tau_deg``,
+            ``drift_deg_per_h`` with their sigma, ``bryan_factor``, ``theta_reference``.
+        """
+        est = damping_mismatch_estimate(self.estimate, self.covariance, self.states)
+        i_drift = self.states.index("drift")
         return {
             "method": self.method,
             "damping_mismatch_per_s": est["damping_mismatch"],
             "damping_mismatch_sigma_per_s": est["damping_mismatch_sigma"],
             "theta_tau_deg": est["theta_tau"] / DEG,
             "theta_tau_sigma_deg": est["theta_tau_sigma"] / DEG,
-            "drift_deg_per_h": float(self.estimate[2]) / DEG_PER_H,
-            "drift_sigma_deg_per_h": math.sqrt(self.covariance[2, 2]) / DEG_PER_H,
+            "drift_deg_per_h": float(self.estimate[i_drift]) / DEG_PER_H,
+            "drift_sigma_deg_per_h": math.sqrt(self.covariance[i_drift, i_drift]) / DEG_PER_H,
             "bryan_factor": self.bryan_factor,
             "theta_reference": self.theta_reference,
         }
 
     # --- construction ------------------------------------------------------------------
     @classmethod
-    def from_ekf(cls, correction: "ekf.EkfCorrection", log=None) -> "Calibration":
-        """The parameter block of an EKF run's final estimate (the angle error is dropped)."""
+    def from_ekf(cls, correction: ekf.EkfCorrection, log=None) -> Calibration:
+        """The parameter block of an EKF run's final estimate (the angle error is dropped).
+
+        Parameters
+        ----------
+        correction : EkfCorrection or StreamResult
+            A filter run (its ``model``, ``settings``, ``pattern_angle_logged``
+            and :meth:`~cvgnav.ekf.EkfCorrection.parameter_estimate`).
+        log : TurntableLog, optional
+            The log it ran on (provenance).
+
+        Returns
+        -------
+        Calibration
+        """
         x, P = correction.parameter_estimate()
-        names = correction.model.state_names
-        keep = [i for i, n in enumerate(names) if n != "angle_error"]
+        model = correction.model
+        keep = [i for i, spec in enumerate(model.states) if spec.parameter]
         settings = {k: v for k, v in correction.settings.__dict__.items()}
         return cls(
-            states=tuple(names[i] for i in keep),
+            states=tuple(model.state_names[i] for i in keep),
             estimate=x[keep],
             covariance=P[np.ix_(keep, keep)],
-            bryan_factor=correction.model.bryan_factor,
-            theta_reference="pattern_angle_deg" if correction.pattern_angle_logged else "first_sample",
+            bryan_factor=model.bryan_factor,
+            theta_reference=results.theta_tau_reference(correction.pattern_angle_logged),
             readout_noise=correction.model.readout_noise,
             method="ekf",
             filter_settings=settings,
@@ -192,12 +209,24 @@ class Calibration:
         )
 
     @classmethod
-    def from_lsq(cls, result, log=None) -> "Calibration":
+    def from_lsq(cls, result, log=None) -> Calibration:
         """From a :class:`cvgnav.batch.LsqResult`: (Delta, theta_tau, D) mapped to (c, s, D).
 
         The covariance goes through the Jacobian of c = Delta cos 2 theta_tau,
         s = Delta sin 2 theta_tau (first order). The fitted offset (and scale,
         when fitted) belong to that log and are not carried.
+
+        Parameters
+        ----------
+        result : LsqResult
+            The least-squares fit (``parameter_names``, ``parameters``,
+            ``covariance``, ``bryan_factor``, ``theta_tau_origin``, ``residual_std``).
+        log : TurntableLog, optional
+            The log it ran on (provenance).
+
+        Returns
+        -------
+        Calibration
         """
         names = list(result.parameter_names)
         idx = [names.index(n) for n in ("damping_mismatch", "theta_tau", "drift")]
@@ -206,13 +235,11 @@ class Calibration:
         c2, s2 = math.cos(2 * th), math.sin(2 * th)
         J = np.array([[c2, -2 * amp * s2, 0.0], [s2, 2 * amp * c2, 0.0], [0.0, 0.0, 1.0]])
         return cls(
-            states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
+            states=REQUIRED_STATES,
             estimate=np.array([amp * c2, amp * s2, drift]),
             covariance=J @ cov @ J.T,
             bryan_factor=float(result.bryan_factor),
-            theta_reference="pattern_angle_deg"
-            if result.theta_tau_origin == "logged pattern angle"
-            else "first_sample",
+            theta_reference=results.theta_tau_reference(result.theta_tau_origin == "logged pattern angle"),
             readout_noise=float(result.residual_std),
             method="lsq",
             **_provenance(log),
@@ -220,7 +247,12 @@ class Calibration:
 
     # --- files ---------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """The JSON document (module notes)."""
+        """The JSON document (module notes).
+
+        Returns
+        -------
+        dict
+        """
         return {
             "format": FORMAT,
             "version": VERSION,
@@ -240,14 +272,39 @@ class Calibration:
         }
 
     def save(self, path: str | Path, *, force: bool = False) -> Path:
-        """Write the calibration JSON atomically (never over a file without ``force``)."""
+        """Write the calibration JSON atomically (never over a file without ``force``).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
         from cvgnav.logio import write_json
 
         return write_json(self.to_dict(), path, force=force)
 
     @classmethod
-    def from_dict(cls, data, *, source: str = "calibration") -> "Calibration":
-        """Parse and check a calibration document."""
+    def from_dict(cls, data: dict, *, source: str = "calibration") -> Calibration:
+        """Parse and check a calibration document.
+
+        Parameters
+        ----------
+        data : dict
+            The JSON document.
+        source : str
+            Where it came from, for messages.
+
+        Returns
+        -------
+        Calibration
+        """
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise InputError(f'{source}: not a cvgnav calibration (no "format": "{FORMAT}")')
         version = data.get("version")
@@ -277,8 +334,18 @@ class Calibration:
             raise InputError(f"{source}: malformed calibration: {str(exc).splitlines()[0]}") from None
 
     @classmethod
-    def load(cls, path: str | Path) -> "Calibration":
-        """Read a calibration file; one clear error for anything that is not one."""
+    def load(cls, path: str | Path) -> Calibration:
+        """Read a calibration file; one clear error for anything that is not one.
+
+        Parameters
+        ----------
+        path : str or Path
+            The JSON file.
+
+        Returns
+        -------
+        Calibration
+        """
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
@@ -292,70 +359,102 @@ class Calibration:
 
     # --- fitting a log -----------------------------------------------------------------
     def check_fits(self, log, bryan_factor: float) -> None:
-        """Refuse (InputError) a log this calibration does not describe."""
+        """Refuse (InputError) a log this calibration does not describe.
+
+        Parameters
+        ----------
+        log : TurntableLog
+            The log (or its first rows): its name and whether it logs the pattern angle.
+        bryan_factor : float
+            k of the log.
+        """
         if abs(bryan_factor - self.bryan_factor) > BRYAN_FACTOR_TOLERANCE * self.bryan_factor:
             raise InputError(
                 f"calibration was made with Bryan factor k = {self.bryan_factor:.6g} but the log "
                 f"{log.name} uses k = {bryan_factor:.6g}: not the same gyro model (give --bryan-factor "
                 "if the log's k is wrong)"
             )
-        if self.theta_reference == "pattern_angle_deg" and not log.has_pattern_angle:
+        if self.theta_reference == results.PATTERN_ANGLE_LOGGED and not log.has_pattern_angle:
             raise InputError(
                 f"calibration measures theta_tau from the X electrode (its log had pattern_angle_deg) but "
                 f"{log.name} has no pattern_angle_deg: the bias cannot be placed in this log's pattern angle"
             )
-        if self.theta_reference == "first_sample" and log.has_pattern_angle:
+        if self.theta_reference == results.FIRST_SAMPLE and log.has_pattern_angle:
             raise InputError(
                 f"calibration measures theta_tau from its log's first pattern angle (that log had no "
                 f"pattern_angle_deg) but {log.name} logs the pattern angle: recalibrate on a log with "
                 "pattern_angle_deg"
             )
 
-    def prior(self, settings: "ekf.EkfSettings", *, has_reference: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(x0, P0) of the EKF for ``settings``, with this calibration as the parameter prior."""
-        names = ["angle_error", "damping_mismatch_cos", "damping_mismatch_sin", "drift"]
-        if settings.harmonic4:
-            names += ["harmonic4_cos", "harmonic4_sin"]
-        if settings.estimate_bryan_factor_error:
-            names.append("bryan_factor_error")
-        sigma_default = {
-            "harmonic4_cos": settings.damping_mismatch_prior_sigma_per_s,
-            "harmonic4_sin": settings.damping_mismatch_prior_sigma_per_s,
-            "bryan_factor_error": settings.bryan_factor_error_prior_sigma,
-        }
-        n = len(names)
+    def prior(self, settings: EkfSettings, *, has_reference: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, P0) of the EKF for ``settings``, with this calibration as the parameter prior.
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            The filter's knobs (which states, the defaults of those the calibration lacks).
+        has_reference : bool
+            Whether the log has reference samples: a diffuse angle prior; else
+            the angle is relative to the first sample (:data:`ANGLE_FLOOR`).
+
+        Returns
+        -------
+        x0 : ndarray, shape (n,)
+        P0 : ndarray, shape (n, n)
+            In the layout of the filter's states (:func:`cvgnav.ekf_model.active_states`), SI.
+        """
+        states = active_states(settings)
+        n = len(states)
         x0 = np.zeros(n)
         P0 = np.zeros((n, n))
-        P0[0, 0] = (settings.angle_prior_sigma_deg * DEG) ** 2 if has_reference else ANGLE_FLOOR**2
         where = {s: i for i, s in enumerate(self.states)}
-        for i, name in enumerate(names[1:], start=1):
-            if name in where:
-                x0[i] = self.estimate[where[name]]
-                for j, other in enumerate(names[1:], start=1):
-                    if other in where:
-                        P0[i, j] = self.covariance[where[name], where[other]]
+        for i, spec in enumerate(states):
+            if not spec.parameter:  # the angle error belongs to the log, not to the gyro
+                P0[i, i] = spec.prior_sigma(settings) ** 2 if has_reference else ANGLE_FLOOR**2
+            elif spec.name in where:
+                x0[i] = self.estimate[where[spec.name]]
+                for j, other in enumerate(states):
+                    if other.name in where:
+                        P0[i, j] = self.covariance[where[spec.name], where[other.name]]
             else:
-                P0[i, i] = sigma_default[name] ** 2
+                P0[i, i] = spec.prior_sigma(settings) ** 2
         return x0, P0
 
 
 def filter_prior(
-    calibration: Calibration, settings: "ekf.EkfSettings | None" = None, *, has_reference: bool, inflation: float = 1.0
-) -> tuple["ekf.EkfSettings", tuple[np.ndarray, np.ndarray]]:
+    calibration: Calibration, settings: EkfSettings | None = None, *, has_reference: bool, inflation: float = 1.0
+) -> tuple[EkfSettings, tuple[np.ndarray, np.ndarray]]:
     """The filter settings and prior (x0, P0) that put ``calibration`` in front of a log.
 
     The optional states the calibration carries are switched on; its
     covariance is scaled by ``inflation`` squared (an aged calibration).
+
+    Parameters
+    ----------
+    calibration : Calibration
+        The saved parameters.
+    settings : EkfSettings, optional
+        The filter's knobs; default :class:`~cvgnav.ekf_model.EkfSettings`.
+    has_reference : bool
+        Whether the log has reference samples (:meth:`Calibration.prior`).
+    inflation : float
+        Scale of the calibration's 1 sigma, > 0.
+
+    Returns
+    -------
+    settings : EkfSettings
+        ``settings`` with the calibration's optional states switched on.
+    prior : (x0, P0)
+        Shapes (n,) and (n, n), SI: for :func:`cvgnav.ekf.assemble_filter`.
     """
     if not inflation > 0:
         raise InputError(f"calibration inflation must be positive, got {inflation}")
-    settings = settings or ekf.EkfSettings()
-    settings = settings.replace(
-        harmonic4=settings.harmonic4 or "harmonic4_cos" in calibration.states,
-        estimate_bryan_factor_error=settings.estimate_bryan_factor_error or "bryan_factor_error" in calibration.states,
-    )
+    settings = settings or EkfSettings()
+    carried = {spec.option: True for spec in STATES if spec.option is not None and spec.name in calibration.states}
+    settings = settings.replace(**carried)
     x0, P0 = calibration.prior(settings, has_reference=has_reference)
-    P0[1:, 1:] *= inflation**2
+    block = [i for i, spec in enumerate(active_states(settings)) if spec.parameter]
+    P0[np.ix_(block, block)] *= inflation**2
     return settings, (x0, P0)
 
 
@@ -364,10 +463,10 @@ def start_filter(
     *,
     readout_noise: float,
     has_reference: bool = False,
-    settings: "ekf.EkfSettings | None" = None,
+    settings: EkfSettings | None = None,
     theta_origin: float = 0.0,
     inflation: float = 1.0,
-) -> tuple["ekf.EkfModel", "ekf.FilterState"]:
+) -> tuple[ekf.EkfModel, ekf.FilterState]:
     """An EKF model and prior state from a calibration, for sample-by-sample use.
 
     Feed the result to :func:`cvgnav.ekf.step` one sample at a time (inside a
@@ -377,12 +476,14 @@ def start_filter(
     Parameters
     ----------
     calibration : Calibration
+        The saved parameters.
     readout_noise : float
         sigma_r of the gyro's indicated angle, rad.
     has_reference : bool
         Whether reference samples will come (diffuse angle prior) or not
         (angle relative to the first sample).
     settings : EkfSettings, optional
+        The filter's knobs.
     theta_origin : float
         Pattern angle of the first sample, rad (used by the Bryan-factor-error state).
     inflation : float
@@ -392,12 +493,15 @@ def start_filter(
     -------
     (EkfModel, FilterState)
     """
-    settings = (settings or ekf.EkfSettings()).replace(readout_noise_deg=readout_noise / DEG)
-    settings, (x0, P0) = filter_prior(calibration, settings, has_reference=has_reference, inflation=inflation)
-    model = ekf.EkfModel.from_settings(
-        settings, bryan_factor=calibration.bryan_factor, readout_noise=readout_noise, theta_origin=theta_origin
+    settings, prior = filter_prior(calibration, settings, has_reference=has_reference, inflation=inflation)
+    setup = ekf.assemble_filter(
+        bryan_factor=calibration.bryan_factor,
+        theta_origin=theta_origin,
+        settings=settings,
+        readout_noise=readout_noise,
+        prior=prior,
     )
-    return model, ekf.initial_state(model, x0, P0)
+    return setup.model, setup.state
 
 
 def _provenance(log) -> dict:
@@ -414,10 +518,10 @@ def apply_calibration(
     calibration: Calibration,
     *,
     bryan_factor: float | None = None,
-    settings: "ekf.EkfSettings | None" = None,
+    settings: EkfSettings | None = None,
     smooth: bool = False,
     inflation: float = 1.0,
-) -> "ekf.EkfCorrection":
+) -> ekf.EkfCorrection:
     """Correct a log with a saved calibration as the filter's prior.
 
     Parameters
@@ -427,6 +531,7 @@ def apply_calibration(
         calibration); with none it is applied, and its covariance propagates
         into the corrected angle's sigma.
     calibration : Calibration
+        The saved parameters.
     bryan_factor : float, optional
         k of the log (default ``log.bryan_factor()``); must match the calibration's.
     settings : EkfSettings, optional

@@ -13,8 +13,9 @@ NIS (normalised innovation squared), needs only the data
     the time average over N updates has bounds chi2.ppf(., N)/N.
 
 The truth for the NEES is the simulator's, mapped onto the filter's states
-by :func:`cvgnav.ekf.true_states` (angle error from the true pattern and case
-angles, c and s from the true Delta(1/tau) and theta_tau, the true drift).
+by :func:`true_states` (angle error from the true pattern and case angles, c
+and s from the true Delta(1/tau) and theta_tau, the true drift), state by
+state through the filter's state table (:data:`cvgnav.ekf_model.STATES`).
 
 Monte Carlo runs go over any ``concurrent.futures.Executor`` (a dask
 cluster's included). Each run draws all its randomness from its own
@@ -34,14 +35,24 @@ import pandas as pd
 from scipy import stats
 
 from cvgnav import ekf
+from cvgnav.ekf_model import EkfModel, EkfSettings, active_states, damping_mismatch_estimate
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
-from cvgnav.units import DEG
+from cvgnav.units import DEG, DEG_PER_H
 
 
 def chi2_bounds(dof: int, runs: int = 1, *, probability: float = 0.95) -> tuple[float, float]:
     """Two-sided bounds of the average of ``runs`` chi2(dof) variables.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom of each variable, >= 1.
+    runs : int
+        Number of variables averaged, >= 1.
+    probability : float
+        Probability inside the bounds.
 
     Returns
     -------
@@ -77,7 +88,19 @@ def nees(error: np.ndarray, covariance: np.ndarray) -> np.ndarray:
 
 
 def nis(innovation: np.ndarray, innovation_variance: np.ndarray) -> np.ndarray:
-    """NIS y^2 / S of each updated sample (NaN where not updated)."""
+    """NIS y^2 / S of each updated sample (NaN where not updated).
+
+    Parameters
+    ----------
+    innovation : ndarray, shape (N,)
+        y, rad (NaN where not updated).
+    innovation_variance : ndarray, shape (N,)
+        S, rad^2.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
     return np.asarray(innovation, float) ** 2 / np.asarray(innovation_variance, float)
 
 
@@ -105,11 +128,26 @@ class NisTest:
 
     @property
     def inside(self) -> bool:
+        """Whether the mean NIS lies inside its bounds."""
         return self.bounds[0] <= self.mean <= self.bounds[1]
 
 
 def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window: int = 500) -> NisTest:
-    """Test the NIS of one run, overall and over windows of ``window`` updates."""
+    """Test the NIS of one run, overall and over windows of ``window`` updates.
+
+    Parameters
+    ----------
+    innovation : ndarray, shape (N,)
+        y, rad (NaN where not updated).
+    innovation_variance : ndarray, shape (N,)
+        S, rad^2.
+    window : int
+        Updates per window; at least that many updates are needed.
+
+    Returns
+    -------
+    NisTest
+    """
     v = nis(innovation, innovation_variance)
     v = v[np.isfinite(v)]
     if v.size < window:
@@ -155,14 +193,24 @@ class MonteCarloSpec:
     duration: float = 20.0
     sample_rate: float = 100.0
     reference: ReferenceSegments = ReferenceSegments(None)
-    settings: ekf.EkfSettings = field(default_factory=ekf.EkfSettings)
+    settings: EkfSettings = field(default_factory=EkfSettings)
     truth_from_prior: bool = True
     epoch_stride: int = 10
 
 
 @dataclass(frozen=True, eq=False)
 class RunStatistics:
-    """NEES and NIS of one Monte Carlo run at the spec's epochs."""
+    """NEES and NIS of one Monte Carlo run at the spec's epochs.
+
+    Attributes
+    ----------
+    time : ndarray, shape (E,)
+        Epoch times, s.
+    nees, nis : ndarray, shape (E,)
+        NEES and NIS at the epochs (NIS NaN where not updated).
+    damping_mismatch_error, theta_tau_error : float
+        Final estimate minus truth over the reported 1 sigma.
+    """
 
     time: np.ndarray
     nees: np.ndarray
@@ -173,6 +221,18 @@ class RunStatistics:
 
 def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float) -> float:
     """The Delta Q that gives a damping mismatch Delta(1/tau) (1/s) at the params' f_r and Q.
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The gyro (its f_r and Q).
+    damping_mismatch : float
+        Delta(1/tau), 1/s, >= 0.
+
+    Returns
+    -------
+    float
+        Delta Q.
 
     Notes
     -----
@@ -187,11 +247,26 @@ def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float)
 
 
 def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroParameters, float]:
-    """One run's gyro and table offset (rad), per ``spec.truth_from_prior``."""
+    """One run's gyro and table offset (rad), per ``spec.truth_from_prior``.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        The experiment.
+    rng : numpy.random.Generator
+        The run's generator.
+
+    Returns
+    -------
+    params : GyroParameters
+        The run's gyro.
+    offset : float
+        Offset of the table angle, rad.
+    """
     s = spec.settings
     if spec.truth_from_prior:
         c, sn = rng.normal(0.0, s.damping_mismatch_prior_sigma_per_s, 2)
-        drift = rng.normal(0.0, s.drift_prior_sigma_deg_per_h) * ekf.DEG_PER_H
+        drift = rng.normal(0.0, s.drift_prior_sigma_deg_per_h) * DEG_PER_H
         offset = rng.normal(0.0, s.angle_prior_sigma_deg) * DEG
         amp = math.hypot(c, sn)
         theta_tau = 0.5 * math.atan2(sn, c)
@@ -203,8 +278,66 @@ def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroPara
     return spec.params.replace(theta_tau=theta_tau), 0.0
 
 
+def true_states(result, model: EkfModel, *, pattern_angle_logged: bool = True, table_offset: float = 0.0) -> np.ndarray:
+    """The filter's states as the simulator knows them, for NEES.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A simulated run (its truth: parameters, pattern and case angles).
+    model : EkfModel
+        The filter's model: which states, in which order, and the k it assumes.
+    pattern_angle_logged : bool
+        The filter's theta is the logged (absolute) pattern angle; else it is
+        relative to theta_0 and so is theta_tau.
+    table_offset : float
+        Offset added to the logged table angle, rad (e = ... - offset).
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+        SI, in the order of ``model.states``.
+
+    Notes
+    -----
+    e = -(theta - theta_0)/k - alpha - offset (readout noise excluded),
+    c = Delta(1/tau) cos 2 theta_tau', s = Delta(1/tau) sin 2 theta_tau',
+    D = drift, harmonics 0, epsilon = k_true/k_model - 1 when theta is derived
+    from the gyro angle, else 0.
+    """
+    p = result.params
+    theta0 = result.pattern_angle[0]
+    e = -(result.pattern_angle - theta0) / p.bryan_factor - result.case_angle - table_offset
+    th = p.theta_tau if pattern_angle_logged else p.theta_tau - theta0
+    truth = {
+        "angle_error": e,
+        "damping_mismatch_cos": p.damping_mismatch * math.cos(2 * th),
+        "damping_mismatch_sin": p.damping_mismatch * math.sin(2 * th),
+        "drift": p.drift,
+        "harmonic4_cos": 0.0,
+        "harmonic4_sin": 0.0,
+        "bryan_factor_error": 0.0 if pattern_angle_logged else p.bryan_factor / model.bryan_factor - 1.0,
+    }
+    missing = [spec.name for spec in model.states if spec.name not in truth]
+    if missing:
+        raise InputError(f"no simulator truth for the filter state {missing[0]!r}")
+    return np.column_stack([np.broadcast_to(truth[spec.name], e.shape) for spec in model.states])
+
+
 def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistics:
-    """Simulate one seeded run, filter it, return its NEES and NIS at the epochs."""
+    """Simulate one seeded run, filter it, return its NEES and NIS at the epochs.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        The experiment.
+    seed : numpy.random.SeedSequence
+        The run's seed (all its randomness).
+
+    Returns
+    -------
+    RunStatistics
+    """
     from cvgnav.simulate import simulate
 
     rng = np.random.default_rng(seed)
@@ -212,30 +345,26 @@ def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistic
     result = simulate(
         params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference, rng=rng
     )
-    table = result.table_angle + offset
-    k = params.bryan_factor
-    settings = spec.settings
-    sigma = (
-        ekf.estimate_readout_noise(result.gyro_angle)
-        if settings.readout_noise_deg is None
-        else settings.readout_noise_deg * DEG
-    )
-    model = ekf.EkfModel.from_settings(
-        settings, bryan_factor=k, readout_noise=sigma, theta_origin=float(result.measured_pattern_angle[0])
+    setup = ekf.assemble_filter(
+        bryan_factor=params.bryan_factor,
+        theta_origin=float(result.measured_pattern_angle[0]),
+        settings=spec.settings,
+        gyro_angle=result.gyro_angle,
     )
     run = ekf.run_filter(
-        model,
+        setup.model,
         time=result.time,
         gyro_angle=result.gyro_angle,
         pattern_angle=result.measured_pattern_angle,
-        table_angle=table,
+        table_angle=result.table_angle + offset,
+        state=setup.state,
         keep_full=True,
     )
-    truth = ekf.true_states(result, model, table_offset=offset)
+    truth = true_states(result, setup.model, table_offset=offset)
     idx = np.arange(0, result.time.size, spec.epoch_stride)
     eps = nees(truth[idx] - run.x[idx], run.P[idx])
     nu = nis(run.innovation[idx], run.innovation_variance[idx])
-    est = ekf.damping_mismatch_estimate(run.final_state.x, run.final_state.P)
+    est = damping_mismatch_estimate(run.final_state.x, run.final_state.P, setup.model.state_names)
     dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
     return RunStatistics(
         time=result.time[idx],
@@ -277,6 +406,7 @@ class MonteCarloResult:
 
     @property
     def runs(self) -> int:
+        """Number of runs M."""
         return self.nees.shape[0]
 
     @property
@@ -285,23 +415,60 @@ class MonteCarloResult:
         return self.nees.mean(axis=0)
 
     def nees_bounds(self, probability: float = 0.95) -> tuple[float, float]:
-        """Two-sided bounds of the average NEES: chi2.ppf(., M n)/M."""
+        """Two-sided bounds of the average NEES: chi2.ppf(., M n)/M.
+
+        Parameters
+        ----------
+        probability : float
+            Probability inside the bounds.
+
+        Returns
+        -------
+        (low, high) : float
+        """
         return chi2_bounds(self.dim, self.runs, probability=probability)
 
     def nees_fraction_inside(self, probability: float = 0.95) -> float:
-        """Fraction of epochs whose average NEES lies inside the bounds."""
+        """Fraction of epochs whose average NEES lies inside the bounds.
+
+        Parameters
+        ----------
+        probability : float
+            Probability inside the bounds.
+
+        Returns
+        -------
+        float
+        """
         lo, hi = self.nees_bounds(probability)
         a = self.average_nees
         return float(np.mean((a >= lo) & (a <= hi)))
 
     def nis_fraction_inside(self, probability: float = 0.95) -> float:
-        """Fraction of updated epochs whose run-average NIS lies inside chi2(M)/M bounds."""
+        """Fraction of updated epochs whose run-average NIS lies inside chi2(M)/M bounds.
+
+        Parameters
+        ----------
+        probability : float
+            Probability inside the bounds.
+
+        Returns
+        -------
+        float
+        """
         lo, hi = chi2_bounds(1, self.runs, probability=probability)
         ok = np.all(np.isfinite(self.nis), axis=0)
         a = self.nis[:, ok].mean(axis=0)
         return float(np.mean((a >= lo) & (a <= hi)))
 
     def to_frame(self) -> pd.DataFrame:
+        """Average NEES with its bounds and average NIS at each epoch.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``time_s``, ``average_nees``, ``nees_low``, ``nees_high``, ``average_nis``.
+        """
         lo, hi = self.nees_bounds()
         counts = np.sum(np.isfinite(self.nis), axis=0)
         sums = np.nansum(self.nis, axis=0)
@@ -352,7 +519,7 @@ def run_monte_carlo(
         # executor.map yields in run order, so the bar never reorders the results
         results = tqdm(results, total=runs, unit="run", desc="Monte Carlo", leave=False, disable=None)
     stats_ = list(results)
-    n = 4 + 2 * spec.settings.harmonic4 + int(spec.settings.estimate_bryan_factor_error)
+    n = len(active_states(spec.settings))
     return MonteCarloResult(
         time=stats_[0].time,
         nees=np.vstack([s.nees for s in stats_]),

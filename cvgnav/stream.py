@@ -2,17 +2,23 @@
 
 A 24-hour log at 500 Hz has 43 million rows; the whole-log path
 (:func:`cvgnav.ekf.correct_log`) holds every input and every state in
-memory. :func:`correct_stream` instead reads the log with
-:func:`cvgnav.logio.iter_log_chunks`, carries the filter state from chunk to
+memory. :func:`correct_stream` instead reads the log once, with
+:func:`cvgnav.logio.iter_log_chunks`, assembles the filter on the first chunk
+(:func:`cvgnav.ekf.assemble_filter`), carries the filter state from chunk to
 chunk (:func:`cvgnav.ekf.run_filter` with ``state=``), and appends each
-chunk's output rows to a temporary file that is renamed when the whole log
-is done, so a failure leaves nothing behind. Memory is set by ``chunk_rows``,
-not by the log.
+chunk's output rows to a temporary file that is renamed when the whole log is
+done, so a failure (a bad row, a log without reference) leaves nothing
+behind. Memory is set by ``chunk_rows``, not by the log.
 
 The numbers are the whole-log path's, chunk boundaries or not, with one
 difference: a readout noise left to be estimated is estimated from the first
 chunk (at least ``chunk_rows`` samples) instead of the whole log. The RTS
 smoother needs the whole log and is not available here.
+
+A calibration given as ``calibration=`` needs to know, before the first
+sample, whether the log has any reference (its angle prior depends on it):
+when the first chunk has none, the table-angle column alone is scanned once
+more (:func:`cvgnav.logio.has_reference_samples`).
 """
 
 from __future__ import annotations
@@ -21,17 +27,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from cvgnav import ekf
+from cvgnav import ekf, validate
+from cvgnav.calibration import Calibration, filter_prior
+from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
-from cvgnav.logio import TableWriter, iter_log_chunks, read_sidecar
-from cvgnav.params import SEED_GYRO
-from cvgnav.units import DEG
+from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
+
+__all__ = ["StreamResult", "correct_stream"]
 
 
 @dataclass(frozen=True, eq=False)
 class StreamResult:
     """What a streamed correction leaves besides its output file.
+
+    Implements :class:`cvgnav.results.CorrectionResult`, except that the
+    per-sample arrays and the table are on disk, not in memory:
+    :attr:`time`, :attr:`corrected_angle`, :attr:`corrected_angle_sigma` and
+    :meth:`to_frame` raise an :class:`~cvgnav.errors.InputError` that says
+    where the table is. The summary and the calibration are the whole log's.
 
     Attributes
     ----------
@@ -42,17 +57,44 @@ class StreamResult:
     nis_sum : float
         Sum of the normalised innovations squared over the updates.
     warnings : tuple of str
+        Conditions the user should know about.
+    out : Path or None
+        The corrected table written.
     """
 
-    last: "ekf.EkfCorrection"
+    last: ekf.EkfCorrection
     samples: int
     reference_samples: int
     lock_in_samples: int
     nis_sum: float
     warnings: tuple = ()
+    out: Path | None = None
+    method = "ekf"
+
+    # --- what the whole log gives ---------------------------------------------------------------
+    @property
+    def model(self) -> EkfModel:
+        """The filter's model."""
+        return self.last.model
+
+    @property
+    def settings(self) -> EkfSettings:
+        """The knobs used (readout noise filled in)."""
+        return self.last.settings
+
+    @property
+    def pattern_angle_logged(self) -> bool:
+        """Whether theta came from ``pattern_angle_deg``."""
+        return self.last.pattern_angle_logged
 
     def summary(self) -> dict:
-        """The whole-log summary (DESIGN 5.2 keys); counts and mean NIS over every chunk."""
+        """The whole-log summary: DESIGN 5.2 keys; counts and mean NIS over every chunk.
+
+        Returns
+        -------
+        dict
+            :meth:`cvgnav.ekf.EkfCorrection.summary`'s keys, plus ``streamed``.
+        """
         out = self.last.summary()
         out.update(
             samples=self.samples,
@@ -63,8 +105,56 @@ class StreamResult:
         out["mean_nis"] = self.nis_sum / self.reference_samples if self.reference_samples else None
         return out
 
-    def parameter_estimate(self):
+    def parameter_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, P) after the whole log: the calibration.
+
+        Returns
+        -------
+        x : ndarray, shape (n,)
+        P : ndarray, shape (n, n)
+        """
         return self.last.parameter_estimate()
+
+    def calibration(self, log) -> Calibration:
+        """The calibration of the whole log: :meth:`cvgnav.calibration.Calibration.from_ekf`.
+
+        Parameters
+        ----------
+        log : TurntableLog
+            The log (its first rows suffice: only its path and name are read).
+
+        Returns
+        -------
+        Calibration
+        """
+        return Calibration.from_ekf(self, log)
+
+    # --- what is on disk ------------------------------------------------------------------------
+    def _on_disk(self, what: str) -> InputError:
+        where = f"in {self.out}" if self.out is not None else "on disk"
+        return InputError(
+            f"a streamed correction keeps no samples in memory: its {what} is {where} "
+            "(read it from there, or correct without --stream)"
+        )
+
+    @property
+    def time(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (the times are column ``time_s`` of :attr:`out`)."""
+        raise self._on_disk("time_s column")
+
+    @property
+    def corrected_angle(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (column ``corrected_angle_deg`` of :attr:`out`)."""
+        raise self._on_disk("corrected_angle_deg column")
+
+    @property
+    def corrected_angle_sigma(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (column ``corrected_angle_sigma_deg`` of :attr:`out`)."""
+        raise self._on_disk("corrected_angle_sigma_deg column")
+
+    def to_frame(self) -> pd.DataFrame:
+        """Not kept in memory: raises InputError naming the file the table was written to."""
+        raise self._on_disk("corrected table")
 
 
 def correct_stream(
@@ -72,8 +162,10 @@ def correct_stream(
     out: str | Path,
     *,
     bryan_factor: float | None = None,
-    settings: "ekf.EkfSettings | None" = None,
-    prior=None,
+    settings: EkfSettings | None = None,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+    calibration: Calibration | None = None,
+    inflation: float = 1.0,
     chunk_rows: int = 200_000,
     force: bool = False,
     progress: bool = True,
@@ -90,10 +182,17 @@ def correct_stream(
     bryan_factor : float, optional
         k; default the simulator sidecar's, else the seed gyro's (DESIGN 5.2).
     settings : EkfSettings, optional
+        Filter knobs.
     prior : (x0, P0), optional
-        A prior (a saved calibration).
+        A prior, shapes (n,) and (n, n), SI (a calibration already put in
+        front of this log by :func:`cvgnav.calibration.filter_prior`).
+    calibration : Calibration, optional
+        A saved calibration to apply or refine (instead of ``prior``): checked
+        against the log and put in front of it here.
+    inflation : float
+        Scale of the calibration's 1 sigma (with ``calibration``).
     chunk_rows : int
-        Rows per chunk: the memory bound.
+        Rows per chunk: the memory bound, >= 10.
     force : bool
         Replace an existing ``out``.
     progress : bool
@@ -105,77 +204,65 @@ def correct_stream(
     """
     if chunk_rows < 10:
         raise InputError(f"chunk_rows must be at least 10, got {chunk_rows}")
+    if prior is not None and calibration is not None:
+        raise InputError("give a calibration or a prior, not both")
     path = Path(path)
     params, _ = read_sidecar(path)
-    if bryan_factor is not None:
-        if not 0.0 < bryan_factor <= 1.0:
-            raise InputError(f"--bryan-factor must lie in (0, 1], got {bryan_factor}")
-        k = float(bryan_factor)
-    else:
-        k = params.bryan_factor if params is not None else SEED_GYRO.bryan_factor
-    settings = settings or ekf.EkfSettings()
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
-    model = state = last = None
+    setup = state = last = None
+    k = None
     samples = reference = lock = 0
     nis_sum = 0.0
-    logged_pattern = None
-    estimated = settings.readout_noise_deg is None
     with TableWriter(out, force=force) as writer:
         for chunk in iter_log_chunks(path, chunk_rows):
-            t = chunk["time_s"].to_numpy(float)
-            gyro = chunk["gyro_angle_deg"].to_numpy(float) * DEG
-            table = (
-                chunk["table_angle_deg"].to_numpy(float) * DEG
-                if "table_angle_deg" in chunk
-                else np.full(t.size, np.nan)
-            )
-            has_pattern = "pattern_angle_deg" in chunk
-            theta = chunk["pattern_angle_deg"].to_numpy(float) * DEG if has_pattern else -k * gyro
-            if model is None:
-                logged_pattern = has_pattern
-                if settings.readout_noise_deg is None:
-                    settings = settings.replace(readout_noise_deg=ekf.estimate_readout_noise(gyro) / DEG)
-                model = ekf.EkfModel.from_settings(
-                    settings,
+            log = TurntableLog(frame=chunk, path=path, params=params)
+            if setup is None:
+                k = validate.bryan_factor(bryan_factor) if bryan_factor is not None else log.bryan_factor()
+                if calibration is not None:
+                    calibration.check_fits(log, k)
+                    has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path)
+                    settings, prior = filter_prior(
+                        calibration, settings, has_reference=has_reference, inflation=inflation
+                    )
+                setup = ekf.assemble_filter(
                     bryan_factor=k,
-                    readout_noise=settings.readout_noise_deg * DEG,
-                    theta_origin=float(theta[0]),
+                    theta_origin=float(log.pattern_angle(k)[0]),
+                    settings=settings,
+                    gyro_angle=log.gyro_angle,
+                    prior=prior,
                 )
-                state = ekf.initial_state(model, *(prior if prior is not None else (None, None)))
-            run = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, state=state)
+                state = setup.state
+            run = ekf.run_filter(setup.model, **ekf.filter_inputs(log, k), state=state)
             state = run.final_state
             last = ekf.EkfCorrection(
                 run=run,
                 smoothed=None,
-                settings=settings,
-                readout_noise_estimated=estimated,
-                pattern_angle_logged=logged_pattern,
+                settings=setup.settings,
+                readout_noise_estimated=setup.readout_noise_estimated,
+                pattern_angle_logged=log.has_pattern_angle,
             )
             writer.write(last.to_frame())
-            samples += t.size
+            samples += run.time.size
             reference += int(np.count_nonzero(run.updated))
             lock += int(np.count_nonzero(run.lock_in))
             nu = run.normalized_innovation
             nis_sum += float(np.nansum(nu * nu))
             if bar is not None:
-                bar.update(t.size)
+                bar.update(run.time.size)
         if reference == 0 and prior is None:
-            raise InputError(
-                f"{path}: no reference samples (table_angle_deg is empty) and no calibration: "
-                "the EKF has nothing to learn the bias from"
-            )
+            raise validate.no_reference(str(path), "the EKF")
     if bar is not None:
         bar.close()
-    warnings = ekf.filter_warnings(lock, samples, state)
     return StreamResult(
         last=last,
         samples=samples,
         reference_samples=reference,
         lock_in_samples=lock,
         nis_sum=nis_sum,
-        warnings=tuple(warnings),
+        warnings=tuple(ekf.filter_warnings(lock, samples, state)),
+        out=Path(out),
     )

@@ -314,7 +314,7 @@ def test_without_pattern_angle_column_theta_tau_is_relative_to_the_start():
     frame = res.to_frame().drop(columns="pattern_angle_deg")
     corr = ekf.correct_log(TurntableLog(frame=frame, params=res.params))
     s = corr.summary()
-    assert s["theta_tau_reference"] == "pattern angle at the first sample"
+    assert s["theta_tau_reference"] == "first_sample"
     assert abs(s["theta_tau_deg"] - (15.0 - 0.4 / DEG)) < 3 * s["theta_tau_sigma_deg"]
 
 

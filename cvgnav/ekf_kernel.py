@@ -1,0 +1,555 @@
+r"""The filter's mathematics: process, noise and measurement, one step in numpy, the compiled whole-log loop.
+
+Process model
+-------------
+From the pattern equation (DESIGN 2.4, ideal amplitude and quadrature
+control), theta_dot = -k Omega + 1/2 Delta(1/tau) sin 2(theta - theta_tau) - k D,
+and alpha_g = -(theta - theta_0)/k, the error of the indicated angle obeys
+
+.. math::
+
+    \dot e = -\frac{1}{2k}\left(c \sin 2\theta - s \cos 2\theta
+              + c_4 \sin 4\theta - s_4 \cos 4\theta\right) + D + w_e
+
+with theta the *measured* pattern angle, an input of the filter (the logged
+``pattern_angle_deg``, else -k alpha_g). This is exact for the averaged
+model: the second-order scale-factor error -1/2 (Delta(1/tau)/(2k Omega))^2
+and the non-sinusoidal shape of the error under a varying rate come out of
+it without extra terms, because theta(t) is used as it is. Between samples
+t_0 and t_1 theta is taken linear in time, so (phi = 2 theta, m = (phi_0 +
+phi_1)/2, h = (phi_1 - phi_0)/2)
+
+.. math::
+
+    \int_{t_0}^{t_1} \sin\phi\,dt = \Delta t \sin m \,\mathrm{sinc}\,h,\qquad
+    \int_{t_0}^{t_1} \cos\phi\,dt = \Delta t \cos m \,\mathrm{sinc}\,h
+
+(sinc h = sin h / h), which is exact for a constant rate and keeps irregular
+sample times and gaps well posed. The parameters are random walks:
+c, s, c4, s4, D and epsilon are constant plus optional white-noise rates.
+
+Process noise (per step of length dt)
+    Q = diag(walk_psd) dt (:attr:`cvgnav.ekf_model.EkfModel.walk_psd`: the
+    angle random walk N^2 on e, the walks of c, s, D, c4, s4, none on
+    epsilon) plus the input-noise term sigma_theta^2 (G_0 + G_1)^2 on e, with
+    G = d e_1 / d(theta_0, theta_1) and sigma_theta = k * readout noise: each
+    pattern-angle sample error enters two consecutive steps, so over many
+    steps it accumulates as a random walk of that rate (the one-step MA(1)
+    correlation is neglected). This term scales with Delta(1/tau): for
+    Delta(1/tau) = 0.3 1/s at 100 Hz it is several times P_00.
+
+Measurement (only where the table angle alpha_T is logged)
+    z = alpha_g - alpha_T = e + v, v ~ N(0, R), R = sigma_r^2 + sigma_T^2,
+    H = [1, 0, ..., 0]. Prediction only elsewhere.
+
+Jacobians
+    F = d f / d x is the identity plus row e: dt for D, -I_s/(2k) and +I_c/(2k)
+    for c and s (and the 4-theta analogues), and the chain rule through m and
+    h for epsilon (the only nonlinear state; without it the model is linear
+    in the state and the EKF is exact). :func:`process_jacobian` gives them;
+    ``tests/test_ekf.py`` checks them against finite differences.
+
+Lock-in
+    A pattern locked to a damping axis (|Omega| < Delta(1/tau)/(2k)) makes the
+    gyro stand still. The filter keeps a block-averaged gyro rate over
+    ``lock_in_window`` and flags samples where it is below
+    ``lock_in_margin * Delta_hat/(2k)``: in that zone the correction rests on
+    sin 2(theta - theta_tau) = 2 k Omega / Delta alone and is flagged, not
+    trusted.
+
+The compiled functions address the state through
+:class:`cvgnav.ekf_model.StateIndex` and the model's scalars through
+:class:`cvgnav.ekf_model.KernelConstants`, both generated from the state
+table; :func:`predict` and :func:`update` are the pure numpy step that the
+kernel must reproduce.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
+
+__all__ = [
+    "KernelCarry",
+    "process",
+    "process_jacobian",
+    "process_noise",
+    "measurement_function",
+    "measurement_jacobian",
+    "predict",
+    "update",
+    "run_kernel",
+]
+
+KernelCarry = namedtuple(
+    "KernelCarry", ("time", "pattern_angle", "lock_in_block_time", "lock_in_block_angle", "lock_in_block_rate")
+)
+KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
+
+The fields of :class:`cvgnav.ekf.FilterState` of the same names.
+"""
+
+
+# --- per-step mathematics (compiled; callable from Python too) ---------------
+@njit(cache=True)
+def _sinc_and_derivative(h):
+    """Sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
+    if abs(h) < 1e-4:
+        h2 = h * h
+        return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0
+    s = math.sin(h)
+    return s / h, (h * math.cos(h) - s) / (h * h)
+
+
+@njit(cache=True)
+def _bias_integrals(phi0, phi1, dt):
+    """Integrals of sin and cos of a phase linear in time, and their partials.
+
+    Returns (I_s, I_c, dIs_dm, dIs_dh, dIc_dm, dIc_dh), where m and h are the
+    mean and half-difference of the two phases.
+    """
+    m = 0.5 * (phi0 + phi1)
+    h = 0.5 * (phi1 - phi0)
+    sc, dsc = _sinc_and_derivative(h)
+    sm = math.sin(m)
+    cm = math.cos(m)
+    return (dt * sm * sc, dt * cm * sc, dt * cm * sc, dt * sm * dsc, -dt * sm * sc, dt * cm * dsc)
+
+
+@njit(cache=True)
+def _process(x, dt, theta0, theta1, const, ix, F, G):
+    """State transition x -> f(x), its Jacobian F and the input Jacobian G.
+
+    ``x`` (n,) is the state before the step, ``dt`` the step (s), ``theta0``,
+    ``theta1`` the measured pattern angle at both ends (rad), ``const`` and
+    ``ix`` the model's :class:`KernelConstants` and :class:`StateIndex`.
+    Writes d f / d x into ``F`` (n, n) and d f_e / d(theta0, theta1) into
+    ``G`` (2,); returns f(x), shape (n,).
+    """
+    n = x.shape[0]
+    ia = ix.angle_error
+    origin = const.theta_origin
+    has_eps = ix.bryan_factor_error >= 0
+    eps = x[ix.bryan_factor_error] if has_eps else 0.0
+    g = 1.0 + eps
+    a0 = origin + g * (theta0 - origin)
+    a1 = origin + g * (theta1 - origin)
+    dm_deps = theta0 + theta1 - 2.0 * origin  # d(phi mean)/d eps for phi = 2 theta
+    dh_deps = theta1 - theta0  # d(phi half-difference)/d eps
+    c = x[ix.damping_mismatch_cos]
+    s = x[ix.damping_mismatch_sin]
+    Is, Ic, dIs_dm, dIs_dh, dIc_dm, dIc_dh = _bias_integrals(2.0 * a0, 2.0 * a1, dt)
+    w = -0.5 / const.bryan_factor
+    bias = c * Is - s * Ic
+    d_dm = c * dIs_dm - s * dIc_dm
+    d_dh = c * dIs_dh - s * dIc_dh
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = 1.0 if i == j else 0.0
+    F[ia, ix.damping_mismatch_cos] = w * Is
+    F[ia, ix.damping_mismatch_sin] = -w * Ic
+    F[ia, ix.drift] = dt
+    # chain rule, phase phi = 2 a (harmonic 2) and 4 a (harmonic 4): dm/d theta_j = mult*g/2 ...
+    dfd_eps = d_dm * dm_deps + d_dh * dh_deps
+    g0 = d_dm * g - d_dh * g  # d/d theta0 of bias: dm/dtheta0 = g, dh/dtheta0 = -g
+    g1 = d_dm * g + d_dh * g
+    if ix.harmonic4_cos >= 0:
+        c4 = x[ix.harmonic4_cos]
+        s4 = x[ix.harmonic4_sin]
+        Js, Jc, dJs_dm, dJs_dh, dJc_dm, dJc_dh = _bias_integrals(4.0 * a0, 4.0 * a1, dt)
+        bias += c4 * Js - s4 * Jc
+        e_dm = c4 * dJs_dm - s4 * dJc_dm
+        e_dh = c4 * dJs_dh - s4 * dJc_dh
+        F[ia, ix.harmonic4_cos] = w * Js
+        F[ia, ix.harmonic4_sin] = -w * Jc
+        dfd_eps += 2.0 * (e_dm * dm_deps + e_dh * dh_deps)
+        g0 += 2.0 * (e_dm * g - e_dh * g)
+        g1 += 2.0 * (e_dm * g + e_dh * g)
+    if has_eps:
+        F[ia, ix.bryan_factor_error] = w * dfd_eps
+    G[0] = w * g0
+    G[1] = w * g1
+    out = x.copy()
+    out[ia] = x[ia] + w * bias + x[ix.drift] * dt
+    return out
+
+
+@njit(cache=True)
+def _process_noise(dt, G, const, ix, psd, Q):
+    """Q of one step (module notes), written into ``Q`` (n, n); ``psd`` is the model's walk PSD (n,)."""
+    n = psd.shape[0]
+    for i in range(n):
+        for j in range(n):
+            Q[i, j] = 0.0
+        Q[i, i] = psd[i] * dt
+    sig_th2 = const.theta_noise * const.theta_noise
+    # a pattern-angle sample error enters two consecutive steps (as theta1, then theta0): its
+    # accumulated effect on e is (G0 + G1) d theta, the random-walk rate of this input noise
+    gs = G[0] + G[1]
+    ia = ix.angle_error
+    Q[ia, ia] = psd[ia] * dt + sig_th2 * gs * gs
+
+
+def _one_step(x, dt, theta0, theta1, model):
+    """f(x), F and G of one step through the compiled :func:`_process`."""
+    n = model.dim
+    F = np.empty((n, n))
+    G = np.empty(2)
+    f = _process(
+        np.asarray(x, float),
+        float(dt),
+        float(theta0),
+        float(theta1),
+        model.kernel_constants(),
+        model.state_index(),
+        F,
+        G,
+    )
+    return f, F, G
+
+
+def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+    """The process function f(x) of one step (module notes).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step length, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        f(x).
+    """
+    return _one_step(x, dt, theta0, theta1, model)[0]
+
+
+def process_jacobian(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobians of one step: of the state, and of the angle error with respect to the inputs.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step length, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    F : ndarray, shape (n, n)
+        d f / d x.
+    G : ndarray, shape (2,)
+        d f_e / d(theta0, theta1), dimensionless.
+    """
+    return _one_step(x, dt, theta0, theta1, model)[1:]
+
+
+def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+    """Q of one step, state-dependent through the input-noise term (module notes).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step length, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        Q, SI units squared.
+    """
+    _, _, G = _one_step(x, dt, theta0, theta1, model)
+    Q = np.empty((model.dim, model.dim))
+    _process_noise(float(dt), G, model.kernel_constants(), model.state_index(), model.process_psd(), Q)
+    return Q
+
+
+def measurement_jacobian(x: np.ndarray) -> np.ndarray:
+    """H = dh/dx for z = alpha_g - alpha_T = e + v (filterpy's ``HJacobian``).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State, SI.
+
+    Returns
+    -------
+    ndarray, shape (1, n)
+        1 at the angle error, 0 elsewhere.
+    """
+    H = np.zeros((1, np.asarray(x).shape[0]))
+    H[0, ANGLE_ERROR_INDEX] = 1.0
+    return H
+
+
+def measurement_function(x: np.ndarray) -> np.ndarray:
+    """h(x) = [e], the predicted measurement (filterpy's ``Hx``).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State, SI.
+
+    Returns
+    -------
+    ndarray, shape (1,)
+        The angle error, rad.
+    """
+    return np.asarray(x, float)[ANGLE_ERROR_INDEX : ANGLE_ERROR_INDEX + 1].copy()
+
+
+def predict(
+    x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Posterior state at the start of the step, SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+    dt : float
+        Step, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    x, P : ndarray, shapes (n,) and (n, n)
+        Prior at the end of the step.
+    """
+    F, _ = process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    Q = process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    x1 = process(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    return x1, F @ P @ F.T + Q
+
+
+def update(x: np.ndarray, P: np.ndarray, z: float, model: EkfModel) -> tuple[np.ndarray, np.ndarray, float, float]:
+    r"""One measurement update, Joseph form, pure numpy.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Prior state, SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+    z : float
+        alpha_g - alpha_T, rad.
+    model : EkfModel
+        The filter's model (R).
+
+    Returns
+    -------
+    x, P : ndarray, shapes (n,) and (n, n)
+        Posterior.
+    y, S : float
+        Innovation (rad) and its variance (rad^2).
+
+    Notes
+    -----
+    .. math:: K = P H^T S^{-1},\; P^+ = (I - K H) P (I - K H)^T + K R K^T
+
+    The Joseph form keeps P symmetric and positive even with the 1e7 ratio
+    between the prior angle variance and R at the first update.
+    """
+    H = measurement_jacobian(x)
+    R = model.measurement_variance
+    PHT = P @ H.T
+    S = float((H @ PHT)[0, 0] + R)
+    K = PHT[:, 0] / S
+    y = float(z - measurement_function(x)[0])
+    x1 = x + K * y
+    IKH = np.eye(x.shape[0]) - np.outer(K, H[0])
+    P1 = IKH @ P @ IKH.T + R * np.outer(K, K)
+    return x1, P1, y, S
+
+
+# --- the compiled whole-log kernel -----------------------------------------------
+@njit(cache=True)
+def run_kernel(
+    t,
+    theta,
+    gyro,
+    z,
+    const,
+    ix,
+    psd,
+    x,
+    P,
+    carry,
+    store_full,
+    xs,
+    Pd,
+    Ps_post,
+    xs_prior,
+    Ps_prior,
+    Fs,
+    Qs,
+    innov,
+    innov_var,
+    lock,
+    updated,
+):
+    """Filter a chunk of samples (compiled); ``x`` and ``P`` are updated in place.
+
+    Parameters
+    ----------
+    t, theta, gyro, z : ndarray, shape (N,)
+        Sample times (s), measured pattern angle, indicated angle and
+        measurement alpha_g - alpha_T (rad, NaN without reference).
+    const : KernelConstants
+        :meth:`EkfModel.kernel_constants`.
+    ix : StateIndex
+        :meth:`EkfModel.state_index`.
+    psd : ndarray, shape (n,)
+        :meth:`EkfModel.process_psd`.
+    x, P : ndarray, shapes (n,) and (n, n)
+        State and covariance after the previous sample; overwritten.
+    carry : KernelCarry
+        Scalars after the previous sample.
+    store_full : bool
+        Fill ``Ps_post``, ``xs_prior``, ``Ps_prior``, ``Fs``, ``Qs`` (N, ...);
+        otherwise they may have length 0.
+    xs, Pd : ndarray, shape (N, n)
+        Written: posterior states and covariance diagonals.
+    Ps_post, xs_prior, Ps_prior, Fs, Qs : ndarray
+        Written when ``store_full``: posterior covariances, priors, transition
+        and process-noise matrices of every sample.
+    innov, innov_var : ndarray, shape (N,)
+        Written: y and S, NaN where not updated.
+    lock, updated : ndarray of bool, shape (N,)
+        Written: lock-in flag; measurement update applied.
+
+    Returns
+    -------
+    KernelCarry
+        The scalars after the last sample.
+    """
+    N = t.shape[0]
+    n = x.shape[0]
+    F = np.empty((n, n))
+    Q = np.empty((n, n))
+    G = np.empty(2)
+    Pn = np.empty((n, n))
+    tmp = np.empty((n, n))
+    K = np.empty(n)
+    R = const.measurement_variance
+    window = const.lock_in_window
+    margin = const.lock_in_margin
+    ia = ix.angle_error
+    ic = ix.damping_mismatch_cos
+    i_s = ix.damping_mismatch_sin
+    t_prev = carry.time
+    theta_prev = carry.pattern_angle
+    block_time = carry.lock_in_block_time
+    block_angle = carry.lock_in_block_angle
+    block_rate = carry.lock_in_block_rate
+    for i in range(N):
+        if not math.isnan(t_prev):
+            dt = t[i] - t_prev
+            xn = _process(x, dt, theta_prev, theta[i], const, ix, F, G)
+            _process_noise(dt, G, const, ix, psd, Q)
+            # P = F P F^T + Q
+            for a in range(n):
+                for b in range(n):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += F[a, c] * P[c, b]
+                    tmp[a, b] = acc
+            for a in range(n):
+                for b in range(n):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += tmp[a, c] * F[b, c]
+                    Pn[a, b] = acc + Q[a, b]
+            for a in range(n):
+                x[a] = xn[a]
+                for b in range(n):
+                    P[a, b] = Pn[a, b]
+        else:
+            block_time = t[i]
+            block_angle = gyro[i]
+            block_rate = np.nan
+            for a in range(n):
+                for b in range(n):
+                    F[a, b] = 1.0 if a == b else 0.0
+                    Q[a, b] = 0.0
+        if store_full:
+            for a in range(n):
+                xs_prior[i, a] = x[a]
+                for b in range(n):
+                    Ps_prior[i, a, b] = P[a, b]
+                    Fs[i, a, b] = F[a, b]
+                    Qs[i, a, b] = Q[a, b]
+        if not math.isnan(z[i]):
+            S = P[ia, ia] + R
+            for a in range(n):
+                K[a] = P[a, ia] / S
+            y = z[i] - x[ia]
+            for a in range(n):
+                x[a] += K[a] * y
+            # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with H = e_ia^T
+            for a in range(n):
+                for b in range(n):
+                    tmp[a, b] = P[a, b] - K[a] * P[ia, b]
+            for a in range(n):
+                for b in range(n):
+                    Pn[a, b] = tmp[a, b] - tmp[a, ia] * K[b] + K[a] * R * K[b]
+            for a in range(n):
+                for b in range(n):
+                    P[a, b] = Pn[a, b]
+            innov[i] = y
+            innov_var[i] = S
+            updated[i] = True
+        else:
+            innov[i] = np.nan
+            innov_var[i] = np.nan
+            updated[i] = False
+        # lock-in flag: block-averaged gyro rate against the estimated lock-in rate
+        if t[i] - block_time >= window:
+            block_rate = (gyro[i] - block_angle) / (t[i] - block_time)
+            block_time = t[i]
+            block_angle = gyro[i]
+        lock_rate = margin * math.sqrt(x[ic] * x[ic] + x[i_s] * x[i_s]) / (2.0 * const.bryan_factor)
+        lock[i] = (not math.isnan(block_rate)) and abs(block_rate) < lock_rate
+        for a in range(n):
+            xs[i, a] = x[a]
+            Pd[i, a] = P[a, a]
+        if store_full:
+            for a in range(n):
+                for b in range(n):
+                    Ps_post[i, a, b] = P[a, b]
+        t_prev = t[i]
+        theta_prev = theta[i]
+    return KernelCarry(
+        time=t_prev,
+        pattern_angle=theta_prev,
+        lock_in_block_time=block_time,
+        lock_in_block_angle=block_angle,
+        lock_in_block_rate=block_rate,
+    )

@@ -1,0 +1,556 @@
+"""One pass of the filter over samples: the carried state, the whole-log run, the online step.
+
+:func:`run_filter` runs the EKF of :mod:`cvgnav.ekf_model` over a log or one
+chunk of a stream, starting from a :class:`FilterState` (the prior of
+:func:`initial_state`, or where the previous chunk ended) and returning a
+:class:`FilterRun`. Three implementations must agree to 1e-12: the compiled
+kernel (:func:`cvgnav.ekf_kernel.run_kernel`, the default), filterpy's
+``ExtendedKalmanFilter`` (:class:`cvgnav.filterpy_ekf.GyroErrorEkf`, the
+reference, ``predict()`` then ``update()``) and the pure numpy
+:func:`~cvgnav.ekf_kernel.predict` / :func:`~cvgnav.ekf_kernel.update`. The
+python paths compute the lock-in flag with their own implementation
+(:class:`LockInMonitor`), so the tests compare two of those too.
+:func:`step` runs the compiled kernel on one sample, so a sample-by-sample run
+gives the whole-log numbers exactly.
+
+Corrected output
+    alpha_hat = alpha_g - e_hat. Its error is (e - e_hat) + v; since the
+    estimation error is orthogonal to the measurement, cov(e - e_hat, v) =
+    -P_ee at an updated sample, so var = R - P_ee there and R + P_ee at a
+    predicted-only sample (:func:`corrected_angle_sigma`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cvgnav.ekf_kernel import KernelCarry, predict, run_kernel, update
+from cvgnav.ekf_model import EkfModel
+from cvgnav.errors import InputError
+
+__all__ = [
+    "FilterState",
+    "FilterRun",
+    "StepOutput",
+    "LockInMonitor",
+    "initial_state",
+    "run_filter",
+    "step",
+    "corrected_angle_sigma",
+    "check_inputs",
+]
+
+
+# --- filter state and results -----------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FilterState:
+    """Everything the filter carries from one sample to the next (SI).
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        Posterior state at ``time``.
+    P : ndarray, shape (n, n)
+        Its covariance.
+    time : float
+        Time of the last sample, s; NaN before the first.
+    pattern_angle : float
+        Measured pattern angle of the last sample, rad (the next step starts there).
+    lock_in_block_time, lock_in_block_angle : float
+        Start time (s) and indicated angle (rad) of the lock-in flag's current block.
+    lock_in_block_rate : float
+        Indicated rate over the last complete block, rad/s; NaN before one.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    time: float = math.nan
+    pattern_angle: float = math.nan
+    lock_in_block_time: float = math.nan
+    lock_in_block_angle: float = math.nan
+    lock_in_block_rate: float = math.nan
+
+    @property
+    def started(self) -> bool:
+        """Whether a sample has been filtered (the next one is predicted to)."""
+        return not math.isnan(self.time)
+
+    def kernel_carry(self) -> KernelCarry:
+        """The scalars the compiled kernel carries, by name."""
+        return KernelCarry(**{name: float(getattr(self, name)) for name in KernelCarry._fields})
+
+    @classmethod
+    def from_kernel(cls, x: np.ndarray, P: np.ndarray, carry: KernelCarry) -> FilterState:
+        """The state after a kernel pass.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Posterior state after the last sample.
+        P : ndarray, shape (n, n)
+            Its covariance.
+        carry : KernelCarry
+            The kernel's carried scalars.
+
+        Returns
+        -------
+        FilterState
+        """
+        return cls(x=x, P=P, **carry._asdict())
+
+
+def initial_state(model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None) -> FilterState:
+    """The prior, before the first sample.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    x0 : ndarray, shape (n,), optional
+        Prior state, SI; default zeros.
+    P0 : ndarray, shape (n, n), optional
+        Prior covariance; default :meth:`EkfModel.initial_covariance`. A saved
+        calibration enters here (:func:`cvgnav.calibration.filter_prior`).
+
+    Returns
+    -------
+    FilterState
+    """
+    n = model.dim
+    x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+    P = model.initial_covariance() if P0 is None else np.array(P0, dtype=float)
+    if x.shape != (n,) or P.shape != (n, n):
+        raise InputError(f"prior must have shapes ({n},) and ({n}, {n}), got {x.shape} and {P.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        raise InputError("prior must be finite")
+    return FilterState(x=x, P=P)
+
+
+@dataclass(frozen=True, eq=False)
+class FilterRun:
+    """Filter output over a run, SI units; arrays indexed by sample.
+
+    Attributes
+    ----------
+    time, gyro_angle, pattern_angle : ndarray, shape (N,)
+        Inputs, s and rad.
+    x : ndarray, shape (N, n)
+        Posterior states.
+    variance : ndarray, shape (N, n)
+        Diagonal of the posterior covariance.
+    innovation, innovation_variance : ndarray, shape (N,)
+        y (rad) and S (rad^2) where updated, NaN elsewhere.
+    updated, lock_in : ndarray of bool, shape (N,)
+        Measurement update applied; lock-in flag.
+    model : EkfModel
+        The model filtered with.
+    final_state : FilterState
+        State after the last sample, to continue (streaming).
+    P, x_prior, P_prior, F, Q : ndarray or None
+        Full posterior covariances (N, n, n), priors and transition matrices,
+        when kept for smoothing or checking.
+    """
+
+    time: np.ndarray
+    gyro_angle: np.ndarray
+    pattern_angle: np.ndarray
+    x: np.ndarray
+    variance: np.ndarray
+    innovation: np.ndarray
+    innovation_variance: np.ndarray
+    updated: np.ndarray
+    lock_in: np.ndarray
+    model: EkfModel
+    final_state: FilterState
+    P: np.ndarray | None = None
+    x_prior: np.ndarray | None = None
+    P_prior: np.ndarray | None = None
+    F: np.ndarray | None = None
+    Q: np.ndarray | None = None
+
+    @property
+    def normalized_innovation(self) -> np.ndarray:
+        """Y / sqrt(S), dimensionless, NaN where not updated, shape (N,)."""
+        return self.innovation / np.sqrt(self.innovation_variance)
+
+    @property
+    def corrected_angle(self) -> np.ndarray:
+        """alpha_g - e_hat, rad, shape (N,)."""
+        return self.gyro_angle - self.x[:, self.model.index("angle_error")]
+
+    @property
+    def corrected_angle_sigma(self) -> np.ndarray:
+        """1 sigma of corrected minus true case angle, rad, shape (N,) (module notes)."""
+        return corrected_angle_sigma(self.model, self.variance, self.updated)
+
+
+def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.ndarray) -> np.ndarray:
+    """1 sigma of the corrected minus the true case angle (module notes), rad.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (R).
+    variance : ndarray, shape (N, n)
+        Diagonal of the state covariance (filtered or smoothed).
+    updated : ndarray of bool, shape (N,)
+        Where a measurement update was applied.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        sqrt(R - P_ee) at updated samples, sqrt(R + P_ee) elsewhere.
+    """
+    R = model.measurement_variance
+    v = variance[:, model.index("angle_error")]
+    return np.sqrt(np.maximum(np.where(updated, R - v, R + v), 0.0))
+
+
+def check_inputs(
+    time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarray, table_angle: np.ndarray
+) -> list[np.ndarray]:
+    """The filter's input arrays, checked and made contiguous float arrays.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+        s, strictly increasing.
+    gyro_angle, pattern_angle : ndarray, shape (N,)
+        alpha_g and theta, rad, finite.
+    table_angle : ndarray, shape (N,)
+        alpha_T, rad, NaN without reference.
+
+    Returns
+    -------
+    list of ndarray
+        ``[time, gyro_angle, pattern_angle, table_angle]``.
+    """
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (time, gyro_angle, pattern_angle, table_angle)]
+    n = arrays[0].shape[0]
+    if any(a.ndim != 1 or a.shape[0] != n for a in arrays):
+        raise InputError("time, gyro angle, pattern angle and table angle must be 1-D arrays of one length")
+    for name, a in zip(("time", "gyro angle", "pattern angle"), arrays[:3], strict=True):
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"{name} must be finite at every sample (row {int(np.argmax(~np.isfinite(a))) + 1})")
+    if n > 1 and not np.all(np.diff(arrays[0]) > 0):
+        raise InputError("time must be strictly increasing")
+    return arrays
+
+
+def run_filter(
+    model: EkfModel,
+    *,
+    time: np.ndarray,
+    gyro_angle: np.ndarray,
+    pattern_angle: np.ndarray,
+    table_angle: np.ndarray,
+    state: FilterState | None = None,
+    keep_full: bool = False,
+    backend: str = "compiled",
+) -> FilterRun:
+    """Run the EKF over samples (a whole log or one chunk of a stream).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    time : ndarray, shape (N,)
+        Sample times, s, strictly increasing (irregular allowed).
+    gyro_angle : ndarray, shape (N,)
+        Indicated case angle alpha_g, rad.
+    pattern_angle : ndarray, shape (N,)
+        Measured pattern angle theta, rad.
+    table_angle : ndarray, shape (N,)
+        Table angle alpha_T, rad, NaN where there is no reference.
+    state : FilterState, optional
+        Where to start (the end of a previous chunk); default the prior.
+    keep_full : bool
+        Keep full covariances, priors and transition matrices (needed by
+        :func:`rts_smooth`; memory N n^2). The python backends always keep
+        the posterior covariances.
+    backend : {"compiled", "filterpy", "numpy"}
+        The numba kernel, filterpy's ``ExtendedKalmanFilter``
+        (:class:`cvgnav.filterpy_ekf.GyroErrorEkf`, the reference) or the
+        pure :func:`predict` / :func:`update`.
+
+    Returns
+    -------
+    FilterRun
+    """
+    t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
+    state = state or initial_state(model)
+    if backend == "compiled":
+        return _run_compiled(model, t, gyro, theta, table, state, keep_full)
+    if backend in ("filterpy", "numpy"):
+        return _run_python(model, t, gyro, theta, table, state, backend)
+    raise InputError(f"backend must be 'compiled', 'filterpy' or 'numpy', got {backend!r}")
+
+
+def _run_compiled(model, t, gyro, theta, table, state, keep_full):
+    N = t.shape[0]
+    n = model.dim
+    x = state.x.copy()
+    P = state.P.copy()
+    full = (N, n, n) if keep_full else (0, n, n)
+    xs = np.empty((N, n))
+    Pd = np.empty((N, n))
+    Ps = np.empty(full)
+    xs_prior = np.empty((N if keep_full else 0, n))
+    Ps_prior = np.empty(full)
+    Fs = np.empty(full)
+    Qs = np.empty(full)
+    innov = np.empty(N)
+    innov_var = np.empty(N)
+    lock = np.empty(N, dtype=np.bool_)
+    updated = np.empty(N, dtype=np.bool_)
+    carry = run_kernel(
+        t,
+        theta,
+        gyro,
+        gyro - table,
+        model.kernel_constants(),
+        model.state_index(),
+        model.process_psd(),
+        x,
+        P,
+        state.kernel_carry(),
+        keep_full,
+        xs,
+        Pd,
+        Ps,
+        xs_prior,
+        Ps_prior,
+        Fs,
+        Qs,
+        innov,
+        innov_var,
+        lock,
+        updated,
+    )
+    return FilterRun(
+        time=t,
+        gyro_angle=gyro,
+        pattern_angle=theta,
+        x=xs,
+        variance=Pd,
+        innovation=innov,
+        innovation_variance=innov_var,
+        updated=updated,
+        lock_in=lock,
+        model=model,
+        final_state=FilterState.from_kernel(x, P, carry),
+        P=Ps if keep_full else None,
+        x_prior=xs_prior if keep_full else None,
+        P_prior=Ps_prior if keep_full else None,
+        F=Fs if keep_full else None,
+        Q=Qs if keep_full else None,
+    )
+
+
+def _run_python(model, t, gyro, theta, table, state, backend):
+    """The reference loop: filterpy or pure numpy steps, and the python lock-in flag."""
+    N = t.shape[0]
+    n = model.dim
+    xs = np.empty((N, n))
+    Ps = np.empty((N, n, n))
+    innov = np.full(N, np.nan)
+    innov_var = np.full(N, np.nan)
+    updated = np.zeros(N, dtype=bool)
+    lock = np.zeros(N, dtype=bool)
+    x, P = state.x.copy(), state.P.copy()
+    kf = None
+    if backend == "filterpy":
+        from cvgnav.filterpy_ekf import GyroErrorEkf
+
+        kf = GyroErrorEkf(model, x, P)
+    monitor = LockInMonitor(
+        model,
+        block_time=state.lock_in_block_time,
+        block_angle=state.lock_in_block_angle,
+        block_rate=state.lock_in_block_rate,
+    )
+    t_prev, theta_prev = state.time, state.pattern_angle
+    for i in range(N):
+        if not math.isnan(t_prev):
+            u = (t[i] - t_prev, theta_prev, theta[i])
+            if kf is not None:
+                kf.predict(u)
+            else:
+                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model)
+        z = gyro[i] - table[i]
+        if np.isfinite(z):
+            if kf is not None:
+                kf.update(z)
+                innov[i], innov_var[i] = float(kf.y[0]), float(kf.S[0, 0])
+            else:
+                x, P, innov[i], innov_var[i] = update(x, P, z, model)
+            updated[i] = True
+        if kf is not None:
+            x, P = kf.x.copy(), kf.P.copy()
+        lock[i] = monitor.flag(t[i], gyro[i], x)
+        xs[i] = x
+        Ps[i] = P
+        t_prev, theta_prev = t[i], theta[i]
+    final = FilterState(
+        x=x,
+        P=P,
+        time=float(t_prev),
+        pattern_angle=float(theta_prev),
+        lock_in_block_time=float(monitor.block_time),
+        lock_in_block_angle=float(monitor.block_angle),
+        lock_in_block_rate=float(monitor.block_rate),
+    )
+    return FilterRun(
+        time=t,
+        gyro_angle=gyro,
+        pattern_angle=theta,
+        x=xs,
+        variance=np.einsum("nii->ni", Ps).copy(),
+        innovation=innov,
+        innovation_variance=innov_var,
+        updated=updated,
+        lock_in=lock,
+        model=model,
+        final_state=final,
+        P=Ps,
+    )
+
+
+class LockInMonitor:
+    """The lock-in flag (module notes) in plain Python, sample by sample.
+
+    The compiled kernel keeps its own copy of this rule; the python and
+    filterpy paths of :func:`run_filter` use this one, so the tests
+    compare two implementations of it.
+
+    Parameters
+    ----------
+    model : EkfModel
+        Its k, lock-in window and margin.
+    block_time, block_angle : float
+        Start time (s) and indicated angle (rad) of the current averaging
+        block; NaN before the first sample.
+    block_rate : float
+        Indicated rate over the last complete block, rad/s; NaN before one.
+    """
+
+    def __init__(
+        self,
+        model: EkfModel,
+        *,
+        block_time: float = math.nan,
+        block_angle: float = math.nan,
+        block_rate: float = math.nan,
+    ):
+        self.model = model
+        self.block_time = block_time
+        self.block_angle = block_angle
+        self.block_rate = block_rate
+
+    def flag(self, time: float, gyro_angle: float, x: np.ndarray) -> bool:
+        """Whether the sample at ``time`` lies in the lock-in zone of the estimate ``x``.
+
+        Parameters
+        ----------
+        time : float
+            Sample time, s (increasing from call to call).
+        gyro_angle : float
+            Indicated case angle, rad.
+        x : ndarray, shape (n,)
+            Posterior state at this sample.
+
+        Returns
+        -------
+        bool
+            |block rate| < margin * |(c, s)| / (2k); False until a block is complete.
+        """
+        model = self.model
+        if math.isnan(self.block_time):
+            self.block_time, self.block_angle = time, gyro_angle
+        elif time - self.block_time >= model.lock_in_window:
+            self.block_rate = (gyro_angle - self.block_angle) / (time - self.block_time)
+            self.block_time, self.block_angle = time, gyro_angle
+        amplitude = math.hypot(x[model.index("damping_mismatch_cos")], x[model.index("damping_mismatch_sin")])
+        threshold = model.lock_in_margin * amplitude / (2.0 * model.bryan_factor)
+        return not math.isnan(self.block_rate) and abs(self.block_rate) < threshold
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one online step returns (SI).
+
+    Attributes
+    ----------
+    corrected_angle, corrected_angle_sigma : float
+        alpha_g - e_hat and its 1 sigma, rad.
+    x, variance : ndarray, shape (n,)
+        Posterior state and the diagonal of its covariance.
+    innovation, innovation_variance : float
+        NaN when the sample had no reference.
+    lock_in : bool
+        The lock-in flag.
+    """
+
+    corrected_angle: float
+    corrected_angle_sigma: float
+    x: np.ndarray
+    variance: np.ndarray
+    innovation: float
+    innovation_variance: float
+    lock_in: bool
+
+
+def step(
+    state: FilterState,
+    model: EkfModel,
+    *,
+    time: float,
+    gyro_angle: float,
+    pattern_angle: float,
+    table_angle: float = float("nan"),
+) -> tuple[FilterState, StepOutput]:
+    """One online sample: predict to ``time``, update if ``table_angle`` is finite.
+
+    Runs the same compiled kernel as :func:`run_filter` on one sample, so a
+    sample-by-sample run reproduces a whole-log run exactly.
+
+    Parameters
+    ----------
+    state : FilterState
+        From :func:`initial_state` or the previous step.
+    model : EkfModel
+        The filter's model.
+    time : float
+        s, later than the previous sample's.
+    gyro_angle, pattern_angle : float
+        alpha_g and theta, rad.
+    table_angle : float
+        alpha_T, rad; NaN for no reference.
+
+    Returns
+    -------
+    (FilterState, StepOutput)
+    """
+    if state.started and not time > state.time:
+        raise InputError(f"time must increase: {time} after {state.time}")
+    run = run_filter(
+        model,
+        time=np.array([time]),
+        gyro_angle=np.array([gyro_angle]),
+        pattern_angle=np.array([pattern_angle]),
+        table_angle=np.array([table_angle]),
+        state=state,
+    )
+    out = StepOutput(
+        corrected_angle=float(run.corrected_angle[0]),
+        corrected_angle_sigma=float(run.corrected_angle_sigma[0]),
+        x=run.x[0].copy(),
+        variance=run.variance[0].copy(),
+        innovation=float(run.innovation[0]),
+        innovation_variance=float(run.innovation_variance[0]),
+        lock_in=bool(run.lock_in[0]),
+    )
+    return run.final_state, out

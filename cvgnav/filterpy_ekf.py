@@ -1,0 +1,313 @@
+"""The gyro-error model as a filterpy ``ExtendedKalmanFilter``, for your own filterpy code.
+
+:class:`GyroErrorEkf` is filterpy's ``ExtendedKalmanFilter`` with the cvgnav
+periodic-bias model (:mod:`cvgnav.ekf_model`, :mod:`cvgnav.ekf_kernel`)
+plugged into filterpy's own hooks, in filterpy's vocabulary:
+
+- ``x`` (n,) and ``P`` (n, n): a 1-D state, so ``Hx`` returns shape (1,)
+  and nothing broadcasts into a column by accident;
+- ``predict(u)`` with the control input ``u = (dt, theta0, theta1)`` (the
+  step in s and the measured pattern angle at both ends, rad): it sets ``F``
+  (the Jacobian at the current estimate) and ``Q`` (which depends on the
+  state through the pattern-angle input noise), then runs filterpy's
+  ``predict()``, whose ``predict_x`` is the nonlinear process f(x, u);
+- ``update(z)`` with z = alpha_g - alpha_T (rad), where the table angle is
+  known; ``HJacobian`` and ``Hx`` default to this model's ``H = [1, 0, ...]``
+  and ``h(x) = [e]``, and filterpy's Joseph-form covariance update is used.
+
+Call ``predict()`` then ``update()``; never ``predict_update``, which
+evaluates the Jacobian before predicting and mislabels ``x_prior``. It is the
+reference implementation of ``cvgnav.ekf.run_filter(backend="filterpy")``; the
+compiled kernel reproduces it to 1e-12 (``tests/test_ekf.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from cvgnav.ekf_kernel import measurement_function, measurement_jacobian, process, process_jacobian, process_noise
+from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel, EkfSettings
+from cvgnav.errors import InputError
+
+__all__ = ["GyroErrorEkf"]
+
+
+class GyroErrorEkf(ExtendedKalmanFilter):
+    """filterpy's ``ExtendedKalmanFilter`` running the cvgnav gyro-error model.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (:meth:`cvgnav.ekf_model.EkfModel.from_settings`).
+    x0 : ndarray, shape (n,), optional
+        Initial state, SI; default zeros.
+    P0 : ndarray, shape (n, n), optional
+        Initial covariance; default :meth:`EkfModel.initial_covariance`. A saved
+        calibration enters here (:func:`cvgnav.calibration.filter_prior`).
+
+    Attributes
+    ----------
+    model : EkfModel
+        The model.
+    x, P, F, Q, R, y, S, K, x_prior, P_prior, x_post, P_post
+        filterpy's: ``x`` is 1-D; ``F`` and ``Q`` are set by :meth:`predict`,
+        ``R`` = [[sigma_r^2 + sigma_T^2]] (rad^2).
+
+    Examples
+    --------
+    A simulated turntable run stands in for your own samples (time ``t`` in s,
+    indicated angle ``gyro``, pattern angle ``theta``, table angle ``table``,
+    rad; the table angle NaN where it is not known):
+
+    >>> import numpy as np
+    >>> from cvgnav.ekf_model import EkfModel, EkfSettings
+    >>> from cvgnav.filterpy_ekf import GyroErrorEkf
+    >>> from cvgnav.params import SEED_GYRO
+    >>> from cvgnav.profiles import ConstantRate
+    >>> from cvgnav.simulate import simulate
+    >>> run = simulate(SEED_GYRO, ConstantRate(np.radians(180.0)), duration=4.0, sample_rate=500.0,
+    ...                rng=np.random.default_rng(1))
+    >>> t, gyro, theta, table = run.time, run.gyro_angle, run.measured_pattern_angle, run.table_angle
+    >>> model = EkfModel.from_settings(EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor,
+    ...                                readout_noise=SEED_GYRO.readout_noise)
+    >>> kf = GyroErrorEkf(model)
+    >>> corrected = np.empty(t.size)
+    >>> for i in range(t.size):
+    ...     if i > 0:
+    ...         kf.predict(u=(t[i] - t[i - 1], theta[i - 1], theta[i]))
+    ...     if np.isfinite(table[i]):
+    ...         kf.update(gyro[i] - table[i])
+    ...     corrected[i] = kf.corrected_angle(gyro[i])
+    >>> late = t > 2.0
+    >>> rms = np.sqrt(np.mean((corrected[late] - run.case_angle[late]) ** 2))
+    >>> bool(rms < 1.2 * SEED_GYRO.readout_noise)
+    True
+    """
+
+    def __init__(self, model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None):
+        n = model.dim
+        super().__init__(dim_x=n, dim_z=1)
+        x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+        P = model.initial_covariance() if P0 is None else np.array(P0, dtype=float)
+        if x.shape != (n,) or P.shape != (n, n):
+            raise InputError(f"prior must have shapes ({n},) and ({n}, {n}), got {x.shape} and {P.shape}")
+        self.model = model
+        self.x, self.P = x, P
+        self.x_prior, self.P_prior = x.copy(), P.copy()
+        self.x_post, self.P_post = x.copy(), P.copy()
+        self.K = np.zeros((n, 1))
+        self.R = np.array([[model.measurement_variance]])
+
+    @classmethod
+    def from_settings(
+        cls,
+        settings: EkfSettings,
+        *,
+        bryan_factor: float,
+        readout_noise: float,
+        theta_origin: float = 0.0,
+        x0: np.ndarray | None = None,
+        P0: np.ndarray | None = None,
+    ) -> GyroErrorEkf:
+        """A filter for ``settings``, a Bryan factor and a readout noise.
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            The knobs (user units).
+        bryan_factor : float
+            k, dimensionless.
+        readout_noise : float
+            sigma_r of the indicated angle, rad.
+        theta_origin : float
+            Pattern angle of the first sample, rad (the Bryan-factor-error state's origin).
+        x0 : ndarray, shape (n,), optional
+            Initial state, SI.
+        P0 : ndarray, shape (n, n), optional
+            Initial covariance.
+
+        Returns
+        -------
+        GyroErrorEkf
+        """
+        model = EkfModel.from_settings(
+            settings, bryan_factor=bryan_factor, readout_noise=readout_noise, theta_origin=theta_origin
+        )
+        return cls(model, x0, P0)
+
+    # --- the model in filterpy's terms -------------------------------------------------------
+    def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
+        """The process f(x, u), shape (n,).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State at the start of the step, SI.
+        u : sequence of 3 floats
+            (dt, theta0, theta1): step (s), measured pattern angle at both ends (rad).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
+        dt, theta0, theta1 = u
+        return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+
+    def FJacobian(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
+        """F = d f / d x at ``x``, shape (n, n).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State at the start of the step, SI.
+        u : sequence of 3 floats
+            (dt, theta0, theta1), s and rad.
+
+        Returns
+        -------
+        ndarray, shape (n, n)
+        """
+        dt, theta0, theta1 = u
+        return process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)[0]
+
+    def Qx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
+        """Q of the step at ``x``, shape (n, n) (state-dependent: the pattern-angle input noise).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State at the start of the step, SI.
+        u : sequence of 3 floats
+            (dt, theta0, theta1), s and rad.
+
+        Returns
+        -------
+        ndarray, shape (n, n)
+        """
+        dt, theta0, theta1 = u
+        return process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+
+    @staticmethod
+    def HJacobian(x: np.ndarray) -> np.ndarray:
+        """H = [1, 0, ..., 0], shape (1, n): the measurement sees the angle error.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State.
+
+        Returns
+        -------
+        ndarray, shape (1, n)
+        """
+        return measurement_jacobian(x)
+
+    @staticmethod
+    def hx(x: np.ndarray) -> np.ndarray:
+        """h(x) = [e], shape (1,), rad.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State.
+
+        Returns
+        -------
+        ndarray, shape (1,)
+        """
+        return measurement_function(x)
+
+    # --- filterpy's steps ----------------------------------------------------------------------
+    def predict_x(self, u: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        """Filterpy's hook: x = f(x, u), the nonlinear process.
+
+        Parameters
+        ----------
+        u : sequence of 3 floats
+            (dt, theta0, theta1), s and rad.
+        """
+        self.x = self.fx(self.x, u)
+
+    def predict(self, u: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        """Set ``F`` and ``Q`` at the current estimate, then filterpy's ``predict()``.
+
+        Parameters
+        ----------
+        u : sequence of 3 floats
+            (dt, theta0, theta1): step (s) and measured pattern angle at its
+            start and end (rad). Call it between consecutive samples.
+        """
+        self.F = self.FJacobian(self.x, u)
+        self.Q = self.Qx(self.x, u)
+        super().predict(u)
+
+    def update(
+        self,
+        z: float | np.ndarray | None,
+        HJacobian: Callable | None = None,
+        Hx: Callable | None = None,
+        R: float | np.ndarray | None = None,
+        args: tuple = (),
+        hx_args: tuple = (),
+        residual: Callable = np.subtract,
+    ) -> None:
+        """The ``update()`` of filterpy with this model's ``HJacobian`` and ``Hx`` as defaults.
+
+        Parameters
+        ----------
+        z : float, ndarray of shape (1,), or None
+            alpha_g - alpha_T, rad; None: no measurement (filterpy keeps the prior).
+        HJacobian, Hx : callable, optional
+            filterpy's measurement Jacobian and function; default :meth:`HJacobian`, :meth:`hx`.
+        R : float or ndarray of shape (1, 1), optional
+            Measurement variance for this call (rad^2), e.g. a fix's own sigma^2; default ``self.R``.
+        args, hx_args : tuple
+            Extra arguments of ``HJacobian`` and ``Hx``.
+        residual : callable
+            filterpy's residual z - h(x).
+        """
+        super().update(
+            z,
+            HJacobian or self.HJacobian,
+            Hx or self.hx,
+            R=R,
+            args=args,
+            hx_args=hx_args,
+            residual=residual,
+        )
+
+    # --- what the engineer wants out -----------------------------------------------------------
+    def corrected_angle(self, gyro_angle: float) -> float:
+        """alpha_g - e_hat: the indicated angle with the estimated error removed, rad.
+
+        Parameters
+        ----------
+        gyro_angle : float
+            The indicated case angle of the current sample, rad.
+
+        Returns
+        -------
+        float
+        """
+        return float(gyro_angle - self.x[ANGLE_ERROR_INDEX])
+
+    def corrected_angle_sigma(self, *, updated: bool) -> float:
+        """1 sigma of the corrected minus the true angle, rad.
+
+        Parameters
+        ----------
+        updated : bool
+            Whether the current sample had a measurement update.
+
+        Returns
+        -------
+        float
+            sqrt(R - P_ee) after an update (the estimation error is orthogonal
+            to the measurement), sqrt(R + P_ee) after a prediction only.
+        """
+        R = self.model.measurement_variance
+        v = float(self.P[ANGLE_ERROR_INDEX, ANGLE_ERROR_INDEX])
+        return float(np.sqrt(max(R - v if updated else R + v, 0.0)))
