@@ -1,8 +1,15 @@
 """Gyro parameters: the truth that drives the simulators.
 
-The resonator of DESIGN 2.1 and the error sources of its readout, as one
-frozen object in SI units with every derived quantity as a property, read
-and written as TOML (degrees and deg/h at the file boundary).
+The resonator of DESIGN 2.1, its 4-theta harmonics, the errors of its
+electronics (pickoffs, forcers, scale factor, readout noise) and the
+temperature dependence of its damping, as one frozen object in SI units with
+every derived quantity as a property, read and written as TOML (degrees,
+deg/h, ppm and degC at the file boundary).
+
+Every field is described once, in :data:`FIELDS` (file table and key, unit
+factor, accepted range); validation, TOML reading and writing and the
+``cvgnav params`` rows all read that table. The model behind each new term,
+its sign convention and the test that checks it are in ``docs/error_model.md``.
 
 This object is the *truth*; the filter's model of the gyro is a separate
 object (``cvgnav.ekf``), as the filter must not peek at the truth.
@@ -15,18 +22,25 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
+import numpy as np
+
+from cvgnav import validate
 from cvgnav.errors import InputError
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H  # noqa: F401  (re-exported for old imports)
 
+PPM = 1e-6
+"""One part per million."""
+
 
 def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 0.020) -> float:
-    """Bryan (angular gain) factor of a cylindrical resonator.
+    r"""Bryan (angular gain) factor of a cylindrical resonator.
 
     Parameters
     ----------
     mode : int
-        Circumferential mode number n (2 for the usual wine-glass mode).
+        Circumferential mode number n (2 for the usual wine-glass mode), 1 to 20.
     radius, height : float
         Resonator radius r and height h, m.
 
@@ -39,14 +53,14 @@ def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 
     -----
     Thesis eq. 2.9:
 
-    .. math:: k = \\frac{n}{n^2 + 1 + \\frac{3}{n^2} (r/h)^2}
+    .. math:: k = \frac{n}{n^2 + 1 + \frac{3}{n^2} (r/h)^2}
 
     For n = 2, r = 13 mm, h = 20 mm this gives k = 0.3762 (the thesis's 0.38).
     """
-    if mode < 1:
-        raise InputError(f"mode number must be >= 1, got {mode}")
-    if radius <= 0 or height <= 0:
-        raise InputError(f"radius and height must be positive, got r={radius}, h={height}")
+    if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or not 1 <= mode <= 20:
+        raise InputError(f"mode number must be an integer from 1 to 20, got {mode!r}")
+    radius = validate.finite("radius", radius, low=1e-6, high=10.0)
+    height = validate.finite("height", height, low=1e-6, high=10.0)
     n = float(mode)
     return n / (n * n + 1.0 + (3.0 / (n * n)) * (radius / height) ** 2)
 
@@ -57,27 +71,98 @@ def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 
 #: sigma = A / sqrt(2 (3.79^2 - 1)) = 0.450 deg / 5.17 = 0.087 deg.
 THESIS_LIKE_READOUT_NOISE_DEG = 0.087
 
+_ANGLE_LIMIT = 4 * math.pi  # axes are defined mod pi; beyond two turns a value is a typo
+
+
+class Field(NamedTuple):
+    """How one :class:`GyroParameters` field is stored, shown and checked.
+
+    Attributes
+    ----------
+    name : str
+        Field name (SI value).
+    table, key : str
+        TOML table and key.
+    factor : float
+        SI value = file value * factor.
+    low, high : float
+        Accepted range of the SI value (inclusive).
+    label, unit : str
+        Row label and file unit for ``cvgnav params``.
+    """
+
+    name: str
+    table: str
+    key: str
+    factor: float
+    low: float
+    high: float
+    label: str
+    unit: str
+
+
+_R, _E, _L, _T = "resonator", "errors", "electronics", "temperature"
+_A, _RW = _ANGLE_LIMIT, DEG_PER_RT_H
+FIELDS: tuple[Field, ...] = (
+    Field("resonant_frequency", _R, "resonant_frequency_hz", 1.0, 1e-3, 1e7, "resonant frequency f_r", "Hz"),
+    Field("quality_factor", _R, "quality_factor", 1.0, 10.0, 1e10, "quality factor Q", ""),
+    Field("quality_factor_mismatch", _R, "quality_factor_mismatch", 1.0, -1e10, 1e10, "Q mismatch dQ", ""),
+    Field("frequency_mismatch", _R, "frequency_mismatch_hz", 1.0, -1e7, 1e7, "frequency mismatch df", "Hz"),
+    Field("bryan_factor", _R, "bryan_factor", 1.0, *validate.BRYAN_FACTOR_RANGE, "Bryan factor k", ""),
+    Field("theta_tau", _R, "theta_tau_deg", DEG, -_A, _A, "theta_tau", "deg"),
+    Field("theta_omega", _R, "theta_omega_deg", DEG, -_A, _A, "theta_omega", "deg"),
+    Field("damping_harmonic4", _R, "damping_harmonic4_per_s", 1.0, -1e9, 1e9, "4-theta damping D4", "1/s"),
+    Field("theta_tau4", _R, "theta_tau4_deg", DEG, -_A, _A, "theta_tau4", "deg"),
+    Field("frequency_harmonic4", _R, "frequency_harmonic4_hz", 1.0, -1e7, 1e7, "4-theta frequency df4", "Hz"),
+    Field("theta_omega4", _R, "theta_omega4_deg", DEG, -_A, _A, "theta_omega4", "deg"),
+    Field("drift", _E, "drift_deg_per_h", DEG_PER_H, -1e6 * DEG_PER_H, 1e6 * DEG_PER_H, "drift", "deg/h"),
+    Field("readout_noise", _E, "readout_noise_deg", DEG, 0.0, 90 * DEG, "readout noise", "deg"),
+    Field("angle_random_walk", _E, "angle_random_walk_deg_per_rt_h", _RW, 0.0, 1e4 * _RW, "ARW", "deg/rt(h)"),
+    Field("quantization", _E, "quantization_deg", DEG, 0.0, 90 * DEG, "quantisation step", "deg"),
+    Field("pickoff_gain_asymmetry", _L, "pickoff_gain_asymmetry", 1.0, -0.5, 0.5, "pickoff gain asymmetry", ""),
+    Field("theta_pickoff", _L, "theta_pickoff_deg", DEG, -_A, _A, "theta_pickoff", "deg"),
+    Field("pickoff_misalignment", _L, "pickoff_misalignment_deg", DEG, -30 * DEG, 30 * DEG, "misalignment", "deg"),
+    Field("forcer_gain_asymmetry", _L, "forcer_gain_asymmetry", 1.0, -0.5, 0.5, "forcer gain asymmetry", ""),
+    Field("theta_forcer", _L, "theta_forcer_deg", DEG, -_A, _A, "theta_forcer", "deg"),
+    Field("scale_factor_error", _L, "scale_factor_error_ppm", PPM, -0.1, 0.1, "scale-factor error", "ppm"),
+    Field("reference_temperature", _T, "reference_c", 1.0, -273.15, 1000.0, "reference temperature", "C"),
+    Field("damping_mismatch_per_c", _T, "damping_mismatch_per_s_per_c", 1.0, -1e3, 1e3, "dD(1/tau)/dT", "1/s/C"),
+    Field("theta_tau_per_c", _T, "theta_tau_deg_per_c", DEG, -math.pi, math.pi, "d theta_tau/dT", "deg/C"),
+    Field("mean_decay_rate_per_c", _T, "mean_decay_rate_per_s_per_c", 1.0, -1e3, 1e3, "d(1/tau)/dT", "1/s/C"),
+)
+"""Every field: file table and key, unit, accepted range (see :class:`Field`)."""
+
+_TABLES = (_R, _E, _L, _T)
+
 
 @dataclass(frozen=True)
 class GyroParameters:
-    """Whole-angle gyro: resonator and readout errors (truth), SI units.
+    """Whole-angle gyro: resonator, electronics and readout errors (truth), SI units.
 
     Parameters
     ----------
     resonant_frequency : float
         Mean resonant frequency f_r, Hz.
     quality_factor : float
-        Mean quality factor Q.
+        Mean quality factor Q (at least 10: the averaged model needs 1/Q small).
     quality_factor_mismatch : float
-        Q mismatch Delta Q: Q_1 = Q - Delta Q / 2 along theta_tau.
+        Q mismatch Delta Q: Q_1 = Q - Delta Q / 2 along theta_tau; |Delta Q| < Q.
     frequency_mismatch : float
-        Delta f = f_2 - f_1, Hz.
+        Delta f = f_2 - f_1, Hz; |Delta f| + |Delta f_4| < f_r.
     bryan_factor : float
         Angular gain k.
     theta_tau : float
         Axis of the shorter time constant tau_1, rad from the X electrode.
     theta_omega : float
         Axis of the lower frequency omega_1, rad.
+    damping_harmonic4 : float
+        D_4, 1/s: amplitude of the 4-theta damping harmonic; the energy decays
+        faster by D_4 cos 4(theta - theta_tau4) (docs/error_model.md 1).
+    theta_tau4, theta_omega4 : float
+        Axes of the 4-theta damping and stiffness harmonics, rad (mod pi/2).
+    frequency_harmonic4 : float
+        Delta f_4, Hz: amplitude of the 4-theta stiffness harmonic; the
+        pattern's frequency is lower by Delta f_4 / 2 cos 4(theta - theta_omega4).
     drift : float
         Constant drift of the indicated case angle, rad/s.
     readout_noise : float
@@ -86,6 +171,21 @@ class GyroParameters:
         Angle random walk of the indicated angle, rad/sqrt(s).
     quantization : float
         LSB of the indicated angle, rad (0: none).
+    pickoff_gain_asymmetry, theta_pickoff : float
+        delta: the pickoffs read 1 + delta/2 along theta_pickoff (rad) and
+        1 - delta/2 across it (docs/error_model.md 2).
+    pickoff_misalignment : float
+        mu, rad: the y pickoff reads along (sin mu, cos mu) instead of (0, 1).
+    forcer_gain_asymmetry, theta_forcer : float
+        gamma: the control force's component along theta_forcer (rad) is
+        scaled by 1 + gamma (acts through the amplitude and quadrature loops).
+    scale_factor_error : float
+        sigma: the electronics indicate (1 + sigma) times -(theta_m - theta_m0)/k.
+    reference_temperature : float
+        Temperature at which the resonator fields hold, degC.
+    damping_mismatch_per_c, theta_tau_per_c, mean_decay_rate_per_c : float
+        d Delta(1/tau)/dT (1/s/degC), d theta_tau/dT (rad/degC) and d(1/tau)/dT
+        (1/s/degC; the energy decay rate 2/tau changes twice as fast).
     """
 
     resonant_frequency: float = 4000.0
@@ -95,30 +195,51 @@ class GyroParameters:
     bryan_factor: float = bryan_factor_cylinder()
     theta_tau: float = 15.0 * DEG
     theta_omega: float = 40.0 * DEG
+    damping_harmonic4: float = 0.0
+    theta_tau4: float = 0.0
+    frequency_harmonic4: float = 0.0
+    theta_omega4: float = 0.0
     drift: float = 0.0
     readout_noise: float = THESIS_LIKE_READOUT_NOISE_DEG * DEG
     angle_random_walk: float = 0.0
     quantization: float = 0.0
+    pickoff_gain_asymmetry: float = 0.0
+    theta_pickoff: float = 0.0
+    pickoff_misalignment: float = 0.0
+    forcer_gain_asymmetry: float = 0.0
+    theta_forcer: float = 0.0
+    scale_factor_error: float = 0.0
+    reference_temperature: float = 25.0
+    damping_mismatch_per_c: float = 0.0
+    theta_tau_per_c: float = 0.0
+    mean_decay_rate_per_c: float = 0.0
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
+        for field in FIELDS:
             value = getattr(self, field.name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise InputError(f"gyro parameter {field.name} must be a finite number, got {value!r}")
-        if self.resonant_frequency <= 0:
-            raise InputError(f"resonant_frequency must be positive, got {self.resonant_frequency}")
-        if self.quality_factor <= 0:
-            raise InputError(f"quality_factor must be positive, got {self.quality_factor}")
-        if abs(self.quality_factor_mismatch) >= 2.0 * self.quality_factor:
+            if not field.low <= value <= field.high:
+                unit = f" {field.unit}" if field.unit else ""
+                raise InputError(
+                    f"gyro parameter {field.name} must lie in [{field.low / field.factor:g}, "
+                    f"{field.high / field.factor:g}]{unit}, got {value / field.factor:g}"
+                )
+        if abs(self.quality_factor_mismatch) >= self.quality_factor:
             raise InputError(
-                f"|quality_factor_mismatch| must be below 2 Q = {2 * self.quality_factor:g}, "
-                f"got {self.quality_factor_mismatch}"
+                f"gyro parameter quality_factor_mismatch must be smaller than quality_factor = "
+                f"{self.quality_factor:g} in magnitude, got {self.quality_factor_mismatch:g}"
             )
-        if not 0.0 < self.bryan_factor <= 1.0:
-            raise InputError(f"bryan_factor must lie in (0, 1], got {self.bryan_factor}")
-        for name in ("readout_noise", "angle_random_walk", "quantization"):
-            if getattr(self, name) < 0:
-                raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if abs(self.frequency_mismatch) + abs(self.frequency_harmonic4) >= self.resonant_frequency:
+            raise InputError(
+                "gyro parameters frequency_mismatch and frequency_harmonic4 must add up (in magnitude) to less "
+                f"than resonant_frequency = {self.resonant_frequency:g} Hz"
+            )
+        if abs(self.damping_mismatch) + abs(self.damping_harmonic4) >= 2.0 * self.mean_decay_rate:
+            raise InputError(
+                "gyro parameter damping_harmonic4 too large: with the damping mismatch it must stay below "
+                f"2/tau = {2 * self.mean_decay_rate:.6g} 1/s, or the damping turns negative on some axis"
+            )
 
     # --- derived quantities -------------------------------------------------
     @property
@@ -157,6 +278,11 @@ class GyroParameters:
         return 2.0 * math.pi * self.frequency_mismatch
 
     @property
+    def frequency_harmonic4_rad(self) -> float:
+        """Delta omega_4 = 2 pi Delta f_4, rad/s."""
+        return 2.0 * math.pi * self.frequency_harmonic4
+
+    @property
     def lock_in_rate(self) -> float:
         """Damping lock-in rate |Delta(1/tau)| / (2k), rad/s (case rate)."""
         return abs(self.damping_mismatch) / (2.0 * self.bryan_factor)
@@ -166,22 +292,49 @@ class GyroParameters:
         """Frequency-split dead zone |Delta omega| / (2k), rad/s, without quadrature control."""
         return abs(self.frequency_mismatch_rad) / (2.0 * self.bryan_factor)
 
+    @property
+    def has_temperature_dependence(self) -> bool:
+        """True when any temperature coefficient is nonzero."""
+        return any(
+            getattr(self, n) != 0.0 for n in ("damping_mismatch_per_c", "theta_tau_per_c", "mean_decay_rate_per_c")
+        )
+
     def error_amplitude(self, rate: float) -> float:
-        """Amplitude of the periodic case-angle error at a constant rate, rad.
+        r"""Amplitude of the periodic case-angle error at a constant rate, rad.
+
+        Parameters
+        ----------
+        rate : float
+            Table rate Omega, rad/s (nonzero).
+
+        Returns
+        -------
+        float
+            rad.
 
         Notes
         -----
-        DESIGN 2.4: :math:`\\Delta(1/\\tau) / (4 k^2 \\Omega)` (thesis eq. 3.10
+        DESIGN 2.4: :math:`\Delta(1/\tau) / (4 k^2 \Omega)` (thesis eq. 3.10
         divided by k to go from pattern angle to case angle).
         """
         return abs(self.damping_mismatch) / (4.0 * self.bryan_factor**2 * abs(rate))
 
     def mean_precession_rate(self, rate: float) -> float:
-        """Mean pattern precession rate above lock-in, rad/s (0 inside lock-in).
+        r"""Mean pattern precession rate above lock-in, rad/s (0 inside lock-in).
+
+        Parameters
+        ----------
+        rate : float
+            Table rate Omega, rad/s.
+
+        Returns
+        -------
+        float
+            rad/s.
 
         Notes
         -----
-        Adler equation: :math:`-\\mathrm{sgn}(\\Omega)\\sqrt{(k\\Omega)^2 - (\\Delta(1/\\tau)/2)^2}`.
+        Adler equation: :math:`-\mathrm{sgn}(\Omega)\sqrt{(k\Omega)^2 - (\Delta(1/\tau)/2)^2}`.
         """
         kw = self.bryan_factor * rate
         half = 0.5 * self.damping_mismatch
@@ -189,59 +342,175 @@ class GyroParameters:
             return 0.0
         return -math.copysign(math.sqrt(kw * kw - half * half), rate)
 
-    def pendulum_coefficients(self) -> tuple[float, float, float, float, float, float]:
+    def temperature_terms(self, temperature_c: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """1/tau, Delta(1/tau) and theta_tau at the given temperatures (linear model).
+
+        Parameters
+        ----------
+        temperature_c : ndarray or float
+            Resonator temperature, degC.
+
+        Returns
+        -------
+        mean_decay_rate, damping_mismatch, theta_tau : ndarray
+            1/s, 1/s and rad, same shape as ``temperature_c``.
+
+        Notes
+        -----
+        :math:`p(T) = p(T_{ref}) + (dp/dT)(T - T_{ref})` for each of the three
+        (docs/error_model.md 5). The Bryan factor has no temperature term: it
+        depends on the mode shape and the ratio r/h only, and isotropic thermal
+        expansion leaves both unchanged.
+        """
+        dt = np.asarray(temperature_c, dtype=float) - self.reference_temperature
+        return (
+            self.mean_decay_rate + self.mean_decay_rate_per_c * dt,
+            self.damping_mismatch + self.damping_mismatch_per_c * dt,
+            self.theta_tau + self.theta_tau_per_c * dt,
+        )
+
+    def at_temperature(self, temperature_c: float) -> "GyroParameters":
+        """The gyro at one temperature: Q, Delta Q and theta_tau of :meth:`temperature_terms`.
+
+        Parameters
+        ----------
+        temperature_c : float
+            degC.
+
+        Returns
+        -------
+        GyroParameters
+            A copy whose reference temperature is ``temperature_c``.
+
+        Raises
+        ------
+        InputError
+            When the coefficients make the damping absurd at that temperature.
+        """
+        temperature_c = validate.finite("temperature", temperature_c, low=-273.15, high=1000.0)
+        if not self.has_temperature_dependence:
+            return self.replace(reference_temperature=temperature_c)
+        m, d, th = (float(v) for v in self.temperature_terms(temperature_c))
+        if not (m > 0 and abs(d) < 2 * m):
+            raise InputError(
+                f"at {temperature_c:g} C the temperature coefficients give 1/tau = {m:.4g} 1/s and "
+                f"Delta(1/tau) = {d:.4g} 1/s: the damping must stay positive on both axes"
+            )
+        pf = math.pi * self.resonant_frequency
+        q1, q2 = pf / (m + 0.5 * d), pf / (m - 0.5 * d)
+        try:
+            return self.replace(
+                quality_factor=0.5 * (q1 + q2),
+                quality_factor_mismatch=q2 - q1,
+                theta_tau=th,
+                reference_temperature=temperature_c,
+            )
+        except InputError as exc:
+            raise InputError(f"at {temperature_c:g} C: {exc}") from None
+
+    def pendulum_coefficients(self, pattern_angle: float = 0.0) -> tuple[float, float, float, float, float, float]:
         """Damping and stiffness coefficients of the fast equations (DESIGN 2.2).
+
+        Parameters
+        ----------
+        pattern_angle : float
+            theta, rad: where the 4-theta harmonics are evaluated (they make
+            the anisotropy depend on the pattern angle; no effect without them).
 
         Returns
         -------
         (d_xx, d_yy, d_xy, k_xx, k_yy, k_xy)
-            1/s and rad^2/s^2:
-            d_xx = 2/tau + Delta(1/tau) cos 2 theta_tau, d_yy = 2/tau - Delta(1/tau) cos 2 theta_tau,
-            d_xy = Delta(1/tau) sin 2 theta_tau, k_xx = w^2 - w Delta w cos 2 theta_w,
-            k_yy = w^2 + w Delta w cos 2 theta_w, k_xy = -w Delta w sin 2 theta_w.
+            1/s and rad^2/s^2. With (c, s) = Delta(1/tau)(cos 2 theta_tau, sin 2 theta_tau)
+            + D_4 (cos(4 theta_tau4 - 2 theta), sin(4 theta_tau4 - 2 theta)):
+            d_xx = 2/tau + c, d_yy = 2/tau - c, d_xy = s; likewise the stiffness
+            with (c_w, s_w) = Delta w (cos 2 theta_w, sin 2 theta_w) + Delta w_4 (...):
+            k_xx = w^2 - w c_w, k_yy = w^2 + w c_w, k_xy = -w s_w.
         """
-        d, dm, w, dw = 2 * self.mean_decay_rate, self.damping_mismatch, self.omega, self.frequency_mismatch_rad
-        c2t, s2t = math.cos(2 * self.theta_tau), math.sin(2 * self.theta_tau)
-        c2w, s2w = math.cos(2 * self.theta_omega), math.sin(2 * self.theta_omega)
-        return (d + dm * c2t, d - dm * c2t, dm * s2t, w * w - w * dw * c2w, w * w + w * dw * c2w, -w * dw * s2w)
+        d, w = 2 * self.mean_decay_rate, self.omega
+        c, s = self.damping_phasor(pattern_angle)
+        cw, sw = self.stiffness_phasor(pattern_angle)
+        return (d + c, d - c, s, w * w - w * cw, w * w + w * cw, -w * sw)
+
+    def damping_phasor(self, pattern_angle: float = 0.0) -> tuple[float, float]:
+        """(c, s) of the damping anisotropy at pattern angle theta, 1/s (see :meth:`pendulum_coefficients`)."""
+        phase4 = 4 * self.theta_tau4 - 2 * pattern_angle
+        dm, d4 = self.damping_mismatch, self.damping_harmonic4
+        return (
+            dm * math.cos(2 * self.theta_tau) + d4 * math.cos(phase4),
+            dm * math.sin(2 * self.theta_tau) + d4 * math.sin(phase4),
+        )
+
+    def stiffness_phasor(self, pattern_angle: float = 0.0) -> tuple[float, float]:
+        """(c_w, s_w) of the frequency split at pattern angle theta, rad/s (see :meth:`pendulum_coefficients`)."""
+        phase4 = 4 * self.theta_omega4 - 2 * pattern_angle
+        dw, d4 = self.frequency_mismatch_rad, self.frequency_harmonic4_rad
+        return (
+            dw * math.cos(2 * self.theta_omega) + d4 * math.cos(phase4),
+            dw * math.sin(2 * self.theta_omega) + d4 * math.sin(phase4),
+        )
 
     def replace(self, **changes: float) -> "GyroParameters":
-        """A copy with some fields changed."""
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        **changes : float
+            Field names and their new SI values.
+
+        Returns
+        -------
+        GyroParameters
+        """
         return dataclasses.replace(self, **changes)
+
+    def describe_rows(self) -> list[tuple[str, float | str, str]]:
+        """Rows of ``cvgnav params``: (label, value in file units, unit), fields then derived quantities.
+
+        Returns
+        -------
+        list of (str, float or str, str)
+        """
+        rows: list[tuple[str, float | str, str]] = [(f.label, getattr(self, f.name) / f.factor, f.unit) for f in FIELDS]
+        rows += [
+            ("tau (mean)", self.tau, "s"),
+            ("tau_1 / tau_2", f"{self.tau_1:.6g} / {self.tau_2:.6g}", "s"),
+            ("damping mismatch D(1/tau)", self.damping_mismatch, "1/s"),
+            ("frequency mismatch dw", self.frequency_mismatch_rad, "rad/s"),
+            ("damping lock-in rate D(1/tau)/(2k)", self.lock_in_rate / DEG, "deg/s"),
+            ("frequency dead zone dw/(2k)", self.dead_zone_rate / DEG, "deg/s"),
+            ("error amplitude at 180 deg/s", self.error_amplitude(180 * DEG) / DEG, "deg"),
+        ]
+        return rows
 
     # --- TOML ----------------------------------------------------------------
     def to_toml(self) -> str:
-        """The parameters as TOML text, in file units (deg, deg/h, deg/sqrt(h))."""
-        lines = ["# cvgnav gyro parameters", "[resonator]"]
-        for key, value in self._file_values()["resonator"].items():
-            lines.append(f"{key} = {value!r}")
-        lines += ["", "[errors]"]
-        for key, value in self._file_values()["errors"].items():
-            lines.append(f"{key} = {value!r}")
+        """The parameters as TOML text, in file units (deg, deg/h, deg/sqrt(h), ppm, degC).
+
+        Returns
+        -------
+        str
+        """
+        lines = ["# cvgnav gyro parameters"]
+        for table, content in self._file_values().items():
+            lines += ["", f"[{table}]"] if len(lines) > 1 else [f"[{table}]"]
+            lines += [f"{key} = {value!r}" for key, value in content.items()]
         return "\n".join(lines) + "\n"
 
     def to_dict(self) -> dict:
-        """Nested dictionary in file units, as written to TOML and JSON sidecars."""
+        """Nested dictionary in file units, as written to TOML and JSON sidecars.
+
+        Returns
+        -------
+        dict
+            ``{table: {key: value}}``.
+        """
         return self._file_values()
 
     def _file_values(self) -> dict:
-        return {
-            "resonator": {
-                "resonant_frequency_hz": float(self.resonant_frequency),
-                "quality_factor": float(self.quality_factor),
-                "quality_factor_mismatch": float(self.quality_factor_mismatch),
-                "frequency_mismatch_hz": float(self.frequency_mismatch),
-                "bryan_factor": float(self.bryan_factor),
-                "theta_tau_deg": float(self.theta_tau / DEG),
-                "theta_omega_deg": float(self.theta_omega / DEG),
-            },
-            "errors": {
-                "drift_deg_per_h": float(self.drift / DEG_PER_H),
-                "readout_noise_deg": float(self.readout_noise / DEG),
-                "angle_random_walk_deg_per_rt_h": float(self.angle_random_walk / DEG_PER_RT_H),
-                "quantization_deg": float(self.quantization / DEG),
-            },
-        }
+        out: dict[str, dict[str, float]] = {table: {} for table in _TABLES}
+        for f in FIELDS:
+            out[f.table][f.key] = float(getattr(self, f.name) / f.factor)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "parameters") -> "GyroParameters":
@@ -250,21 +519,20 @@ class GyroParameters:
         Missing keys take the seed defaults. A ``[geometry]`` table
         (``mode``, ``radius_mm``, ``height_mm``) may give the Bryan factor by
         the cylinder formula instead of ``bryan_factor``.
+
+        Parameters
+        ----------
+        data : dict
+            ``{table: {key: value}}`` in file units.
+        source : str
+            Where it came from, for the messages.
+
+        Returns
+        -------
+        GyroParameters
         """
-        scale = {
-            "resonant_frequency_hz": ("resonant_frequency", 1.0),
-            "quality_factor": ("quality_factor", 1.0),
-            "quality_factor_mismatch": ("quality_factor_mismatch", 1.0),
-            "frequency_mismatch_hz": ("frequency_mismatch", 1.0),
-            "bryan_factor": ("bryan_factor", 1.0),
-            "theta_tau_deg": ("theta_tau", DEG),
-            "theta_omega_deg": ("theta_omega", DEG),
-            "drift_deg_per_h": ("drift", DEG_PER_H),
-            "readout_noise_deg": ("readout_noise", DEG),
-            "angle_random_walk_deg_per_rt_h": ("angle_random_walk", DEG_PER_RT_H),
-            "quantization_deg": ("quantization", DEG),
-        }
-        allowed = {"resonator", "errors", "geometry"}
+        keys = {(f.table, f.key): f for f in FIELDS}
+        allowed = {*_TABLES, "geometry"}
         values: dict[str, float] = {}
         for table, content in data.items():
             if table not in allowed:
@@ -272,36 +540,35 @@ class GyroParameters:
             if not isinstance(content, dict):
                 raise InputError(f"{source}: [{table}] must be a table")
             if table == "geometry":
-                unknown = set(content) - {"mode", "radius_mm", "height_mm"}
-                if unknown:
-                    raise InputError(f"{source}: unknown key {sorted(unknown)[0]!r} in [geometry]")
-                try:
-                    k = bryan_factor_cylinder(
-                        int(content.get("mode", 2)),
-                        float(content.get("radius_mm", 13.0)) * 1e-3,
-                        float(content.get("height_mm", 20.0)) * 1e-3,
-                    )
-                except (TypeError, ValueError) as exc:
-                    raise InputError(f"{source}: bad [geometry]: {exc}") from None
-                values.setdefault("bryan_factor", k)
+                values.setdefault("bryan_factor", _geometry_bryan_factor(content, source))
                 continue
             for key, value in content.items():
-                if key not in scale:
+                field = keys.get((table, key))
+                if field is None:
                     raise InputError(f"{source}: unknown key {key!r} in [{table}]")
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise InputError(f"{source}: {key} must be a number, got {value!r}")
-                name, factor = scale[key]
-                values[name] = float(value) * factor
+                values[field.name] = float(value) * field.factor
         if "bryan_factor" in data.get("resonator", {}):
             values["bryan_factor"] = float(data["resonator"]["bryan_factor"])
         try:
             return cls(**values)
-        except InputError as exc:
+        except (InputError, OverflowError) as exc:
             raise InputError(f"{source}: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "GyroParameters":
-        """Read parameters from a TOML file (see :meth:`to_toml` for the layout)."""
+        """Read parameters from a TOML file (see :meth:`to_toml` for the layout).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+
+        Returns
+        -------
+        GyroParameters
+        """
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")
@@ -314,6 +581,22 @@ class GyroParameters:
         except tomllib.TOMLDecodeError as exc:
             raise InputError(f"{path}: not valid TOML: {exc}") from None
         return cls.from_dict(data, source=str(path))
+
+
+def _geometry_bryan_factor(content: dict, source: str) -> float:
+    """The Bryan factor of a ``[geometry]`` table (mode, radius_mm, height_mm), every value checked."""
+    unknown = set(content) - {"mode", "radius_mm", "height_mm"}
+    if unknown:
+        raise InputError(f"{source}: unknown key {sorted(unknown)[0]!r} in [geometry]")
+    mode = content.get("mode", 2)
+    if isinstance(mode, float) and mode.is_integer():
+        mode = int(mode)
+    try:
+        radius = validate.finite("[geometry] radius_mm", content.get("radius_mm", 13.0))
+        height = validate.finite("[geometry] height_mm", content.get("height_mm", 20.0))
+        return bryan_factor_cylinder(mode, radius * 1e-3, height * 1e-3)
+    except InputError as exc:
+        raise InputError(f"{source}: bad [geometry]: {exc}") from None
 
 
 SEED_GYRO = GyroParameters()

@@ -67,7 +67,7 @@ def test_toml_geometry_gives_the_bryan_factor(tmp_path):
     [
         ("[resonator]\nquality_factr = 3\n", "unknown key 'quality_factr'"),
         ("[resonator]\nquality_factor = 'high'\n", "quality_factor must be a number"),
-        ("[resonator]\nquality_factor = -3.0\n", "quality_factor must be positive"),
+        ("[resonator]\nquality_factor = -3.0\n", r"quality_factor must lie in \[10, "),
         ("[nonsense]\nx = 1\n", r"unknown table \[nonsense\]"),
         ("not = [valid\n", "not valid TOML"),
     ],
