@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cvgnav import __version__
-from cvgnav.errors import InputError
+from cvgnav.errors import CvgnavError, InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
@@ -186,7 +186,7 @@ def _simulate_from_args(args, params: GyroParameters):
     )
 
 
-def cmd_simulate(args) -> int:
+def _cmd_simulate(args) -> int:
     from cvgnav.logio import check_writable, sidecar_paths, write_log
 
     out = Path(args.out)
@@ -215,7 +215,7 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def cmd_params(args) -> int:
+def _cmd_params(args) -> int:
     params = GyroParameters.from_toml(args.params) if args.params else SEED_GYRO
     if args.write:
         from cvgnav.logio import _atomic_write, check_writable
@@ -250,22 +250,29 @@ def cmd_params(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
+def _cmd_demo(args) -> int:
     from cvgnav.demo import run_demo
 
     run_demo(out_dir=Path(args.out_dir) if args.out_dir else None, seed=args.seed)
     return 0
 
 
-def _no_reference(name, method: str) -> InputError:
-    return InputError(
-        f"{name}: no reference samples (table_angle_deg is empty or absent): --method {method} "
-        "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
-    )
+def _warn(lines) -> None:
+    for line in lines:
+        print(f"cvgnav: warning: {line}", file=sys.stderr)
 
 
-def cmd_correct(args) -> int:
-    from cvgnav.logio import check_writable, read_log, write_json, write_table
+def _filter_settings(pairs):
+    if not pairs:
+        return None
+    from cvgnav.ekf import EkfSettings
+
+    return EkfSettings.from_pairs(pairs)
+
+
+def _cmd_correct(args) -> int:
+    from cvgnav import workflow
+    from cvgnav.logio import check_writable
 
     targets = [Path(args.out), Path(args.summary)]
     if args.save_calibration:
@@ -277,161 +284,75 @@ def cmd_correct(args) -> int:
         raise InputError(f"{args.log}: the log itself is an output target; choose other output names")
     if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
         raise InputError(f"{args.plots}: exists and is not a folder")
-    if args.plots and (args.method == "ekf" or args.calibration):
-        raise InputError(
-            "--plots draws the thesis's figures for --method batch or lsq without a calibration; "
-            "use 'cvgnav compare' or 'cvgnav report' for the filter"
-        )
-    if args.method == "batch" and (args.calibration or args.save_calibration):
-        raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
-    from cvgnav.ekf import EkfSettings
-
-    settings = EkfSettings.from_pairs(args.ekf) if args.ekf else None
-    if settings is not None and args.method != "ekf" and not args.calibration:
-        raise InputError("--ekf settings tune the filter: use them with --method ekf (or --calibration)")
     calibration = None
     if args.calibration:
         from cvgnav.calibration import Calibration
 
         calibration = Calibration.load(args.calibration)
-    if args.stream:
-        return _correct_streamed(args, targets, settings, calibration)
-    log = read_log(args.log)
-    k = log.bryan_factor(args.bryan_factor)
-    has_reference = bool(log.reference_mask.any())
-    if args.method in ("lsq", "ekf") and not has_reference and calibration is None:
-        raise _no_reference(log.name, args.method)
-    if calibration is not None:
-        from cvgnav.calibration import apply_calibration
-
-        if args.method == "lsq" and has_reference:
-            raise InputError("refining a calibration on reference segments is the filter's job: use --method ekf")
-        # on a log without reference both methods apply the calibrated model the same way: the
-        # filter's prediction, which also propagates the calibration's covariance
-        result = apply_calibration(
-            log,
-            calibration,
-            bryan_factor=k,
-            smooth=args.smooth,
-            settings=settings,
-            inflation=args.calibration_inflation,
-        )
-    elif args.method == "batch":
-        from cvgnav.batch import correct_thesis
-
-        result = correct_thesis(log, bryan_factor=k)
-    elif args.method == "lsq":
-        from cvgnav.batch import correct_lsq
-
-        result = correct_lsq(log, bryan_factor=k)
-    else:
-        from cvgnav.ekf import correct_log
-
-        result = correct_log(log, bryan_factor=k, smooth=args.smooth, settings=settings)
-    for warning in getattr(result, "warnings", ()):
-        print(f"cvgnav: warning: {warning}", file=sys.stderr)
-    frame = result.to_frame()
-    summary = result.summary()
-    if calibration is not None:
-        summary["calibration"] = str(args.calibration)
-        summary["calibration_refined"] = has_reference
-    saved = None
-    if args.save_calibration:
-        from cvgnav.calibration import Calibration
-
-        saved = (
-            Calibration.from_lsq(result, log)
-            if args.method == "lsq" and calibration is None
-            else Calibration.from_ekf(result, log)
-        )
-    if args.plots:
-        from cvgnav.plots import thesis_figures
-
-        Path(args.plots).mkdir(parents=True, exist_ok=True)
-        for path in thesis_figures(result, Path(args.plots), force=args.force):
-            print(f"  wrote {path}")
-    write_table(frame, targets[0], force=args.force)
-    write_json(summary, targets[1], force=args.force)
-    print(f"corrected {log.name} with {args.method}: wrote {targets[0]} and {targets[1]}")
-    if saved is not None:
-        saved.save(targets[2], force=args.force)
-        print(f"saved calibration {targets[2]}")
-    return 0
-
-
-def _correct_streamed(args, targets, settings, calibration) -> int:
-    """``correct --method ekf --stream``: bounded memory, for logs of any length."""
-    from cvgnav.logio import has_reference_samples, peek_log, write_json
-    from cvgnav.stream import correct_stream
-
-    if args.method != "ekf":
-        raise InputError("--stream is for --method ekf (the batch fits need the whole log at once)")
-    if args.smooth:
-        raise InputError("--smooth needs the whole log (a backward pass); it cannot be combined with --stream")
-    head = peek_log(args.log)
-    k = head.bryan_factor(args.bryan_factor)
-    has_reference = has_reference_samples(args.log)
-    prior = None
-    if calibration is not None:
-        from cvgnav.calibration import filter_prior
-
-        calibration.check_fits(head, k)
-        settings, prior = filter_prior(
-            calibration, settings, has_reference=has_reference, inflation=args.calibration_inflation
-        )
-    elif not has_reference:
-        raise _no_reference(args.log, args.method)
-    result = correct_stream(
-        args.log,
-        targets[0],
-        bryan_factor=k,
-        settings=settings,
-        prior=prior,
+    choices = workflow.Choices(
+        method=args.method,
+        bryan_factor=args.bryan_factor,
+        settings=_filter_settings(args.ekf),
+        calibration=calibration,
+        calibration_source=str(args.calibration) if args.calibration else None,
+        calibration_inflation=args.calibration_inflation,
+        smooth=args.smooth,
+        stream=args.stream,
         chunk_rows=args.chunk_rows,
+        save_calibration=bool(args.save_calibration),
+        plots=bool(args.plots),
+    )
+    workflow.check_choices(choices)
+    correction = workflow.correct_path(args.log, choices, out=targets[0], force=args.force)
+    _warn(correction.warnings)
+    written = workflow.write_correction(
+        correction,
+        out=targets[0],
+        summary=targets[1],
+        calibration=args.save_calibration,
+        plots=args.plots,
         force=args.force,
     )
-    for warning in result.warnings:
-        print(f"cvgnav: warning: {warning}", file=sys.stderr)
-    summary = result.summary()
-    if calibration is not None:
-        summary["calibration"] = str(args.calibration)
-        summary["calibration_refined"] = has_reference
-    write_json(summary, targets[1], force=args.force)
-    print(
-        f"corrected {args.log} with ekf, streamed in chunks of {args.chunk_rows} rows: "
-        f"wrote {targets[0]} and {targets[1]}"
-    )
-    if args.save_calibration:
-        from cvgnav.calibration import Calibration
-
-        Calibration.from_ekf(result.last, head).save(targets[2], force=args.force)
-        print(f"saved calibration {targets[2]}")
+    how = f", streamed in chunks of {args.chunk_rows} rows" if args.stream else ""
+    print(f"corrected {args.log} with {args.method}{how}: wrote {targets[0]} and {targets[1]}")
+    for path in written[2:]:
+        saved = args.save_calibration and path == Path(args.save_calibration)
+        print(f"saved calibration {path}" if saved else f"  wrote {path}")
     return 0
 
 
-def cmd_report(args) -> int:
+def _cmd_report(args) -> int:
     from cvgnav.logio import check_writable, read_log
     from cvgnav.report import build_report
 
     check_writable([Path(args.out)], force=args.force)
     log = read_log(args.log)
-    if not log.reference_mask.any():
-        raise InputError(
-            f"{log.name}: the report scores the methods against the table reference, "
-            "and this log has no reference samples (table_angle_deg)"
-        )
     path = build_report(log, bryan_factor=args.bryan_factor).save(args.out, force=args.force)
     print(f"wrote {path}")
     return 0
 
 
-def cmd_compare(args) -> int:
-    from cvgnav.compare import run_compare
+def _cmd_compare(args) -> int:
+    from cvgnav.compare import compare_log
+    from cvgnav.logio import check_writable, read_log
 
-    return run_compare(args)
+    if args.plot:
+        check_writable([args.plot], force=args.force)
+    log = read_log(args.log)
+    comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=_filter_settings(args.ekf))
+    print(comparison.format_table())
+    if args.plot:
+        print(f"wrote {comparison.plot(args.plot, force=args.force)}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``cvgnav`` argument parser with every subcommand (DESIGN 5.2).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     parser = _Parser(
         prog="cvgnav",
         description="Whole-angle vibratory gyroscope: simulate it on a turntable and correct its "
@@ -451,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulation_options(p)
     p.add_argument("--out", required=True, metavar="LOG", help="output log, .csv or .parquet")
     p.add_argument("--force", action="store_true", help="replace existing output files")
-    p.set_defaults(func=cmd_simulate)
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser(
         "correct",
@@ -505,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-rows", type=int, default=200_000, metavar="N", help="rows per chunk with --stream (default 200000)"
     )
     p.add_argument("--force", action="store_true", help="replace existing output files")
-    p.set_defaults(func=cmd_correct)
+    p.set_defaults(func=_cmd_correct)
 
     p = sub.add_parser("compare", help="thesis batch, lsq and EKF on the same log: table and plot")
     p.add_argument("log", metavar="LOG")
@@ -513,30 +434,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ekf", action="append", metavar="KEY=VALUE", help="a filter knob, as for 'correct'")
     p.add_argument("--plot", metavar="PNG", help="overlay plot (default: none)")
     p.add_argument("--force", action="store_true", help="replace an existing plot")
-    p.set_defaults(func=cmd_compare)
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("report", help="one self-contained HTML page: the log, every method, figures")
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", required=True, metavar="REPORT.html")
     p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
     p.add_argument("--force", action="store_true", help="replace an existing report")
-    p.set_defaults(func=cmd_report)
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("params", help="show the seed gyro (or a TOML file) and derived quantities")
     p.add_argument("--params", type=Path, metavar="GYRO.toml")
     p.add_argument("--write", metavar="GYRO.toml", help="write the parameters as TOML instead")
     p.add_argument("--force", action="store_true")
-    p.set_defaults(func=cmd_params)
+    p.set_defaults(func=_cmd_params)
 
     p = sub.add_parser("demo", help="simulate the thesis's gyro, correct it, show the result")
     p.add_argument("--out-dir", metavar="DIR", help="where to write (default: a new ./cvgnav-demo folder)")
     p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``cvgnav`` console script; returns the exit status."""
+    """Entry point of the ``cvgnav`` console script.
+
+    Every failure the user can cause or meet ends as one line on stderr:
+    bad input (exit 2), an interruption (130), a full disk or another
+    operating-system error, memory exhaustion and a numerical overflow
+    (exit 2); never a traceback.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
+    import numpy.linalg
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -544,12 +483,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except InputError as exc:
-        print(f"cvgnav: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("cvgnav: interrupted", file=sys.stderr)
         return 130
+    except CvgnavError as exc:
+        print(f"cvgnav: error: {exc}", file=sys.stderr)
+        return 130 if type(exc).__name__ == "Interrupted" else 2
+    except MemoryError:
+        print("cvgnav: error: out of memory (try a shorter log, a lower sample rate or --stream)", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"cvgnav: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except (OverflowError, FloatingPointError, numpy.linalg.LinAlgError) as exc:
+        print(
+            f"cvgnav: error: numerical failure ({type(exc).__name__}: {exc}); check the inputs' ranges", file=sys.stderr
+        )
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -4,7 +4,8 @@ Every method corrects the same log; each is scored by the RMS of its
 corrected angle minus the table reference on the reference samples (and,
 when the simulator's truth is beside the log, minus the true case angle on
 every sample). ``rms_detrended`` forgives each method a line (offset and
-rate error) against the reference, to show the periodic part alone. The improvement ratio is the uncorrected gyro's RMS over the
+rate error) against the reference, to show the periodic part alone. The
+improvement ratio is the uncorrected gyro's RMS over the
 method's; ``vs_thesis`` is the thesis method's RMS over the method's.
 
 The thesis method uses no reference (DESIGN 3): its line through the gyro
@@ -17,12 +18,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from cvgnav.errors import InputError
 from cvgnav.units import DEG
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.ekf import EkfSettings
+    from cvgnav.logio import TurntableLog
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +45,9 @@ class MethodScore:
     summary : dict
         The method's flat summary (DESIGN 5.2 keys).
     error : str or None
-        Why the method could not run on this log.
+        Why the method could not run on this log (or its warnings).
+    result : CorrectionResult or None
+        The method's full result, for figures that need more than the angle.
     """
 
     method: str
@@ -47,6 +55,7 @@ class MethodScore:
     sigma: np.ndarray | None
     summary: dict
     error: str | None = None
+    result: object | None = None
 
 
 def _rms(values: np.ndarray) -> float:
@@ -169,7 +178,8 @@ class Comparison:
 
         def line(cells):
             return "  ".join(
-                str(c).ljust(w) if i == 0 else str(c).rjust(w) for i, (c, w) in enumerate(zip(cells, widths))
+                str(c).ljust(w) if i == 0 else str(c).rjust(w)
+                for i, (c, w) in enumerate(zip(cells, widths, strict=True))
             )
 
         out = [self.log_name, line(head), line(units), "  ".join("-" * w for w in widths)]
@@ -178,13 +188,25 @@ class Comparison:
             out.append(f"[{i}] {note}")
         return "\n".join(out)
 
-    def plot(self, path, *, force: bool = False):
+    def plot(self, path: str | Path, *, force: bool = False) -> Path:
         """Overlay of every method's error, full scale and zoomed; PNG at ``path``.
 
         The error is against the simulator's truth over the whole run when
         the log has it (so the correction between reference segments shows),
         else against the table reference on the reference samples. Reference
         segments are shaded.
+
+        Parameters
+        ----------
+        path : str or Path
+            The PNG to write.
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         import matplotlib
 
@@ -255,50 +277,31 @@ class Comparison:
         return Path(path)
 
 
-def compare_log(log, *, bryan_factor: float | None = None, ekf_settings=None) -> Comparison:
-    """Run the thesis batch method, the least squares and the EKF on ``log`` and score them.
+def compare_results(log: TurntableLog, results: dict) -> Comparison:
+    """Score results that the methods already produced on ``log``.
 
     Parameters
     ----------
     log : TurntableLog
-        Must have reference samples. Its simulator truth, when present, is
-        used for scoring only.
-    bryan_factor : float, optional
-        k, default ``log.bryan_factor()``.
-    ekf_settings : EkfSettings, optional
+        The log the results correct; its reference (and simulator truth, when
+        present) is what they are scored against.
+    results : dict
+        Method name to a :class:`~cvgnav.results.CorrectionResult`, or to the
+        exception that says why the method could not run (from
+        :func:`cvgnav.workflow.run_methods`).
 
     Returns
     -------
     Comparison
     """
-    from cvgnav import ekf
-
-    if not np.any(log.reference_mask):
-        raise InputError(f"{log.name}: compare needs reference samples (table_angle_deg) to score the methods")
-    k = log.bryan_factor(bryan_factor)
     scores = []
-    try:
-        from cvgnav import batch
-    except ImportError:  # pragma: no cover - batch.py is another module's
-        batch = None
-    runners = []
-    if batch is not None:
-        runners.append(("batch", lambda: batch.correct_thesis(log)))
-        runners.append(("lsq", lambda: batch.correct_lsq(log, bryan_factor=k)))
-    runners.append(("ekf", lambda: ekf.correct_log(log, bryan_factor=k, settings=ekf_settings)))
-    for name, run in runners:
-        try:
-            result = run()
-        except InputError as exc:
-            scores.append(MethodScore(name, None, None, {}, error=str(exc)))
+    for name, result in results.items():
+        if isinstance(result, Exception):
+            scores.append(MethodScore(name, None, None, {}, error=str(result)))
             continue
-        frame = result.to_frame()
-        corrected = frame["corrected_angle_deg"].to_numpy(float) * DEG
-        sigma = (
-            frame["corrected_angle_sigma_deg"].to_numpy(float) * DEG if "corrected_angle_sigma_deg" in frame else None
-        )
-        note = "; ".join(getattr(result, "warnings", ())) or None
-        scores.append(MethodScore(name, corrected, sigma, result.summary(), error=note))
+        sigma = result.corrected_angle_sigma
+        note = "; ".join(result.warnings) or None
+        scores.append(MethodScore(name, result.corrected_angle, sigma, result.summary(), error=note, result=result))
     return Comparison(
         time=log.time,
         gyro_angle=log.gyro_angle,
@@ -309,18 +312,33 @@ def compare_log(log, *, bryan_factor: float | None = None, ekf_settings=None) ->
     )
 
 
-def run_compare(args) -> int:
-    """The ``cvgnav compare LOG [--bryan-factor K] [--plot PNG] [--force]`` handler."""
-    from cvgnav.logio import check_writable, read_log
+def compare_log(
+    log: TurntableLog, *, bryan_factor: float | None = None, ekf_settings: EkfSettings | None = None
+) -> Comparison:
+    """Run the thesis batch method, the least squares and the EKF on ``log`` and score them.
 
-    if args.plot:
-        check_writable([args.plot], force=args.force)
-    log = read_log(args.log)
-    from cvgnav.ekf import EkfSettings
+    Every method runs once, with the same Bryan factor
+    (:func:`cvgnav.workflow.run_methods`).
 
-    settings = EkfSettings.from_pairs(args.ekf) if getattr(args, "ekf", None) else None
-    comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=settings)
-    print(comparison.format_table())
-    if args.plot:
-        print(f"wrote {comparison.plot(args.plot, force=args.force)}")
-    return 0
+    Parameters
+    ----------
+    log : TurntableLog
+        Must have reference samples. Its simulator truth, when present, is
+        used for scoring only.
+    bryan_factor : float, optional
+        k, default as :func:`cvgnav.workflow.resolve_bryan_factor` gives it.
+    ekf_settings : EkfSettings, optional
+        Filter knobs.
+
+    Returns
+    -------
+    Comparison
+    """
+    from cvgnav.workflow import run_methods
+
+    if not np.any(log.reference_mask):
+        raise InputError(
+            f"{log.name}: no reference samples (table_angle_deg is empty or absent): "
+            "scoring the methods needs reference samples"
+        )
+    return compare_results(log, run_methods(log, bryan_factor=bryan_factor, settings=ekf_settings))

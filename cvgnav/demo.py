@@ -25,7 +25,18 @@ from cvgnav.units import DEG
 
 
 def fresh_folder(base: Path) -> Path:
-    """``base`` if it does not exist yet, else ``base-2``, ``base-3``, ...: never reuse a folder."""
+    """``base`` if it does not exist yet, else ``base-2``, ``base-3``, ...: never reuse a folder.
+
+    Parameters
+    ----------
+    base : Path
+        The preferred folder name.
+
+    Returns
+    -------
+    Path
+        A path that does not exist yet.
+    """
     candidate, n = base, 1
     while candidate.exists():
         n += 1
@@ -67,13 +78,28 @@ def _error_figure(result, path: Path) -> None:
 
 
 def run_demo(out_dir: Path | None = None, seed: int = 0) -> Path:
-    """Run the demo; returns the folder it wrote."""
-    from cvgnav.batch import correct_thesis
-    from cvgnav.compare import compare_log
+    """Run the demo: simulate the thesis's experiment and a varying-rate run, correct both three ways.
+
+    Parameters
+    ----------
+    out_dir : Path, optional
+        An empty or new folder; default a fresh ``cvgnav-demo`` folder.
+    seed : int
+        Random seed of both runs.
+
+    Returns
+    -------
+    Path
+        The folder written.
+    """
+    from cvgnav.compare import compare_log, compare_results
     from cvgnav.plots import thesis_figures
+    from cvgnav.workflow import run_methods
 
     if out_dir is None:
         out_dir = fresh_folder(Path("cvgnav-demo"))
+    elif out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder; choose another --out-dir")
     elif out_dir.exists() and any(out_dir.iterdir()):
         raise InputError(f"{out_dir}: folder exists and is not empty; choose another --out-dir")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -92,11 +118,12 @@ def run_demo(out_dir: Path | None = None, seed: int = 0) -> Path:
     write_log(thesis_run, out_dir / "thesis_run.csv")
     _error_figure(thesis_run, out_dir / "periodic_error.png")
     log = read_log(out_dir / "thesis_run.csv")
-    thesis = correct_thesis(log)
+    results = run_methods(log)
+    thesis = results["batch"]
     figures = out_dir / "thesis_figures"
     figures.mkdir()
     thesis_figures(thesis, figures)
-    comparison = compare_log(log)
+    comparison = compare_results(log, results)
     print("\n1. The thesis's experiment: constant 180 deg/s, 60 s at 500 Hz, reference throughout")
     print(
         f"   thesis figure of merit std(err)/std(err1) = {thesis.summary()['figure_of_merit']:.3f} "

@@ -11,13 +11,18 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cvgnav.errors import InputError
 from cvgnav.units import DEG
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.results import CorrectionResult
 
 #: Matlab's default line colours, which the thesis's figures show.
 MATLAB_BLUE = (0.0, 0.447, 0.741)
@@ -74,7 +79,7 @@ def _panel(title: str, xlabel: str, ylabel: str, series, *, legend=None, legend_
     return fig
 
 
-def thesis_figures(result, directory: str | Path, *, force: bool = False) -> list[Path]:
+def thesis_figures(result: CorrectionResult, directory: str | Path, *, force: bool = False) -> list[Path]:
     """Write the equivalents of thesis figures 3.2 to 3.7 as PNG.
 
     Parameters
@@ -96,8 +101,6 @@ def thesis_figures(result, directory: str | Path, *, force: bool = False) -> lis
     list of Path
         The six files, in figure order.
     """
-    from cvgnav.batch import LsqResult, ThesisResult
-
     directory = Path(directory)
     if not directory.is_dir():
         raise InputError(f"{directory}: not a folder")
@@ -105,15 +108,13 @@ def thesis_figures(result, directory: str | Path, *, force: bool = False) -> lis
     for path in targets:
         if path.exists() and not force:
             raise InputError(f"{path}: already exists; not overwritten (use --force to replace it)")
-    if isinstance(result, ThesisResult):
-        figures = _thesis_panels(result)
-    elif isinstance(result, LsqResult):
-        figures = _lsq_panels(result)
-    else:
+    panels = _PANELS.get(getattr(result, "method", None))
+    if panels is None:
         raise InputError(
             f"--plots draws the thesis's figures for the batch and lsq methods, not for {type(result).__name__}"
         )
-    return [_save(fig, path, force=force) for fig, path in zip(figures, targets)]
+    figures = panels(result)
+    return [_save(fig, path, force=force) for fig, path in zip(figures, targets, strict=True)]
 
 
 def _thesis_panels(r) -> list[Figure]:
@@ -175,8 +176,12 @@ def _lsq_panels(r) -> list[Figure]:
     ]
 
 
+_PANELS = {"batch": _thesis_panels, "lsq": _lsq_panels}
+"""The six thesis figures, drawn per method from the method's own quantities."""
+
+
 def rate_sweep_figure(
-    rates_deg_s,
+    rates_deg_s: np.ndarray,
     series: dict,
     path: str | Path,
     *,
@@ -254,8 +259,18 @@ def rate_sweep_figure(
     return _save(fig, Path(path), force=force)
 
 
-def shade_reference(ax, time, mask) -> None:
-    """Shade the reference segments (runs of True in ``mask``) of a time axis."""
+def shade_reference(ax: Axes, time: np.ndarray, mask: np.ndarray) -> None:
+    """Shade the reference segments (runs of True in ``mask``) of a time axis.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes, with time on x.
+    time : ndarray, shape (N,)
+        Sample times, s.
+    mask : ndarray of bool, shape (N,)
+        True on reference samples.
+    """
     edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask).astype(int), [0]])))
-    for a, b in zip(edges[::2], edges[1::2]):
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
         ax.axvspan(time[a], time[b - 1], color="gold", alpha=0.15, lw=0)

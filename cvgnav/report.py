@@ -18,11 +18,15 @@ import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cvgnav import __version__
 from cvgnav.units import DEG, DEG_PER_H
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.logio import TurntableLog
 
 STYLE = """
 body { font-family: -apple-system, 'Segoe UI', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px;
@@ -84,7 +88,20 @@ class Report:
     log_name: str
 
     def save(self, path: str | Path, *, force: bool = False) -> Path:
-        """Write the page atomically; never over an existing file without ``force``."""
+        """Write the page atomically; never over an existing file without ``force``.
+
+        Parameters
+        ----------
+        path : str or Path
+            The HTML file.
+        force : bool
+            Replace an existing file.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
         from cvgnav.logio import _atomic_write, check_writable
 
         path = Path(path)
@@ -202,7 +219,7 @@ def _pattern_figure(log, k: float, lsq_summary) -> str:
     return _png(fig)
 
 
-def build_report(log, *, bryan_factor: float | None = None) -> Report:
+def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Report:
     """Run every method on ``log`` and render the report page.
 
     Parameters
@@ -220,15 +237,9 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
 
     matplotlib.use("Agg")
     from cvgnav.compare import compare_log
+    from cvgnav.workflow import resolve_bryan_factor
 
-    k = log.bryan_factor(bryan_factor)
-    k_source = (
-        "--bryan-factor"
-        if bryan_factor is not None
-        else "simulator sidecar"
-        if log.params is not None
-        else "seed gyro (default)"
-    )
+    k, k_source = resolve_bryan_factor(log, bryan_factor)
     comparison = compare_log(log, bryan_factor=bryan_factor)
     frame = comparison.to_frame()
     t = log.time
@@ -310,11 +321,8 @@ def build_report(log, *, bryan_factor: float | None = None) -> Report:
 
     ekf_score = next((s for s in comparison.scores if s.method == "ekf" and s.corrected is not None), None)
     if ekf_score is not None:
-        from cvgnav import ekf
-
-        run = ekf.correct_log(log, bryan_factor=bryan_factor)
         parts.append("<h2>The filter</h2>")
-        parts.append(_img(_convergence_figure(run.to_frame(), log.params, k), "EKF convergence"))
+        parts.append(_img(_convergence_figure(ekf_score.result.to_frame(), log.params, k), "EKF convergence"))
     lsq = next((s.summary for s in comparison.scores if s.method == "lsq" and s.corrected is not None), None)
     parts.append("<h2>The periodic bias against the pattern angle</h2>")
     parts.append(_img(_pattern_figure(log, k, lsq), "error rate against pattern angle"))

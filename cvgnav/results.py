@@ -117,4 +117,10 @@ class CorrectionResult(Protocol):
         """The flat summary, with every key of :data:`COMMON_SUMMARY_KEYS`."""
 
     def calibration(self, log) -> Calibration | None:
-        """The calibration this result supports on ``log``, or None (the thesis method has none)."""
+        """The calibration this result supports on ``log``, or None (the thesis method has none).
+
+        Parameters
+        ----------
+        log : TurntableLog
+            The log the result corrected (its provenance goes into the calibration).
+        """
