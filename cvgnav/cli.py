@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cvgnav import __version__
-from cvgnav.errors import CvgnavError, InputError
+from cvgnav.errors import CvgnavError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
@@ -187,10 +187,11 @@ def _simulate_from_args(args, params: GyroParameters):
 
 
 def _cmd_simulate(args) -> int:
-    from cvgnav.logio import check_writable, sidecar_paths, write_log
+    from cvgnav.outputs import OutputSet, log_outputs, write_log
 
     out = Path(args.out)
-    check_writable([out, *sidecar_paths(out)], force=args.force)
+    inputs = [path for path in (args.profile, args.params) if path and Path(path).is_file()]
+    outputs = OutputSet(log_outputs(out), force=args.force, protect=inputs)
     params = _gyro_from_args(args)
     if args.model == "fast":
         from cvgnav.fast import FastOptions
@@ -203,8 +204,9 @@ def _cmd_simulate(args) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-    result = _simulate_from_args(args, params)
-    written = write_log(result, out, force=args.force)
+    with outputs:
+        result = _simulate_from_args(args, params)
+        written = write_log(result, out, into=outputs)
     n = result.time.size
     print(
         f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
@@ -272,18 +274,7 @@ def _filter_settings(pairs):
 
 def _cmd_correct(args) -> int:
     from cvgnav import workflow
-    from cvgnav.logio import check_writable
 
-    targets = [Path(args.out), Path(args.summary)]
-    if args.save_calibration:
-        targets.append(Path(args.save_calibration))
-    if len(set(map(str, targets))) != len(targets):
-        raise InputError("--out, --summary and --save-calibration must be different files")
-    check_writable(targets, force=args.force)
-    if args.log in map(str, targets):
-        raise InputError(f"{args.log}: the log itself is an output target; choose other output names")
-    if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
-        raise InputError(f"{args.plots}: exists and is not a folder")
     calibration = None
     if args.calibration:
         from cvgnav.calibration import Calibration
@@ -303,18 +294,14 @@ def _cmd_correct(args) -> int:
         plots=bool(args.plots),
     )
     workflow.check_choices(choices)
-    correction = workflow.correct_path(args.log, choices, out=targets[0], force=args.force)
-    _warn(correction.warnings)
-    written = workflow.write_correction(
-        correction,
-        out=targets[0],
-        summary=targets[1],
-        calibration=args.save_calibration,
-        plots=args.plots,
-        force=args.force,
-    )
+    names = dict(out=args.out, summary=args.summary, calibration=args.save_calibration, plots=args.plots)
+    outputs = workflow.correction_outputs(args.log, calibration_in=args.calibration, force=args.force, **names)
+    with outputs:
+        correction = workflow.correct_path(args.log, choices, out=outputs.path(args.out), force=True)
+        _warn(correction.warnings)
+        written = workflow.write_correction(correction, outputs, **names)
     how = f", streamed in chunks of {args.chunk_rows} rows" if args.stream else ""
-    print(f"corrected {args.log} with {args.method}{how}: wrote {targets[0]} and {targets[1]}")
+    print(f"corrected {args.log} with {args.method}{how}: wrote {args.out} and {args.summary}")
     for path in written[2:]:
         saved = args.save_calibration and path == Path(args.save_calibration)
         print(f"saved calibration {path}" if saved else f"  wrote {path}")
@@ -322,27 +309,30 @@ def _cmd_correct(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from cvgnav.logio import check_writable, read_log
+    from cvgnav.logio import read_log
+    from cvgnav.outputs import OutputSet
     from cvgnav.report import build_report
 
-    check_writable([Path(args.out)], force=args.force)
-    log = read_log(args.log)
-    path = build_report(log, bryan_factor=args.bryan_factor).save(args.out, force=args.force)
-    print(f"wrote {path}")
+    with OutputSet([args.out], force=args.force, protect=[args.log]) as outputs:
+        log = read_log(args.log)
+        build_report(log, bryan_factor=args.bryan_factor).save(outputs.path(args.out), force=True)
+    print(f"wrote {args.out}")
     return 0
 
 
 def _cmd_compare(args) -> int:
     from cvgnav.compare import compare_log
-    from cvgnav.logio import check_writable, read_log
+    from cvgnav.logio import read_log
+    from cvgnav.outputs import OutputSet
 
-    if args.plot:
-        check_writable([args.plot], force=args.force)
-    log = read_log(args.log)
-    comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=_filter_settings(args.ekf))
+    with OutputSet([args.plot] if args.plot else [], force=args.force, protect=[args.log]) as outputs:
+        log = read_log(args.log)
+        comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=_filter_settings(args.ekf))
+        if args.plot:
+            comparison.plot(outputs.path(args.plot), force=True)
     print(comparison.format_table())
     if args.plot:
-        print(f"wrote {comparison.plot(args.plot, force=args.force)}")
+        print(f"wrote {args.plot}")
     return 0
 
 

@@ -37,6 +37,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.calibration import Calibration
     from cvgnav.ekf import EkfSettings
     from cvgnav.logio import TurntableLog
+    from cvgnav.outputs import OutputSet
     from cvgnav.results import CorrectionResult
 
 METHODS = ("batch", "lsq", "ekf")
@@ -351,52 +352,98 @@ def run_methods(
     return results
 
 
-def write_correction(
-    correction: Correction,
+def correction_outputs(
+    log: str | Path,
     *,
     out: str | Path,
     summary: str | Path,
     calibration: str | Path | None = None,
     plots: str | Path | None = None,
+    calibration_in: str | Path | None = None,
     force: bool = False,
+) -> OutputSet:
+    """Declare a correction run's files as one output set, before any work.
+
+    Parameters
+    ----------
+    log : str or Path
+        The input log (protected, with its sidecars).
+    out, summary : str or Path
+        The corrected table and the JSON summary.
+    calibration : str or Path, optional
+        Where the calibration will be saved.
+    plots : str or Path, optional
+        A folder for the thesis's figures (made if missing).
+    calibration_in : str or Path, optional
+        A calibration read by the run (protected).
+    force : bool
+        Replace existing files (never inputs).
+
+    Returns
+    -------
+    OutputSet
+        To be entered with ``with`` around the run (:func:`write_correction`).
+    """
+    from cvgnav.outputs import OutputSet
+    from cvgnav.plots import THESIS_FIGURE_NAMES
+
+    results = [Path(out), Path(summary)] + ([Path(calibration)] if calibration is not None else [])
+    figures = [Path(plots) / name for name in THESIS_FIGURE_NAMES] if plots is not None else []
+    protect = [Path(log)] + ([Path(calibration_in)] if calibration_in is not None else [])
+    return OutputSet(
+        results,
+        figures=figures,
+        force=force,
+        protect=protect,
+        create_folders=plots is not None and not Path(plots).exists(),
+    )
+
+
+def write_correction(
+    correction: Correction,
+    outputs: OutputSet,
+    *,
+    out: str | Path,
+    summary: str | Path,
+    calibration: str | Path | None = None,
+    plots: str | Path | None = None,
 ) -> list[Path]:
-    """Write a correction's outputs: the table, the summary, the calibration, then the figures.
+    """Write a correction's outputs into its open output set: table, summary, calibration, figures.
 
     Parameters
     ----------
     correction : Correction
         From :func:`correct` or :func:`correct_path`.
+    outputs : OutputSet
+        The open set from :func:`correction_outputs`; the files move in when its block ends.
     out : str or Path
-        The corrected table (already written by a streamed run).
+        The corrected table (already staged by a streamed run).
     summary : str or Path
         The JSON summary.
     calibration : str or Path, optional
         Where to save the calibration (``correction.calibration`` must exist).
     plots : str or Path, optional
-        A folder for the thesis's figures (batch, lsq).
-    force : bool
-        Replace existing files.
+        The folder for the thesis's figures (batch, lsq).
 
     Returns
     -------
     list of Path
-        The files written, results first.
+        The targets, results first.
     """
-    from cvgnav.logio import write_json, write_table
+    from cvgnav.outputs import write_json, write_table
 
-    written = []
+    written = [Path(out), Path(summary)]
     if correction.table_written is None:
-        written.append(write_table(correction.result.to_frame(), out, force=force))
-    else:
-        written.append(correction.table_written)
-    written.append(write_json(correction.summary, summary, force=force))
+        write_table(correction.result.to_frame(), out, into=outputs)
+    write_json(correction.summary, summary, into=outputs)
     if calibration is not None:
         if correction.calibration is None:
             raise InputError(f"{correction.result.method} gives no calibration to save")
-        written.append(correction.calibration.save(calibration, force=force))
+        write_json(correction.calibration.to_dict(), calibration, into=outputs)
+        written.append(Path(calibration))
     if plots is not None:
         from cvgnav.plots import thesis_figures
 
-        Path(plots).mkdir(parents=True, exist_ok=True)
-        written += thesis_figures(correction.result, Path(plots), force=force)
+        staged = thesis_figures(correction.result, outputs.folder(plots), force=True)
+        written += [Path(plots) / path.name for path in staged]
     return written
