@@ -55,6 +55,23 @@ def _number(check, requirement: str):
     return parse
 
 
+def _count(low: int, high: int):
+    """An argparse type: an integer in [low, high], else one clear error."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r} must be an integer in [{low}, {high}]")
+        return value
+
+    return parse
+
+
+_seed = _count(0, 2**63 - 1)
+_chunk_rows = _count(1, 50_000_000)
 _positive_float = _number(lambda v: v > 0, "a positive number")
 _nonnegative_float = _number(lambda v: v >= 0, "a number >= 0")
 _finite_float = _number(lambda v: True, "finite")
@@ -85,7 +102,7 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
         metavar="SEGMENTS",
         help="where the table angle is logged: all | none | START-END[,START-END...] s (default all)",
     )
-    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     g.add_argument(
         "--theta0-deg", type=_finite_float, default=0.0, metavar="DEG", help="pattern angle at start, deg (default 0)"
     )
@@ -413,7 +430,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="ekf: read, filter and write chunk by chunk in bounded memory (logs of any length)",
     )
     p.add_argument(
-        "--chunk-rows", type=int, default=200_000, metavar="N", help="rows per chunk with --stream (default 200000)"
+        "--chunk-rows",
+        type=_chunk_rows,
+        default=200_000,
+        metavar="N",
+        help="rows per chunk with --stream (default 200000)",
     )
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=_cmd_correct)
@@ -441,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="simulate the thesis's gyro, correct it, show the result")
     p.add_argument("--out-dir", metavar="DIR", help="where to write (default: a new ./cvgnav-demo folder)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=_cmd_demo)
     return parser
 
