@@ -128,7 +128,7 @@ def test_write_log_is_one_set_and_the_log_moves_in_last(tmp_path, sim, monkeypat
     link = outputs.create_exclusive
     monkeypatch.setattr(outputs, "create_exclusive", lambda s, t: (order.append(t.name), link(s, t)))
     assert write_log(sim, path) == [path, meta, truth]
-    assert order == ["run.sim.json", "run.truth.csv", "run.csv"]
+    assert order == [meta.name, truth.name, "run.csv"]
     assert read_log(path).params == sim.params
 
 
@@ -140,7 +140,7 @@ def test_helpers_write_into_a_set_through_its_staging_paths(tmp_path, sim):
         write_log(sim, outs.path(log))  # the sidecars land beside the staged log, in the set
         write_json({"k": 0.5}, outs.folder(tmp_path) / "summary.json")
         assert names(tmp_path) == [outs.path(log).parent.name]
-    assert names(tmp_path) == ["run.parquet", "run.sim.json", "run.truth.parquet", "summary.json"]
+    assert names(tmp_path) == sorted(["run.parquet", *(p.name for p in sidecar_paths(log)), "summary.json"])
     pd.testing.assert_frame_equal(read_log(log).truth, sim.truth_frame(), check_exact=True)
 
 
@@ -396,7 +396,7 @@ def test_an_input_is_refused_as_an_output_in_any_spelling(tmp_path, monkeypatch,
         "dotdot": Path("sub/../run.csv"),
         "symlink": Path("link.csv"),
         "hardlink": Path("hard.csv"),
-        "sidecar": Path("./run.sim.json"),
+        "sidecar": Path(".") / sidecar_paths("run.csv")[0],
     }[spelling]
     if spelling == "symlink":
         target.symlink_to(tmp_path / "run.csv")
