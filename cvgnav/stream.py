@@ -47,6 +47,9 @@ class StreamResult:
     :attr:`time`, :attr:`corrected_angle`, :attr:`corrected_angle_sigma` and
     :meth:`to_frame` raise an :class:`~cvgnav.errors.InputError` that says
     where the table is. The summary and the calibration are the whole log's.
+    (Before Python 3.12, ``isinstance(result, CorrectionResult)`` evaluates
+    those properties and so raises that error too: test for the members
+    statically, or use :meth:`summary`.)
 
     Attributes
     ----------

@@ -17,6 +17,7 @@ from cvgnav.simulate import simulate
 from cvgnav.units import DEG
 
 GYRO = SEED_GYRO
+NO_REFERENCE = ReferenceSegments(())
 
 
 def _calibration_log(seed=1):
@@ -26,7 +27,7 @@ def _calibration_log(seed=1):
     return TurntableLog.from_simulation(sim)
 
 
-def _field_run(seed, reference=ReferenceSegments(())):
+def _field_run(seed, reference=NO_REFERENCE):
     sim = simulate(
         GYRO, SineRate(120 * DEG, 80 * DEG, 7.0), duration=60, reference=reference, rng=np.random.default_rng(seed)
     )
@@ -282,3 +283,59 @@ def read_log_like(path):
     import pandas as pd
 
     return pd.read_csv(path)
+
+
+def test_the_calibration_layout_is_the_state_table():
+    from cvgnav.calibration import REQUIRED_STATES, UNITS, filter_prior
+    from cvgnav.ekf_model import STATES
+
+    assert UNITS == {s.name: s.unit for s in STATES if s.name != "angle_error"}
+    assert REQUIRED_STATES == ("damping_mismatch_cos", "damping_mismatch_sin", "drift")
+    # a calibration with the 4-theta harmonic switches it on, and its block lands by name
+    names = ("damping_mismatch_cos", "damping_mismatch_sin", "drift", "harmonic4_cos", "harmonic4_sin")
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(5, 5)) * 1e-3
+    cal = Calibration(
+        states=names,
+        estimate=np.array([0.01, -0.004, 1e-6, 0.002, 0.001]),
+        covariance=A @ A.T,
+        bryan_factor=GYRO.bryan_factor,
+        theta_reference="pattern_angle_deg",
+        readout_noise=GYRO.readout_noise,
+        method="ekf",
+    )
+    settings, (x0, P0) = filter_prior(
+        cal, ekf.EkfSettings(estimate_bryan_factor_error=True), has_reference=False, inflation=3.0
+    )
+    assert settings.harmonic4 and settings.estimate_bryan_factor_error
+    layout = ekf.EkfModel.from_settings(settings, bryan_factor=GYRO.bryan_factor, readout_noise=1e-3).state_names
+    assert layout == ("angle_error",) + names + ("bryan_factor_error",)
+    np.testing.assert_array_equal(x0, np.concatenate([[0.0], cal.estimate, [0.0]]))
+    np.testing.assert_allclose(P0[1:6, 1:6], 9.0 * cal.covariance, rtol=1e-15)
+    # the angle: the floor of a log without reference; epsilon: the settings' prior, scaled like the whole
+    # parameter block (as before the state table)
+    assert P0[0, 0] == pytest.approx(1e-18) and P0[6, 6] == pytest.approx(9.0 * 0.01**2)
+    assert not P0[0, 1:].any() and not P0[6, :6].any()
+
+
+def test_refused_calibration_documents():
+    with pytest.raises(InputError, match="must start with damping_mismatch_cos, damping_mismatch_sin, drift"):
+        Calibration(
+            states=("drift", "damping_mismatch_cos", "damping_mismatch_sin"),
+            estimate=np.zeros(3),
+            covariance=np.eye(3),
+            bryan_factor=0.38,
+            theta_reference="first_sample",
+            readout_noise=1e-3,
+            method="ekf",
+        )
+    with pytest.raises(InputError, match="calibration: the Bryan factor must lie in"):
+        Calibration(
+            states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
+            estimate=np.zeros(3),
+            covariance=np.eye(3),
+            bryan_factor=2.0,
+            theta_reference="first_sample",
+            readout_noise=1e-3,
+            method="ekf",
+        )

@@ -117,3 +117,29 @@ def test_nis_on_one_long_run():
     # with the estimated noise the NIS is right to the estimator's accuracy
     auto = ekf.correct_log(TurntableLog.from_simulation(res))
     assert abs(cs.nis_test(auto.run.innovation, auto.run.innovation_variance).mean - 1.0) < 0.03
+
+
+def test_true_states_follow_the_model_layout():
+    from cvgnav.consistency import true_states
+
+    params = SEED_GYRO.replace(drift=2.0 * DEG / 3600)
+    res = simulate(
+        params, SineRate(120 * DEG, 90 * DEG, 10.0), duration=5.0, sample_rate=100.0, rng=np.random.default_rng(4)
+    )
+    settings = ekf.EkfSettings(harmonic4=True, estimate_bryan_factor_error=True)
+    model = ekf.EkfModel.from_settings(settings, bryan_factor=0.9 * params.bryan_factor, readout_noise=1e-3)
+    truth = true_states(res, model, pattern_angle_logged=False, table_offset=0.01)
+    assert truth.shape == (res.time.size, model.dim)
+    column = dict(zip(model.state_names, truth.T, strict=True))
+    # the angle error is the indicated minus the true case angle, without the readout noise
+    noise = res.gyro_angle - res.case_angle - 0.01 - column["angle_error"]
+    assert abs(np.std(noise) / params.readout_noise - 1) < 0.1 and abs(
+        np.mean(noise)
+    ) < 4 * params.readout_noise / np.sqrt(noise.size)
+    th = params.theta_tau - res.pattern_angle[0]  # relative to the first sample: no pattern angle logged
+    assert column["damping_mismatch_cos"][0] == pytest.approx(params.damping_mismatch * np.cos(2 * th), rel=1e-14)
+    assert column["damping_mismatch_sin"][-1] == pytest.approx(params.damping_mismatch * np.sin(2 * th), rel=1e-14)
+    assert np.all(column["drift"] == params.drift) and not column["harmonic4_cos"].any()
+    assert column["bryan_factor_error"][0] == pytest.approx(1 / 0.9 - 1, rel=1e-14)
+    logged = true_states(res, model)
+    assert not logged[:, model.index("bryan_factor_error")].any()

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 from scipy.integrate import quad
 
-from cvgnav import ekf
+from cvgnav import ekf, ekf_run, results
+from cvgnav.consistency import true_states
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
@@ -96,7 +97,7 @@ def test_drift_model_against_the_averaged_simulator_without_noise():
     params = SEED_GYRO.replace(readout_noise=0.0, drift=3.0 * ekf.DEG_PER_H)
     res = sim(SineRate(60.0 * DEG, 40.0 * DEG, 7.0), duration=20.0, rate=200.0, params=params)
     model = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
-    truth = ekf.true_states(res, model)
+    truth = true_states(res, model)
     x = truth[0].copy()
     e = [x[0]]
     for i in range(1, res.time.size):
@@ -162,6 +163,34 @@ def test_compiled_path_reproduces_filterpy_with_every_optional_state():
     alt = ekf.run_filter(model, backend="numpy", **inputs)
     assert _max_rel(fast, ref) < 5e-12
     assert _max_rel(fast, ref) <= _max_rel(alt, ref)
+
+
+def _lock_in_inputs():
+    # 0.5 deg/s is inside the seed gyro's lock-in zone (1.05 deg/s): the flag is on for ten seconds
+    res = sim(RateSteps((180.0 * DEG, 0.5 * DEG, 90.0 * DEG), 10.0), duration=30.0, rate=200.0, seed=12)
+    return dict(
+        time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle, table_angle=res.table_angle
+    )
+
+
+@pytest.mark.parametrize("backend", ["filterpy", "numpy"])
+def test_python_paths_flag_lock_in_by_themselves(backend, monkeypatch):
+    model = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
+    inputs = _lock_in_inputs()
+    fast = ekf.run_filter(model, keep_full=True, **inputs)
+    # the python paths must not touch the compiled kernel, the flag included
+    monkeypatch.setattr(ekf_run, "run_kernel", lambda *a, **k: pytest.fail("the kernel was called"))
+    ref = ekf.run_filter(model, backend=backend, **inputs)
+    assert _max_rel(fast, ref) < 1e-12
+    assert 200 < fast.lock_in.sum() < fast.lock_in.size - 200  # both values occur: the comparison can fail
+    assert np.array_equal(fast.lock_in, ref.lock_in)
+    # the carried lock-in block is the same named state whichever implementation ran the first chunk
+    first = ekf.run_filter(model, backend=backend, **{k: v[:3001] for k, v in inputs.items()})
+    monkeypatch.undo()
+    second = ekf.run_filter(model, state=first.final_state, **{k: v[3001:] for k, v in inputs.items()})
+    assert np.array_equal(np.concatenate([first.lock_in, second.lock_in]), fast.lock_in)
+    for name in ("time", "pattern_angle", "lock_in_block_time", "lock_in_block_angle", "lock_in_block_rate"):
+        assert getattr(second.final_state, name) == getattr(fast.final_state, name), name
 
 
 def test_online_steps_and_chunks_give_the_whole_log_numbers():
@@ -247,8 +276,8 @@ def test_smoothing_helps_before_convergence_and_keeps_the_noise_level():
     filt = ekf.correct_log(log)
     smooth = ekf.correct_log(log, smooth=True)
     early = res.time < 2.0
-    e_f = filt.states[early, 0] - ekf.true_states(res, filt.model)[early, 0]
-    e_s = smooth.states[early, 0] - ekf.true_states(res, filt.model)[early, 0]
+    e_f = filt.states[early, 0] - true_states(res, filt.model)[early, 0]
+    e_s = smooth.states[early, 0] - true_states(res, filt.model)[early, 0]
     assert np.sqrt(np.mean(e_s**2)) < 0.5 * np.sqrt(np.mean(e_f**2))
     err = smooth.corrected_angle - res.case_angle
     assert np.sqrt(np.mean(err**2)) / SIGMA < 1.1
@@ -307,6 +336,58 @@ def test_readout_noise_is_estimated_from_the_log():
     assert ekf.estimate_readout_noise(res.gyro_angle) == pytest.approx(SIGMA, rel=0.03)
 
 
+def test_the_correction_is_a_correction_result():
+    res = sim(PROFILES["steps"], duration=10.0, rate=200.0)
+    log = TurntableLog.from_simulation(res)
+    corr = ekf.correct_log(log, settings=ekf.EkfSettings(harmonic4=True))
+    assert isinstance(corr, results.CorrectionResult)
+    assert corr.method == "ekf" and np.array_equal(corr.time, res.time)
+    s = corr.summary()
+    assert set(results.COMMON_SUMMARY_KEYS) <= set(s)
+    assert s["theta_tau_reference"] == results.PATTERN_ANGLE_LOGGED and s["samples"] == res.time.size
+    cal = corr.calibration(log)
+    assert cal.states == ("damping_mismatch_cos", "damping_mismatch_sin", "drift", "harmonic4_cos", "harmonic4_sin")
+    x, P = corr.parameter_estimate()
+    np.testing.assert_array_equal(cal.estimate, x[1:])
+    np.testing.assert_array_equal(cal.covariance, 0.5 * (P[1:, 1:] + P[1:, 1:].T))
+
+
+def test_assemble_filter_takes_the_readout_noise_from_where_it_is_given():
+    gyro = sim(PROFILES["constant"], duration=2.0, rate=200.0).gyro_angle
+    given = ekf.assemble_filter(bryan_factor=K, theta_origin=0.1, readout_noise=2e-3, gyro_angle=gyro)
+    assert given.model.readout_noise == 2e-3 and not given.readout_noise_estimated
+    assert given.settings.readout_noise_deg == pytest.approx(2e-3 / DEG, rel=1e-15)
+    knob = ekf.assemble_filter(bryan_factor=K, theta_origin=0.1, settings=ekf.EkfSettings(readout_noise_deg=0.1))
+    assert knob.model.readout_noise == 0.1 * DEG and not knob.readout_noise_estimated
+    estimated = ekf.assemble_filter(bryan_factor=K, theta_origin=0.1, gyro_angle=gyro)
+    assert estimated.readout_noise_estimated
+    assert estimated.model.readout_noise == ekf.estimate_readout_noise(gyro)
+    assert estimated.model.theta_origin == 0.1 and estimated.state.time != estimated.state.time  # NaN: not started
+    np.testing.assert_array_equal(estimated.state.P, estimated.model.initial_covariance())
+    with pytest.raises(InputError, match="readout noise is unknown"):
+        ekf.assemble_filter(bryan_factor=K, theta_origin=0.0)
+    with pytest.raises(InputError, match="Bryan factor must lie in"):
+        ekf.assemble_filter(bryan_factor=0.0, theta_origin=0.0, readout_noise=1e-3)
+    with pytest.raises(InputError, match="prior must have shapes"):
+        ekf.assemble_filter(bryan_factor=K, theta_origin=0.0, readout_noise=1e-3, prior=(np.zeros(3), np.eye(3)))
+
+
+def test_the_old_names_stay_importable_from_the_filter_module():
+    import importlib
+
+    from cvgnav import consistency, filterpy_ekf
+
+    for name in ekf.__all__:
+        assert getattr(ekf, name) is not None, name
+    assert ekf.true_states is consistency.true_states
+    assert ekf.ReferenceEkf is filterpy_ekf.GyroErrorEkf
+    namespace = {}
+    exec("from cvgnav.ekf import *", namespace)
+    assert set(ekf.__all__) <= set(namespace)
+    with pytest.raises(AttributeError):
+        importlib.import_module("cvgnav.ekf").no_such_name  # noqa: B018
+
+
 def test_without_pattern_angle_column_theta_tau_is_relative_to_the_start():
     res = simulate(
         SEED_GYRO, ConstantRate(180.0 * DEG), duration=30.0, sample_rate=500.0, theta0=0.4, rng=np.random.default_rng(5)
@@ -357,7 +438,7 @@ def test_outputs_carry_the_contract_columns_and_keys():
 
 def test_bad_inputs_are_refused():
     res = sim(PROFILES["constant"], duration=2.0, rate=100.0, reference=ReferenceSegments(()))
-    with pytest.raises(InputError, match="no reference samples"):
+    with pytest.raises(InputError, match="no reference samples.*the EKF needs turntable reference"):
         ekf.correct_log(TurntableLog.from_simulation(res))
     with pytest.raises(InputError, match="readout_noise_deg must be positive"):
         ekf.EkfSettings(readout_noise_deg=0.0)

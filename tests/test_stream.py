@@ -150,3 +150,81 @@ def test_streamed_calibration_equals_the_whole_log(tmp_path, log_path):
     streamed = pd.read_csv(tmp_path / "o.csv")
     np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-12)
     np.testing.assert_allclose(streamed["corrected_angle_sigma_deg"], whole.corrected_angle_sigma / DEG, rtol=1e-12)
+
+
+def test_the_streamed_result_is_a_correction_result(tmp_path, log_path):
+    from cvgnav import results
+
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    out = tmp_path / "o.csv"
+    res = correct_stream(log_path, out, settings=settings, chunk_rows=1000, progress=False)
+    # every member of the protocol is there (looked up statically: before Python 3.12, isinstance on a
+    # runtime protocol evaluates the properties, and these refuse on purpose)
+    import inspect
+
+    for member in ("method", "warnings", "time", "corrected_angle", "corrected_angle_sigma", "to_frame", "summary"):
+        inspect.getattr_static(res, member)
+    assert callable(res.calibration)
+    assert res.method == "ekf" and res.out == out
+    s = res.summary()
+    assert set(results.COMMON_SUMMARY_KEYS) <= set(s) and s["streamed"] is True
+    # the samples are on disk: asking for them in memory is refused with the file's name
+    for attribute in ("time", "corrected_angle", "corrected_angle_sigma"):
+        with pytest.raises(InputError, match=f"streamed correction keeps no samples in memory.*{out.name}"):
+            getattr(res, attribute)
+    with pytest.raises(InputError, match=str(out.name)):
+        res.to_frame()
+    # its calibration is the whole log's
+    log = read_log(log_path)
+    cal, whole = res.calibration(log), ekf.correct_log(log, settings=settings).calibration(log)
+    assert cal.states == whole.states
+    np.testing.assert_allclose(cal.estimate, whole.estimate, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(cal.covariance, whole.covariance, rtol=1e-10, atol=1e-30)
+
+
+def test_a_calibration_is_applied_by_the_stream_itself(tmp_path, log_path):
+    from cvgnav.calibration import Calibration, apply_calibration, filter_prior
+
+    cal_log = read_log(log_path)
+    cal = Calibration.from_ekf(ekf.correct_log(cal_log), cal_log)
+    sim = simulate(
+        SEED_GYRO,
+        SineRate(-90 * DEG, 40 * DEG, 4.0),
+        duration=10,
+        sample_rate=200,
+        reference=ReferenceSegments(((7.0, 10.0),)),  # none in the first chunk: the column is scanned
+        rng=np.random.default_rng(9),
+    )
+    field = tmp_path / "field.csv"
+    write_log(sim, field)
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    own = correct_stream(field, tmp_path / "a.csv", settings=settings, calibration=cal, chunk_rows=500, progress=False)
+    given, prior = filter_prior(cal, settings, has_reference=True)
+    outside = correct_stream(field, tmp_path / "b.csv", settings=given, prior=prior, chunk_rows=500, progress=False)
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv"))
+    whole = apply_calibration(read_log(field), cal, settings=settings)
+    a = pd.read_csv(tmp_path / "a.csv")
+    np.testing.assert_allclose(a["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-12)
+    assert own.summary()["reference_samples"] == outside.summary()["reference_samples"] > 500
+    with pytest.raises(InputError, match="calibration or a prior, not both"):
+        correct_stream(field, tmp_path / "c.csv", calibration=cal, prior=prior, progress=False)
+    with pytest.raises(InputError, match="Bryan factor"):
+        correct_stream(field, tmp_path / "c.csv", calibration=cal, bryan_factor=0.3, progress=False)
+    assert not (tmp_path / "c.csv").exists()
+
+
+def test_a_log_without_reference_leaves_nothing(tmp_path):
+    sim = simulate(
+        SEED_GYRO,
+        SineRate(60 * DEG, 30 * DEG, 5.0),
+        duration=5,
+        sample_rate=100,
+        reference=ReferenceSegments(()),
+        rng=np.random.default_rng(2),
+    )
+    path = tmp_path / "none.csv"
+    write_log(sim, path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with pytest.raises(InputError, match="no reference samples"):
+        correct_stream(path, tmp_path / "o.csv", chunk_rows=100, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
