@@ -237,11 +237,11 @@ def _cmd_simulate(args) -> int:
 def _cmd_params(args) -> int:
     params = GyroParameters.from_toml(args.params) if args.params else SEED_GYRO
     if args.write:
-        from cvgnav.logio import _atomic_write, check_writable
+        from cvgnav.outputs import OutputSet
 
         path = Path(args.write)
-        check_writable([path], force=args.force)
-        _atomic_write(path, lambda p: p.write_text(params.to_toml(), encoding="utf-8"))
+        with OutputSet([path], force=args.force, protect=[args.params] if args.params else []) as outputs:
+            outputs.path(path).write_text(params.to_toml(), encoding="utf-8")
         print(f"wrote {path}")
         return 0
     rows = [
@@ -492,14 +492,19 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from cvgnav.staging import Interrupted
+
     try:
         return int(args.func(args) or 0)
+    except Interrupted as exc:
+        print(f"cvgnav: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("cvgnav: interrupted", file=sys.stderr)
         return 130
     except CvgnavError as exc:
         print(f"cvgnav: error: {exc}", file=sys.stderr)
-        return 130 if type(exc).__name__ == "Interrupted" else 2
+        return 2
     except MemoryError:
         print("cvgnav: error: out of memory (try a shorter log, a lower sample rate or --stream)", file=sys.stderr)
         return 2
