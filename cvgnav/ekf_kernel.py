@@ -79,6 +79,7 @@ __all__ = [
     "process",
     "process_jacobian",
     "process_noise",
+    "process_matrices",
     "measurement_function",
     "measurement_jacobian",
     "predict",
@@ -280,10 +281,36 @@ def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, mod
     ndarray, shape (n, n)
         Q, SI units squared.
     """
-    _, _, G = _one_step(x, dt, theta0, theta1, model)
+    return process_matrices(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[1]
+
+
+def process_matrices(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """F and Q of one step at ``x``, from one evaluation of the process (what a prediction needs).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step length, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    F : ndarray, shape (n, n)
+        d f / d x.
+    Q : ndarray, shape (n, n)
+        Process noise, SI units squared.
+    """
+    _, F, G = _one_step(x, dt, theta0, theta1, model)
     Q = np.empty((model.dim, model.dim))
     _process_noise(float(dt), G, model.kernel_constants(), model.state_index(), model.process_psd(), Q)
-    return Q
+    return F, Q
 
 
 def measurement_jacobian(x: np.ndarray) -> np.ndarray:
@@ -343,8 +370,7 @@ def predict(
     x, P : ndarray, shapes (n,) and (n, n)
         Prior at the end of the step.
     """
-    F, _ = process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
-    Q = process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    F, Q = process_matrices(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
     x1 = process(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
     return x1, F @ P @ F.T + Q
 

@@ -42,6 +42,7 @@ import math
 from collections import namedtuple
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -458,13 +459,12 @@ class EkfModel:
         names = self.state_names
         return names.index(name) if name in names else -1
 
-    def state_index(self) -> StateIndex:
-        """The kernel's named indices of every state (-1 for an absent one)."""
-        return StateIndex(**{name: self.index(name) for name in _NAMES})
-
-    def kernel_constants(self) -> KernelConstants:
-        """The scalar constants of the compiled kernel, by name."""
-        return KernelConstants(
+    @cached_property
+    def _kernel_arguments(self) -> tuple[StateIndex, KernelConstants, np.ndarray]:
+        # built once per model: the per-step python paths call the compiled step functions with them
+        psd = np.array(self.walk_psd, dtype=float)
+        psd.flags.writeable = False
+        constants = KernelConstants(
             bryan_factor=self.bryan_factor,
             measurement_variance=self.measurement_variance,
             theta_noise=self.bryan_factor * self.readout_noise,
@@ -472,10 +472,19 @@ class EkfModel:
             lock_in_window=self.lock_in_window,
             lock_in_margin=self.lock_in_margin,
         )
+        return StateIndex(**{name: self.index(name) for name in _NAMES}), constants, psd
+
+    def state_index(self) -> StateIndex:
+        """The kernel's named indices of every state (-1 for an absent one)."""
+        return self._kernel_arguments[0]
+
+    def kernel_constants(self) -> KernelConstants:
+        """The scalar constants of the compiled kernel, by name."""
+        return self._kernel_arguments[1]
 
     def process_psd(self) -> np.ndarray:
-        """:attr:`walk_psd` as the kernel's array, shape (n,)."""
-        return np.array(self.walk_psd, dtype=float)
+        """:attr:`walk_psd` as the kernel's (read-only) array, shape (n,)."""
+        return self._kernel_arguments[2]
 
     def initial_covariance(self) -> np.ndarray:
         """P_0 = diag(prior_sigma^2), shape (n, n)."""

@@ -446,6 +446,7 @@ class LockInMonitor:
         block_rate: float = math.nan,
     ):
         self.model = model
+        self._cs = (model.index("damping_mismatch_cos"), model.index("damping_mismatch_sin"))
         self.block_time = block_time
         self.block_angle = block_angle
         self.block_rate = block_rate
@@ -473,7 +474,7 @@ class LockInMonitor:
         elif time - self.block_time >= model.lock_in_window:
             self.block_rate = (gyro_angle - self.block_angle) / (time - self.block_time)
             self.block_time, self.block_angle = time, gyro_angle
-        amplitude = math.hypot(x[model.index("damping_mismatch_cos")], x[model.index("damping_mismatch_sin")])
+        amplitude = math.hypot(x[self._cs[0]], x[self._cs[1]])
         threshold = model.lock_in_margin * amplitude / (2.0 * model.bryan_factor)
         return not math.isnan(self.block_rate) and abs(self.block_rate) < threshold
 

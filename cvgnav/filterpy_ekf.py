@@ -28,7 +28,14 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from cvgnav.ekf_kernel import measurement_function, measurement_jacobian, process, process_jacobian, process_noise
+from cvgnav.ekf_kernel import (
+    measurement_function,
+    measurement_jacobian,
+    process,
+    process_jacobian,
+    process_matrices,
+    process_noise,
+)
 from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel, EkfSettings
 from cvgnav.errors import InputError
 
@@ -240,8 +247,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             (dt, theta0, theta1): step (s) and measured pattern angle at its
             start and end (rad). Call it between consecutive samples.
         """
-        self.F = self.FJacobian(self.x, u)
-        self.Q = self.Qx(self.x, u)
+        dt, theta0, theta1 = u
+        self.F, self.Q = process_matrices(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
         super().predict(u)
 
     def update(
