@@ -33,12 +33,15 @@ rate ramp R                        +1      R^2 tau^2 / 2                       t
 fit of that sum to the Allan variance (IEEE 952 Annex C's power-law sum), so
 that a neighbouring term (the readout noise next to the angle random walk)
 does not bias the line read off; a term is reported only where it carries at
-least half the fitted variance at some analysed tau (it is *resolved*). The
+least half the fitted variance at some analysed tau (it is *resolved*), and
+none is when the sum does not describe the curve (:data:`FIT_LOG_RMS_LIMIT`:
+a periodic error is not a power law). The
 bias instability is the curve's minimum over the analysed tau divided by
 0.664. Every point of the curve lies above the flat floor 0.664 B, so this
 is an upper bound always and the value itself when the minimum is a flat
 part inside the analysed range; at either end of the range (a curve still
-falling at the longest tau, or rising from the shortest) it is only the bound
+falling at the longest tau, or rising from the shortest), or on a curve the
+power-law sum does not describe, it is only the bound
 (:attr:`NoiseTerms.bias_instability_bound`).
 """
 
@@ -61,6 +64,13 @@ MIN_EDF = 10.0
 
 RESOLVED_SHARE = 0.5
 """A term is resolved where it carries at least this share of the fitted Allan variance."""
+
+FIT_LOG_RMS_LIMIT = 0.2
+"""Largest RMS of ln(fitted / measured sigma) for which the power-law sum describes the curve.
+
+Seeded sums of the IEEE 952 terms fit to 0.08 or better; a periodic error
+(the uncorrected gyro's 2 k Omega term) leaves 1 or more, and no term is then read off.
+"""
 
 # exponent of tau in the Allan variance, and sigma^2 = (coefficient factor) * term^2 * tau^p
 _POWERS = (-2, -1, 0, 1, 2)
@@ -202,8 +212,8 @@ class NoiseTerms:
     bias_instability_tau : float
         Where that minimum is, s.
     bias_instability_bound : bool
-        The minimum is at an end of the analysed range (no flat part seen):
-        B is an upper bound.
+        The minimum is at an end of the analysed range, or the curve is not a
+        power-law sum (no flat part seen): B is an upper bound.
     fit_log_rms : float
         RMS of ln(fitted / measured sigma) over the analysed points: the
         power-law sum describes the curve when this is small (a periodic
@@ -217,6 +227,30 @@ class NoiseTerms:
     bias_instability_tau: float
     bias_instability_bound: bool
     fit_log_rms: float
+
+    def describe(self) -> str:
+        """One line for a legend or a table cell, file units.
+
+        Returns
+        -------
+        str
+            The resolved terms and the bias instability (with a <= when a bound),
+            or why nothing was read off.
+        """
+        values = self.to_dict()
+        bias = f"B {'<=' if self.bias_instability_bound else '='} {values['bias_instability_deg_per_h']:.3g} deg/h"
+        if not self.fit_log_rms <= FIT_LOG_RMS_LIMIT:
+            return f"not a power-law sum (a periodic error?): no term read off; {bias}"
+        parts = [
+            f"{name} = {values[key]:.3g} {unit}"
+            for name, key, unit in (
+                ("Q", "angle_white_noise_deg", "deg"),
+                ("N", "angle_random_walk_deg_per_rt_h", "deg/rt(h)"),
+                ("K", "rate_random_walk_deg_per_h_per_rt_h", "deg/h/rt(h)"),
+            )
+            if values[key] is not None
+        ]
+        return ", ".join(parts + [bias])
 
     def to_dict(self) -> dict:
         """The terms in file units, None where not resolved.
@@ -311,7 +345,10 @@ def noise_terms(adev: AllanDeviation) -> NoiseTerms:
     with np.errstate(divide="ignore", invalid="ignore"):
         share = np.where(total[:, None] > 0, parts / total[:, None], 0.0)
         fit_log_rms = float(np.sqrt(np.mean(np.log(np.sqrt(total) / adev.deviation[used]) ** 2)))
-    resolved = share.max(axis=0) >= RESOLVED_SHARE
+    if not math.isfinite(fit_log_rms):
+        fit_log_rms = math.inf
+    described = fit_log_rms <= FIT_LOG_RMS_LIMIT
+    resolved = (share.max(axis=0) >= RESOLVED_SHARE) & described
     term = {
         name: math.sqrt(a / f) if ok and a > 0 else None
         for name, a, f, ok in zip(_TERMS, coefficients, _FACTORS, resolved, strict=True)
@@ -323,6 +360,6 @@ def noise_terms(adev: AllanDeviation) -> NoiseTerms:
         rate_random_walk=term["rate_random_walk"],
         bias_instability=float(adev.deviation[used][i_min] / BIAS_INSTABILITY_FACTOR),
         bias_instability_tau=float(tau[i_min]),
-        bias_instability_bound=bool(i_min in (0, tau.size - 1)),
-        fit_log_rms=fit_log_rms if math.isfinite(fit_log_rms) else float("nan"),
+        bias_instability_bound=bool(i_min in (0, tau.size - 1) or not described),
+        fit_log_rms=fit_log_rms,
     )

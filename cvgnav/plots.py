@@ -8,8 +8,11 @@ Angles are plotted in degrees.
 
 from __future__ import annotations
 
+import base64
+import io
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,6 +25,7 @@ from cvgnav.errors import InputError
 from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.allan import AllanDeviation, NoiseTerms
     from cvgnav.results import CorrectionResult
 
 #: Matlab's default line colours, which the thesis's figures show.
@@ -39,10 +43,41 @@ THESIS_FIGURE_NAMES = (
 )
 
 
-def _new_figure(size=(6.4, 4.8)) -> Figure:
-    fig = Figure(figsize=size, dpi=120)
+def new_figure(size: tuple[float, float] = (6.4, 4.8), dpi: int = 120) -> Figure:
+    """A figure on its own Agg canvas (no pyplot state, nothing to close).
+
+    Parameters
+    ----------
+    size : (float, float)
+        Width and height, inches.
+    dpi : int
+        Dots per inch when saved.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=size, dpi=dpi)
     FigureCanvasAgg(fig)
     return fig
+
+
+def png_base64(fig: Figure) -> str:
+    """The figure as a base64 PNG, for a data URI.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A figure with a canvas (:func:`new_figure`).
+
+    Returns
+    -------
+    str
+        ASCII base64 of the PNG bytes.
+    """
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
 def _save(fig: Figure, path: Path, *, force: bool) -> Path:
@@ -65,7 +100,7 @@ def _save(fig: Figure, path: Path, *, force: bool) -> Path:
 
 def _panel(title: str, xlabel: str, ylabel: str, series, *, legend=None, legend_loc="upper right") -> Figure:
     """One Matlab-like panel: thick lines, grid, title, optional legend."""
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot(1, 1, 1)
     for x, y, color in series:
         ax.plot(x, y, color=color, linewidth=2)
@@ -217,7 +252,7 @@ def rate_sweep_figure(
 
     rates = np.asarray(rates_deg_s, dtype=float)
     sigmas = sigmas or {}
-    fig = _new_figure((6.4, 7.0))
+    fig = new_figure((6.4, 7.0))
     ax, ax_ratio = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     closed = next((np.asarray(v, float) for k, v in series.items() if k.startswith("closed form")), None)
     markers = iter("osD^v<>")
@@ -274,3 +309,134 @@ def shade_reference(ax: Axes, time: np.ndarray, mask: np.ndarray) -> None:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask).astype(int), [0]])))
     for a, b in zip(edges[::2], edges[1::2], strict=True):
         ax.axvspan(time[a], time[b - 1], color="gold", alpha=0.15, lw=0)
+
+
+def sigma_bands(
+    ax: Axes,
+    x: np.ndarray,
+    center: np.ndarray | float,
+    sigma: np.ndarray,
+    *,
+    color: str | tuple = "C0",
+    levels: tuple[float, ...] = (1.0, 3.0),
+    label: str | None = "{n:g} sigma",
+) -> None:
+    """Shade center +- n sigma for each n of ``levels``, lighter for wider bands.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Where to draw.
+    x : ndarray, shape (N,)
+        Abscissa.
+    center : ndarray, shape (N,), or float
+        Middle of the bands (0 for an error against its own sigma).
+    sigma : ndarray, shape (N,)
+        1 sigma, in the units of ``center``.
+    color : str or tuple
+        Fill colour.
+    levels : tuple of float
+        The multiples n of sigma, innermost first.
+    label : str or None
+        Legend label, formatted with ``n``; None for no legend entry.
+    """
+    center = np.broadcast_to(np.asarray(center, dtype=float), np.shape(x))
+    for i, n in enumerate(levels):
+        alpha = 0.35 / (i + 1)
+        ax.fill_between(
+            x,
+            center - n * sigma,
+            center + n * sigma,
+            color=color,
+            alpha=alpha,
+            lw=0,
+            label=None if label is None else label.format(n=n),
+        )
+
+
+def panel_note(ax: Axes, text: str, *, loc: str = "upper left") -> None:
+    """Write a boxed note inside the axes (a fact the reader must not miss, such as a curve off scale).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The panel.
+    text : str
+        The note (may span lines).
+    loc : {"upper left", "lower left"}
+        Corner.
+    """
+    y, va = (0.97, "top") if loc == "upper left" else (0.03, "bottom")
+    ax.text(
+        0.01,
+        y,
+        text,
+        transform=ax.transAxes,
+        ha="left",
+        va=va,
+        fontsize=8,
+        bbox={"boxstyle": "round", "facecolor": "#fff6e0", "edgecolor": "#e0a000", "alpha": 0.95},
+    )
+
+
+def allan_axes(ax: Axes, curves: Mapping[str, AllanDeviation], terms: Mapping[str, NoiseTerms] | None = None) -> None:
+    """Allan deviations on log-log axes (deg/h against tau), with the IEEE 952 read-off marks.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Where to draw.
+    curves : dict of str to AllanDeviation
+        By legend label.
+    terms : dict of str to NoiseTerms, optional
+        The read-off of some curves (same labels), written into their legend
+        entries: the angle random walk's slope -1/2 line N / sqrt(tau)
+        dashed, and the bias-instability minimum 0.664 B as a large dot
+        (open when it is only a bound).
+    """
+    from cvgnav.allan import BIAS_INSTABILITY_FACTOR
+    from cvgnav.units import DEG_PER_H
+
+    terms = terms or {}
+    for i, (label, adev) in enumerate(curves.items()):
+        color = f"C{i}"
+        sigma = adev.deviation / DEG_PER_H
+        read = terms.get(label)
+        text = label if read is None else f"{label}: {read.describe()}"
+        # a marker of its own, placed apart from the others', so that two equal curves both show
+        ax.plot(
+            adev.tau,
+            sigma,
+            "-",
+            marker="osD^v"[i % 5],
+            markevery=(i % 3, 3),
+            ms=4.5,
+            fillstyle="none",
+            color=color,
+            lw=1.4,
+            zorder=2 + i,
+            label=text,
+        )
+        spread = adev.relative_error
+        ax.fill_between(adev.tau, sigma * (1 - spread), sigma * (1 + spread), color=color, alpha=0.15, lw=0)
+        if read is None:
+            continue
+        if read.angle_random_walk is not None:
+            ax.plot(adev.tau, read.angle_random_walk / np.sqrt(adev.tau) / DEG_PER_H, "--", color=color, lw=0.8)
+        floor = read.bias_instability * BIAS_INSTABILITY_FACTOR / DEG_PER_H
+        ax.plot(
+            [read.bias_instability_tau],
+            [floor],
+            "o",
+            color=color,
+            ms=7,
+            zorder=10,
+            fillstyle="none" if read.bias_instability_bound else "full",
+        )
+    ax.axvline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"averaging time $\tau$, s")
+    ax.set_ylabel(r"Allan deviation $\sigma(\tau)$, deg/h")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7.5, loc="lower left")

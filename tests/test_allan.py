@@ -157,3 +157,16 @@ def test_same_seed_same_numbers():
 def test_bad_input_is_one_clear_line(time, angle, match):
     with pytest.raises(InputError, match=match):
         allan_deviation(time, angle)
+
+
+def test_a_periodic_error_is_not_read_as_noise():
+    """The uncorrected gyro: a 2 k Omega sinusoid in the angle is no power law; nothing is read off it."""
+    rng = np.random.default_rng(16)
+    angle = white_rate(rng) + 0.44 * DEG * np.sin(2.39 * TIME)
+    terms = noise_terms(allan_deviation(TIME, angle))
+    assert terms.fit_log_rms > 0.5
+    assert terms.angle_random_walk is None and terms.angle_white_noise is None and terms.rate_random_walk is None
+    assert terms.bias_instability_bound
+    assert "no term read off" in terms.describe()
+    clean = noise_terms(allan_deviation(TIME, white_rate(np.random.default_rng(16))))
+    assert clean.describe().startswith("N = 0.199 deg/rt(h), B <=")
