@@ -48,6 +48,7 @@ import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -55,6 +56,9 @@ from cvgnav import ekf, results, validate
 from cvgnav.ekf_model import STATES, EkfSettings, active_states, damping_mismatch_estimate
 from cvgnav.errors import InputError
 from cvgnav.units import DEG, DEG_PER_H
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.logio import TurntableLog
 
 FORMAT = "cvgnav-calibration"
 VERSION = 1
@@ -177,7 +181,7 @@ class Calibration:
 
     # --- construction ------------------------------------------------------------------
     @classmethod
-    def from_ekf(cls, correction: ekf.EkfCorrection, log=None) -> Calibration:
+    def from_ekf(cls, correction: ekf.EkfCorrection, log: TurntableLog | None = None) -> Calibration:
         """The parameter block of an EKF run's final estimate (the angle error is dropped).
 
         Parameters
@@ -209,7 +213,7 @@ class Calibration:
         )
 
     @classmethod
-    def from_lsq(cls, result, log=None) -> Calibration:
+    def from_lsq(cls, result, log: TurntableLog | None = None) -> Calibration:
         """From a :class:`cvgnav.batch.LsqResult`: (Delta, theta_tau, D) mapped to (c, s, D).
 
         The covariance goes through the Jacobian of c = Delta cos 2 theta_tau,
@@ -277,14 +281,14 @@ class Calibration:
         Parameters
         ----------
         path : str or Path
-            The file.
+            The JSON document to write (:meth:`to_dict`).
         force : bool
-            Replace an existing file.
+            Overwrite a calibration already there.
 
         Returns
         -------
         Path
-            The file written.
+            Where it went.
         """
         from cvgnav.logio import write_json
 
@@ -358,7 +362,7 @@ class Calibration:
         return cls.from_dict(data, source=str(path))
 
     # --- fitting a log -----------------------------------------------------------------
-    def check_fits(self, log, bryan_factor: float) -> None:
+    def check_fits(self, log: TurntableLog, bryan_factor: float) -> None:
         """Refuse (InputError) a log this calibration does not describe.
 
         Parameters
@@ -514,7 +518,7 @@ def _provenance(log) -> dict:
 
 
 def apply_calibration(
-    log,
+    log: TurntableLog,
     calibration: Calibration,
     *,
     bryan_factor: float | None = None,

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -40,6 +41,9 @@ from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
 from cvgnav.units import DEG, DEG_PER_H
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.simulate import SimulationResult
 
 
 def chi2_bounds(dof: int, runs: int = 1, *, probability: float = 0.95) -> tuple[float, float]:
@@ -137,10 +141,8 @@ def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window:
 
     Parameters
     ----------
-    innovation : ndarray, shape (N,)
-        y, rad (NaN where not updated).
-    innovation_variance : ndarray, shape (N,)
-        S, rad^2.
+    innovation, innovation_variance : ndarray, shape (N,)
+        y (rad) and S (rad^2) of one run, as :func:`nis` takes them.
     window : int
         Updates per window; at least that many updates are needed.
 
@@ -278,7 +280,9 @@ def draw_truth(spec: MonteCarloSpec, rng: np.random.Generator) -> tuple[GyroPara
     return spec.params.replace(theta_tau=theta_tau), 0.0
 
 
-def true_states(result, model: EkfModel, *, pattern_angle_logged: bool = True, table_offset: float = 0.0) -> np.ndarray:
+def true_states(
+    result: SimulationResult, model: EkfModel, *, pattern_angle_logged: bool = True, table_offset: float = 0.0
+) -> np.ndarray:
     """The filter's states as the simulator knows them, for NEES.
 
     Parameters
@@ -420,7 +424,7 @@ class MonteCarloResult:
         Parameters
         ----------
         probability : float
-            Probability inside the bounds.
+            Chance that a consistent filter's average NEES falls between them.
 
         Returns
         -------
@@ -429,12 +433,12 @@ class MonteCarloResult:
         return chi2_bounds(self.dim, self.runs, probability=probability)
 
     def nees_fraction_inside(self, probability: float = 0.95) -> float:
-        """Fraction of epochs whose average NEES lies inside the bounds.
+        """Fraction of epochs whose average NEES lies inside the bounds (about ``probability`` when consistent).
 
         Parameters
         ----------
         probability : float
-            Probability inside the bounds.
+            Of the bounds, :meth:`nees_bounds`.
 
         Returns
         -------
@@ -450,11 +454,12 @@ class MonteCarloResult:
         Parameters
         ----------
         probability : float
-            Probability inside the bounds.
+            Two-sided probability of the chi2(M)/M band.
 
         Returns
         -------
         float
+            In [0, 1].
         """
         lo, hi = chi2_bounds(1, self.runs, probability=probability)
         ok = np.all(np.isfinite(self.nis), axis=0)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import importlib
 import math
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -72,6 +73,10 @@ from cvgnav.ekf_run import (
 from cvgnav.errors import InputError
 from cvgnav.smoother import SmoothedRun, rts_smooth
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.calibration import Calibration
+    from cvgnav.logio import TurntableLog
 
 __all__ = [
     # this module
@@ -253,7 +258,7 @@ def assemble_filter(
     return FilterSetup(settings=settings, model=model, state=state, readout_noise_estimated=estimated)
 
 
-def filter_inputs(log, bryan_factor: float) -> dict[str, np.ndarray]:
+def filter_inputs(log: TurntableLog, bryan_factor: float) -> dict[str, np.ndarray]:
     """The filter's inputs from a log (or a chunk of one), SI.
 
     Parameters
@@ -409,7 +414,7 @@ class EkfCorrection:
         """
         return self.run.final_state.x.copy(), self.run.final_state.P.copy()
 
-    def calibration(self, log):
+    def calibration(self, log: TurntableLog) -> Calibration:
         """The calibration this run supports: :meth:`cvgnav.calibration.Calibration.from_ekf`.
 
         Parameters
@@ -543,7 +548,7 @@ def correct(
 
 
 def correct_log(
-    log,
+    log: TurntableLog,
     *,
     bryan_factor: float | None = None,
     smooth: bool = False,

@@ -72,14 +72,16 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
+from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel, KernelConstants, StateIndex
 
 __all__ = [
     "KernelCarry",
+    "KernelOutputs",
+    "FULL_RUN_FIELDS",
+    "allocate_outputs",
     "process",
     "process_jacobian",
     "process_noise",
-    "process_matrices",
     "measurement_function",
     "measurement_jacobian",
     "predict",
@@ -243,14 +245,8 @@ def process_jacobian(
 
     Parameters
     ----------
-    x : ndarray, shape (n,)
-        State before the step, SI.
-    dt : float
-        Step length, s.
-    theta0, theta1 : float
-        Measured pattern angle at the start and end of the step, rad.
-    model : EkfModel
-        The filter's model.
+    x, dt, theta0, theta1, model
+        As in :func:`process`.
 
     Returns
     -------
@@ -267,50 +263,18 @@ def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, mod
 
     Parameters
     ----------
-    x : ndarray, shape (n,)
-        State before the step, SI.
-    dt : float
-        Step length, s.
-    theta0, theta1 : float
-        Measured pattern angle at the start and end of the step, rad.
-    model : EkfModel
-        The filter's model.
+    x, dt, theta0, theta1, model
+        As in :func:`process`.
 
     Returns
     -------
     ndarray, shape (n, n)
         Q, SI units squared.
     """
-    return process_matrices(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[1]
-
-
-def process_matrices(
-    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """F and Q of one step at ``x``, from one evaluation of the process (what a prediction needs).
-
-    Parameters
-    ----------
-    x : ndarray, shape (n,)
-        State before the step, SI.
-    dt : float
-        Step length, s.
-    theta0, theta1 : float
-        Measured pattern angle at the start and end of the step, rad.
-    model : EkfModel
-        The filter's model.
-
-    Returns
-    -------
-    F : ndarray, shape (n, n)
-        d f / d x.
-    Q : ndarray, shape (n, n)
-        Process noise, SI units squared.
-    """
-    _, F, G = _one_step(x, dt, theta0, theta1, model)
+    _, _, G = _one_step(x, dt, theta0, theta1, model)
     Q = np.empty((model.dim, model.dim))
     _process_noise(float(dt), G, model.kernel_constants(), model.state_index(), model.process_psd(), Q)
-    return F, Q
+    return Q
 
 
 def measurement_jacobian(x: np.ndarray) -> np.ndarray:
@@ -332,17 +296,12 @@ def measurement_jacobian(x: np.ndarray) -> np.ndarray:
 
 
 def measurement_function(x: np.ndarray) -> np.ndarray:
-    """h(x) = [e], the predicted measurement (filterpy's ``Hx``).
+    """h(x) = [e], the predicted measurement (filterpy's ``Hx``): a (1,) array, rad.
 
     Parameters
     ----------
-    x : ndarray, shape (n,)
-        State, SI.
-
-    Returns
-    -------
-    ndarray, shape (1,)
-        The angle error, rad.
+    x : ndarray
+        The (n,) state whose angle error the table comparison measures.
     """
     return np.asarray(x, float)[ANGLE_ERROR_INDEX : ANGLE_ERROR_INDEX + 1].copy()
 
@@ -354,23 +313,18 @@ def predict(
 
     Parameters
     ----------
-    x : ndarray, shape (n,)
-        Posterior state at the start of the step, SI.
-    P : ndarray, shape (n, n)
-        Its covariance.
-    dt : float
-        Step, s.
-    theta0, theta1 : float
-        Measured pattern angle at the start and end of the step, rad.
-    model : EkfModel
-        The filter's model.
+    x, P : ndarray, shapes (n,) and (n, n)
+        Posterior state (SI) and covariance at the start of the step.
+    dt, theta0, theta1, model
+        As in :func:`process`.
 
     Returns
     -------
     x, P : ndarray, shapes (n,) and (n, n)
         Prior at the end of the step.
     """
-    F, Q = process_matrices(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    F, _ = process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    Q = process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
     x1 = process(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
     return x1, F @ P @ F.T + Q
 
@@ -416,32 +370,70 @@ def update(x: np.ndarray, P: np.ndarray, z: float, model: EkfModel) -> tuple[np.
 
 
 # --- the compiled whole-log kernel -----------------------------------------------
+KernelOutputs = namedtuple(
+    "KernelOutputs",
+    ("x", "variance", "innovation", "innovation_variance", "lock_in", "updated", "P", "x_prior", "P_prior", "F", "Q"),
+)
+KernelOutputs.__doc__ = """The arrays the kernel writes, named as the fields of :class:`cvgnav.ekf.FilterRun`.
+
+x, variance (N, n): posterior states and covariance diagonals; innovation,
+innovation_variance (N,): y and S, NaN where not updated; lock_in, updated
+(N,) bool; P, x_prior, P_prior, F, Q: posterior covariances, priors,
+transition and process-noise matrices (N, ...) when the full run is kept,
+else of length 0 (:data:`FULL_RUN_FIELDS`).
+"""
+FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
+"""The fields of :class:`KernelOutputs` filled only when the full run is kept."""
+
+
+def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutputs:
+    """Empty output arrays for :func:`run_kernel`.
+
+    Parameters
+    ----------
+    samples : int
+        N.
+    dim : int
+        n, the number of states.
+    keep_full : bool
+        Size the :data:`FULL_RUN_FIELDS` for N samples (else 0).
+
+    Returns
+    -------
+    KernelOutputs
+    """
+    full = samples if keep_full else 0
+    return KernelOutputs(
+        x=np.empty((samples, dim)),
+        variance=np.empty((samples, dim)),
+        innovation=np.empty(samples),
+        innovation_variance=np.empty(samples),
+        lock_in=np.empty(samples, dtype=np.bool_),
+        updated=np.empty(samples, dtype=np.bool_),
+        P=np.empty((full, dim, dim)),
+        x_prior=np.empty((full, dim)),
+        P_prior=np.empty((full, dim, dim)),
+        F=np.empty((full, dim, dim)),
+        Q=np.empty((full, dim, dim)),
+    )
+
+
 @njit(cache=True)
 def run_kernel(
-    t,
-    theta,
-    gyro,
-    z,
-    const,
-    ix,
-    psd,
-    x,
-    P,
-    carry,
-    store_full,
-    xs,
-    Pd,
-    Ps_post,
-    xs_prior,
-    Ps_prior,
-    Fs,
-    Qs,
-    innov,
-    innov_var,
-    lock,
-    updated,
-):
-    """Filter a chunk of samples (compiled); ``x`` and ``P`` are updated in place.
+    t: np.ndarray,
+    theta: np.ndarray,
+    gyro: np.ndarray,
+    z: np.ndarray,
+    const: KernelConstants,
+    ix: StateIndex,
+    psd: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    carry: KernelCarry,
+    store_full: bool,
+    out: KernelOutputs,
+) -> KernelCarry:
+    """Filter a chunk of samples (compiled); ``x``, ``P`` and ``out`` are written in place.
 
     Parameters
     ----------
@@ -459,17 +451,9 @@ def run_kernel(
     carry : KernelCarry
         Scalars after the previous sample.
     store_full : bool
-        Fill ``Ps_post``, ``xs_prior``, ``Ps_prior``, ``Fs``, ``Qs`` (N, ...);
-        otherwise they may have length 0.
-    xs, Pd : ndarray, shape (N, n)
-        Written: posterior states and covariance diagonals.
-    Ps_post, xs_prior, Ps_prior, Fs, Qs : ndarray
-        Written when ``store_full``: posterior covariances, priors, transition
-        and process-noise matrices of every sample.
-    innov, innov_var : ndarray, shape (N,)
-        Written: y and S, NaN where not updated.
-    lock, updated : ndarray of bool, shape (N,)
-        Written: lock-in flag; measurement update applied.
+        Fill the :data:`FULL_RUN_FIELDS` of ``out``.
+    out : KernelOutputs
+        The output arrays (:func:`allocate_outputs`).
 
     Returns
     -------
@@ -495,6 +479,15 @@ def run_kernel(
     block_time = carry.lock_in_block_time
     block_angle = carry.lock_in_block_angle
     block_rate = carry.lock_in_block_rate
+    xs, Pd, innov, innov_var, lock, updated = (
+        out.x,
+        out.variance,
+        out.innovation,
+        out.innovation_variance,
+        out.lock_in,
+        out.updated,
+    )
+    Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     for i in range(N):
         if not math.isnan(t_prev):
             dt = t[i] - t_prev

@@ -238,12 +238,12 @@ class StateSpec:
         return self.name + "_sigma" + self.suffix
 
     def enabled(self, settings: EkfSettings) -> bool:
-        """Whether ``settings`` switch this state on.
+        """Whether this state is in the filter.
 
         Parameters
         ----------
         settings : EkfSettings
-            The knobs.
+            Read: the state's :attr:`option` knob, if it has one.
 
         Returns
         -------
@@ -252,12 +252,12 @@ class StateSpec:
         return self.option is None or bool(getattr(settings, self.option))
 
     def prior_sigma(self, settings: EkfSettings) -> float:
-        """Prior 1 sigma of this state, SI.
+        """Prior 1 sigma of this state at the first sample, SI (:attr:`prior_floor` for a zero knob).
 
         Parameters
         ----------
         settings : EkfSettings
-            The knobs.
+            Read: the :attr:`prior_setting` knob, in its user unit.
 
         Returns
         -------
@@ -267,17 +267,16 @@ class StateSpec:
         return float(sigma) if sigma > 0 else self.prior_floor
 
     def walk_psd(self, settings: EkfSettings) -> float:
-        """PSD of the white-noise rate of this state (SI unit squared per second).
+        """PSD of the white-noise rate of this state, (SI unit)^2/s; 0 for a constant.
 
         Parameters
         ----------
         settings : EkfSettings
-            The knobs.
+            Read: the :attr:`walk_setting` knob (a root PSD in user units).
 
         Returns
         -------
         float
-            0 for a constant.
         """
         if self.walk_setting is None:
             return 0.0
@@ -489,6 +488,30 @@ class EkfModel:
     def initial_covariance(self) -> np.ndarray:
         """P_0 = diag(prior_sigma^2), shape (n, n)."""
         return np.diag(np.asarray(self.prior_sigma) ** 2)
+
+    def prior(self, x0: np.ndarray | None = None, P0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A prior for this model, checked (fresh arrays).
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n,), optional
+            Prior state, SI; default zeros.
+        P0 : ndarray, shape (n, n), optional
+            Prior covariance; default :meth:`initial_covariance`.
+
+        Returns
+        -------
+        x0 : ndarray, shape (n,)
+        P0 : ndarray, shape (n, n)
+        """
+        n = self.dim
+        x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+        P = self.initial_covariance() if P0 is None else np.array(P0, dtype=float)
+        if x.shape != (n,) or P.shape != (n, n):
+            raise InputError(f"prior must have shapes ({n},) and ({n}, {n}), got {x.shape} and {P.shape}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise InputError("prior must be finite")
+        return x, P
 
 
 # --- the parameters in user terms ----------------------------------------------------------------

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvgnav.ekf_kernel import KernelCarry, predict, run_kernel, update
+from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel, update
 from cvgnav.ekf_model import EkfModel
 from cvgnav.errors import InputError
 
@@ -109,23 +109,15 @@ def initial_state(model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray 
     ----------
     model : EkfModel
         The filter's model.
-    x0 : ndarray, shape (n,), optional
-        Prior state, SI; default zeros.
-    P0 : ndarray, shape (n, n), optional
-        Prior covariance; default :meth:`EkfModel.initial_covariance`. A saved
+    x0, P0 : ndarray, optional
+        Prior state and covariance (:meth:`EkfModel.prior`); a saved
         calibration enters here (:func:`cvgnav.calibration.filter_prior`).
 
     Returns
     -------
     FilterState
     """
-    n = model.dim
-    x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
-    P = model.initial_covariance() if P0 is None else np.array(P0, dtype=float)
-    if x.shape != (n,) or P.shape != (n, n):
-        raise InputError(f"prior must have shapes ({n},) and ({n}, {n}), got {x.shape} and {P.shape}")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-        raise InputError("prior must be finite")
+    x, P = model.prior(x0, P0)
     return FilterState(x=x, P=P)
 
 
@@ -290,63 +282,21 @@ def run_filter(
 
 
 def _run_compiled(model, t, gyro, theta, table, state, keep_full):
-    N = t.shape[0]
-    n = model.dim
     x = state.x.copy()
     P = state.P.copy()
-    full = (N, n, n) if keep_full else (0, n, n)
-    xs = np.empty((N, n))
-    Pd = np.empty((N, n))
-    Ps = np.empty(full)
-    xs_prior = np.empty((N if keep_full else 0, n))
-    Ps_prior = np.empty(full)
-    Fs = np.empty(full)
-    Qs = np.empty(full)
-    innov = np.empty(N)
-    innov_var = np.empty(N)
-    lock = np.empty(N, dtype=np.bool_)
-    updated = np.empty(N, dtype=np.bool_)
-    carry = run_kernel(
-        t,
-        theta,
-        gyro,
-        gyro - table,
-        model.kernel_constants(),
-        model.state_index(),
-        model.process_psd(),
-        x,
-        P,
-        state.kernel_carry(),
-        keep_full,
-        xs,
-        Pd,
-        Ps,
-        xs_prior,
-        Ps_prior,
-        Fs,
-        Qs,
-        innov,
-        innov_var,
-        lock,
-        updated,
-    )
+    out = allocate_outputs(t.shape[0], model.dim, keep_full=keep_full)
+    constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
+    carry = run_kernel(t, theta, gyro, gyro - table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out)
+    arrays = out._asdict()
+    if not keep_full:
+        arrays.update(dict.fromkeys(FULL_RUN_FIELDS))
     return FilterRun(
         time=t,
         gyro_angle=gyro,
         pattern_angle=theta,
-        x=xs,
-        variance=Pd,
-        innovation=innov,
-        innovation_variance=innov_var,
-        updated=updated,
-        lock_in=lock,
         model=model,
         final_state=FilterState.from_kernel(x, P, carry),
-        P=Ps if keep_full else None,
-        x_prior=xs_prior if keep_full else None,
-        P_prior=Ps_prior if keep_full else None,
-        F=Fs if keep_full else None,
-        Q=Qs if keep_full else None,
+        **arrays,
     )
 
 

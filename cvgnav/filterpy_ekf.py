@@ -28,16 +28,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from cvgnav.ekf_kernel import (
-    measurement_function,
-    measurement_jacobian,
-    process,
-    process_jacobian,
-    process_matrices,
-    process_noise,
-)
-from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel, EkfSettings
-from cvgnav.errors import InputError
+from cvgnav.ekf_kernel import measurement_function, measurement_jacobian, process, process_jacobian, process_noise
+from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
 
 __all__ = ["GyroErrorEkf"]
 
@@ -49,11 +41,10 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     ----------
     model : EkfModel
         The filter's model (:meth:`cvgnav.ekf_model.EkfModel.from_settings`).
-    x0 : ndarray, shape (n,), optional
-        Initial state, SI; default zeros.
-    P0 : ndarray, shape (n, n), optional
-        Initial covariance; default :meth:`EkfModel.initial_covariance`. A saved
-        calibration enters here (:func:`cvgnav.calibration.filter_prior`).
+    x0, P0 : ndarray, optional
+        Initial state (n,) and covariance (n, n), SI (:meth:`EkfModel.prior`:
+        zeros and the settings' diffuse prior by default); a saved calibration
+        enters here (:func:`cvgnav.calibration.filter_prior`).
 
     Attributes
     ----------
@@ -97,53 +88,13 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     def __init__(self, model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None):
         n = model.dim
         super().__init__(dim_x=n, dim_z=1)
-        x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
-        P = model.initial_covariance() if P0 is None else np.array(P0, dtype=float)
-        if x.shape != (n,) or P.shape != (n, n):
-            raise InputError(f"prior must have shapes ({n},) and ({n}, {n}), got {x.shape} and {P.shape}")
+        x, P = model.prior(x0, P0)
         self.model = model
         self.x, self.P = x, P
         self.x_prior, self.P_prior = x.copy(), P.copy()
         self.x_post, self.P_post = x.copy(), P.copy()
         self.K = np.zeros((n, 1))
         self.R = np.array([[model.measurement_variance]])
-
-    @classmethod
-    def from_settings(
-        cls,
-        settings: EkfSettings,
-        *,
-        bryan_factor: float,
-        readout_noise: float,
-        theta_origin: float = 0.0,
-        x0: np.ndarray | None = None,
-        P0: np.ndarray | None = None,
-    ) -> GyroErrorEkf:
-        """A filter for ``settings``, a Bryan factor and a readout noise.
-
-        Parameters
-        ----------
-        settings : EkfSettings
-            The knobs (user units).
-        bryan_factor : float
-            k, dimensionless.
-        readout_noise : float
-            sigma_r of the indicated angle, rad.
-        theta_origin : float
-            Pattern angle of the first sample, rad (the Bryan-factor-error state's origin).
-        x0 : ndarray, shape (n,), optional
-            Initial state, SI.
-        P0 : ndarray, shape (n, n), optional
-            Initial covariance.
-
-        Returns
-        -------
-        GyroErrorEkf
-        """
-        model = EkfModel.from_settings(
-            settings, bryan_factor=bryan_factor, readout_noise=readout_noise, theta_origin=theta_origin
-        )
-        return cls(model, x0, P0)
 
     # --- the model in filterpy's terms -------------------------------------------------------
     def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
@@ -163,69 +114,10 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         dt, theta0, theta1 = u
         return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
 
-    def FJacobian(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
-        """F = d f / d x at ``x``, shape (n, n).
-
-        Parameters
-        ----------
-        x : ndarray, shape (n,)
-            State at the start of the step, SI.
-        u : sequence of 3 floats
-            (dt, theta0, theta1), s and rad.
-
-        Returns
-        -------
-        ndarray, shape (n, n)
-        """
-        dt, theta0, theta1 = u
-        return process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)[0]
-
-    def Qx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
-        """Q of the step at ``x``, shape (n, n) (state-dependent: the pattern-angle input noise).
-
-        Parameters
-        ----------
-        x : ndarray, shape (n,)
-            State at the start of the step, SI.
-        u : sequence of 3 floats
-            (dt, theta0, theta1), s and rad.
-
-        Returns
-        -------
-        ndarray, shape (n, n)
-        """
-        dt, theta0, theta1 = u
-        return process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
-
-    @staticmethod
-    def HJacobian(x: np.ndarray) -> np.ndarray:
-        """H = [1, 0, ..., 0], shape (1, n): the measurement sees the angle error.
-
-        Parameters
-        ----------
-        x : ndarray, shape (n,)
-            State.
-
-        Returns
-        -------
-        ndarray, shape (1, n)
-        """
-        return measurement_jacobian(x)
-
-    @staticmethod
-    def hx(x: np.ndarray) -> np.ndarray:
-        """h(x) = [e], shape (1,), rad.
-
-        Parameters
-        ----------
-        x : ndarray, shape (n,)
-            State.
-
-        Returns
-        -------
-        ndarray, shape (1,)
-        """
-        return measurement_function(x)
+    HJacobian = staticmethod(measurement_jacobian)
+    """filterpy's measurement Jacobian H = [1, 0, ..., 0], shape (1, n)."""
+    hx = staticmethod(measurement_function)
+    """filterpy's measurement function h(x) = [e], shape (1,), rad."""
 
     # --- filterpy's steps ----------------------------------------------------------------------
     def predict_x(self, u: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
@@ -248,7 +140,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             start and end (rad). Call it between consecutive samples.
         """
         dt, theta0, theta1 = u
-        self.F, self.Q = process_matrices(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+        self.F = process_jacobian(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)[0]
+        self.Q = process_noise(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
         super().predict(u)
 
     def update(
@@ -268,7 +161,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         z : float, ndarray of shape (1,), or None
             alpha_g - alpha_T, rad; None: no measurement (filterpy keeps the prior).
         HJacobian, Hx : callable, optional
-            filterpy's measurement Jacobian and function; default :meth:`HJacobian`, :meth:`hx`.
+            filterpy's measurement Jacobian and function; default :attr:`HJacobian`, :attr:`hx`.
         R : float or ndarray of shape (1, 1), optional
             Measurement variance for this call (rad^2), e.g. a fix's own sigma^2; default ``self.R``.
         args, hx_args : tuple

@@ -118,7 +118,7 @@ class StreamResult:
         """
         return self.last.parameter_estimate()
 
-    def calibration(self, log) -> Calibration:
+    def calibration(self, log: TurntableLog) -> Calibration:
         """The calibration of the whole log: :meth:`cvgnav.calibration.Calibration.from_ekf`.
 
         Parameters

@@ -318,24 +318,24 @@ def test_the_calibration_layout_is_the_state_table():
     assert not P0[0, 1:].any() and not P0[6, :6].any()
 
 
-def test_refused_calibration_documents():
-    with pytest.raises(InputError, match="must start with damping_mismatch_cos, damping_mismatch_sin, drift"):
-        Calibration(
-            states=("drift", "damping_mismatch_cos", "damping_mismatch_sin"),
-            estimate=np.zeros(3),
-            covariance=np.eye(3),
-            bryan_factor=0.38,
-            theta_reference="first_sample",
-            readout_noise=1e-3,
-            method="ekf",
-        )
-    with pytest.raises(InputError, match="calibration: the Bryan factor must lie in"):
-        Calibration(
-            states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
-            estimate=np.zeros(3),
-            covariance=np.eye(3),
-            bryan_factor=2.0,
-            theta_reference="first_sample",
-            readout_noise=1e-3,
-            method="ekf",
-        )
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"states": ("drift", "damping_mismatch_cos", "damping_mismatch_sin")}, "must start with damping_mismatch_cos"),
+        ({"bryan_factor": 2.0}, "calibration: the Bryan factor must lie in"),
+        ({"theta_reference": "elsewhere"}, "theta_reference 'elsewhere' is not known"),
+    ],
+)
+def test_refused_calibration_documents(changes, message):
+    fields = dict(
+        states=("damping_mismatch_cos", "damping_mismatch_sin", "drift"),
+        estimate=np.zeros(3),
+        covariance=np.eye(3),
+        bryan_factor=0.38,
+        theta_reference="first_sample",
+        readout_noise=1e-3,
+        method="ekf",
+    )
+    Calibration(**fields)  # the document itself is fine
+    with pytest.raises(InputError, match=message):
+        Calibration(**{**fields, **changes})

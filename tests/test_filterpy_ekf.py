@@ -64,7 +64,8 @@ def test_an_engineers_loop_gives_the_compiled_numbers():
     )
     keep = np.sort(np.random.default_rng(1).choice(res.time.size, 900, replace=False))  # irregular sampling
     t, gyro, theta, table = (a[keep] for a in (res.time, res.gyro_angle, res.measured_pattern_angle, res.table_angle))
-    kf = GyroErrorEkf.from_settings(EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
+    model = EkfModel.from_settings(EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
+    kf = GyroErrorEkf(model)
     xs, corrected, sigma = [], [], []
     for i in range(t.size):
         if i:
@@ -74,7 +75,6 @@ def test_an_engineers_loop_gives_the_compiled_numbers():
         xs.append(kf.x.copy())
         corrected.append(kf.corrected_angle(gyro[i]))
         sigma.append(kf.corrected_angle_sigma(updated=bool(np.isfinite(table[i]))))
-    model = EkfModel.from_settings(EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
     run = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table)
     scale = np.maximum(np.abs(run.x), np.sqrt(run.variance))
     assert np.max(np.abs(np.array(xs) - run.x) / scale) < 1e-12

@@ -14,6 +14,8 @@ from cvgnav.simulate import simulate
 from cvgnav.stream import correct_stream
 from cvgnav.units import DEG
 
+NO_REFERENCE = ReferenceSegments(())
+
 
 @pytest.fixture
 def log_path(tmp_path):
@@ -214,16 +216,10 @@ def test_a_calibration_is_applied_by_the_stream_itself(tmp_path, log_path):
 
 
 def test_a_log_without_reference_leaves_nothing(tmp_path):
-    sim = simulate(
-        SEED_GYRO,
-        SineRate(60 * DEG, 30 * DEG, 5.0),
-        duration=5,
-        sample_rate=100,
-        reference=ReferenceSegments(()),
-        rng=np.random.default_rng(2),
-    )
     path = tmp_path / "none.csv"
-    write_log(sim, path)
+    write_log(
+        simulate(SEED_GYRO, duration=5, sample_rate=100, reference=NO_REFERENCE, rng=np.random.default_rng(2)), path
+    )
     before = sorted(p.name for p in tmp_path.iterdir())
     with pytest.raises(InputError, match="no reference samples"):
         correct_stream(path, tmp_path / "o.csv", chunk_rows=100, progress=False)
