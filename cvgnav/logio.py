@@ -1,29 +1,46 @@
-"""Turntable log I/O (DESIGN 5.1), with the simulator's sidecar files.
+"""Turntable log I/O (DESIGN 5.1): reading, repairing and the simulator's sidecar files.
 
 A log is a CSV or Parquet table with ``time_s`` and ``gyro_angle_deg``, and
 optionally ``table_angle_deg`` (NaN outside reference segments) and
 ``pattern_angle_deg``; other columns are carried through untouched.
 
-When the simulator writes ``run.csv`` it also writes, beside it,
-``run.sim.json`` (format version, gyro parameters, simulation settings) and
-``run.truth.csv`` (the true rate, case angle, pattern angle, energy and
-quadrature), so that experiments can score against truth. Correction methods
-never read the truth; they read only the Bryan factor from the sidecar.
+Sidecars (:func:`sidecar_paths`). When the simulator writes a log it also
+writes, beside it, a ``.sim.json`` (format version, gyro parameters,
+simulation settings) and a truth table (the true rate, case angle, pattern
+angle, energy and quadrature), so that experiments can score against truth:
+
+- ``run.csv`` gets ``run.sim.json`` and ``run.truth.csv``;
+- ``run.parquet`` gets ``run.parquet.sim.json`` and ``run.parquet.truth.parquet``,
+
+so a CSV and a Parquet log of one stem never share a sidecar. Parquet logs
+written under the old names (``run.sim.json``, ``run.truth.parquet``) are
+still read: the old names are used for a Parquet log only when the new ones
+are absent and no ``run.csv`` exists to own them (:func:`find_sidecars`).
+Correction methods never read the truth; they read only the Bryan factor
+from the sidecar. :attr:`TurntableLog.truth` loads the truth file on first
+use, so only what scores against truth reads it, and a damaged or huge truth
+file cannot stop a correction.
+
+Repairs. Every reader (:func:`read_log` and the chunked :func:`iter_log_chunks`
+of the streamed filter) passes the rows through one
+:class:`cvgnav.repair.LogRepairer`: angle columns logged modulo a turn are
+unwrapped, a single glitch row is skipped, and what cannot be repaired by
+rule is refused; the same numbers come out whatever the chunk size. What was
+done is on the result: :attr:`TurntableLog.repairs` (warning lines) and
+:attr:`TurntableLog.repair_counts`, or the same attributes of
+:class:`LogChunks` once it is exhausted. A ``time_s`` of timestamps (a Parquet
+timestamp column, naive or with a time zone, or ISO 8601 text in a CSV) is
+converted to seconds from the first sample, with a warning.
 
 Every problem with a file is one :class:`~cvgnav.errors.InputError` line
 naming the file, the row or the column. Rows are counted from 1 for the
-first data row (line 2 of a CSV file).
-
-Outputs are written to a temporary file beside the target and renamed, so
-a failure never leaves a half-written file, and an existing file is never
-replaced unless ``force`` is given.
+first data row (line 2 of a CSV file). Writing lives in :mod:`cvgnav.outputs`.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +48,7 @@ import pandas as pd
 
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
+from cvgnav.repair import LogRepairer
 from cvgnav.units import DEG
 
 REQUIRED = ("time_s", "gyro_angle_deg")
@@ -39,6 +57,8 @@ SIDECAR_FORMAT = "cvgnav-sim/1"
 CSV_SUFFIXES = (".csv",)
 PARQUET_SUFFIXES = (".parquet", ".pq")
 DEFAULT_CHUNK_ROWS = 1_000_000
+TIME_LIMIT_S = 1e12
+"""Largest |time_s| accepted, s (31 700 years: Unix times fit, 1e300 does not)."""
 
 
 def _kind(path: Path) -> str:
@@ -51,38 +71,138 @@ def _kind(path: Path) -> str:
 
 
 def sidecar_paths(path: str | Path) -> tuple[Path, Path]:
-    """Paths of the simulator's metadata and truth files beside a log."""
+    """Where the simulator's metadata and truth files of a log go (the names new files get).
+
+    Parameters
+    ----------
+    path : str or Path
+        The log.
+
+    Returns
+    -------
+    meta : Path
+        ``STEM.sim.json`` for a CSV log, ``NAME.sim.json`` (``run.parquet.sim.json``) for a Parquet log.
+    truth : Path
+        ``STEM.truth.csv`` for a CSV log, ``NAME.truth.parquet`` for a Parquet log.
+    """
     path = Path(path)
+    if path.suffix.lower() in PARQUET_SUFFIXES:
+        return path.with_name(path.name + ".sim.json"), path.with_name(path.name + ".truth" + path.suffix)
+    return _stem_sidecars(path)
+
+
+def _stem_sidecars(path: Path) -> tuple[Path, Path]:
+    """The names before CSV and Parquet sidecars were told apart: ``STEM.sim.json``, ``STEM.truth.SUFFIX``."""
     stem = path.with_suffix("")
     return stem.with_name(stem.name + ".sim.json"), stem.with_name(stem.name + ".truth" + path.suffix)
 
 
-@dataclass(frozen=True, eq=False)
-class TurntableLog:
-    """A turntable log in memory.
+def find_sidecars(path: str | Path) -> tuple[Path | None, Path | None]:
+    """The sidecar files to read for a log: today's names, else (Parquet only) the old ones.
 
-    Attributes
+    Parameters
+    ----------
+    path : str or Path
+        The log.
+
+    Returns
+    -------
+    meta, truth : Path or None
+        The existing ``.sim.json`` and truth file, None where absent. A
+        Parquet log falls back to ``STEM.sim.json`` and ``STEM.truth.parquet``
+        only when its own ``NAME.sim.json`` is absent and no ``STEM.csv``
+        exists (whose sidecar that would be). The truth is only looked for
+        beside a ``.sim.json``.
+    """
+    path = Path(path)
+    meta, truth = sidecar_paths(path)
+    if not meta.is_file() and path.suffix.lower() in PARQUET_SUFFIXES and not path.with_suffix(".csv").exists():
+        meta, truth = _stem_sidecars(path)
+    if not meta.is_file():
+        return None, None
+    return meta, truth if truth.is_file() else None
+
+
+_UNREAD = object()
+
+
+class TurntableLog:
+    """A turntable log in memory (read-only).
+
+    Parameters
     ----------
     frame : pandas.DataFrame
         The log columns (DESIGN 5.1, degrees), float, other columns as read.
-    path : Path or None
+    path : Path, optional
         Where it was read from.
-    params : GyroParameters or None
+    params : GyroParameters, optional
         The simulated gyro, when the simulator wrote the log (sidecar).
-    truth : pandas.DataFrame or None
-        The simulator's truth, when present (for scoring only).
-    settings : dict or None
+    truth : pandas.DataFrame, optional
+        The simulator's truth (for scoring only), when already in memory.
+    settings : dict, optional
         The simulator's settings, when present.
+    truth_path : Path, optional
+        A truth file to load on first use of :attr:`truth` instead.
+    repairs : tuple of str
+        What the reader repaired, one warning line each (see :attr:`repairs`).
+    repair_counts : dict of str to int, optional
+        The counts of :attr:`repair_counts`.
+    skipped_rows : tuple of int
+        File rows (1 = first data row) the reader removed as glitches.
     """
 
-    frame: pd.DataFrame
-    path: Path | None = None
-    params: GyroParameters | None = None
-    truth: pd.DataFrame | None = None
-    settings: dict | None = None
+    __slots__ = ("frame", "path", "params", "settings", "truth_path", "repairs", "repair_counts", "skipped_rows")
+    __slots__ += ("_truth",)
+
+    def __init__(
+        self,
+        frame: pd.DataFrame,
+        path: Path | None = None,
+        params: GyroParameters | None = None,
+        truth: pd.DataFrame | None = None,
+        settings: dict | None = None,
+        *,
+        truth_path: Path | None = None,
+        repairs: tuple[str, ...] = (),
+        repair_counts: dict[str, int] | None = None,
+        skipped_rows: tuple[int, ...] = (),
+    ):
+        values = {
+            "frame": frame,
+            "path": path,
+            "params": params,
+            "settings": settings,
+            "truth_path": truth_path,
+            "repairs": tuple(repairs),
+            "repair_counts": dict(repair_counts or {}),
+            "skipped_rows": tuple(skipped_rows),
+            "_truth": _UNREAD if truth is None and truth_path is not None else truth,
+        }
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"TurntableLog is read-only ({name})")
+
+    def __repr__(self) -> str:
+        return f"TurntableLog({self.name}, {len(self.frame)} rows, columns {list(self.frame.columns)})"
+
+    @property
+    def truth(self) -> pd.DataFrame | None:
+        """The simulator's truth (for scoring only), or None; a truth file is read on first use.
+
+        Raises
+        ------
+        InputError
+            When the truth file cannot be read or does not match the log's rows.
+        """
+        if self._truth is _UNREAD:
+            object.__setattr__(self, "_truth", _load_truth(self.truth_path, self))
+        return self._truth
 
     @property
     def name(self) -> str:
+        """The log's path as text, or ``<memory>``."""
         return str(self.path) if self.path is not None else "<memory>"
 
     @property
@@ -109,16 +229,38 @@ class TurntableLog:
 
     @property
     def has_pattern_angle(self) -> bool:
+        """Whether the electronics logged the pattern angle."""
         return "pattern_angle_deg" in self.frame
 
     def pattern_angle(self, bryan_factor: float | None = None) -> np.ndarray:
-        """Pattern angle theta, rad: the logged one, else -k * gyro_angle (theta_0 = 0)."""
+        """Pattern angle theta, rad: the logged one, else -k * gyro_angle (theta_0 = 0).
+
+        Parameters
+        ----------
+        bryan_factor : float, optional
+            k for the derived angle; default :meth:`bryan_factor`.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
         if self.has_pattern_angle:
             return self.frame["pattern_angle_deg"].to_numpy(dtype=float) * DEG
         return -self.bryan_factor(bryan_factor) * self.gyro_angle
 
     def bryan_factor(self, override: float | None = None) -> float:
-        """The Bryan factor: ``override``, else the simulated gyro's, else the seed gyro's (DESIGN 5.2)."""
+        """The Bryan factor: ``override``, else the simulated gyro's, else the seed gyro's (DESIGN 5.2).
+
+        Parameters
+        ----------
+        override : float, optional
+            ``--bryan-factor``.
+
+        Returns
+        -------
+        float
+            k.
+        """
         if override is not None:
             if not 0.0 < override <= 1.0:
                 raise InputError(f"--bryan-factor must lie in (0, 1], got {override}")
@@ -128,48 +270,152 @@ class TurntableLog:
         return SEED_GYRO.bryan_factor
 
     def true_case_angle(self) -> np.ndarray | None:
-        """The simulator's true case angle, rad, or None."""
-        if self.truth is None:
+        """The simulator's true case angle, rad, or None (reads the truth file on first use)."""
+        truth = self.truth
+        if truth is None:
             return None
-        return self.truth["true_case_angle_deg"].to_numpy(dtype=float) * DEG
+        return truth["true_case_angle_deg"].to_numpy(dtype=float) * DEG
 
     @classmethod
     def from_simulation(cls, result) -> "TurntableLog":
-        """Wrap a :class:`~cvgnav.simulate.SimulationResult` without touching disk."""
+        """Wrap a :class:`~cvgnav.simulate.SimulationResult` without touching disk.
+
+        Parameters
+        ----------
+        result : SimulationResult
+            A simulated run.
+
+        Returns
+        -------
+        TurntableLog
+        """
         return cls(
             frame=result.to_frame(), params=result.params, truth=result.truth_frame(), settings=dict(result.settings)
         )
 
 
+def _load_truth(truth_path: Path, log: TurntableLog) -> pd.DataFrame:
+    """Read a truth file and drop the rows the reader skipped; refuse one that does not match the log."""
+    truth = _read_table(truth_path)
+    if log.skipped_rows and len(truth) == len(log.frame) + len(log.skipped_rows):
+        truth = truth.drop(index=truth.index[np.asarray(log.skipped_rows) - 1]).reset_index(drop=True)
+    if "time_s" not in truth or "true_case_angle_deg" not in truth:
+        raise InputError(f"{truth_path}: not a cvgnav truth file (needs time_s and true_case_angle_deg)")
+    t = pd.to_numeric(truth["time_s"], errors="coerce").to_numpy(dtype=float)
+    if len(truth) != len(log.frame) or not np.allclose(t, log.frame["time_s"].to_numpy(dtype=float)):
+        raise InputError(f"{truth_path}: truth file does not match the rows of {log.name}")
+    return truth
+
+
 # --- reading -----------------------------------------------------------------
 
 
+def _numbers(raw: pd.Series, path: Path, first_row: int, name: str) -> np.ndarray:
+    """A column as floats; refuses text that is not a number and timestamps in an angle column."""
+    if pd.api.types.is_datetime64_any_dtype(raw) or pd.api.types.is_timedelta64_dtype(raw):
+        raise InputError(f"{path}: column '{name}' holds timestamps, not numbers")
+    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    unparsable = np.isnan(values) & ~raw.isna().to_numpy()
+    if unparsable.any():
+        i = int(np.argmax(unparsable))
+        raise InputError(f"{path}: row {first_row + i}, column '{name}': {raw.iloc[i]!r} is not a number")
+    return values
+
+
+_ZONE = r"\d:\d\d(?::\d\d(?:\.\d*)?)?\s*(?:Z|[+-]\d\d(?::?\d\d)?)$"
+
+
+def _time_seconds(raw: pd.Series, path: Path, first_row: int, state: dict) -> np.ndarray:
+    """``time_s`` as float seconds; timestamps become seconds from the log's first sample (UTC if zoned)."""
+    kind, ns = "number", None
+    if pd.api.types.is_datetime64_any_dtype(raw):
+        kind, aware = "timestamps", getattr(raw.dt, "tz", None) is not None
+        ns = raw.dt.tz_convert("UTC").dt.tz_localize(None) if aware else raw
+    elif pd.api.types.is_timedelta64_dtype(raw):
+        kind, aware, ns = "durations", False, raw
+    elif not pd.api.types.is_numeric_dtype(raw) and not pd.api.types.is_bool_dtype(raw):
+        numbers = pd.to_numeric(raw, errors="coerce")
+        if (numbers.isna() & raw.notna()).any():
+            text = raw.astype("string").str.strip()
+            zoned = text.str.contains(_ZONE, regex=True, na=False)
+            aware = bool(zoned.any())
+            if aware and not zoned[text.notna()].all():
+                i = int(np.argmax((~zoned & text.notna()).to_numpy()))
+                raise InputError(
+                    f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} has no time zone, "
+                    "unlike other timestamps of the log"
+                )
+            ns = pd.to_datetime(text, format="ISO8601", utc=aware, errors="coerce")
+            bad = (ns.isna() & text.notna()).to_numpy()
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise InputError(
+                    f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} is not a number "
+                    "(nor an ISO 8601 timestamp)"
+                )
+            kind = "timestamps"
+            ns = ns.dt.tz_localize(None) if aware else ns
+    if state.setdefault("kind", kind) != kind or state.setdefault("aware", ns is not None and aware) != (
+        ns is not None and aware
+    ):
+        raise InputError(f"{path}: from row {first_row}, column 'time_s' holds {kind}, unlike the rows before")
+    if ns is None:
+        return _numbers(raw, path, first_row, "time_s")
+    if kind == "durations":
+        return raw.dt.total_seconds().to_numpy(dtype=float)
+    stamps = ns.to_numpy(dtype="datetime64[ns]")
+    ints = stamps.astype(np.int64)
+    valid = ~np.isnat(stamps)
+    if "origin" not in state and valid.any():
+        state["origin"] = int(ints[np.argmax(valid)])
+        state["note"] = (
+            f"time_s: timestamps converted to seconds from the first sample "
+            f"({pd.Timestamp(state['origin']).isoformat()}{' UTC' if aware else ''})"
+        )
+    seconds = (ints - state.get("origin", 0)) / 1e9
+    return np.where(valid, seconds, np.nan)
+
+
 def _validate_chunk(
-    chunk: pd.DataFrame, path: Path, first_row: int, last_time: float | None, columns: list[str]
+    chunk: pd.DataFrame,
+    path: Path,
+    first_row: int,
+    last_time: float | None,
+    columns: list[str],
+    time_state: dict | None = None,
 ) -> pd.DataFrame:
-    """Check one chunk; returns it with the log columns as float."""
+    """Check one chunk; returns it with the log columns as float (``time_s`` in seconds).
+
+    ``time_state`` carries a timestamp column's origin and kind from chunk to chunk.
+    """
     for name in REQUIRED:
         if name not in columns:
             raise InputError(f"{path}: missing required column '{name}' (columns: {', '.join(columns)})")
     out = chunk.copy()
+    time_state = {} if time_state is None else time_state
     for name in REQUIRED + OPTIONAL:
         if name not in chunk:
             continue
         raw = chunk[name]
-        values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
-        missing = raw.isna().to_numpy()
-        unparsable = np.isnan(values) & ~missing
-        if unparsable.any():
-            i = int(np.argmax(unparsable))
-            raise InputError(f"{path}: row {first_row + i}, column '{name}': {raw.iloc[i]!r} is not a number")
+        if name == "time_s":
+            values = _time_seconds(raw, path, first_row, time_state)
+        else:
+            values = _numbers(raw, path, first_row, name)
+        missing = np.isnan(values)
         if np.isinf(values).any():
             i = int(np.argmax(np.isinf(values)))
             raise InputError(f"{path}: row {first_row + i}, column '{name}': infinite value")
         if name in REQUIRED + ("pattern_angle_deg",) and missing.any():
             i = int(np.argmax(missing))
-            raise InputError(f"{path}: row {first_row + i}, column '{name}': empty value")
+            raise InputError(f"{path}: row {first_row + i}, column '{name}': empty value (or NaN)")
         out[name] = values
     t = out["time_s"].to_numpy()
+    huge = np.abs(t) > TIME_LIMIT_S
+    if huge.any():
+        i = int(np.argmax(huge))
+        raise InputError(
+            f"{path}: row {first_row + i}, column 'time_s': {t[i]:g} s is out of range (|t| <= {TIME_LIMIT_S:g} s)"
+        )
     if t.size:
         steps = np.diff(np.concatenate([[last_time], t])) if last_time is not None else np.diff(t)
         bad = ~(steps > 0)
@@ -193,64 +439,207 @@ def _check_csv_header(path: Path) -> None:
             raise InputError(f"{path}: column '{name}' appears twice")
 
 
-def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> Iterator[pd.DataFrame]:
-    """Read and validate a log chunk by chunk, in bounded memory.
+_FROM_SIDECAR = object()
 
-    Yields
-    ------
-    pandas.DataFrame
-        Consecutive validated chunks of at most ``chunk_rows`` rows.
+
+class LogChunks:
+    """The validated and repaired rows of a log, chunk by chunk, in bounded memory.
+
+    An iterator of :class:`pandas.DataFrame` of ``chunk_rows`` rows each (the
+    last one shorter). Once it is exhausted, :attr:`repairs`,
+    :attr:`repair_counts` and :attr:`skipped_rows` say what the reader did to
+    the whole log; a refusal found late (too many glitches) is raised by the
+    last ``next()``, so a streamed output is never completed from such a log.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log (CSV or Parquet).
+    chunk_rows : int
+        Rows per chunk yielded: the memory bound (plus one repair block).
+    params : GyroParameters or None, optional
+        The gyro whose physics floors the glitch bound (:func:`cvgnav.repair.physics_floor`);
+        default the log's sidecar's, else the seed gyro's.
+    block_rows : int, optional
+        Rows per repair block, default :data:`cvgnav.repair.BLOCK_ROWS`.
     """
-    path = Path(path)
-    kind = _kind(path)
-    if not path.is_file():
-        raise InputError(f"{path}: log file not found")
-    first_row, last_time, total = 1, None, 0
-    try:
-        if kind == "csv":
-            _check_csv_header(path)
-            source = pd.read_csv(path, chunksize=chunk_rows, skipinitialspace=True)
-        else:
-            import pyarrow.parquet as pq
 
-            source = (batch.to_pandas() for batch in pq.ParquetFile(path).iter_batches(batch_size=chunk_rows))
-        for chunk in source:
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_rows: int = DEFAULT_CHUNK_ROWS,
+        *,
+        params: GyroParameters | None | object = _FROM_SIDECAR,
+        block_rows: int | None = None,
+    ):
+        self.path = Path(path)
+        self.kind = _kind(self.path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: log file not found")
+        if chunk_rows < 1:
+            raise InputError(f"chunk_rows must be at least 1, got {chunk_rows}")
+        self.chunk_rows = int(chunk_rows)
+        if params is _FROM_SIDECAR:
+            params = read_sidecar(self.path)[0]
+        self._repairer = LogRepairer(str(self.path), params=params, block_rows=block_rows)
+        self._time: dict = {}
+        self._out: list[pd.DataFrame] = []
+        self._out_rows = 0
+        self.rows = 0
+        """Rows yielded so far."""
+        self._chunks = self._generate()
+
+    def __iter__(self) -> "LogChunks":
+        return self
+
+    def __next__(self) -> pd.DataFrame:
+        return next(self._chunks)
+
+    @property
+    def finished(self) -> bool:
+        """Whether every row has been read and decided (the repairs are complete)."""
+        return self._repairer.finished
+
+    @property
+    def repairs(self) -> tuple[str, ...]:
+        """What the reader repaired, one warning line each (complete once exhausted).
+
+        Time conversion and first-sample turns, then each skipped glitch row
+        (row, column, value; the first 20 by name), then one line per column
+        with unwrapped jumps of a full turn.
+        """
+        note = self._time.get("note")
+        return ((note,) if note else ()) + self._repairer.repairs
+
+    @property
+    def repair_counts(self) -> dict[str, int]:
+        """Counts of what was repaired, every key always present.
+
+        ``skipped_glitches`` (rows), ``unwrapped_gyro_angle``,
+        ``unwrapped_table_angle``, ``unwrapped_pattern_angle`` (jumps of a
+        full turn taken off) and ``converted_datetime_time`` (1 when
+        ``time_s`` held timestamps).
+        """
+        counts = self._repairer.counts
+        counts["converted_datetime_time"] = int("note" in self._time)
+        return counts
+
+    @property
+    def skipped_rows(self) -> tuple[int, ...]:
+        """File rows (1 = first data row) removed as glitches."""
+        return self._repairer.skipped_rows
+
+    def _raw(self) -> Iterator[pd.DataFrame]:
+        """The file's chunks as read; reading errors become one line naming the file."""
+        path, label = self.path, "CSV" if self.kind == "csv" else "Parquet"
+        try:
+            if self.kind == "csv":
+                _check_csv_header(path)
+                source = pd.read_csv(path, chunksize=self.chunk_rows, skipinitialspace=True)
+            else:
+                import pyarrow.parquet as pq
+
+                # page checksums, when the writer kept them, catch a damaged data page
+                parquet = pq.ParquetFile(path, page_checksum_verification=True)
+                source = (batch.to_pandas() for batch in parquet.iter_batches(batch_size=self.chunk_rows))
+            yield from source
+        except InputError:
+            raise
+        except pd.errors.EmptyDataError:
+            raise InputError(f"{path}: the file is empty (no header)") from None
+        except (pd.errors.ParserError, UnicodeDecodeError, ValueError, OSError) as exc:
+            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(f"{path}: cannot read {label} log: {message}") from None
+        except Exception as exc:  # pyarrow's own errors
+            if type(exc).__module__.startswith("pyarrow"):
+                raise InputError(f"{path}: cannot read {label} log: {str(exc).splitlines()[0]}") from None
+            raise
+
+    def _generate(self) -> Iterator[pd.DataFrame]:
+        first_row, last_time = 1, None
+        for chunk in self._raw():
             columns = [str(c) for c in chunk.columns]
             if len(set(columns)) != len(columns):
                 dup = next(c for c in columns if columns.count(c) > 1)
-                raise InputError(f"{path}: column '{dup}' appears twice")
-            chunk = _validate_chunk(chunk, path, first_row, last_time, columns)
+                raise InputError(f"{self.path}: column '{dup}' appears twice")
+            chunk = _validate_chunk(chunk, self.path, first_row, last_time, columns, self._time)
             if len(chunk):
                 last_time = float(chunk["time_s"].iloc[-1])
             first_row += len(chunk)
-            total += len(chunk)
-            yield chunk
-    except InputError:
-        raise
-    except pd.errors.EmptyDataError:
-        raise InputError(f"{path}: the file is empty (no header)") from None
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError, OSError) as exc:
-        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        label = "CSV" if kind == "csv" else "Parquet"
-        raise InputError(f"{path}: cannot read {label} log: {message}") from None
-    except Exception as exc:  # pyarrow's own errors
-        if type(exc).__module__.startswith("pyarrow"):
-            raise InputError(f"{path}: cannot read Parquet log: {str(exc).splitlines()[0]}") from None
-        raise
-    if total == 0:
-        raise InputError(f"{path}: the log has a header but no rows")
+            yield from self._emit(self._repairer.feed(chunk), last=False)
+        if first_row == 1:
+            raise InputError(f"{self.path}: the log has a header but no rows")
+        yield from self._emit(self._repairer.finish(), last=True)
+
+    def _emit(self, frames: list[pd.DataFrame], *, last: bool) -> Iterator[pd.DataFrame]:
+        """Cut the repaired frames into chunks of ``chunk_rows`` rows."""
+        for frame in frames:
+            if len(frame):
+                self._out.append(frame)
+                self._out_rows += len(frame)
+        while self._out_rows >= self.chunk_rows or (last and self._out_rows):
+            frame = pd.concat(self._out) if len(self._out) > 1 else self._out[0]
+            piece, rest = frame.iloc[: self.chunk_rows], frame.iloc[self.chunk_rows :]
+            self._out, self._out_rows = ([rest] if len(rest) else []), len(rest)
+            self.rows += len(piece)
+            yield piece
+
+
+def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> LogChunks:
+    """Read, validate and repair a log chunk by chunk, in bounded memory.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log (CSV or Parquet).
+    chunk_rows : int
+        Rows per chunk.
+
+    Returns
+    -------
+    LogChunks
+        An iterator of consecutive repaired chunks of ``chunk_rows`` rows;
+        its ``repairs``, ``repair_counts`` and ``skipped_rows`` are complete
+        once it is exhausted.
+    """
+    return LogChunks(path, chunk_rows)
 
 
 def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
-    """The first rows of a log (validated) with its sidecar: its columns and Bryan factor, cheaply."""
+    """The first rows of a log (validated, repaired) with its sidecar: its columns and Bryan factor, cheaply.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log.
+    rows : int
+        How many rows to read (at least one repair block is read behind them).
+
+    Returns
+    -------
+    TurntableLog
+        The first ``rows`` rows (no truth, no repairs: those belong to the whole log).
+    """
     path = Path(path)
-    first = next(iter_log_chunks(path, rows))
     params, settings = read_sidecar(path)
+    first = next(LogChunks(path, rows, params=params))
     return TurntableLog(frame=first.reset_index(drop=True), path=path, params=params, settings=settings)
 
 
 def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> bool:
-    """Whether any row of a log has a table angle (reads that column only)."""
+    """Whether any row of a log has a table angle (reads that column only).
+
+    Parameters
+    ----------
+    path : str or Path
+        The log.
+    chunk_rows : int
+        Rows read at a time.
+
+    Returns
+    -------
+    bool
+    """
     path = Path(path)
     try:
         if _kind(path) == "csv":
@@ -276,18 +665,21 @@ def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS
 
 
 def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
-    """Read and validate a turntable log (CSV or Parquet).
+    """Read, validate and repair a turntable log (CSV or Parquet).
 
     Parameters
     ----------
     path : str or Path
         The log file.
     sidecar : bool
-        Also read the simulator's ``.sim.json`` and truth file when present.
+        Also attach the simulator's ``.sim.json`` (read now) and truth file
+        (read on first use of ``log.truth``) when present (:func:`find_sidecars`).
 
     Returns
     -------
     TurntableLog
+        With ``repairs`` and ``repair_counts`` saying what was repaired
+        (empty and zeros for a clean log).
 
     Raises
     ------
@@ -295,25 +687,43 @@ def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
         One line naming the file, row or column, for any bad input.
     """
     path = Path(path)
-    chunks = list(iter_log_chunks(path))
-    frame = pd.concat(chunks, ignore_index=True) if len(chunks) > 1 else chunks[0].reset_index(drop=True)
+    params = settings = truth_path = None
+    if sidecar:
+        meta_path, truth_path = find_sidecars(path)
+        if meta_path is not None:
+            params, settings = _read_meta(meta_path)
+    chunks = LogChunks(path, DEFAULT_CHUNK_ROWS, params=params)
+    frames = list(chunks)
+    frame = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0].reset_index(drop=True)
     if len(frame) < 2:
         raise InputError(f"{path}: the log needs at least two rows, it has {len(frame)}")
-    params = truth = settings = None
-    meta_path, truth_path = sidecar_paths(path)
-    if sidecar and meta_path.is_file():
-        params, settings = read_sidecar(path)
-        if truth_path.is_file():
-            truth = _read_table(truth_path)
-            if len(truth) != len(frame) or not np.allclose(truth["time_s"].to_numpy(float), frame["time_s"].to_numpy()):
-                raise InputError(f"{truth_path}: truth file does not match the rows of {path}")
-    return TurntableLog(frame=frame, path=path, params=params, truth=truth, settings=settings)
+    return TurntableLog(
+        frame=frame,
+        path=path,
+        params=params,
+        settings=settings,
+        truth_path=truth_path,
+        repairs=chunks.repairs,
+        repair_counts=chunks.repair_counts,
+        skipped_rows=chunks.skipped_rows,
+    )
 
 
 def read_sidecar(path: str | Path) -> tuple[GyroParameters | None, dict | None]:
-    """The simulator's gyro parameters and settings beside a log, or (None, None)."""
-    meta_path, _ = sidecar_paths(path)
-    if not meta_path.is_file():
+    """The simulator's gyro parameters and settings beside a log, or (None, None).
+
+    Parameters
+    ----------
+    path : str or Path
+        The log (its sidecar is found by :func:`find_sidecars`).
+
+    Returns
+    -------
+    params : GyroParameters or None
+    settings : dict or None
+    """
+    meta_path, _ = find_sidecars(path)
+    if meta_path is None:
         return None, None
     return _read_meta(meta_path)
 

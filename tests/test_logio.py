@@ -28,7 +28,10 @@ def sim(rng):
 def test_round_trip(tmp_path, sim, suffix):
     path = tmp_path / f"run{suffix}"
     written = write_log(sim, path)
-    assert [p.name for p in written] == [f"run{suffix}", "run.sim.json", f"run.truth{suffix}"]
+    sidecars = (
+        ["run.sim.json", "run.truth.csv"] if suffix == ".csv" else ["run.parquet.sim.json", "run.parquet.truth.parquet"]
+    )
+    assert [p.name for p in written] == [f"run{suffix}", *sidecars]
     log = read_log(path)
     pd.testing.assert_frame_equal(log.frame, sim.to_frame(), check_exact=True)
     pd.testing.assert_frame_equal(log.truth, sim.truth_frame(), check_exact=True)
