@@ -27,8 +27,15 @@ from cvgnav.errors import InputError
 from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
     from cvgnav.ekf import EkfSettings
     from cvgnav.logio import TurntableLog
+
+METHOD_LABELS = {"batch": "thesis batch", "lsq": "least squares", "ekf": "EKF"}
+"""How figures name the methods."""
+METHOD_COLOURS = {"batch": "tab:orange", "lsq": "tab:green", "ekf": "tab:blue"}
+"""One colour per method, in every figure."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,13 +137,22 @@ class Comparison:
         return frame
 
     def format_table(self) -> str:
-        """The table as aligned text for the terminal, notes as footnotes below it."""
+        """The table as aligned text for the terminal, notes as footnotes below it.
+
+        Returns
+        -------
+        str
+            The log's name, then one row per method: RMS against the reference
+            (and the truth), RMS detrended (a line against the reference
+            forgiven), the ratios and the estimated parameters with their 1 sigma.
+        """
         frame = self.to_frame()
         has_truth = "rms_vs_truth_deg" in frame
         head = [
             "method",
             "RMS vs ref",
             "RMS vs truth" if has_truth else None,
+            "RMS detrended",
             "improvement",
             "vs thesis",
             "Delta(1/tau) 1/s",
@@ -144,7 +160,7 @@ class Comparison:
             "drift deg/h",
         ]
         head = [h for h in head if h is not None]
-        units = ["", "deg", "deg" if has_truth else None, "x", "x", "+- 1 sigma", "+- 1 sigma", "+- 1 sigma"]
+        units = ["", "deg", "deg" if has_truth else None, "deg", "x", "x", "+- 1 sigma", "+- 1 sigma", "+- 1 sigma"]
         units = [u for u in units if u is not None]
 
         def num(value, fmt):
@@ -167,6 +183,7 @@ class Comparison:
             if has_truth:
                 cells.append(num(row.get("rms_vs_truth_deg"), ".4f"))
             cells += [
+                num(row.get("rms_detrended_deg"), ".4f"),
                 num(row.get("improvement"), ".3g"),
                 num(row.get("vs_thesis"), ".3g"),
                 pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", ".5f"),
@@ -188,13 +205,85 @@ class Comparison:
             out.append(f"[{i}] {note}")
         return "\n".join(out)
 
+    def figure(self) -> Figure:
+        """Overlay of every method's error, full scale and zoomed (see :meth:`plot`).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            Two panels; a method off a panel's scale is named in a note in
+            that panel (and, when not drawn at all, in the legend).
+        """
+        from cvgnav.plots import new_figure, panel_note, shade_reference
+
+        ref = np.isfinite(self.table_angle)
+        if self.true_angle is not None:
+            against, shown, what = self.true_angle, np.ones_like(ref), "truth"
+        else:
+            against, shown, what = self.table_angle, ref, "reference"
+        fig = new_figure((10, 7), dpi=110)
+        axes = fig.subplots(2, 1, sharex=True)
+        raw = (self.gyro_angle - against) / DEG
+        axes[0].plot(self.time[shown], raw[shown], color="0.6", lw=0.6, label="gyro (uncorrected)")
+        # bottom panel: 0.5 s running means, so that the systematic residual shows under the noise
+        dt = float(np.median(np.diff(self.time))) if self.time.size > 1 else 1.0
+        width = max(1, int(round(0.5 / dt)))
+        kernel = np.ones(width) / width
+        counts = np.convolve(shown.astype(float), kernel, mode="same")
+        top = 1.5 * max(np.nanmax(np.abs(raw[shown])), 1e-9)
+        means, spread, off = {}, [], ([], [])
+        for s in self.scores:
+            label = METHOD_LABELS.get(s.method, s.method)
+            if s.corrected is None:
+                off[0].append(f"{label}: did not run")
+                continue
+            err = (s.corrected - against) / DEG
+            if np.nanmax(np.abs(err[shown])) > top:
+                # a method far worse than the uncorrected gyro would hide the others: named, not drawn
+                rms = _rms(err[shown])
+                text = f"{label}: off scale (RMS {rms:.3g} deg), not drawn"
+                axes[0].plot([], [], color=METHOD_COLOURS.get(s.method), lw=0.6, label=text)
+                off[0].append(text)
+                off[1].append(text)
+                continue
+            axes[0].plot(self.time[shown], err[shown], color=METHOD_COLOURS.get(s.method), lw=0.6, label=label)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.convolve(np.where(shown, err, 0.0), kernel, mode="same") / counts
+            mean[counts < 0.999] = np.nan
+            means[s.method] = (label, mean)
+            axes[1].plot(self.time, mean, color=METHOD_COLOURS.get(s.method), lw=1.0, label=f"{label}, 0.5 s mean")
+            if s.method != "batch":
+                spread.append(np.nanpercentile(np.abs(mean), 99.5))
+        axes[0].set_ylim(-top, top)
+        if spread:
+            zoom = 3.0 * max(spread)
+            axes[1].set_ylim(-zoom, zoom)
+            for label, mean in means.values():
+                peak = np.nanmax(np.abs(mean))
+                if peak > zoom:
+                    off[1].append(f"{label}: off scale (0.5 s mean up to {peak:.3g} deg), clipped")
+        for ax, notes in zip(axes, off, strict=True):
+            shade_reference(ax, self.time, ref)
+            ax.grid(alpha=0.3)
+            if notes:
+                panel_note(ax, "\n".join(notes))
+        axes[0].set_ylabel(f"corrected - {what}, deg")
+        axes[1].set_ylabel("0.5 s running mean, deg")
+        axes[1].set_xlabel("time, s  (shaded: reference segments)")
+        axes[0].set_title(f"{Path(self.log_name).name}: correction methods against the {what}")
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[1].legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        return fig
+
     def plot(self, path: str | Path, *, force: bool = False) -> Path:
         """Overlay of every method's error, full scale and zoomed; PNG at ``path``.
 
         The error is against the simulator's truth over the whole run when
         the log has it (so the correction between reference segments shows),
         else against the table reference on the reference samples. Reference
-        segments are shaded.
+        segments are shaded. Every method off a panel's scale is named in that
+        panel (:meth:`figure`).
 
         Parameters
         ----------
@@ -208,72 +297,11 @@ class Comparison:
         Path
             The file written.
         """
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        from cvgnav.logio import _atomic_write, check_writable
+        from cvgnav.outputs import _atomic_write, check_writable
 
         check_writable([path], force=force)
-        ref = np.isfinite(self.table_angle)
-        if self.true_angle is not None:
-            against, shown, what = self.true_angle, np.ones_like(ref), "truth"
-        else:
-            against, shown, what = self.table_angle, ref, "reference"
-        fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-        colours = {"batch": "tab:orange", "lsq": "tab:green", "ekf": "tab:blue"}
-        raw = (self.gyro_angle - against) / DEG
-        axes[0].plot(self.time[shown], raw[shown], color="0.6", lw=0.6, label="gyro (uncorrected)")
-        # bottom panel: 0.5 s running means, so that the systematic residual shows under the noise
-        dt = float(np.median(np.diff(self.time))) if self.time.size > 1 else 1.0
-        width = max(1, int(round(0.5 / dt)))
-        kernel = np.ones(width) / width
-        spread = []
-        top = 1.5 * max(np.nanmax(np.abs(raw[shown])), 1e-9)
-        for s in self.scores:
-            if s.corrected is None:
-                continue
-            err = (s.corrected - against) / DEG
-            label = {"batch": "thesis batch", "lsq": "least squares", "ekf": "EKF"}.get(s.method, s.method)
-            if np.nanmax(np.abs(err[shown])) > top:
-                # a method far worse than the uncorrected gyro would hide the others: named, not drawn
-                rms = _rms(err[shown] * DEG) / DEG
-                axes[0].plot(
-                    [],
-                    [],
-                    color=colours.get(s.method),
-                    lw=0.6,
-                    label=f"{label}: off scale (RMS {rms:.3g} deg), not drawn",
-                )
-                continue
-            axes[0].plot(self.time[shown], err[shown], color=colours.get(s.method), lw=0.6, label=label)
-            filled = np.where(shown, err, 0.0)
-            counts = np.convolve(shown.astype(float), kernel, mode="same")
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mean = np.convolve(filled, kernel, mode="same") / counts
-            mean[counts < 0.999] = np.nan
-            axes[1].plot(self.time, mean, color=colours.get(s.method), lw=1.0, label=f"{label}, 0.5 s mean")
-            if s.method != "batch":
-                spread.append(np.nanpercentile(np.abs(mean), 99.5))
-        axes[0].set_ylim(-top, top)
-        if spread:
-            zoom = 3.0 * max(spread)
-            axes[1].set_ylim(-zoom, zoom)
-        from cvgnav.plots import shade_reference
-
-        for ax in axes:
-            shade_reference(ax, self.time, ref)
-            ax.grid(alpha=0.3)
-        axes[0].set_ylabel(f"corrected - {what}, deg")
-        axes[1].set_ylabel("0.5 s running mean, deg")
-        axes[1].set_xlabel("time, s  (shaded: reference segments)")
-        axes[0].set_title(f"{Path(self.log_name).name}: correction methods against the {what}")
-        axes[0].legend(loc="upper right", fontsize=8)
-        axes[1].legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
-        _atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-        plt.close(fig)
+        fig = self.figure()
+        _atomic_write(Path(path), lambda tmp: fig.savefig(tmp, format="png"))
         return Path(path)
 
 

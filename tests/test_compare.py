@@ -1,5 +1,6 @@
 """cvgnav compare: the three methods on one log, scored against the reference."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -97,3 +98,66 @@ def test_cli_compare_refuses_a_log_without_reference(tmp_path, capsys):
     write_log(res, path)
     assert main(["compare", str(path)]) == 2
     assert "needs reference samples" in capsys.readouterr().err
+
+
+def off_scale_lines(ax):
+    """Labels of the curves drawn in ``ax`` that leave its y range."""
+    low, high = ax.get_ylim()
+    hidden = []
+    for line in ax.get_lines():
+        y = np.asarray(line.get_ydata(), float)
+        if y.size and not line.get_label().startswith("_") and np.nanmax(np.abs(y)) > max(abs(low), abs(high)):
+            hidden.append(line.get_label())
+    return hidden
+
+
+def notes(ax):
+    return "\n".join(text.get_text() for text in ax.texts)
+
+
+@pytest.mark.parametrize(
+    "profile", [ConstantRate(180.0 * DEG), SineRate(120.0 * DEG, 90.0 * DEG, 10.0)], ids=["constant", "sine"]
+)
+def test_every_panel_names_the_methods_off_its_scale(profile):
+    _, log = log_of(profile, duration=20.0)
+    comparison = compare_log(log)
+    fig = comparison.figure()
+    full, zoomed = fig.axes[:2]
+    named = 0
+    for ax in (full, zoomed):
+        for label in off_scale_lines(ax):
+            method = label.split(",")[0]
+            assert method in notes(ax), (label, notes(ax))
+            named += 1
+        # a method not drawn at all is named in every panel
+        for line in full.get_lines():
+            if "not drawn" in line.get_label():
+                assert line.get_label() in notes(ax)
+                named += 1
+    # the thesis method is off the zoomed scale in both runs (far off in the sine run): the notes are exercised
+    assert named >= 1 and "thesis batch" in notes(zoomed)
+    if profile.describe().startswith("sine"):
+        assert "not drawn" in notes(full) and "not drawn" in notes(zoomed)
+
+
+def test_a_panel_without_off_scale_methods_has_no_note():
+    _, log = log_of(ConstantRate(180.0 * DEG), duration=20.0)
+    comparison = compare_log(log)
+    lsq_and_ekf = dataclasses.replace(comparison, scores=tuple(s for s in comparison.scores if s.method != "batch"))
+    fig = lsq_and_ekf.figure()
+    assert all(not ax.texts for ax in fig.axes)
+
+
+def test_format_table_prints_rms_detrended():
+    _, log = log_of(ConstantRate(180.0 * DEG), duration=20.0)
+    comparison = compare_log(log)
+    text = comparison.format_table()
+    frame = comparison.to_frame()
+    header = text.splitlines()[1].split("  ")
+    assert "RMS detrended" in [h.strip() for h in header if h.strip()]
+    for method in ("gyro (uncorrected)", "batch", "lsq", "ekf"):
+        row = next(line for line in text.splitlines() if line.startswith(method))
+        assert f"{frame.loc[method, 'rms_detrended_deg']:.4f}" in row
+        # the columns that were there keep their numbers
+        assert f"{frame.loc[method, 'rms_vs_reference_deg']:.4f}" in row
+        assert f"{frame.loc[method, 'rms_vs_truth_deg']:.4f}" in row
