@@ -79,6 +79,7 @@ __all__ = [
     "KernelOutputs",
     "FULL_RUN_FIELDS",
     "allocate_outputs",
+    "linearize",
     "process",
     "process_jacobian",
     "process_noise",
@@ -198,26 +199,18 @@ def _process_noise(dt, G, const, ix, psd, Q):
     Q[ia, ia] = psd[ia] * dt + sig_th2 * gs * gs
 
 
-def _one_step(x, dt, theta0, theta1, model):
-    """f(x), F and G of one step through the compiled :func:`_process`."""
-    n = model.dim
-    F = np.empty((n, n))
-    G = np.empty(2)
-    f = _process(
-        np.asarray(x, float),
-        float(dt),
-        float(theta0),
-        float(theta1),
-        model.kernel_constants(),
-        model.state_index(),
-        F,
-        G,
-    )
-    return f, F, G
+@njit(cache=True)
+def _linearize(x, dt, theta0, theta1, const, ix, psd, F, G, Q):
+    """f(x), with F, G and Q written, in one compiled call (the per-step python paths)."""
+    f = _process(x, dt, theta0, theta1, const, ix, F, G)
+    _process_noise(dt, G, const, ix, psd, Q)
+    return f
 
 
-def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
-    """The process function f(x) of one step (module notes).
+def linearize(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Everything a prediction needs of one step, in one evaluation (module notes).
 
     Parameters
     ----------
@@ -232,49 +225,57 @@ def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: Ek
 
     Returns
     -------
-    ndarray, shape (n,)
-        f(x).
+    f : ndarray, shape (n,)
+        The process function f(x).
+    F : ndarray, shape (n, n)
+        d f / d x.
+    G : ndarray, shape (2,)
+        d f_e / d(theta0, theta1), dimensionless.
+    Q : ndarray, shape (n, n)
+        Process noise, SI units squared (state-dependent through G).
     """
-    return _one_step(x, dt, theta0, theta1, model)[0]
+    n = model.dim
+    F = np.empty((n, n))
+    G = np.empty(2)
+    Q = np.empty((n, n))
+    const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
+    f = _linearize(np.asarray(x, float), float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
+    return f, F, G, Q
+
+
+def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+    """The process function f(x) of one step, shape (n,): :func:`linearize`'s ``f``.
+
+    Parameters
+    ----------
+    x, dt, theta0, theta1, model
+        As in :func:`linearize`.
+    """
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[0]
 
 
 def process_jacobian(
     x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The Jacobians of one step: of the state, and of the angle error with respect to the inputs.
+    """The Jacobians (F, G) of one step: :func:`linearize`'s ``F`` and ``G``.
 
     Parameters
     ----------
     x, dt, theta0, theta1, model
-        As in :func:`process`.
-
-    Returns
-    -------
-    F : ndarray, shape (n, n)
-        d f / d x.
-    G : ndarray, shape (2,)
-        d f_e / d(theta0, theta1), dimensionless.
+        As in :func:`linearize`.
     """
-    return _one_step(x, dt, theta0, theta1, model)[1:]
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[1:3]
 
 
 def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
-    """Q of one step, state-dependent through the input-noise term (module notes).
+    """Q of one step, shape (n, n): :func:`linearize`'s ``Q``.
 
     Parameters
     ----------
     x, dt, theta0, theta1, model
-        As in :func:`process`.
-
-    Returns
-    -------
-    ndarray, shape (n, n)
-        Q, SI units squared.
+        As in :func:`linearize`.
     """
-    _, _, G = _one_step(x, dt, theta0, theta1, model)
-    Q = np.empty((model.dim, model.dim))
-    _process_noise(float(dt), G, model.kernel_constants(), model.state_index(), model.process_psd(), Q)
-    return Q
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[3]
 
 
 def measurement_jacobian(x: np.ndarray) -> np.ndarray:
@@ -316,16 +317,14 @@ def predict(
     x, P : ndarray, shapes (n,) and (n, n)
         Posterior state (SI) and covariance at the start of the step.
     dt, theta0, theta1, model
-        As in :func:`process`.
+        As in :func:`linearize`.
 
     Returns
     -------
     x, P : ndarray, shapes (n,) and (n, n)
         Prior at the end of the step.
     """
-    F, _ = process_jacobian(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
-    Q = process_noise(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
-    x1 = process(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
     return x1, F @ P @ F.T + Q
 
 

@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from cvgnav.ekf_kernel import measurement_function, measurement_jacobian, process, process_jacobian, process_noise
+from cvgnav.ekf_kernel import linearize, measurement_function, measurement_jacobian, process
 from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
 
 __all__ = ["GyroErrorEkf"]
@@ -140,8 +140,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             start and end (rad). Call it between consecutive samples.
         """
         dt, theta0, theta1 = u
-        self.F = process_jacobian(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)[0]
-        self.Q = process_noise(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
         super().predict(u)
 
     def update(
