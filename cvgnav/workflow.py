@@ -227,6 +227,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
         result = _run_method(log, choices.method, k, settings=choices.settings, smooth=choices.smooth)
     calibration = result.calibration(log) if choices.save_calibration else None
     summary = _calibration_summary(result.summary(), choices, has_reference)
+    summary["input_repairs"] = dict(getattr(log, "repair_counts", {}) or {})
     return Correction(
         result=result,
         summary=summary,
