@@ -1,28 +1,31 @@
-"""Fast-variable model: the two-dimensional pendulum at the carrier, with its electronics.
+r"""Fast-variable model: the two-dimensional pendulum at the carrier, with its electronics.
 
 The resonator (DESIGN 2.2, thesis eqs. 2.11 and 3.6), mass normalised,
 
 .. math::
 
-    \\ddot x - 2k\\Omega\\dot y - \\epsilon k\\dot\\Omega y + d_{xx}\\dot x + d_{xy}\\dot y
-        + (k_{xx} - k'\\Omega^2) x + k_{xy} y = f_x \\\\
-    \\ddot y + 2k\\Omega\\dot x + \\epsilon k\\dot\\Omega x + d_{xy}\\dot x + d_{yy}\\dot y
-        + k_{xy} x + (k_{yy} - k'\\Omega^2) y = f_y
+    \ddot x - 2k\Omega\dot y - \epsilon k\dot\Omega y + d_{xx}\dot x + d_{xy}\dot y
+        + (k_{xx} - k'\Omega^2) x + k_{xy} y = f_x \\
+    \ddot y + 2k\Omega\dot x + \epsilon k\dot\Omega x + d_{xy}\dot x + d_{yy}\dot y
+        + k_{xy} x + (k_{yy} - k'\Omega^2) y = f_y
 
-with d and k of DESIGN 2.2, the angular-acceleration term switched by
-epsilon (``angular_acceleration``) and the centripetal term by k'
-(``centripetal_factor``; both off by default, as in the thesis).
+with d and k of DESIGN 2.2 (``GyroParameters.pendulum_coefficients``: the
+4-theta harmonics enter the anisotropy phasors at the true pattern angle,
+and a temperature profile moves 1/tau, Delta(1/tau) and theta_tau), the
+angular-acceleration term switched by epsilon (``angular_acceleration``) and
+the centripetal term by k' (``centripetal_factor``; both off by default).
 
 Electronics, closed in fast variables as a digital controller clocked at
 the carrier (one update per reference period T = N h):
 
-* the readout demodulates x and y against the PLL reference and integrates
-  over one period (``cvgnav.readout``), giving C_x, S_x, C_y, S_y and from
-  them E, Q, theta and the phase error delta;
+* the pickoffs read M (x, y) (``cvgnav.readout.pickoff_matrix``); the readout
+  demodulates them against the PLL reference and integrates over one period,
+  giving C_x, S_x, C_y, S_y and from them E, Q, theta and the phase error
+  delta (the true orbit is demodulated too, for the truth columns);
 * the phase-locked loop is a numerically controlled oscillator whose
   frequency is w_0 + K_p delta + integral(K_i delta);
-* the amplitude loop applies a force g (v . e) e along the pattern axis e,
-  in phase with the velocity along it (negative damping of gain g, 1/s),
+* the amplitude loop applies a force g (v . e) e along the measured pattern
+  axis e, in phase with the velocity along it (negative damping of gain g),
   g = K_p e_E + integral(K_i e_E), e_E = (E_ref - E)/E_ref;
 * the quadrature loop applies a force u (x . e) n across the pattern, in
   phase with the displacement along it, u / w = -(K_p Q/E + integral(K_i Q/E));
@@ -30,13 +33,22 @@ the carrier (one update per reference period T = N h):
   in phase with the velocity, holds the pattern at theta_ref:
   w_r = -2 (K_p (theta - theta_ref) + integral(K_i (theta - theta_ref))).
   Its averaged effect is dtheta/dt = w_r / 2 (the Coriolis force is the same
-  force with w_r = -2 k Omega), so the rate reading is w_r / (2k).
+  force with w_r = -2 k Omega), so the rate reading is w_r / (2k);
+* the forcers apply (I + gamma a a^T) f, a = (cos theta_f, sin theta_f).
 
-The velocity and displacement along e are synthesised from the demodulated
-components, (x . e) = C_e cos phi_r + S_e sin phi_r, as the electronics do,
-so the forces stay right when the PLL has a phase error. These are the
-forces whose averaged effect ``cvgnav.averaged`` assumes; the tests hold the
-two models to each other.
+The velocity and displacement along e are synthesised from the measured
+demodulated components, (x . e) = C_e cos phi_r + S_e sin phi_r, as the
+electronics do. These are the forces whose averaged effect ``cvgnav.averaged``
+assumes; the tests hold the two models to each other.
+
+Ideal control (``"ideal"``) is exact and applies no force: after each period
+the orbit is scaled so that the next period's demodulated energy is E_ref
+(the per-period decay ratio is extrapolated from the last two periods, so
+E is held to about 1e-12), and a quadrature component is added so that the
+next period's demodulated Q is 0. The reported efforts are the rates they
+cancel (DESIGN 5.1): -ln(E ratio)/T = 2/tau + Delta(1/tau) cos 2(theta - theta_tau)
+and the quadrature kick per period over T. In open-loop rate mode the
+amplitude must act along the drive axis, so ``ideal`` is the PI loop there.
 
 Integration: exact discretisation
 ---------------------------------
@@ -47,17 +59,16 @@ so the step map is exact:
 
 .. math::
 
-    z_{n+1} = \\Phi z_n + \\Gamma f_n, \\quad \\Phi = e^{A h},
-    \\quad \\Gamma = \\int_0^h e^{A s}\\,ds\\,B
+    z_{n+1} = \Phi z_n + \Gamma f_n, \quad \Phi = e^{A h},
+    \quad \Gamma = \int_0^h e^{A s}\,ds\,B
 
 computed by a Taylor series (|A h| ~ 2 pi / N, 16 terms: error below 1e-16)
-whenever Omega changes. There is no truncation error to trade against step
-size, unlike RK4, whose numerical damping at 64 steps per cycle would alone
-be of the order of the damping mismatch being studied; and a step costs
-about 40 floating-point operations, so a compiled loop runs tens of millions
-of steps per second. The force samples are taken at mid-step and divided by
-sinc(w h / 2), which removes the DAC's half-step delay and gain loss at the
-carrier.
+whenever Omega (or a temperature- or pattern-dependent coefficient) changes.
+A step costs about 40 floating-point operations. The force samples are taken
+at mid-step and divided by sinc(w h / 2), which removes the DAC's half-step
+delay and gain loss at the carrier. The run is processed in blocks of
+cycles with the whole state carried over, so memory is bounded by the log,
+not by the number of cycles.
 """
 
 from __future__ import annotations
@@ -69,27 +80,32 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
+from cvgnav import validate
 from cvgnav.averaged import ControlLoops
 from cvgnav.errors import InputError
 from cvgnav.params import GyroParameters
 from cvgnav.profiles import Profile
-from cvgnav.readout import pendulum_variables, unwrap_pattern_angle
+from cvgnav.readout import pendulum_variables, pickoff_matrix, unwrap_pattern_angle
 
 WHOLE_ANGLE, RATE_CLOSED, RATE_OPEN = 0, 1, 2
 _MODES = {"whole_angle": WHOLE_ANGLE, "rate": RATE_CLOSED, "rate_open_loop": RATE_OPEN}
 
 #: Columns of the per-sample and per-cycle outputs of the compiled loop.
 OUTPUT_COLUMNS = (
-    "theta",  # pattern angle, rad (unwrapped)
-    "energy",  # E
-    "quadrature",  # Q
+    "theta",  # measured pattern angle, rad (unwrapped): what the electronics read
+    "energy",  # measured E
+    "quadrature",  # measured Q
     "phase_error",  # PLL phase error delta, rad
     "pll_frequency",  # reference angular frequency, rad/s
-    "amplitude_gain",  # g, 1/s
-    "quadrature_gain",  # u / w, 1/s
+    "amplitude_gain",  # g, 1/s (ideal: the decay rate cancelled)
+    "quadrature_gain",  # u / w, 1/s (ideal: the quadrature rate cancelled)
     "rebalance_gain",  # w_r, 1/s (rate mode)
+    "true_theta",  # pattern angle of the physical orbit, rad (unwrapped)
+    "true_energy",  # E of the physical orbit
+    "true_quadrature",  # Q of the physical orbit
 )
 N_OUT = len(OUTPUT_COLUMNS)
+_N_CARRY = 36 + N_OUT
 
 
 @dataclass(frozen=True)
@@ -99,15 +115,15 @@ class FastOptions:
     Parameters
     ----------
     steps_per_cycle : int
-        Integration steps (and readout samples) per carrier period, N.
+        Integration steps (and readout samples) per carrier period, N (8 to 4096).
     pll_bandwidth : float
         Natural frequency of the phase-locked loop, Hz.
     pll_damping : float
-        Damping ratio of the PLL.
+        Damping ratio of the PLL, in (0, 10].
     angular_acceleration : bool
         Keep the k dOmega/dt terms of thesis eq. 2.11.
     centripetal_factor : float
-        k' of the centripetal term k' Omega^2 of thesis eq. 2.11 (0: dropped).
+        k' of the centripetal term k' Omega^2 of thesis eq. 2.11 (0: dropped), |k'| <= 10.
     mode : {"whole_angle", "rate", "rate_open_loop"}
         Whole-angle (rate-integrating) operation, force rebalance, or the
         open-loop rate mode (drive along the fixed axis theta_ref, node free).
@@ -121,6 +137,14 @@ class FastOptions:
         Amplitude force g (v . e) e along the pattern (what ``cvgnav.averaged``
         assumes), or g v, a negative damping of both axes, which sustains
         the energy without damping the quadrature-to-energy ratio.
+    block_cycles : int
+        Carrier periods integrated per compiled call (bounds the memory).
+
+    Notes
+    -----
+    Every loop is updated once per carrier period, so its bandwidth must be
+    small against f_r: :func:`run` refuses a loop whose rate 2 pi B (1 + 2 zeta)
+    exceeds a tenth of the update rate.
     """
 
     steps_per_cycle: int = 64
@@ -133,17 +157,27 @@ class FastOptions:
     reference_angle: float = 0.0
     energy: float = 1.0
     amplitude_force: str = "pattern"
+    block_cycles: int = 1 << 20
 
     def __post_init__(self):
         if self.amplitude_force not in ("pattern", "isotropic"):
             raise InputError(f"amplitude_force must be 'pattern' or 'isotropic', got {self.amplitude_force!r}")
-        if int(self.steps_per_cycle) != self.steps_per_cycle or self.steps_per_cycle < 8:
-            raise InputError(f"steps_per_cycle must be an integer >= 8, got {self.steps_per_cycle}")
+        for name, low, high in (("steps_per_cycle", 8, 4096), ("block_cycles", 1, 1 << 24)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+                raise InputError(f"{name} must be an integer from {low} to {high}, got {value!r}")
         if self.mode not in _MODES:
             raise InputError(f"mode must be one of {sorted(_MODES)}, got {self.mode!r}")
-        for name in ("pll_bandwidth", "pll_damping", "rate_bandwidth", "energy"):
-            if not getattr(self, name) > 0:
-                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
+        for name, low, high in (
+            ("pll_bandwidth", 0.0, 1e6),
+            ("pll_damping", 0.0, 10.0),
+            ("rate_bandwidth", 0.0, 1e6),
+            ("energy", 1e-12, 1e12),
+        ):
+            if not validate.finite(name, getattr(self, name), high=high) > low:
+                raise InputError(f"{name} must be positive, got {getattr(self, name)!r}")
+        validate.finite("centripetal_factor", self.centripetal_factor, low=-10.0, high=10.0)
+        validate.finite("reference_angle", self.reference_angle, low=-4 * math.pi, high=4 * math.pi)
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,11 +188,11 @@ class FastResult:
     ----------
     time : ndarray, shape (M,)
         Sample times, s.
-    samples : ndarray, shape (M, 8)
+    samples : ndarray, shape (M, 11)
         Readout at the sample times, columns :data:`OUTPUT_COLUMNS`.
     cycle_time : ndarray, shape (C,)
         Centre time of each readout period, s (empty unless recorded).
-    cycles : ndarray, shape (C, 8)
+    cycles : ndarray, shape (C, 11)
         Readout of each period (empty unless recorded).
     trajectory : ndarray, shape (S, 5)
         (t, x, y, vx, vy) of the first S steps (empty unless recorded).
@@ -174,11 +208,27 @@ class FastResult:
     steps: int
 
     def column(self, name: str) -> np.ndarray:
-        """One readout column at the sample times."""
+        """One readout column at the sample times.
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`OUTPUT_COLUMNS`.
+
+        Returns
+        -------
+        ndarray, shape (M,)
+        """
         return self.samples[:, OUTPUT_COLUMNS.index(name)]
 
     def to_frame(self) -> pd.DataFrame:
-        """Readout at the sample times as a frame (SI units)."""
+        """Readout at the sample times as a frame (SI units).
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``time_s`` and :data:`OUTPUT_COLUMNS`.
+        """
         frame = pd.DataFrame(self.samples, columns=list(OUTPUT_COLUMNS))
         frame.insert(0, "time_s", self.time)
         return frame
@@ -204,7 +254,9 @@ def step_matrices(p, rate, accel, h, phi, gam):
     Parameters
     ----------
     p : ndarray
-        (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel).
+        (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
+        D_4, theta_tau4, Delta w_4, theta_w4, pattern angle theta), see
+        :func:`resonator_vector`; the 4-theta entries are optional.
     rate, accel : float
         Omega (rad/s) and dOmega/dt (rad/s^2), constant over the step.
     h : float
@@ -226,6 +278,15 @@ def step_matrices(p, rate, accel, h, phi, gam):
     kxx = w * w - w * dw * math.cos(2.0 * th_om) - kc * rate * rate
     kyy = w * w + w * dw * math.cos(2.0 * th_om) - kc * rate * rate
     kxy = -w * dw * math.sin(2.0 * th_om)
+    if p.shape[0] > 13:
+        # 4-theta harmonics: anisotropy phasors D_4 e^{i(4 theta_tau4 - 2 theta)}, Delta w_4 e^{i(4 theta_w4 - 2 theta)}
+        ph_d, ph_k = 4.0 * p[10] - 2.0 * p[13], 4.0 * p[12] - 2.0 * p[13]
+        dxx += p[9] * math.cos(ph_d)
+        dyy -= p[9] * math.cos(ph_d)
+        dxy += p[9] * math.sin(ph_d)
+        kxx -= w * p[11] * math.cos(ph_k)
+        kyy += w * p[11] * math.cos(ph_k)
+        kxy -= w * p[11] * math.sin(ph_k)
     ka = k * accel * use_acc
     a = np.zeros((4, 4))
     a[0, 2] = w
@@ -286,57 +347,46 @@ def _forces(cx, sx, cy, sy, axis, g, u, wr, wref, isotropic):
 
 
 @njit(cache=True)
-def integrate(
-    p,
-    ctrl,
-    n_steps_per_cycle,
-    h,
-    cycle_rate,
-    cycle_accel,
-    state0,
-    slow0,
-    arw,
-    sample_times,
-    record_cycles,
-    record_steps,
-):
-    """Run the pendulum and its electronics; the compiled loop.
+def _extrapolate(last, before, count):
+    """Next value of a slowly varying per-period quantity: linear from two, constant from one."""
+    if count >= 2:
+        return 2.0 * last - before
+    return last
+
+
+@njit(cache=True)
+def integrate(p, ctrl, n_steps_per_cycle, h, j0, cycle_rate, cycle_accel, cycle_temp, arw, carry, sample_times, out):
+    """Run the pendulum and its electronics over one block of periods; the compiled loop.
 
     Parameters
     ----------
-    p : ndarray, shape (9,)
-        Resonator parameters, see :func:`step_matrices`.
-    ctrl : ndarray, shape (17,)
-        (E_ref, K_pa, K_ia, K_pq, K_iq, K_pp, K_ip, K_pr, K_ir, amplitude on,
-        quadrature on, mode, theta_ref, I_E0, I_Q0, theta0, isotropic amplitude force).
+    p : ndarray, shape (18,)
+        Resonator vector of :func:`resonator_vector`.
+    ctrl : ndarray, shape (25,)
+        Electronics vector of :func:`run` (E_ref, loop gains, modes, pickoff
+        matrix, forcer asymmetry and axis).
     n_steps_per_cycle : int
         N.
     h : float
         Step, s (the period is T = N h).
-    cycle_rate, cycle_accel : ndarray, shape (C,)
-        Mean table rate over each period (rad/s) and acceleration (rad/s^2).
-    state0 : ndarray, shape (4,)
-        (x, y, vx, vy) at t = 0.
-    slow0 : ndarray, shape (4,)
-        (C_x, S_x, C_y, S_y) of the initial orbit, for the first period's forces.
+    j0 : int
+        Index of the block's first period in the run.
+    cycle_rate, cycle_accel, cycle_temp : ndarray, shape (C,)
+        Mean table rate over each period (rad/s), acceleration (rad/s^2) and
+        temperature (degC).
     arw : ndarray, shape (C,)
         Pattern-angle random-walk increment applied after each period, rad.
+    carry : ndarray, shape (47,)
+        In and out: the state carried between blocks (orbit, phase, loops,
+        histories, last outputs; laid out by :func:`_initial_carry`).
     sample_times : ndarray, shape (M,)
         Increasing times (s) at which the readout is reported.
-    record_cycles : bool
-        Also return the readout of every period.
-    record_steps : int
-        Number of initial steps whose state is returned.
-
-    Returns
-    -------
-    samples : ndarray, shape (M, 8)
-    cycle_time : ndarray, shape (C or 0,)
-    cycles : ndarray, shape (C or 0, 8)
-    trajectory : ndarray, shape (record_steps, 5)
+    out : tuple of ndarray
+        (samples (M, 11), cycle_time (R,), cycles (R, 11), trajectory (S, 5)):
+        written in place; R is 0 unless every period is recorded.
     """
+    samples, cycle_time, cycles, traj = out
     N = n_steps_per_cycle
-    n_cycles = cycle_rate.shape[0]
     T = N * h
     w0 = p[0]
     eref, kpa, kia, kpq, kiq, kpp, kip, kpr, kir = (
@@ -350,66 +400,41 @@ def integrate(
         ctrl[7],
         ctrl[8],
     )
-    amp_on = ctrl[9] > 0.5
-    quad_on = ctrl[10] > 0.5
-    mode = int(ctrl[11])
-    theta_ref = ctrl[12]
+    amp_loop, quad_loop, mode, theta_ref = ctrl[9] > 0.5, ctrl[10] > 0.5, int(ctrl[11]), ctrl[12]
     isotropic = ctrl[16] > 0.5
-    ie = ctrl[13]
-    iq = ctrl[14]
-    ip = 0.0
-    ir = 0.0
-    g = ie if amp_on else 0.0
-    uw = -iq if quad_on else 0.0
-    wr = 0.0
-    wref = w0
-    phase = 0.0
-
-    n_out = N_OUT
-    m_samples = sample_times.shape[0]
-    samples = np.empty((m_samples, n_out))
-    n_rec = n_cycles if record_cycles else 0
-    cycle_time = np.empty(n_rec)
-    cycles = np.empty((n_rec, n_out))
-    traj = np.empty((record_steps, 5))
-
-    prev = np.empty(n_out)
-    cur = np.empty(n_out)
-    e0, q0, _, _, th_init, _ = pendulum_variables(slow0[0], slow0[1], slow0[2], slow0[3])
-    theta_prev = ctrl[15]
-    theta_last_meas = theta_prev
-    prev[0] = theta_prev
-    prev[1] = e0
-    prev[2] = q0
-    prev[3] = 0.0
-    prev[4] = w0
-    prev[5] = g
-    prev[6] = uw
-    prev[7] = wr
-    t_prev = 0.0
-    k_out = 0
-    while k_out < m_samples and sample_times[k_out] <= 0.0:
-        for c in range(n_out):
-            samples[k_out, c] = prev[c]
-        k_out += 1
-
-    axis = theta_ref if mode == RATE_OPEN else theta_prev
-    fcx, fsx, fcy, fsy = _forces(slow0[0], slow0[1], slow0[2], slow0[3], axis, g, uw * w0, wr, wref, isotropic)
-
+    m00, m01, m10, m11 = ctrl[17], ctrl[18], ctrl[19], ctrl[20]
+    gamma, fax, fay = ctrl[21], math.cos(ctrl[22]), math.sin(ctrl[22])
+    amp_ideal, quad_ideal = ctrl[23] > 0.5, ctrl[24] > 0.5
+    harmonics = p[9] != 0.0 or p[11] != 0.0
+    thermal = p[15] != 0.0 or p[16] != 0.0 or p[17] != 0.0
+    x, y, ux, uy, phase, wref = carry[0], carry[1], carry[2], carry[3], carry[4], carry[5]
+    ip, ie, iq, ir, g, uw, wr = carry[6], carry[7], carry[8], carry[9], carry[10], carry[11], carry[12]
+    theta_prev, theta_last, true_prev, true_last = carry[13], carry[14], carry[15], carry[16]
+    fcx, fsx, fcy, fsy = carry[17], carry[18], carry[19], carry[20]
+    t_prev, k_out, step = carry[21], int(carry[22]), int(carry[23])
+    e_hist, s2_hist, lr_last, lr_before, n_e = carry[24], carry[25], carry[26], carry[27], int(carry[28])
+    p_hist, kick_hist, gr_last, gr_before, n_q = carry[29], carry[30], carry[31], carry[32], int(carry[33])
+    last_rate, last_acc = carry[34], carry[35]
+    prev = carry[36:].copy()
+    cur = np.empty(N_OUT)
+    pv = p[:14].copy()
     phi = np.empty((4, 4))
     gam = np.empty((4, 2))
-    last_rate = np.nan
-    last_acc = np.nan
-    x = state0[0]
-    y = state0[1]
-    ux = state0[2] / w0
-    uy = state0[3] / w0
-    step = 0
-    for j in range(n_cycles):
+    m_samples = sample_times.shape[0]
+    record = cycle_time.shape[0] > 0
+    n_traj = traj.shape[0]
+    for j in range(cycle_rate.shape[0]):
         rate = cycle_rate[j]
         acc = cycle_accel[j]
-        if rate != last_rate or acc != last_acc:
-            step_matrices(p, rate, acc, h, phi, gam)
+        if thermal or harmonics or rate != last_rate or acc != last_acc:
+            if thermal:
+                dtemp = cycle_temp[j] - p[14]
+                pv[1] = p[1] + p[15] * dtemp
+                pv[2] = p[2] + p[16] * dtemp
+                pv[4] = p[4] + p[17] * dtemp
+            # the harmonics' pattern angle: the true one, steered to this period's centre
+            pv[13] = true_prev + (true_prev - true_last) / T * (T - h)
+            step_matrices(pv, rate, acc, h, phi, gam)
             last_rate = rate
             last_acc = acc
         p00, p01, p02, p03 = phi[0, 0], phi[0, 1], phi[0, 2], phi[0, 3]
@@ -452,7 +477,7 @@ def integrate(
             asx += x * s
             acy += y * c
             asy += y * s
-            if step < record_steps:
+            if step < n_traj:
                 traj[step, 0] = (step + 1) * h
                 traj[step, 1] = x
                 traj[step, 2] = y
@@ -462,21 +487,24 @@ def integrate(
         phase += wref * T
         phase -= 2.0 * math.pi * math.floor(phase / (2.0 * math.pi))
         scale = 2.0 / N
-        cx = acx * scale
-        sx = asx * scale
-        cy = acy * scale
-        sy = asy * scale
+        # the physical orbit (truth) and what the pickoffs show the electronics
+        tcx, tsx, tcy, tsy = acx * scale, asx * scale, acy * scale, asy * scale
+        cx, sx = m00 * tcx + m01 * tcy, m00 * tsx + m01 * tsy
+        cy, sy = m10 * tcx + m11 * tcy, m10 * tsx + m11 * tsy
+        t_energy, t_quad, _, _, t_th, _ = pendulum_variables(tcx, tsx, tcy, tsy)
+        true_last = true_prev
+        true_prev = unwrap_pattern_angle(t_th, true_prev)
         energy, quad, _, _, th, delta = pendulum_variables(cx, sx, cy, sy)
         theta = unwrap_pattern_angle(th, theta_prev)
         theta_prev = theta
         # --- controllers (one update per period) ---
         ip += kip * delta * T
         wref = w0 + kpp * delta + ip
-        if amp_on:
+        if amp_loop:
             err = (eref - energy) / eref
             ie += kia * err * T
             g = kpa * err + ie
-        if quad_on:
+        if quad_loop:
             pq = quad / energy
             iq += kiq * pq * T
             uw = -(kpq * pq + iq)
@@ -485,14 +513,53 @@ def integrate(
             eth -= math.pi * math.floor(eth / math.pi + 0.5)
             ir += kir * eth * T
             wr = -2.0 * (kpr * eth + ir)
-        # The forces act over the next period, centred T - h/2 after the
-        # centre of this measurement: steer them to where the pattern will
-        # be, or the lagging amplitude force drags the pattern (a scale-factor
-        # error of g/2 times the delay, 1e-4 for the seed gyro).
-        rate_est = (theta - theta_last_meas) / T
-        theta_last_meas = theta
-        axis = theta_ref if mode == RATE_OPEN else theta + rate_est * (T - 0.5 * h)
-        fcx, fsx, fcy, fsy = _forces(cx, sx, cy, sy, axis, g, uw * w0, wr, wref, isotropic)
+        # The forces act over the next period, centred T - h after the centre
+        # of this measurement (stamped (N + 2) h / 2 into the period, below;
+        # the next period's mid-step samples centre at N h / 2 into it): steer
+        # them to where the pattern will be, or the lagging amplitude force
+        # drags the pattern (a scale-factor error of g/2 times the delay).
+        rate_est = (theta - theta_last) / T
+        theta_last = theta
+        axis = theta_ref if mode == RATE_OPEN else theta + rate_est * (T - h)
+        # ideal control applies no force: its g and u/w are reported efforts only
+        g_force = g if amp_loop else 0.0
+        u_force = uw * w0 if quad_loop else 0.0
+        fcx, fsx, fcy, fsy = _forces(cx, sx, cy, sy, axis, g_force, u_force, wr, wref, isotropic)
+        if gamma != 0.0:
+            pc = gamma * (fax * fcx + fay * fcy)
+            ps = gamma * (fax * fsx + fay * fsy)
+            fcx, fcy, fsx, fsy = fcx + pc * fax, fcy + pc * fay, fsx + ps * fax, fsy + ps * fay
+        if quad_ideal:
+            # next period's demodulated Q/E = this one + free growth + kick: choose the kick to make it 0
+            pt = t_quad / t_energy
+            if n_q >= 1:
+                gr_before = gr_last
+                gr_last = pt - p_hist - kick_hist
+            kick = -(pt + (_extrapolate(gr_last, gr_before, n_q - 1) if n_q >= 1 else 0.0))
+            n_q = min(n_q + 1, 3)
+            p_hist = pt
+            kick_hist = kick
+            uw = kick / T
+            # with (C, S) = (x, u) at this instant, Q = 2 (x u_y - y u_x): moving x by b (u_y, -u_x)
+            # and u by b (-y, x) changes Q by 2 b E and leaves E, R, S unchanged to first order
+            b = 0.5 * kick
+            x, y, ux, uy = x + b * uy, y - b * ux, ux - b * y, uy + b * x
+        if amp_ideal:
+            # next period's demodulated E = s^2 * rho * this one: choose s for E_ref
+            if n_e >= 1:
+                lr_before = lr_last
+                lr_last = math.log(t_energy / (s2_hist * e_hist))
+            lr_next = _extrapolate(lr_last, lr_before, n_e - 1) if n_e >= 1 else lr_last
+            s2 = eref / (t_energy * math.exp(lr_next))
+            n_e = min(n_e + 1, 3)
+            e_hist = t_energy
+            s2_hist = s2
+            g = -lr_last / T
+            sc = math.sqrt(s2)
+            x, y, ux, uy = sc * x, sc * y, sc * ux, sc * uy
+            # the forces were made from this period's orbit; the next one's is E_ref on average
+            sf = math.sqrt(eref / t_energy)
+            fcx, fsx, fcy, fsy = sf * fcx, sf * fsx, sf * fcy, sf * fsy
         # Angle random walk: turn the whole orbit (pattern) by the increment.
         da = arw[j]
         if da != 0.0:
@@ -501,12 +568,14 @@ def integrate(
             x, y = cr * x - sr * y, sr * x + cr * y
             ux, uy = cr * ux - sr * uy, sr * ux + cr * uy
             theta_prev += da
-            theta_last_meas += da
+            theta_last += da
+            true_prev += da
+            true_last += da
         # --- outputs ---
         # The boxcar over samples h, ..., N h is centred at (N + 1) h / 2; for
         # a turning pattern the 2w products of the ramp leak into C and S as a
         # further h / 2 (checked to 1e-9 rad on an ideal resonator, test_fast).
-        t_mid = j * T + 0.5 * (N + 2) * h
+        t_mid = (j0 + j) * T + 0.5 * (N + 2) * h
         cur[0] = theta
         cur[1] = energy
         cur[2] = quad
@@ -515,30 +584,52 @@ def integrate(
         cur[5] = g
         cur[6] = uw
         cur[7] = wr
-        if record_cycles:
-            cycle_time[j] = t_mid
-            for col in range(n_out):
-                cycles[j, col] = cur[col]
+        cur[8] = true_prev
+        cur[9] = t_energy
+        cur[10] = t_quad
+        if record:
+            cycle_time[j0 + j] = t_mid
+            for col in range(N_OUT):
+                cycles[j0 + j, col] = cur[col]
         while k_out < m_samples and sample_times[k_out] <= t_mid:
             frac = (sample_times[k_out] - t_prev) / (t_mid - t_prev)
-            for col in range(n_out):
+            for col in range(N_OUT):
                 samples[k_out, col] = prev[col] + frac * (cur[col] - prev[col])
             k_out += 1
-        for col in range(n_out):
+        for col in range(N_OUT):
             prev[col] = cur[col]
         t_prev = t_mid
-    while k_out < m_samples:
-        for col in range(n_out):
-            samples[k_out, col] = prev[col]
-        k_out += 1
-    return samples, cycle_time, cycles, traj
+    carry[0], carry[1], carry[2], carry[3], carry[4], carry[5] = x, y, ux, uy, phase, wref
+    carry[6], carry[7], carry[8], carry[9], carry[10], carry[11], carry[12] = ip, ie, iq, ir, g, uw, wr
+    carry[13], carry[14], carry[15], carry[16] = theta_prev, theta_last, true_prev, true_last
+    carry[17], carry[18], carry[19], carry[20] = fcx, fsx, fcy, fsy
+    carry[21], carry[22], carry[23] = t_prev, k_out, step
+    carry[24], carry[25], carry[26], carry[27], carry[28] = e_hist, s2_hist, lr_last, lr_before, n_e
+    carry[29], carry[30], carry[31], carry[32], carry[33] = p_hist, kick_hist, gr_last, gr_before, n_q
+    carry[34], carry[35] = last_rate, last_acc
+    carry[36:] = prev
 
 
 # --- drivers ---------------------------------------------------------------------
 
 
 def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray:
-    """Parameter vector of :func:`step_matrices` (order fixed there)."""
+    """Parameter vector of :func:`step_matrices` and :func:`integrate` (order fixed there).
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The gyro.
+    options : FastOptions
+        For the centripetal and angular-acceleration switches.
+
+    Returns
+    -------
+    ndarray, shape (18,)
+        (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
+        D_4, theta_tau4, Delta w_4, theta_w4, theta (0, set per period),
+        T_ref, d(1/tau)/dT, d Delta(1/tau)/dT, d theta_tau/dT).
+    """
     return np.array(
         [
             params.omega,
@@ -550,6 +641,15 @@ def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray
             params.bryan_factor,
             float(options.centripetal_factor),
             1.0 if options.angular_acceleration else 0.0,
+            params.damping_harmonic4,
+            params.theta_tau4,
+            params.frequency_harmonic4_rad,
+            params.theta_omega4,
+            0.0,
+            params.reference_temperature,
+            params.mean_decay_rate_per_c,
+            params.damping_mismatch_per_c,
+            params.theta_tau_per_c,
         ]
     )
 
@@ -583,6 +683,31 @@ def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: 
     return state, slow
 
 
+def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_rate) -> np.ndarray:
+    """The carried state at t = 0 (layout read and written by :func:`integrate`)."""
+    m = ctrl[17:21].reshape(2, 2)
+    meas = np.concatenate([m @ slow0[[0, 2]], m @ slow0[[1, 3]]])  # (C_x, C_y, S_x, S_y) measured
+    cx, cy, sx, sy = meas
+    e0, q0, _, _, th_m, _ = pendulum_variables(cx, sx, cy, sy)
+    th_m = unwrap_pattern_angle(th_m, theta0)
+    te0, tq0, _, _, _, _ = pendulum_variables(slow0[0], slow0[1], slow0[2], slow0[3])
+    w0 = params.omega
+    g = ctrl[13] if ctrl[9] > 0.5 else 0.0
+    uw = -ctrl[14] if ctrl[10] > 0.5 else 0.0
+    axis = ctrl[12] if mode == RATE_OPEN else th_m
+    forces = _forces(cx, sx, cy, sy, axis, g, uw * w0, 0.0, w0, isotropic)
+    carry = np.zeros(_N_CARRY)
+    carry[0:4] = [state0[0], state0[1], state0[2] / w0, state0[3] / w0]
+    carry[5] = w0
+    carry[7], carry[10], carry[11] = ctrl[13], g, uw
+    carry[13:17] = [th_m, th_m, theta0, theta0]
+    carry[17:21] = forces
+    carry[26] = carry[27] = -2.0 * decay_rate / params.resonant_frequency  # ln of one period's E ratio
+    carry[34:36] = np.nan
+    carry[36:] = [th_m, e0, q0, 0.0, w0, g, uw, 0.0, theta0, te0, tq0]
+    return carry
+
+
 def run(
     params: GyroParameters,
     profile: Profile,
@@ -595,6 +720,8 @@ def run(
     rng: np.random.Generator | None = None,
     record_cycles: bool = False,
     record_steps: int = 0,
+    temperature_of_t=None,
+    progress: bool = False,
 ) -> FastResult:
     """Simulate the pendulum with its control loops and readout.
 
@@ -609,21 +736,26 @@ def run(
         Increasing times >= 0 (s) at which the readout is reported; the
         per-period readout is linearly interpolated to them (decimation).
     controls : ControlLoops, optional
-        Amplitude and quadrature loops. ``ideal`` means a loop of the given
-        bandwidth here: the fast model has no way of holding E or Q exactly.
-        Default: both loops closed at the default bandwidths.
+        Amplitude and quadrature control: ``ideal`` holds E (Q = 0) exactly
+        without a force (module notes), ``loop`` closes the PI loop, ``off``
+        leaves the resonator free. Default both ideal.
     options : FastOptions, optional
         Steps per cycle, PLL, optional terms, operating mode.
     theta0 : float
         Initial pattern angle, rad.
     quadrature_ratio : float
-        Initial q / a.
+        Initial q / a (ignored with ideal quadrature control).
     rng : numpy.random.Generator, optional
         Needed only when the gyro has an angle random walk.
     record_cycles : bool
-        Keep the readout of every period (memory: 8 doubles per period).
+        Keep the readout of every period (memory: 11 doubles per period).
     record_steps : int
         Keep the state of the first ``record_steps`` integration steps.
+    temperature_of_t : callable, optional
+        Resonator temperature (degC) at times t, vectorised; default the
+        gyro's reference temperature.
+    progress : bool
+        Show a progress bar over the blocks (on a terminal).
 
     Returns
     -------
@@ -632,36 +764,31 @@ def run(
     controls = controls or ControlLoops()
     options = options or FastOptions()
     t = np.asarray(sample_times, dtype=float)
-    if t.ndim != 1 or t.size < 1 or t[0] < 0 or np.any(np.diff(t) <= 0):
-        raise InputError("sample times must be a non-empty, strictly increasing array of times >= 0")
+    if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) <= 0):
+        raise InputError("sample times must be a non-empty, strictly increasing array of finite times >= 0")
     n = int(options.steps_per_cycle)
     period = 1.0 / params.resonant_frequency
     h = period / n
+    mode = _MODES[options.mode]
+    _check_loop_rates(params, controls, options)
     n_cycles = max(1, int(math.ceil((t[-1] - 0.5 * (n + 2) * h) / period)) + 1)
-    if n_cycles * n > 2**62:
-        raise InputError("run too long for the fast model")
-    edges = np.arange(n_cycles + 1) * period
-    alpha = np.asarray(profile.angle(edges), dtype=float)
-    cycle_rate = np.diff(alpha) / period
-    if options.angular_acceleration:
-        cycle_accel = np.asarray(profile.acceleration(edges[:-1] + 0.5 * period), dtype=float)
-    else:
-        cycle_accel = np.zeros(n_cycles)
-    if params.angle_random_walk > 0:
-        if rng is None:
-            raise InputError("a gyro with angle random walk needs an explicit rng")
-        arw = -params.bryan_factor * params.angle_random_walk * math.sqrt(period) * rng.standard_normal(n_cycles)
-    else:
-        arw = np.zeros(n_cycles)
+    if n_cycles * n > 2**62 or int(record_steps) < 0:
+        raise InputError("run too long for the fast model (or a negative record_steps)")
+    if record_cycles and n_cycles > 50_000_000:
+        raise InputError(f"record_cycles over {n_cycles} periods would hold {n_cycles * 96 / 1e9:.1f} GB")
+    if params.angle_random_walk > 0 and rng is None:
+        raise InputError("a gyro with angle random walk needs an explicit rng")
+    amp_ideal = controls.amplitude == "ideal" and mode != RATE_OPEN
+    amp_loop = controls.amplitude == "loop" or (controls.amplitude == "ideal" and mode == RATE_OPEN)
+    quad_ideal = controls.quadrature == "ideal"
     kpa, kia, kpq, kiq = controls.gains()
     wp = 2 * math.pi * options.pll_bandwidth
     wr = 2 * math.pi * options.rate_bandwidth
-    z = 0.7 if options.pll_damping is None else options.pll_damping
-    amp_on = controls.amplitude != "off"
-    quad_on = controls.quadrature != "off"
-    mode = _MODES[options.mode]
     e_ref = float(options.energy)
-    state0, slow0 = initial_orbit(theta0, e_ref, quadrature_ratio, params.omega)
+    state0, slow0 = initial_orbit(theta0, e_ref, 0.0 if quad_ideal else quadrature_ratio, params.omega)
+    temp0 = params.reference_temperature if temperature_of_t is None else float(temperature_of_t(np.zeros(1))[0])
+    decay0 = float(params.temperature_terms(temp0)[0])
+    pick = pickoff_matrix(params.pickoff_gain_asymmetry, params.theta_pickoff, params.pickoff_misalignment)
     ctrl = np.array(
         [
             e_ref,
@@ -669,37 +796,84 @@ def run(
             kia,
             kpq,
             kiq,
-            2 * z * wp,
+            2 * options.pll_damping * wp,
             wp * wp,
             2 * controls.damping_ratio * wr,
             wr * wr,
-            1.0 if amp_on else 0.0,
-            1.0 if quad_on else 0.0,
+            1.0 if amp_loop else 0.0,
+            1.0 if controls.quadrature == "loop" else 0.0,
             float(mode),
             float(options.reference_angle),
-            2 * params.mean_decay_rate if amp_on else 0.0,
+            2 * decay0 if amp_loop else 0.0,
             0.0,
             float(theta0),
             1.0 if options.amplitude_force == "isotropic" else 0.0,
+            *pick.ravel(),
+            params.forcer_gain_asymmetry,
+            params.theta_forcer,
+            1.0 if amp_ideal else 0.0,
+            1.0 if quad_ideal else 0.0,
         ]
     )
-    samples, cycle_time, cycles, traj = integrate(
-        resonator_vector(params, options),
-        ctrl,
-        n,
-        h,
-        cycle_rate,
-        cycle_accel,
-        state0,
-        slow0,
-        arw,
-        t,
-        bool(record_cycles),
-        int(record_steps),
+    pvec = resonator_vector(params, options)
+    carry = _initial_carry(
+        params, ctrl, state0, slow0, float(theta0), options.amplitude_force == "isotropic", mode, decay0
     )
-    return FastResult(
-        time=t, samples=samples, cycle_time=cycle_time, cycles=cycles, trajectory=traj, steps=n_cycles * n
-    )
+    samples = np.empty((t.size, N_OUT))
+    first = int(np.searchsorted(t, 0.0, side="right"))  # samples at t = 0 read the initial state
+    samples[:first] = carry[36:]
+    carry[22] = first
+    n_rec = n_cycles if record_cycles else 0
+    out = (np.empty(n_rec), np.empty((n_rec, N_OUT)), np.empty((int(record_steps), 5)))
+    block = int(options.block_cycles)
+    bar = None
+    if progress and n_cycles > block:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_cycles * n, unit="step", unit_scale=True, desc="fast model", leave=False, disable=None)
+    for b0 in range(0, n_cycles, block):
+        b1 = min(b0 + block, n_cycles)
+        edges = np.arange(b0, b1 + 1) * period
+        cycle_rate = np.diff(np.asarray(profile.angle(edges), dtype=float)) / period
+        centres = edges[:-1] + 0.5 * period
+        if options.angular_acceleration:
+            cycle_accel = np.asarray(profile.acceleration(centres), dtype=float)
+        else:
+            cycle_accel = np.zeros(b1 - b0)
+        if temperature_of_t is None:
+            cycle_temp = np.full(b1 - b0, params.reference_temperature)
+        else:
+            cycle_temp = np.asarray(temperature_of_t(centres), dtype=float)
+        if params.angle_random_walk > 0:
+            scale = -params.bryan_factor * params.angle_random_walk * math.sqrt(period)
+            arw = scale * rng.standard_normal(b1 - b0)
+        else:
+            arw = np.zeros(b1 - b0)
+        integrate(pvec, ctrl, n, h, b0, cycle_rate, cycle_accel, cycle_temp, arw, carry, t, (samples, *out))
+        if bar is not None:
+            bar.update((b1 - b0) * n)
+    if bar is not None:
+        bar.close()
+    samples[int(carry[22]) :] = carry[36:]
+    return FastResult(time=t, samples=samples, cycle_time=out[0], cycles=out[1], trajectory=out[2], steps=n_cycles * n)
+
+
+def _check_loop_rates(params: GyroParameters, controls: ControlLoops, options: FastOptions) -> None:
+    """Refuse a loop too fast for a controller updated once per carrier period (FastOptions notes)."""
+    limit = 0.1 * params.resonant_frequency * 2 * math.pi
+    loops = [("PLL bandwidth", options.pll_bandwidth, options.pll_damping)]
+    if controls.amplitude == "loop":
+        loops.append(("amplitude loop bandwidth", controls.amplitude_bandwidth, controls.damping_ratio))
+    if controls.quadrature == "loop":
+        loops.append(("quadrature loop bandwidth", controls.quadrature_bandwidth, controls.damping_ratio))
+    if options.mode == "rate":
+        loops.append(("rate loop bandwidth", options.rate_bandwidth, controls.damping_ratio))
+    for name, bandwidth, zeta in loops:
+        if 2 * math.pi * bandwidth * (1 + 2 * zeta) > limit:
+            raise InputError(
+                f"{name} {bandwidth:g} Hz is too fast for the fast model's digital loops, updated once per "
+                f"carrier period: keep 2 pi B (1 + 2 zeta) below f_r / 10 ({limit:g} rad/s)"
+            )
 
 
 def simulate_slow_states(
@@ -712,16 +886,19 @@ def simulate_slow_states(
     quadrature_ratio: float = 0.0,
     rng: np.random.Generator | None = None,
     options: FastOptions | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pattern angle, energy and quadrature read out at the sample times.
+    temperature_of_t=None,
+) -> dict[str, np.ndarray]:
+    """True and measured slow states at the sample times.
 
     The hook of :func:`cvgnav.simulate.simulate` with ``model="fast"``; see
     :func:`run` for the parameters.
 
     Returns
     -------
-    theta, energy, quadrature : ndarray, shape (M,)
-        Measured pattern angle (rad, continuous), E and Q.
+    dict of ndarray, shape (M,)
+        ``theta``, ``energy``, ``quadrature``: the physical orbit's pattern
+        angle (rad, continuous), E and Q; ``measured_theta``: the pattern
+        angle the electronics read through the pickoffs (rad).
     """
     result = run(
         params,
@@ -732,5 +909,12 @@ def simulate_slow_states(
         theta0=theta0,
         quadrature_ratio=quadrature_ratio,
         rng=rng,
+        temperature_of_t=temperature_of_t,
+        progress=True,
     )
-    return result.column("theta"), result.column("energy"), result.column("quadrature")
+    return {
+        "theta": result.column("true_theta"),
+        "energy": result.column("true_energy"),
+        "quadrature": result.column("true_quadrature"),
+        "measured_theta": result.column("theta"),
+    }

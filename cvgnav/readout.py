@@ -1,4 +1,4 @@
-"""Demodulating readout of the whole-angle gyro (DESIGN 2.3, thesis 3.1 and 3.7).
+r"""Demodulating readout of the whole-angle gyro (DESIGN 2.3, thesis 3.1 and 3.7).
 
 The electronics see the two pick-offs x(t), y(t) at the carrier. They
 demodulate each against the reference cos phi_r, sin phi_r of the phase-locked
@@ -6,8 +6,8 @@ loop, low-pass filter the products, and obtain the four slow variables
 
 .. math::
 
-    x = C_x \\cos\\varphi_r + S_x \\sin\\varphi_r, \\qquad
-    y = C_y \\cos\\varphi_r + S_y \\sin\\varphi_r .
+    x = C_x \cos\varphi_r + S_x \sin\varphi_r, \qquad
+    y = C_y \cos\varphi_r + S_y \sin\varphi_r .
 
 The low-pass filter here is the boxcar over exactly one reference period
 (integrate and dump): with ``N`` equally spaced samples per period the
@@ -19,18 +19,42 @@ invariant except R and S:
 
 .. math::
 
-    E &= C_x^2 + S_x^2 + C_y^2 + S_y^2 = a^2 + q^2 \\\\
-    Q &= 2 (C_x S_y - C_y S_x) = 2 a q \\\\
-    R &= C_x^2 + S_x^2 - C_y^2 - S_y^2, \\qquad S = 2 (C_x C_y + S_x S_y) \\\\
-    \\theta &= \\tfrac12 \\operatorname{atan2}(S, R) \\\\
-    \\delta &= -\\tfrac12 \\operatorname{atan2}\\big(2 (C_x S_x + C_y S_y),\\;
-               C_x^2 - S_x^2 + C_y^2 - S_y^2\\big)
+    E &= C_x^2 + S_x^2 + C_y^2 + S_y^2 = a^2 + q^2 \\
+    Q &= 2 (C_x S_y - C_y S_x) = 2 a q \\
+    R &= C_x^2 + S_x^2 - C_y^2 - S_y^2, \qquad S = 2 (C_x C_y + S_x S_y) \\
+    \theta &= \tfrac12 \operatorname{atan2}(S, R) \\
+    \delta &= -\tfrac12 \operatorname{atan2}\big(2 (C_x S_x + C_y S_y),\;
+               C_x^2 - S_x^2 + C_y^2 - S_y^2\big)
 
 with the orbit written as a cos(phi_r + delta) along the pattern axis
 e = (cos theta, sin theta) and q sin(phi_r + delta) across it,
 n = (-sin theta, cos theta). delta is the phase of the oscillation ahead of
 the reference: the phase detector of the PLL. (The thesis writes phi' with
 the opposite sign because its eq. 3.1 swaps the roles of C and S.)
+
+Pickoff errors (docs/error_model.md 2). The electronics demodulate the
+pickoff signals r_m = M r, not the displacement r itself, with
+
+.. math::
+
+    M = \begin{pmatrix} 1 & 0 \ \sin\mu & \cos\mu \end{pmatrix}
+        \left(I + \tfrac{\delta}{2} P(2\theta_g)\right), \qquad
+    P(\phi) = \begin{pmatrix} \cos\phi & \sin\phi \ \sin\phi & -\cos\phi \end{pmatrix}
+
+(gain 1 + delta/2 along theta_g and 1 - delta/2 across it; the y pickoff
+turned by mu towards x). Demodulation is linear, so the measured slow
+variables are M applied to (C_x, C_y) and to (S_x, S_y). For a line orbit
+(q = 0) along e the measured pattern lies along M e, so exactly
+
+.. math::
+
+    \theta_m - \theta = \arg\big((M e)_x + i (M e)_y\big) - \theta
+    \;\overset{\mu = 0}{=}\; -\operatorname{atan2}\big(\tfrac{\delta}{2}\sin 2(\theta-\theta_g),\,
+        1 + \tfrac{\delta}{2}\cos 2(\theta-\theta_g)\big)
+
+which is -(delta/2) sin 2(theta - theta_g) + (delta^2/8) sin 4(theta - theta_g)
++ O(delta^3); the misalignment alone gives atan2(sin(theta + mu), cos theta) - theta
+= mu cos^2 theta + O(mu^2).
 
 All functions are plain numba-compiled scalar functions, so the compiled
 fast-variable loop (``cvgnav.fast``) and vectorised post-processing use the
@@ -76,7 +100,7 @@ def pendulum_variables(cx: float, sx: float, cy: float, sy: float) -> tuple:
 
 @njit(cache=True)
 def amplitude_and_quadrature(energy: float, quad: float) -> tuple:
-    """Amplitude a and quadrature q of the orbit from E and Q.
+    r"""Amplitude a and quadrature q of the orbit from E and Q.
 
     Parameters
     ----------
@@ -90,8 +114,8 @@ def amplitude_and_quadrature(energy: float, quad: float) -> tuple:
 
     Notes
     -----
-    Thesis eq. 3.7: :math:`a^2 = (E + \\sqrt{E^2 - Q^2})/2`,
-    :math:`q^2 = (E - \\sqrt{E^2 - Q^2})/2`.
+    Thesis eq. 3.7: :math:`a^2 = (E + \sqrt{E^2 - Q^2})/2`,
+    :math:`q^2 = (E - \sqrt{E^2 - Q^2})/2`.
     """
     root = math.sqrt(max(energy * energy - quad * quad, 0.0))
     a = math.sqrt(0.5 * (energy + root))
@@ -113,7 +137,7 @@ def unwrap_pattern_angle(theta: float, previous: float) -> float:
 def slow_variables(
     x: np.ndarray, y: np.ndarray, phase: np.ndarray, samples_per_period: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Demodulate sampled pick-offs, integrate and dump over each period.
+    r"""Demodulate sampled pick-offs, integrate and dump over each period.
 
     Parameters
     ----------
@@ -128,7 +152,7 @@ def slow_variables(
     -------
     tuple of ndarray, each shape (M // N,)
         C_x, S_x, C_y, S_y: one value per period,
-        :math:`C_x = \\frac{2}{N}\\sum x_n \\cos\\varphi_n` and likewise.
+        :math:`C_x = \frac{2}{N}\sum x_n \cos\varphi_n` and likewise.
     """
     n = int(samples_per_period)
     m = (len(x) // n) * n
@@ -207,3 +231,93 @@ def cycle_averages(x, y, vx, vy, omega: float, samples_per_period: int) -> dict[
     s = 2.0 * (mean(x * y) + mean(vx * vy) / w2)
     quad = 2.0 * mean(x * vy - y * vx) / omega
     return {"energy": energy, "quadrature": quad, "r": r, "s": s, "theta": 0.5 * np.unwrap(np.arctan2(s, r))}
+
+
+def pickoff_matrix(asymmetry: float, axis: float, misalignment: float) -> np.ndarray:
+    """The pickoff matrix M: measured pickoff signals r_m = M r (module notes).
+
+    Parameters
+    ----------
+    asymmetry : float
+        delta: gain 1 + delta/2 along ``axis``, 1 - delta/2 across it.
+    axis : float
+        theta_g, rad.
+    misalignment : float
+        mu, rad: the y pickoff reads along (sin mu, cos mu).
+
+    Returns
+    -------
+    ndarray, shape (2, 2)
+        M (the identity for a perfect readout).
+    """
+    c, s = math.cos(2.0 * axis), math.sin(2.0 * axis)
+    gains = np.array(
+        [[1.0 + 0.5 * asymmetry * c, 0.5 * asymmetry * s], [0.5 * asymmetry * s, 1.0 - 0.5 * asymmetry * c]]
+    )
+    tilt = np.array([[1.0, 0.0], [math.sin(misalignment), math.cos(misalignment)]])
+    return tilt @ gains
+
+
+def pickoff_angle_error(theta: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """Exact measured-minus-true pattern angle of a line orbit (q = 0), rad.
+
+    Parameters
+    ----------
+    theta : ndarray
+        True pattern angle, rad.
+    matrix : ndarray, shape (2, 2)
+        Pickoff matrix M of :func:`pickoff_matrix`.
+
+    Returns
+    -------
+    ndarray
+        arg(M e) - theta, wrapped to [-pi/2, pi/2), same shape as ``theta``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    c, s = np.cos(theta), np.sin(theta)
+    mx = matrix[0, 0] * c + matrix[0, 1] * s
+    my = matrix[1, 0] * c + matrix[1, 1] * s
+    # angle of M e relative to e: atan2(n . Me, e . Me)
+    err = np.arctan2(-s * mx + c * my, c * mx + s * my)
+    return (err + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+
+
+def measured_pendulum(
+    theta: np.ndarray, energy: np.ndarray, quadrature: np.ndarray, matrix: np.ndarray
+) -> dict[str, np.ndarray]:
+    """What the electronics read from a true orbit (theta, E, Q) through the pickoffs.
+
+    The orbit a cos(phi) e + q sin(phi) n (a, q from E and Q, thesis 3.7) has
+    slow variables C = a e and S = q n; the pickoffs see M C and M S, whose
+    pendulum variables are returned (exact for any q, any M).
+
+    Parameters
+    ----------
+    theta, energy, quadrature : ndarray, shape (N,)
+        True pattern angle (rad, continuous), E and Q.
+    matrix : ndarray, shape (2, 2)
+        Pickoff matrix M.
+
+    Returns
+    -------
+    dict of ndarray
+        As :func:`pendulum_frame`, with ``theta`` continuous and within pi/2
+        of the true angle.
+    """
+    theta = np.asarray(theta, dtype=float)
+    energy, quadrature = np.asarray(energy, dtype=float), np.asarray(quadrature, dtype=float)
+    root = np.sqrt(np.maximum(energy**2 - quadrature**2, 0.0))
+    a = np.sqrt(0.5 * (energy + root))
+    q = np.sign(quadrature) * np.sqrt(np.maximum(0.5 * (energy - root), 0.0))
+    c, s = np.cos(theta), np.sin(theta)
+    cx, cy, sx, sy = a * c, a * s, -q * s, q * c
+    m = matrix
+    frame = pendulum_frame(
+        m[0, 0] * cx + m[0, 1] * cy,
+        m[0, 0] * sx + m[0, 1] * sy,
+        m[1, 0] * cx + m[1, 1] * cy,
+        m[1, 0] * sx + m[1, 1] * sy,
+    )
+    wrapped = 0.5 * np.arctan2(frame["s"], frame["r"])
+    frame["theta"] = theta + ((wrapped - theta + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+    return frame

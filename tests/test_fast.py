@@ -8,10 +8,11 @@ from scipy.linalg import expm
 
 from cvgnav import averaged, fast
 from cvgnav.averaged import ControlLoops
+from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, SineRate
 from cvgnav.simulate import simulate
-from cvgnav.units import DEG
+from cvgnav.units import DEG, DEG_PER_H
 
 K = SEED_GYRO.bryan_factor
 FREE = ControlLoops(amplitude="off", quadrature="off")
@@ -275,3 +276,261 @@ def test_simulate_fast_writes_the_usual_log():
     )
     amplitude = params.error_amplitude(180 * DEG)
     assert np.abs(res.gyro_angle - ref.gyro_angle).max() < 0.02 * amplitude
+
+
+# --- ideal control, and the fast model's scale and bias residuals (docs/fast_model.md) ----------
+
+IDEAL = ControlLoops()
+LOOPS = ControlLoops(amplitude="loop", quadrature="loop")
+
+
+def _rate_error_fit(params, controls_fast, controls_avg, rates, *, theta0=0.3, duration=16.0):
+    """Scale factor and bias of the fast model's indicated angle against the averaged model's.
+
+    The difference of the two pattern angles is fitted with a line plus the 2 theta terms (a
+    periodic difference must not leak into the slope over a non-integer number of turns).
+    """
+    rows = []
+    t = np.arange(0, duration, 0.002)
+    keep = t > 1.0
+    for rate in rates:
+        th = fast.run(params, ConstantRate(rate), t, controls=controls_fast, theta0=theta0).column("theta")
+        av = averaged.run(params, ConstantRate(rate).angle, t, controls=controls_avg, theta0=theta0)[:, 0]
+        d, psi = (th - av)[keep], 2 * (th[keep] - params.theta_omega)
+        x = np.column_stack([np.ones(d.size), t[keep], np.cos(psi), np.sin(psi)])
+        slope = np.linalg.lstsq(x, d, rcond=None)[0][1]
+        rows.append(-slope / params.bryan_factor)  # rate error of the indicated angle, rad/s
+    scale, bias = np.polyfit(np.asarray(rates), np.asarray(rows), 1)
+    return scale, bias
+
+
+def test_ideal_control_holds_energy_and_quadrature_exactly():
+    """Issue 11: 'ideal' holds E (and Q = 0) exactly in the fast model: E to 1e-9, Q/E to 1e-9, no force."""
+    t = np.arange(0, 2.0, 0.002)
+    r = fast.run(SEED_GYRO, SineRate(30 * DEG, 200 * DEG, 1.0), t, quadrature_ratio=0.2, record_cycles=True)
+    late = r.cycle_time > 0.01  # after the first periods (the deadbeat needs two to learn the decay)
+    assert np.abs(r.cycles[late, OUT.index("true_energy")] - 1.0).max() < 1e-9
+    assert np.abs(r.cycles[late, OUT.index("true_quadrature")]).max() < 1e-9
+    # the reported effort is the decay rate cancelled, DESIGN 5.1: 2/tau + Delta(1/tau) cos 2(theta - theta_tau)
+    theta = r.cycles[late, OUT.index("true_theta")]
+    effort = 2 * SEED_GYRO.mean_decay_rate + SEED_GYRO.damping_mismatch * np.cos(2 * (theta - SEED_GYRO.theta_tau))
+    np.testing.assert_allclose(r.cycles[late, OUT.index("amplitude_gain")], effort, atol=1e-4 * effort.max())
+    # and loop control is something else: its energy moves by far more, and the logs differ
+    loop = fast.run(SEED_GYRO, SineRate(30 * DEG, 200 * DEG, 1.0), t, controls=LOOPS, record_cycles=True)
+    assert np.abs(loop.cycles[late, OUT.index("true_energy")] - 1.0).max() > 1e-6
+    kw = dict(duration=2.0, sample_rate=500.0, model="fast", theta0=0.3)
+    a = simulate(SEED_GYRO, ConstantRate(180 * DEG), rng=np.random.default_rng(1), controls=IDEAL, **kw)
+    b = simulate(SEED_GYRO, ConstantRate(180 * DEG), rng=np.random.default_rng(1), controls=LOOPS, **kw)
+    assert not np.array_equal(a.gyro_angle, b.gyro_angle)
+    assert np.abs(a.energy - 1.0).max() < 1e-9 < np.abs(b.energy - 1.0).max()
+
+
+def test_ideal_fast_model_has_no_scale_or_bias_residual():
+    """Issue 11: the -3.7 ppm / +0.7 deg/h of the fast model are gone with ideal control (seed gyro)."""
+    scale, bias = _rate_error_fit(SEED_GYRO, IDEAL, IDEAL, [-180 * DEG, 180 * DEG])
+    assert abs(scale) < 0.05e-6
+    assert abs(bias) < 0.05 * DEG_PER_H
+
+
+def test_quadrature_loop_scale_factor_is_minus_dw2_over_2ki():
+    """The PI quadrature loop's residual Q gives a scale factor -Delta w^2 / (2 K_i) (averaged.py notes)."""
+    ki = LOOPS.gains()[3]
+    expected = -(SEED_GYRO.frequency_mismatch_rad**2) / (2 * ki)
+    t = np.arange(0, 16.0, 0.002)
+    keep = t > 1.0
+    errors = []
+    for rate in (-180 * DEG, 180 * DEG):
+        th_loop = averaged.run(SEED_GYRO, ConstantRate(rate).angle, t, controls=LOOPS, theta0=0.3)[:, 0]
+        th_ideal = averaged.run(SEED_GYRO, ConstantRate(rate).angle, t, controls=IDEAL, theta0=0.3)[:, 0]
+        errors.append(-np.polyfit(t[keep], (th_loop - th_ideal)[keep], 1)[0] / K / rate)
+    assert np.mean(errors) == pytest.approx(expected, rel=0.02)
+    # the fast model's loops show it too, on top of its own (smaller) terms below
+    scale, _ = _rate_error_fit(SEED_GYRO, LOOPS, IDEAL, [-180 * DEG, 180 * DEG])
+    assert scale == pytest.approx(expected, rel=0.05)
+
+
+def test_loop_force_steering_has_no_scale_error():
+    """The forces are steered T - h ahead (was T - h/2: +0.82 ppm = (1/tau)(h/2) on a perfect resonator)."""
+    p = SEED_GYRO.replace(quality_factor_mismatch=0.0, frequency_mismatch=0.0)
+    scale, bias = _rate_error_fit(p, LOOPS, LOOPS, [-180 * DEG, 180 * DEG], duration=6.0)
+    assert abs(scale) < 0.05e-6 and abs(bias) < 0.01 * DEG_PER_H
+
+
+@pytest.mark.parametrize("offset_deg", [-45.0, 45.0])
+def test_loop_mode_frequency_split_drift_follows_its_formula(offset_deg):
+    """Loop mode, frequency split: an extra drift (g Delta w / 4 w) sin 2(theta_0 - theta_w) (docs/fast_model.md)."""
+    p = SEED_GYRO.replace(quality_factor_mismatch=0.0)
+    theta0 = p.theta_omega + offset_deg * DEG
+    t = np.arange(0, 16.0, 0.002)
+    keep = t > 1.0
+    th = fast.run(p, ConstantRate(180 * DEG), t, controls=LOOPS, theta0=theta0).column("theta")
+    av = averaged.run(p, ConstantRate(180 * DEG).angle, t, controls=LOOPS, theta0=theta0)[:, 0]
+    d, psi = (th - av)[keep], 2 * (th[keep] - p.theta_omega)
+    x = np.column_stack([np.ones(d.size), t[keep], np.cos(psi), np.sin(psi)])
+    extra = np.linalg.lstsq(x, d, rcond=None)[0][1]
+    g = 2 * p.mean_decay_rate
+    expected = g * p.frequency_mismatch_rad / (4 * p.omega) * math.sin(2 * (theta0 - p.theta_omega))
+    assert extra == pytest.approx(expected, rel=0.03)
+
+
+# --- the error model of a real gyro (docs/error_model.md), fast model against averaged ---------------
+
+OUT = fast.OUTPUT_COLUMNS
+
+
+def _drift_coefficients(theta, t, rate, terms):
+    """Least squares of theta_dot + k Omega on sin m(theta - axis), cos m(theta - axis) and a constant."""
+    drift = np.gradient(theta, t) + K * rate
+    keep = t > 1.0
+    cols = []
+    for m, axis in terms:
+        cols += [np.sin(m * (theta[keep] - axis)), np.cos(m * (theta[keep] - axis))]
+    return np.linalg.lstsq(np.column_stack([*cols, np.ones(keep.sum())]), drift[keep], rcond=None)[0]
+
+
+def test_4theta_damping_harmonic_drift():
+    """Drift 1/2 D_4 sin 4(theta - theta_tau4) beside the 2-theta term, fast and averaged, within 2 %."""
+    p = SEED_GYRO.replace(damping_harmonic4=0.006, theta_tau4=10 * DEG)
+    rate, t = 30 * DEG, np.arange(0, 20.0, 0.01)
+    th_fast = fast.run(p, ConstantRate(rate), t).column("true_theta")
+    th_avg = averaged.run(p, ConstantRate(rate).angle, t, controls=IDEAL)[:, 0]
+    assert th_fast[-1] - th_fast[0] < -math.pi  # every angle swept
+    for theta in (th_fast, th_avg):
+        s2, c2, s4, c4, const = _drift_coefficients(theta, t, rate, [(2, p.theta_tau), (4, p.theta_tau4)])
+        assert s4 == pytest.approx(0.5 * p.damping_harmonic4, rel=0.02)
+        assert abs(c4) < 0.02 * 0.5 * p.damping_harmonic4  # axis theta_tau4, sign as documented
+        assert s2 == pytest.approx(0.5 * p.damping_mismatch, rel=0.02)
+    assert np.abs(th_fast - th_avg).max() < 0.02 * 0.5 * p.damping_harmonic4 / (4 * K * rate)
+
+
+def test_4theta_stiffness_harmonic_free_rates():
+    """Free rates with Delta f_4 only (elliptical start): Q_dot and theta_dot as the averaged equations say."""
+    p = SEED_GYRO.replace(frequency_mismatch=0.0, frequency_harmonic4=0.04, theta_omega4=12 * DEG)
+    rate, theta0, ratio = 30 * DEG, 0.5, 0.3
+    r = fast.run(p, ConstantRate(rate), np.linspace(0, 0.05, 3), controls=FREE, theta0=theta0,
+                 quadrature_ratio=ratio, record_cycles=True)  # fmt: skip
+    sel = r.cycle_time < 0.05
+    cols = [OUT.index(c) for c in ("true_theta", "true_energy", "true_quadrature")]
+    dtheta_f, de_f, dq_f = (np.polyfit(r.cycle_time[sel], r.cycles[sel, c], 2)[1] for c in cols)
+    dtheta, de, dq = averaged.derivatives(theta0, 1.0, 2 * ratio / (1 + ratio**2), rate, p)
+    assert dq_f == pytest.approx(dq, rel=4e-3)
+    assert abs(dq) > 0.3  # the 4-theta split alone drives Q: -Delta w_4 sin 4(theta - theta_w4) R
+    assert abs(dtheta_f - dtheta) < 1e-3 * 0.5 * p.frequency_harmonic4_rad
+    assert de_f == pytest.approx(de, rel=4e-3)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        dict(pickoff_gain_asymmetry=0.01, theta_pickoff=20 * DEG),
+        dict(pickoff_misalignment=0.5 * DEG),
+        dict(pickoff_gain_asymmetry=-0.004, theta_pickoff=-50 * DEG, pickoff_misalignment=0.2 * DEG),
+    ],
+)
+def test_pickoff_angle_error(changes):
+    """The electronics' pattern angle through the pickoffs: the exact form of cvgnav.readout, to 1e-9 rad."""
+    from cvgnav import readout
+
+    p = SEED_GYRO.replace(**changes)
+    rate, t = 30 * DEG, np.arange(0, 20.0, 0.01)
+    r = fast.run(p, ConstantRate(rate), t)
+    true, measured = r.column("true_theta"), r.column("theta")
+    matrix = readout.pickoff_matrix(p.pickoff_gain_asymmetry, p.theta_pickoff, p.pickoff_misalignment)
+    np.testing.assert_allclose(measured - true, readout.pickoff_angle_error(true, matrix), rtol=0, atol=1e-9)
+    # first order: -(delta/2) sin 2(theta - theta_g) + mu cos^2 theta, to 2 % of the error's size
+    first = -0.5 * p.pickoff_gain_asymmetry * np.sin(2 * (true - p.theta_pickoff))
+    first += p.pickoff_misalignment * np.cos(true) ** 2
+    assert np.abs(measured - true - first).max() < 0.02 * np.abs(first).max()
+    # the averaged model's log carries the same angle error (same readout formula)
+    s = simulate(p.replace(readout_noise=0.0), ConstantRate(rate), duration=5.0, rng=np.random.default_rng(0))
+    indicated_true = -(s.pattern_angle - s.pattern_angle[0]) / K
+    err = s.gyro_angle - indicated_true
+    expected = (
+        -(
+            readout.pickoff_angle_error(s.pattern_angle, matrix)
+            - readout.pickoff_angle_error(s.pattern_angle[:1], matrix)
+        )
+        / K
+    )
+    np.testing.assert_allclose(err, expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "changes, amplitude",
+    [
+        (dict(forcer_gain_asymmetry=0.02, theta_forcer=-25 * DEG), "forcer_gain_asymmetry"),
+        (dict(pickoff_gain_asymmetry=0.02, theta_pickoff=20 * DEG), "pickoff_gain_asymmetry"),
+    ],
+)
+def test_asymmetries_drift_through_the_amplitude_loop(changes, amplitude):
+    """Loop mode: a drift -(x/2tau) sin 2(theta - axis) for a forcer or pickoff asymmetry x (error_model.md 3)."""
+    p = SEED_GYRO.replace(quality_factor_mismatch=0.0, **changes)
+    axis = p.theta_forcer if "forcer" in amplitude else p.theta_pickoff
+    rate, t = 30 * DEG, np.arange(0, 20.0, 0.01)
+    th_fast = fast.run(p, ConstantRate(rate), t, controls=LOOPS).column("true_theta")
+    th_avg = averaged.run(p, ConstantRate(rate).angle, t, controls=LOOPS)[:, 0]
+    closed = -getattr(p, amplitude) / (2 * p.tau)
+    s_f, c_f, _ = _drift_coefficients(th_fast, t, rate, [(2, axis)])
+    s_a, c_a, _ = _drift_coefficients(th_avg, t, rate, [(2, axis)])
+    assert s_f == pytest.approx(s_a, rel=0.02)
+    assert s_f == pytest.approx(closed, rel=0.02)  # first order in the asymmetry (the loop gain shifts by x/2)
+    assert abs(c_f) < 0.02 * abs(closed) and abs(c_a) < 0.02 * abs(closed)
+    # with ideal control there is no force, so the pattern does not feel the asymmetry
+    th_ideal = fast.run(p, ConstantRate(rate), t).column("true_theta")
+    assert abs(_drift_coefficients(th_ideal, t, rate, [(2, axis)])[0]) < 0.01 * abs(closed)
+
+
+def test_temperature_moves_damping_as_its_coefficients_say():
+    """A 20 -> 40 degC ramp through d Delta(1/tau)/dT, d theta_tau/dT, d(1/tau)/dT: fast = averaged = closed form."""
+    from cvgnav.simulate import parse_temperature
+
+    p = SEED_GYRO.replace(damping_mismatch_per_c=5e-4, theta_tau_per_c=0.3 * DEG, mean_decay_rate_per_c=2e-3)
+    ramp = parse_temperature("ramp:20,40").over(10.0)
+    rate, t = 180 * DEG, np.arange(0, 10.0, 0.002)
+    r = fast.run(p, ConstantRate(rate), t, temperature_of_t=ramp.temperature)
+    th = r.column("true_theta")
+    th_avg = averaged.run(p, ConstantRate(rate).angle, t, controls=IDEAL, temperature_of_t=ramp.temperature)[:, 0]
+    inv_tau, dmis, th_tau = p.temperature_terms(ramp.temperature(t))
+    assert dmis[-1] > 1.8 * dmis[0] and abs(th_tau[-1] - th_tau[0]) > 5 * DEG  # the damping moved
+    np.testing.assert_allclose(th - th_avg, 0.0, atol=0.02 * p.error_amplitude(rate) * K)
+    drift = np.gradient(th, t) + K * rate
+    closed = 0.5 * dmis * np.sin(2 * (th - th_tau))
+    assert np.abs(drift - closed)[t > 0.5].max() < 0.02 * np.abs(closed).max()
+    # the ideal loop's effort sees 2/tau(T) + Delta(1/tau)(T) cos 2(theta - theta_tau(T))
+    effort = 2 * inv_tau + dmis * np.cos(2 * (th - th_tau))
+    np.testing.assert_allclose(r.column("amplitude_gain")[t > 0.01], effort[t > 0.01], atol=1e-3 * effort.max())
+
+
+def test_scale_factor_error_of_the_indicated_angle():
+    """The electronics indicate (1 + sigma) times the angle; the logged pattern angle stays theta_m."""
+    p = SEED_GYRO.replace(readout_noise=0.0, quality_factor_mismatch=0.0, frequency_mismatch=0.0)
+    p = p.replace(scale_factor_error=300e-6)
+    for model in ("averaged", "fast"):
+        s = simulate(p, ConstantRate(120 * DEG), duration=3.0, rng=np.random.default_rng(0), model=model)
+        slope = np.polyfit(s.time, s.gyro_angle, 1)[0]
+        assert slope / (120 * DEG) - 1 == pytest.approx(300e-6, rel=1e-3)
+        np.testing.assert_allclose(s.measured_pattern_angle, s.pattern_angle, atol=1e-9)
+        unscaled = -(s.measured_pattern_angle - s.measured_pattern_angle[0]) / K
+        np.testing.assert_allclose(s.gyro_angle, (1 + 300e-6) * unscaled, rtol=1e-12, atol=1e-12)
+
+
+def test_loop_bandwidth_beyond_the_digital_update_is_refused():
+    """A loop too fast for one update per carrier period is one clear InputError, not garbage."""
+    with pytest.raises(InputError, match="too fast for the fast model"):
+        fast.run(SEED_GYRO, ConstantRate(0.0), np.array([0.0, 0.01]),
+                 controls=ControlLoops("loop", "loop", amplitude_bandwidth=1000.0))  # fmt: skip
+    with pytest.raises(InputError, match="steps_per_cycle"):
+        fast.FastOptions(steps_per_cycle=10**9)
+
+
+def test_blocks_carry_the_whole_state():
+    """Blocks of cycles (bounded memory) give the one-block answer, loops, ARW and recording included."""
+    p = SEED_GYRO.replace(angle_random_walk=0.5 * DEG, damping_harmonic4=0.003)
+    t = np.arange(0, 0.5, 0.002)
+    kw = dict(controls=LOOPS, theta0=0.2, quadrature_ratio=0.1, record_cycles=True, record_steps=100)
+    one = fast.run(p, SineRate(30 * DEG, 90 * DEG, 0.3), t, rng=np.random.default_rng(3), **kw)
+    opts = fast.FastOptions(block_cycles=777)
+    many = fast.run(p, SineRate(30 * DEG, 90 * DEG, 0.3), t, rng=np.random.default_rng(3), options=opts, **kw)
+    np.testing.assert_array_equal(one.samples, many.samples)
+    np.testing.assert_array_equal(one.cycles, many.cycles)
+    np.testing.assert_array_equal(one.trajectory, many.trajectory)
