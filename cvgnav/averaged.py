@@ -414,7 +414,11 @@ def time_grid(duration: float, sample_rate: float, start: float = 0.0) -> np.nda
     ndarray, shape (round(duration f_s) + 1,)
     """
     n = int(round(duration * sample_rate)) + 1
-    return start + np.arange(n) / sample_rate
+    t = np.arange(n, dtype=float)  # exact integers; divided in place (one array of memory)
+    t /= sample_rate
+    if start:
+        t += start
+    return t
 
 
 def uniform_step(t: np.ndarray, *, chunk: int = 1 << 20) -> float:

@@ -8,6 +8,7 @@ from scipy.integrate import solve_ivp
 
 from cvgnav import averaged
 from cvgnav.averaged import ControlLoops
+from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate
 from cvgnav.simulate import simulate
@@ -206,3 +207,54 @@ def test_blocks_carry_the_state_exactly():
     whole = averaged.run(QUIET, prof.angle, t, controls=ctl, quadrature0=0.05)
     blocks = averaged.run(QUIET, prof.angle, t, controls=ctl, quadrature0=0.05, block_samples=777)
     np.testing.assert_allclose(blocks, whole, rtol=0, atol=1e-12)
+
+
+# --- time grids for any duration (issue 10 item 5), bounded loops (item 4) ---------------------
+
+
+def test_a_day_at_500_hz_has_a_grid_the_spacing_check_accepts():
+    """86 400 s at 500 Hz is 43.2 M samples: the old check (np.allclose, rtol 1e-9) refused it, ours holds."""
+    t = averaged.time_grid(86400.0, 500.0)
+    assert t.size == 43_200_001 and t[-1] == 86400.0
+    assert averaged.uniform_step(t) == pytest.approx(1 / 500.0, rel=1e-12)
+    # what the old check said (on the last million samples, where the float spacing of t is coarsest)
+    tail = t[-1_000_000:]
+    assert not np.allclose(np.diff(tail), 1 / 500.0, rtol=1e-9, atol=1e-12)
+    # a grid with one sample off by a thousandth of a step is still refused
+    bad = t[:2_000_000].copy()
+    bad[1_234_567] += 2e-6
+    with pytest.raises(InputError, match="sample 1234567 .* off the grid"):
+        averaged.uniform_step(bad)
+
+
+def test_a_day_long_run_is_simulated():
+    """simulate --duration 86400 runs (here at 5 Hz, the same code path as 500 Hz)."""
+    r = simulate(QUIET, ConstantRate(60 * DEG), duration=86400.0, sample_rate=5.0, rng=np.random.default_rng(0))
+    assert r.time.size == 432_001 and r.time[-1] == 86400.0
+    # a day of the seed gyro still follows the closed form: the mean rate is Adler's
+    slope = (r.pattern_angle[-1] - r.pattern_angle[0]) / 86400.0
+    assert slope == pytest.approx(QUIET.mean_precession_rate(60 * DEG), rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(amplitude_bandwidth=1e9), "amplitude_bandwidth must be at most 10000"),
+        (dict(quadrature_bandwidth=float("nan")), "quadrature_bandwidth must be finite"),
+        (dict(damping_ratio=0.0), "damping_ratio must be positive"),
+        (dict(amplitude="held"), "amplitude control must be one of"),
+    ],
+)
+def test_control_settings_are_bounded(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        ControlLoops(**kwargs)
+
+
+def test_memory_and_work_of_fast_loops_are_bounded():
+    """The fastest accepted loop allocates a bounded grid; one that would take hours is refused up front."""
+    fast_loops = ControlLoops(amplitude="loop", quadrature="loop", amplitude_bandwidth=1e4, quadrature_bandwidth=1e4)
+    t = np.arange(101) / 500.0
+    out = averaged.run(QUIET, ConstantRate(30 * DEG).angle, t, controls=fast_loops, progress=False)
+    assert np.all(np.isfinite(out)) and abs(out[-1, 1] - 1.0) < 1e-6
+    with pytest.raises(InputError, match="RK4 steps"):
+        averaged.run(QUIET, ConstantRate(30 * DEG).angle, averaged.time_grid(86400.0, 5.0), controls=fast_loops)

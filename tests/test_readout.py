@@ -54,3 +54,43 @@ def test_unwrap_pattern_angle_is_continuous_modulo_pi():
     assert readout.unwrap_pattern_angle(-1.5, 1.5) == pytest.approx(-1.5 + math.pi)
     assert readout.unwrap_pattern_angle(0.2, 0.1) == pytest.approx(0.2)
     assert readout.unwrap_pattern_angle(0.2, 0.1 - 3 * math.pi) == pytest.approx(0.2 - 3 * math.pi)
+
+
+@pytest.mark.parametrize(
+    "asymmetry, axis, misalignment, a, q, theta",
+    [(0.01, 0.3, 0.0, 1.0, 0.0, 0.7), (-0.2, -1.0, 0.05, 1.0, 0.3, -0.4), (0.0, 0.0, 0.1, 0.8, -0.1, 1.3)],
+)
+def test_pickoffs_distort_the_signals_before_demodulation(asymmetry, axis, misalignment, a, q, theta):
+    """Demodulating M r gives what measured_pendulum predicts from (theta, E, Q) and M, for any orbit."""
+    omega, n = 2 * math.pi * 4000.0, 64
+    t = np.arange(3 * n) / (4000.0 * n)
+    pos, _ = _orbit(a, q, theta, 0.0, omega, t)
+    m = readout.pickoff_matrix(asymmetry, axis, misalignment)
+    seen = pos @ m.T
+    cx, sx, cy, sy = readout.slow_variables(seen[:, 0], seen[:, 1], omega * t, n)
+    demod = readout.pendulum_frame(cx, sx, cy, sy)
+    predicted = readout.measured_pendulum(np.array([theta]), np.array([a * a + q * q]), np.array([2 * a * q]), m)
+    assert demod["theta"][0] == pytest.approx(predicted["theta"][0], abs=1e-12)
+    assert demod["energy"][0] == pytest.approx(predicted["energy"][0], rel=1e-12)
+    assert demod["quadrature"][0] == pytest.approx(predicted["quadrature"][0], abs=1e-12)
+    # Q scales with det M (an area), E with the gains along the axes
+    assert predicted["quadrature"][0] == pytest.approx(np.linalg.det(m) * 2 * a * q, abs=1e-12)
+
+
+def test_pickoff_angle_error_exact_form_and_its_expansion():
+    """theta_m - theta = -atan2((d/2) sin 2(theta - theta_g), 1 + (d/2) cos 2(theta - theta_g)) for a line orbit."""
+    theta = np.linspace(-3, 3, 601)
+    delta, axis = 0.1, 0.4
+    m = readout.pickoff_matrix(delta, axis, 0.0)
+    err = readout.pickoff_angle_error(theta, m)
+    u = 2 * (theta - axis)
+    np.testing.assert_allclose(err, -np.arctan2(0.5 * delta * np.sin(u), 1 + 0.5 * delta * np.cos(u)), atol=1e-15)
+    # first and second order: -(d/2) sin u + (d^2/8) sin 2u, third-order remainder
+    np.testing.assert_allclose(err, -0.5 * delta * np.sin(u) + delta**2 / 8 * np.sin(2 * u), atol=delta**3 / 20)
+    # misalignment alone: atan2(sin(theta + mu), cos theta) - theta = mu cos^2 theta + O(mu^2)
+    mu = 0.01
+    err = readout.pickoff_angle_error(theta, readout.pickoff_matrix(0.0, 0.0, mu))
+    np.testing.assert_allclose(err, np.arctan2(np.sin(theta + mu), np.cos(theta)) - theta, atol=1e-12)
+    np.testing.assert_allclose(err, mu * np.cos(theta) ** 2, atol=mu**2)
+    # a perfect readout has none
+    assert np.abs(readout.pickoff_angle_error(theta, readout.pickoff_matrix(0.0, 0.0, 0.0))).max() < 1e-15

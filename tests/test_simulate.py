@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 
+from cvgnav.averaged import ControlLoops
+from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
-from cvgnav.simulate import simulate
+from cvgnav.simulate import parse_temperature, rng_from_seed, simulate
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
 
@@ -60,3 +62,99 @@ def test_reference_segments_in_the_log(rng):
     assert frame.loc[inside, "time_s"].min() == pytest.approx(2.0)
     assert frame.loc[inside, "time_s"].max() == pytest.approx(4.0)
     np.testing.assert_allclose(frame.loc[inside, "table_angle_deg"], 10 * frame.loc[inside, "time_s"])
+
+
+# --- temperature (issue 11), seeds and ranges (issue 10) ---------------------------------------
+
+
+@pytest.mark.parametrize(
+    "spec, times, expected",
+    [
+        ("constant:25", [0.0, 50.0], [25.0, 25.0]),
+        ("ramp:20,40", [0.0, 5.0, 10.0], [20.0, 30.0, 40.0]),  # over the run (10 s here)
+        ("ramp:20,40@4", [0.0, 2.0, 9.0], [20.0, 30.0, 40.0]),  # then held
+        ("sine:30,5,8", [0.0, 2.0, 6.0], [30.0, 35.0, 25.0]),
+    ],
+)
+def test_temperature_profiles(spec, times, expected):
+    profile = parse_temperature(spec).over(10.0)
+    np.testing.assert_allclose(profile.temperature(np.array(times)), expected, atol=1e-12)
+    assert profile.describe() == spec
+
+
+def test_temperature_table(tmp_path):
+    path = tmp_path / "temp.csv"
+    path.write_text("time_s,temperature_c\n0,20\n10,30\n20,25\n")
+    profile = parse_temperature(str(path))
+    np.testing.assert_allclose(profile.temperature(np.array([-1.0, 5.0, 15.0, 99.0])), [20.0, 25.0, 27.5, 25.0])
+    path.write_text("time_s,temperature_c\n0,20\n10,nan\n")
+    with pytest.raises(InputError, match="row 2: column 'temperature_c' is not a finite number"):
+        parse_temperature(str(path))
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("ramp:20", "expected ramp:T_START,T_END"),
+        ("constant:hot", "temperature must be a number"),
+        ("constant:inf", "temperature must be finite"),
+        ("sine:20,1,0", "period must be positive"),
+        ("sine:20,1,5@3", "expected sine:MEAN,AMP,PERIOD"),
+        ("ramp:20,40@-1", "ramp length must be at least"),
+        ("warm", "bad temperature profile 'warm'"),
+    ],
+)
+def test_bad_temperature_profiles_are_one_line(spec, message):
+    with pytest.raises(InputError, match=message):
+        parse_temperature(spec)
+
+
+def test_temperature_is_logged_and_drives_the_damping(rng):
+    p = SEED_GYRO.replace(readout_noise=0.0, damping_mismatch_per_c=5e-4)
+    ramp = parse_temperature("ramp:15,35")
+    r = simulate(p, ConstantRate(180 * DEG), duration=20, rng=rng, temperature=ramp)
+    frame = r.to_frame()
+    assert list(frame.columns) == ["time_s", "gyro_angle_deg", "table_angle_deg", "pattern_angle_deg", "temperature_c"]
+    np.testing.assert_allclose(frame["temperature_c"], 15 + r.time)
+    assert r.settings["temperature"] == "ramp:15,35"
+    # the periodic error grows with Delta(1/tau)(T): the last 5 s against the first 5 s
+    e = r.indicated_error - np.polyval(np.polyfit(r.time, r.indicated_error, 1), r.time)
+    early, late = np.ptp(e[r.time < 5]), np.ptp(e[r.time > 15])
+    d_early, d_late = p.temperature_terms(np.array([17.5, 32.5]))[1]
+    assert late / early == pytest.approx(d_late / d_early, rel=0.05)
+    # without a profile nothing is logged and nothing changes
+    plain = simulate(SEED_GYRO, ConstantRate(180 * DEG), duration=2, rng=np.random.default_rng(1))
+    assert "temperature_c" not in plain.to_frame().columns and plain.temperature is None
+
+
+def test_temperature_coefficients_that_kill_the_damping_are_refused(rng):
+    p = SEED_GYRO.replace(mean_decay_rate_per_c=-0.02)
+    with pytest.raises(InputError, match="at 50 C the temperature coefficients"):
+        simulate(p, duration=1, rng=rng, temperature=parse_temperature("constant:50"))
+
+
+def test_seed_and_settings_are_checked(rng):
+    with pytest.raises(InputError, match="--seed must be a non-negative integer"):
+        simulate(SEED_GYRO, duration=1, rng=rng, seed=-1)
+    with pytest.raises(InputError, match="--seed must be a non-negative integer"):
+        rng_from_seed(-1)
+    assert rng_from_seed(3).standard_normal() == np.random.default_rng(3).standard_normal()
+    for kwargs, message in [
+        (dict(duration=float("inf")), "duration must be finite"),
+        (dict(duration=1e300), "duration must be at most"),
+        (dict(sample_rate=1e300), "sample rate must be at most"),
+        (dict(duration=-1.0), "must be positive"),
+        (dict(theta0=1e300), "theta0 must be at most"),
+        (dict(quadrature_ratio=2.0), "quadrature ratio must be at most"),
+        (dict(model="slow"), "model must be 'averaged' or 'fast'"),
+    ]:
+        with pytest.raises(InputError, match=message):
+            simulate(SEED_GYRO, rng=rng, **{"duration": 1.0, **kwargs})
+
+
+def test_forcer_asymmetry_needs_the_amplitude_loop(rng):
+    p = SEED_GYRO.replace(forcer_gain_asymmetry=0.01)
+    with pytest.raises(InputError, match="forcer_gain_asymmetry acts through the amplitude loop"):
+        simulate(p, duration=1, rng=rng)
+    loops = ControlLoops(amplitude="loop", quadrature="loop")
+    assert simulate(p, duration=1, rng=rng, controls=loops).time.size == 501
