@@ -63,6 +63,9 @@ class StreamResult:
         Conditions the user should know about.
     out : Path or None
         The corrected table written.
+    source : TurntableLog or None
+        The log's header as read: path, columns (no rows) and simulator
+        sidecar; what :meth:`calibration` records by default.
     """
 
     last: ekf.EkfCorrection
@@ -72,6 +75,7 @@ class StreamResult:
     nis_sum: float
     warnings: tuple = ()
     out: Path | None = None
+    source: TurntableLog | None = None
     method = "ekf"
 
     # --- what the whole log gives ---------------------------------------------------------------
@@ -118,19 +122,20 @@ class StreamResult:
         """
         return self.last.parameter_estimate()
 
-    def calibration(self, log: TurntableLog) -> Calibration:
+    def calibration(self, log: TurntableLog | None = None) -> Calibration:
         """The calibration of the whole log: :meth:`cvgnav.calibration.Calibration.from_ekf`.
 
         Parameters
         ----------
-        log : TurntableLog
-            The log (its first rows suffice: only its path and name are read).
+        log : TurntableLog, optional
+            The log (its first rows suffice: only its path and name are read);
+            default :attr:`source`.
 
         Returns
         -------
         Calibration
         """
-        return Calibration.from_ekf(self, log)
+        return Calibration.from_ekf(self, log if log is not None else self.source)
 
     # --- what is on disk ------------------------------------------------------------------------
     def _on_disk(self, what: str) -> InputError:
@@ -216,7 +221,7 @@ def correct_stream(
         from tqdm import tqdm
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
-    setup = state = last = None
+    setup = state = last = source = None
     k = None
     samples = reference = lock = 0
     nis_sum = 0.0
@@ -224,6 +229,7 @@ def correct_stream(
         for chunk in iter_log_chunks(path, chunk_rows):
             log = TurntableLog(frame=chunk, path=path, params=params)
             if setup is None:
+                source = TurntableLog(frame=chunk.iloc[:0], path=path, params=params)
                 k = validate.bryan_factor(bryan_factor) if bryan_factor is not None else log.bryan_factor()
                 if calibration is not None:
                     calibration.check_fits(log, k)
@@ -268,4 +274,5 @@ def correct_stream(
         nis_sum=nis_sum,
         warnings=tuple(ekf.filter_warnings(lock, samples, state)),
         out=Path(out),
+        source=source,
     )

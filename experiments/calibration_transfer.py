@@ -53,7 +53,7 @@ def transfer(seeds: int, out: Path) -> None:
                 rng=np.random.default_rng([1, seed]),
             )
             cal_log = TurntableLog.from_simulation(cal_sim)
-            cal = Calibration.from_ekf(ekf.correct_log(cal_log), cal_log)
+            cal = ekf.correct_log(cal_log).calibration(cal_log)
             field = simulate(
                 gyro, profile, duration=60, reference=ReferenceSegments(()), rng=np.random.default_rng([2, seed])
             )
@@ -120,7 +120,7 @@ def refinement(out: Path) -> None:
             rng=np.random.default_rng(30),
         )
         log = TurntableLog.from_simulation(field)
-        s = Calibration.from_ekf(apply_calibration(log, wrong), log).summary()
+        s = apply_calibration(log, wrong).calibration(log).summary()
         rows.append(s)
         print(
             f"{length:>14g}{s['damping_mismatch_per_s']:>22.6f}{s['damping_mismatch_sigma_per_s']:>10.1e}"

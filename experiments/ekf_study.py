@@ -102,15 +102,17 @@ def main(argv=None) -> int:
     fig, axes = plt.subplots(len(specs), 1, figsize=(9, 3 * len(specs)), sharex=True)
     nees_frames = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for ax, (name, spec) in zip(axes, specs.items()):
+        for ax, (name, spec) in zip(axes, specs.items(), strict=True):
             result = cs.run_monte_carlo(spec, runs=args.runs, seed=args.seed, executor=pool)
             lo, hi = result.nees_bounds()
+            z_delta, z_theta = result.damping_mismatch_error, result.theta_tau_error
             print(
                 f"{name}: {result.runs} runs, average NEES inside [{lo:.3f}, {hi:.3f}] at "
-                f"{100 * result.nees_fraction_inside():.1f} % of epochs; NIS {100 * result.nis_fraction_inside():.1f} %; "
+                f"{100 * result.nees_fraction_inside():.1f} % of epochs; "
+                f"NIS {100 * result.nis_fraction_inside():.1f} %; "
                 f"mean NEES {result.average_nees.mean():.3f} (n = {result.dim}); "
-                f"z(Delta) mean {result.damping_mismatch_error.mean():+.3f} std {result.damping_mismatch_error.std():.3f}; "
-                f"z(theta_tau) mean {result.theta_tau_error.mean():+.3f} std {result.theta_tau_error.std():.3f}"
+                f"z(Delta) mean {z_delta.mean():+.3f} std {z_delta.std():.3f}; "
+                f"z(theta_tau) mean {z_theta.mean():+.3f} std {z_theta.std():.3f}"
             )
             f = result.to_frame()
             f["experiment"] = name

@@ -178,7 +178,9 @@ def test_the_streamed_result_is_a_correction_result(tmp_path, log_path):
         res.to_frame()
     # its calibration is the whole log's
     log = read_log(log_path)
-    cal, whole = res.calibration(log), ekf.correct_log(log, settings=settings).calibration(log)
+    cal, whole = res.calibration(), ekf.correct_log(log, settings=settings).calibration(log)
+    assert res.source.path == log_path and res.source.has_pattern_angle and len(res.source.frame) == 0
+    assert cal.source_log == whole.source_log == str(log_path) and cal.source_log_sha256 == whole.source_log_sha256
     assert cal.states == whole.states
     np.testing.assert_allclose(cal.estimate, whole.estimate, rtol=1e-12, atol=0)
     np.testing.assert_allclose(cal.covariance, whole.covariance, rtol=1e-10, atol=1e-30)
