@@ -1,31 +1,41 @@
 """``cvgnav report LOG --out REPORT.html``: one self-contained HTML page about a log.
 
 What the log is (samples, rate, reference coverage, Bryan factor and where it
-came from), what each correction method makes of it (the
-:mod:`cvgnav.compare` table), and pictures: the run itself, every method's
-error, the filter's estimate of the damping mismatch converging, and the
-periodic error against the pattern angle. Figures are PNG embedded as
-base64, styles inline: the file can be mailed or archived as it is.
+came from) and the gyro's parameters; what each correction method makes of it
+(the :mod:`cvgnav.compare` table and overlay), each method's corrected error
+with the 1 sigma and 3 sigma band it reports; the filter: the error model it
+used, its damping-mismatch estimate converging, every state with its 3 sigma
+band and the simulator's value, the NIS over time against its chi-square
+bounds with the verdict, the whiteness of its innovations; the Allan
+deviation of the raw and corrected outputs with the IEEE 952 read-off; the
+periodic error against the pattern angle. Every method runs once (one
+:func:`cvgnav.compare.compare_log`). Figures (:mod:`cvgnav.report_figures`)
+are PNG embedded as base64, styles inline: the file can be mailed or archived
+as it is.
 """
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
-import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy import stats
 
 from cvgnav import __version__
+from cvgnav import report_figures as figures
+from cvgnav.consistency import NisTest, chi2_bounds, nis_test
+from cvgnav.errors import InputError
+from cvgnav.plots import png_base64
 from cvgnav.units import DEG, DEG_PER_H
 
 if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.compare import Comparison
+    from cvgnav.ekf import EkfCorrection
     from cvgnav.logio import TurntableLog
 
 STYLE = """
@@ -36,20 +46,13 @@ h2 { font-size: 1.2em; margin-top: 1.8em; color: #346; }
 table { border-collapse: collapse; margin: .6em 0; font-size: .9em; }
 th, td { padding: .25em .7em; border-bottom: 1px solid #ddd; }
 th { background: #eef2f6; text-align: left; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; font-family: ui-monospace, Menlo, monospace; }
+td.num { text-align: right; white-space: nowrap; font-variant-numeric: tabular-nums;
+         font-family: ui-monospace, Menlo, monospace; }
 .warn { background: #fff6e0; border-left: 4px solid #e0a000; padding: .4em .8em; margin: .4em 0; }
 img { max-width: 100%; border: 1px solid #eee; margin: .5em 0; }
 .small { color: #666; font-size: .85em; }
+.cols { display: flex; flex-wrap: wrap; gap: 0 2.5em; align-items: flex-start; }
 """
-
-
-def _png(fig) -> str:
-    import matplotlib.pyplot as plt
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=100)
-    plt.close(fig)
-    return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
 def _img(data: str, alt: str) -> str:
@@ -80,6 +83,15 @@ def _table(header, rows, numeric_from: int = 1) -> str:
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
+def _side_by_side(*tables: str) -> str:
+    return '<div class="cols">' + "".join(tables) + "</div>"
+
+
+def _halves(rows: list) -> tuple[list, list]:
+    middle = (len(rows) + 1) // 2
+    return rows[:middle], rows[middle:]
+
+
 @dataclass(frozen=True, eq=False)
 class Report:
     """A rendered report: ``html`` is the whole page."""
@@ -102,7 +114,7 @@ class Report:
         Path
             The file written.
         """
-        from cvgnav.logio import _atomic_write, check_writable
+        from cvgnav.outputs import _atomic_write, check_writable
 
         path = Path(path)
         check_writable([path], force=force)
@@ -110,147 +122,180 @@ class Report:
         return path
 
 
-def _overview_figure(log) -> str:
-    import matplotlib.pyplot as plt
-
-    t = log.time
-    ref = log.reference_mask
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
-    axes[0].plot(t, log.frame["gyro_angle_deg"], lw=0.8, label="gyro angle")
-    if ref.any():
-        axes[0].plot(t[ref], log.table_angle[ref] / DEG, ".", ms=1, color="C1", label="table angle (reference)")
-    axes[0].set_ylabel("angle, deg")
-    axes[0].legend(loc="best", fontsize=8)
-    # gyro rate over 0.1 s blocks: a picture of the profile without the readout noise
-    width = max(1, int(round(0.1 / max(float(np.median(np.diff(t))), 1e-9))))
-    n = (t.size - 1) // width
-    if n >= 1:
-        idx = np.arange(n + 1) * width
-        rate = np.diff(log.gyro_angle[idx]) / np.diff(t[idx]) / DEG
-        axes[1].step(t[idx[:-1]], rate, where="post", lw=0.8, color="C0")
-    axes[1].set_ylabel("gyro rate (0.1 s), deg/s")
-    axes[1].set_xlabel("time, s  (shaded: reference segments)")
-    from cvgnav.plots import shade_reference
-
-    for ax in axes:
-        shade_reference(ax, t, ref)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return _png(fig)
+# --- the filter's evidence -----------------------------------------------------------------
+MIN_UPDATES = 20
+"""Fewest reference updates the NIS windows and the whiteness are computed from."""
 
 
-def _convergence_figure(ekf_frame, truth_params, k: float) -> str:
-    import matplotlib.pyplot as plt
-
-    t = ekf_frame["time_s"].to_numpy()
-    c = ekf_frame["damping_mismatch_cos_per_s"].to_numpy()
-    s = ekf_frame["damping_mismatch_sin_per_s"].to_numpy()
-    sc = ekf_frame["damping_mismatch_cos_sigma_per_s"].to_numpy()
-    ss = ekf_frame["damping_mismatch_sin_sigma_per_s"].to_numpy()
-    amp = np.hypot(c, s)
-    sig = np.sqrt(0.5 * (sc**2 + ss**2))
-    theta = 0.5 * np.degrees(np.arctan2(s, c))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        theta_sig = np.degrees(np.where(amp > 0, sig / (2 * amp), np.nan))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    axes[0].plot(t, amp, color="C0", label="EKF estimate")
-    axes[0].fill_between(t, amp - 3 * sig, amp + 3 * sig, color="C0", alpha=0.2, label="3 sigma")
-    axes[1].plot(t, theta, color="C0")
-    axes[1].fill_between(t, theta - 3 * theta_sig, theta + 3 * theta_sig, color="C0", alpha=0.2)
-    if truth_params is not None:
-        axes[0].axhline(truth_params.damping_mismatch, color="k", lw=1, label="simulated truth")
-        axes[1].axhline(truth_params.theta_tau / DEG, color="k", lw=1)
-    final = amp[-1]
-    axes[0].set_ylim(0.0, max(final + 12 * sig[-1], 2 * final, 1e-6))  # the early, wide estimate runs off the top
-    axes[1].set_ylim(theta[-1] - 15, theta[-1] + 15)
-    axes[0].set_ylabel(r"$\Delta(1/\tau)$, 1/s")
-    axes[1].set_ylabel(r"$\theta_\tau$, deg")
-    for ax in axes:
-        ax.set_xlabel("time, s")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("The filter's damping-mismatch estimate as the log goes by")
-    fig.tight_layout()
-    return _png(fig)
+def _updates(result: EkfCorrection, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time, innovation y and its variance S of the updated samples, in order; refused when too few."""
+    run = result.run
+    updated = np.asarray(run.updated, bool) & np.isfinite(run.innovation)
+    count = int(np.count_nonzero(updated))
+    if count < MIN_UPDATES:
+        raise InputError(f"{what} needs at least {MIN_UPDATES} reference updates, got {count}")
+    return np.asarray(result.time)[updated], run.innovation[updated], run.innovation_variance[updated]
 
 
-def _pattern_figure(log, k: float, lsq_summary) -> str:
-    """Error rate against the pattern angle: the periodic bias is a function of theta, not of time."""
-    import matplotlib.pyplot as plt
+@dataclass(frozen=True, eq=False)
+class NisWindows:
+    """The NIS y^2/S of the reference updates, averaged over consecutive windows.
 
-    ref = log.reference_mask
-    t = log.time
-    theta = log.pattern_angle(k)
-    err = log.gyro_angle - log.table_angle
-    width = max(2, int(round(0.2 / max(float(np.median(np.diff(t))), 1e-9))))
-    idx = np.flatnonzero(ref)
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    if idx.size > 2 * width:
-        # error rate over short blocks of consecutive reference samples
-        starts = idx[:-width:width]
-        ends = starts + width
-        ok = ends < t.size
-        starts, ends = starts[ok], ends[ok]
-        ok = ref[ends] & (ends - starts == width)
-        starts, ends = starts[ok], ends[ok]
-        rate = (err[ends] - err[starts]) / (t[ends] - t[starts])
-        mid = 0.5 * (theta[starts] + theta[ends])
-        phase = np.degrees(np.mod(mid, np.pi))
-        ax.plot(phase, rate / DEG * 3600, ".", ms=2, alpha=0.5, label="measured (0.2 s blocks)")
-        if lsq_summary and lsq_summary.get("damping_mismatch_per_s") is not None:
-            amp = lsq_summary["damping_mismatch_per_s"]
-            th = math.radians(lsq_summary["theta_tau_deg"])
-            drift = (lsq_summary.get("drift_deg_per_h") or 0.0) * DEG_PER_H
-            grid = np.linspace(0, np.pi, 361)
-            model = -amp / (2 * k) * np.sin(2 * (grid - th)) + drift
-            ax.plot(
-                np.degrees(grid),
-                model / DEG * 3600,
-                color="C3",
-                lw=1.5,
-                label=r"lsq model $-\Delta(1/\tau)/(2k)\,\sin 2(\theta-\theta_\tau) + D$",
-            )
-        ax.legend(fontsize=8)
-    ax.set_xlabel(r"pattern angle $\theta$ mod 180, deg")
-    ax.set_ylabel("error rate, deg/h")
-    ax.set_title("The bias lives in the pattern angle")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return _png(fig)
+    Attributes
+    ----------
+    time : ndarray, shape (M,)
+        Mean sample time of each window, s.
+    mean : ndarray, shape (M,)
+        Mean NIS of each window.
+    bounds : (float, float)
+        Two-sided 95 % bounds of a window's mean, chi2.ppf(., W) / W.
+    window : int
+        Updates per window W.
+    test : NisTest
+        The whole run's test (:func:`cvgnav.consistency.nis_test`).
+    """
+
+    time: np.ndarray
+    mean: np.ndarray
+    bounds: tuple[float, float]
+    window: int
+    test: NisTest
+
+    @property
+    def fraction_inside(self) -> float:
+        """Fraction of windows whose mean lies inside the bounds (about 0.95 when consistent)."""
+        return float(np.mean((self.mean >= self.bounds[0]) & (self.mean <= self.bounds[1])))
 
 
-def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Report:
-    """Run every method on ``log`` and render the report page.
+def nis_windows(result: EkfCorrection, *, window: int | None = None) -> NisWindows:
+    """Windowed mean NIS of a filter run on its reference samples.
 
     Parameters
     ----------
-    log : TurntableLog
-        Needs reference samples (the methods are scored against them).
-    bryan_factor : float, optional
-        k; default ``log.bryan_factor()`` (DESIGN 5.2).
+    result : EkfCorrection
+        The filter's result (``run.innovation``, ``run.innovation_variance``, ``run.updated``).
+    window : int, optional
+        Updates per window; default a twentieth of the updates, between 20 and 500.
 
     Returns
     -------
-    Report
+    NisWindows
+
+    Raises
+    ------
+    InputError
+        Fewer than 20 updates.
+
+    Notes
+    -----
+    nu_k = y_k^2 / S_k ~ chi2(1) for a consistent filter, so the mean of W of
+    them lies in [chi2.ppf(0.025, W), chi2.ppf(0.975, W)] / W with probability 0.95.
     """
-    import matplotlib
+    time, y, S = _updates(result, "the NIS over time")
+    count = y.size
+    window = window or int(min(500, max(20, count // 20)))
+    test = nis_test(y, S, window=window)
+    nis = (y**2 / S)[: (count // window) * window]
+    time = time[: nis.size]
+    return NisWindows(
+        time=time.reshape(-1, window).mean(axis=1),
+        mean=nis.reshape(-1, window).mean(axis=1),
+        bounds=chi2_bounds(1, window),
+        window=window,
+        test=test,
+    )
 
-    matplotlib.use("Agg")
-    from cvgnav.compare import compare_log
-    from cvgnav.workflow import resolve_bryan_factor
 
-    k, k_source = resolve_bryan_factor(log, bryan_factor)
-    comparison = compare_log(log, bryan_factor=bryan_factor)
-    frame = comparison.to_frame()
-    t = log.time
+@dataclass(frozen=True, eq=False)
+class Whiteness:
+    """Normalised autocorrelation of the normalised innovation sequence.
+
+    Attributes
+    ----------
+    lags : ndarray of int, shape (L,)
+        1 .. L, in updates.
+    autocorrelation : ndarray, shape (L,)
+        r_k = sum nu_i nu_{i+k} / sum nu_i^2 of the mean-removed sequence.
+    band : float
+        1.96 / sqrt(N): the 95 % band of r_k for a white sequence of N updates.
+    samples : int
+        N.
+    """
+
+    lags: np.ndarray
+    autocorrelation: np.ndarray
+    band: float
+    samples: int
+
+    @property
+    def fraction_outside(self) -> float:
+        """Fraction of lags with |r_k| beyond the band (about 0.05 for a white sequence)."""
+        return float(np.mean(np.abs(self.autocorrelation) > self.band))
+
+    @property
+    def allowed_outside(self) -> int:
+        """Most lags outside the band that a white sequence gives at 95 % (binomial(L, 0.05))."""
+        return int(stats.binom.ppf(0.95, self.lags.size, 0.05))
+
+    @property
+    def ljung_box(self) -> tuple[float, float]:
+        """The portmanteau statistic Q = N (N + 2) sum r_k^2 / (N - k) and its p-value against chi2(L)."""
+        n = self.samples
+        q = float(n * (n + 2) * np.sum(self.autocorrelation**2 / (n - self.lags)))
+        return q, float(stats.chi2.sf(q, self.lags.size))
+
+    @property
+    def white(self) -> bool:
+        """Whether the Ljung-Box test accepts whiteness at the 5 % level (p >= 0.05)."""
+        return self.ljung_box[1] >= 0.05
+
+
+def innovation_whiteness(result: EkfCorrection, *, max_lag: int | None = None) -> Whiteness:
+    """Whiteness of a filter's normalised innovations y / sqrt(S), in update order.
+
+    Parameters
+    ----------
+    result : EkfCorrection
+        The filter's result.
+    max_lag : int, optional
+        Largest lag L, in updates; default min(50, N // 5).
+
+    Returns
+    -------
+    Whiteness
+
+    Raises
+    ------
+    InputError
+        Fewer than 20 updates.
+
+    Notes
+    -----
+    For an optimal filter the innovations are white (Bar-Shalom et al. 2001,
+    sec. 5.4): r_k ~ N(0, 1/N), so 95 % of the lags lie within 1.96/sqrt(N),
+    and the Ljung-Box statistic Q = N (N + 2) sum_k r_k^2 / (N - k) is
+    chi2(L) (Ljung and Box 1978), the verdict of :attr:`Whiteness.white`.
+    """
+    _, y, S = _updates(result, "the innovation whiteness")
+    nu = y / np.sqrt(S)
+    nu = nu - nu.mean()
+    max_lag = max_lag or int(min(50, nu.size // 5))
+    lags = np.arange(1, max_lag + 1)
+    power = float(np.dot(nu, nu))
+    r = np.array([np.dot(nu[:-k], nu[k:]) / power for k in lags])
+    return Whiteness(lags=lags, autocorrelation=r, band=1.96 / math.sqrt(nu.size), samples=int(nu.size))
+
+
+def _pm(row: dict, key: str, sigma_key: str, digits: int) -> str:
+    value, sigma = row.get(key), row.get(sigma_key)
+    if value is None or not np.isfinite(value):
+        return "&ndash;"
+    return f"{_fmt(value, digits)} &plusmn; {_fmt(sigma, 2)}"
+
+
+def _log_section(log: TurntableLog, k: float, k_source: str) -> list[str]:
+    t, ref = log.time, log.reference_mask
     dt = np.diff(t)
-    ref = log.reference_mask
-    parts = [
-        f"<h1>cvgnav report: {html.escape(Path(log.name).name)}</h1>",
-        f'<p class="small">cvgnav {__version__}, {datetime.now(timezone.utc).isoformat(timespec="seconds")}'
-        f", log <code>{html.escape(log.name)}</code></p>",
-    ]
-
     rows = [
         ("samples", _fmt(int(t.size))),
         ("duration", f"{_fmt(float(t[-1] - t[0]))} s"),
@@ -268,40 +313,50 @@ def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Rep
             else "derived as -k &times; gyro angle (theta_tau relative to the first sample)",
         ),
     ]
-    parts.append("<h2>The log</h2>" + _table(["", "value"], rows))
-    parts.append(_img(_overview_figure(log), "the run"))
+    return ["<h2>The log</h2>", _table(["", "value"], rows), _img(figures.overview_figure(log), "the run")]
 
-    parts.append("<h2>The corrections</h2>")
-    parts.append(
-        "<p>RMS of the corrected angle minus the table reference on the reference samples"
-        + (", and minus the simulator's true case angle on every sample" if comparison.true_angle is not None else "")
-        + ". <em>improvement</em> is the uncorrected gyro's RMS over the method's; "
-        "<em>vs thesis</em> the thesis method's over the method's.</p>"
-    )
-    header = ["method", "RMS vs ref, deg"]
+
+def _parameters_section(log: TurntableLog) -> list[str]:
+    from cvgnav.params import SEED_GYRO
+
+    if log.params is not None:
+        params, source = log.params, "the simulator's sidecar: the truth this log was simulated with"
+    else:
+        params, source = SEED_GYRO, "no sidecar beside the log: the seed gyro's values, not this log's truth"
+    rows = [(html.escape(label), _fmt(value, 6), html.escape(unit)) for label, value, unit in params.describe_rows()]
+    return [
+        "<h2>The gyro parameters</h2>",
+        f'<p class="small">From {html.escape(source, quote=False)}.</p>',
+        _side_by_side(*(_table(["parameter", "value", "unit"], half) for half in _halves(rows))),
+    ]
+
+
+def _corrections_section(log: TurntableLog, comparison: Comparison) -> list[str]:
+    frame = comparison.to_frame()
     has_truth = "rms_vs_truth_deg" in frame
-    if has_truth:
-        header.append("RMS vs truth, deg")
-    header += ["improvement", "vs thesis", "Δ(1/τ), 1/s", "θ_τ, deg", "drift, deg/h"]
+    parts = [
+        "<h2>The corrections</h2>",
+        "<p>RMS of the corrected angle minus the table reference on the reference samples"
+        + (", and minus the simulator's true case angle on every sample" if has_truth else "")
+        + "; <em>detrended</em> forgives each method a line against the reference. "
+        "<em>improvement</em> is the uncorrected gyro's RMS over the method's; "
+        "<em>vs thesis</em> the thesis method's over the method's.</p>",
+    ]
+    header = ["method", "RMS vs ref, deg"] + (["RMS vs truth, deg"] if has_truth else [])
+    header += ["RMS detrended, deg", "improvement", "vs thesis", "Δ(1/τ), 1/s", "θ_τ, deg", "drift, deg/h"]
     rows, notes = [], []
-
-    def pm(row, key, skey, digits):
-        v, sv = row.get(key), row.get(skey)
-        if v is None or not np.isfinite(v):
-            return "&ndash;"
-        return f"{_fmt(v, digits)} &plusmn; {_fmt(sv, 2)}"
-
     for name, row in frame.iterrows():
         row = row.to_dict()
         cells = [html.escape(str(name)), _fmt(row.get("rms_vs_reference_deg"))]
         if has_truth:
             cells.append(_fmt(row.get("rms_vs_truth_deg")))
         cells += [
+            _fmt(row.get("rms_detrended_deg")),
             _fmt(row.get("improvement"), 3),
             _fmt(row.get("vs_thesis"), 3),
-            pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", 5),
-            pm(row, "theta_tau_deg", "theta_tau_sigma_deg", 4),
-            pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", 3),
+            _pm(row, "damping_mismatch_per_s", "damping_mismatch_sigma_per_s", 5),
+            _pm(row, "theta_tau_deg", "theta_tau_sigma_deg", 4),
+            _pm(row, "drift_deg_per_h", "drift_sigma_deg_per_h", 3),
         ]
         rows.append(cells)
         if row.get("note"):
@@ -315,17 +370,144 @@ def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Rep
             f"θ_τ = {p.theta_tau / DEG:.4g} deg, drift = {p.drift / DEG_PER_H:.3g} deg/h, "
             f"readout noise {p.readout_noise / DEG:.3g} deg.</p>"
         )
-    with tempfile.TemporaryDirectory() as tmp:
-        png = comparison.plot(Path(tmp) / "compare.png")
-        parts.append(_img(base64.b64encode(png.read_bytes()).decode("ascii"), "methods compared"))
+    parts.append(_img(png_base64(comparison.figure()), "methods compared"))
+    parts.append(
+        "<p>Each method's corrected error with the band of the sigma it reports "
+        "(the error is against the truth where the sidecar has it, else against the reference; "
+        "against the reference the table's own noise adds to it).</p>"
+    )
+    parts.append(_img(figures.method_errors_figure(comparison), "corrected error with its sigma bands"))
+    return parts
 
-    ekf_score = next((s for s in comparison.scores if s.method == "ekf" and s.corrected is not None), None)
-    if ekf_score is not None:
-        parts.append("<h2>The filter</h2>")
-        parts.append(_img(_convergence_figure(ekf_score.result.to_frame(), log.params, k), "EKF convergence"))
+
+def _error_model_rows(result: EkfCorrection) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    summary = result.summary()
+    model = summary.get("error_model")
+    source = "summary key error_model" if model is not None else "the model's state names (no error_model key)"
+    model = result.model.state_names if model is None else model
+    if isinstance(model, dict):
+        rows = [(html.escape(str(key)), _fmt(value)) for key, value in model.items()]
+    else:
+        rows = [("states", html.escape(", ".join(str(name) for name in model)))]
+    rows.insert(0, ("from", html.escape(source)))
+    for key in ("consistent", "mean_nis", "readout_noise_deg", "readout_noise_estimated", "smoothed"):
+        if key in summary:
+            rows.append((key, _fmt(summary[key])))
+    knobs = [
+        (key.removeprefix("setting_"), _fmt(value)) for key, value in summary.items() if key.startswith("setting_")
+    ]
+    return rows, knobs
+
+
+def _nis_verdict(windows: NisWindows, summary: dict) -> str:
+    test = windows.test
+    low, high = test.bounds
+    side = "inside" if test.inside else ("above" if test.mean > high else "below")
+    meaning = {
+        "inside": "the innovations are as large as the filter says",
+        "above": "the innovations are larger than the filter says (over-confident, or a model that misses the data)",
+        "below": "the innovations are smaller than the filter says (its noise settings are pessimistic)",
+    }[side]
+    words = (
+        f"Mean NIS {test.mean:.3f} over {test.updates:,} reference updates, {side} its two-sided 95 % bounds "
+        f"[{low:.3f}, {high:.3f}]: {meaning}. {100 * windows.fraction_inside:.0f} % of the windows of "
+        f"{windows.window} updates lie inside their own bounds [{windows.bounds[0]:.3f}, {windows.bounds[1]:.3f}] "
+        "(95 % expected)."
+    )
+    if "consistent" in summary:
+        verdict = "consistent" if summary["consistent"] else "NOT consistent"
+        return f"<p><b>The filter's consistency test: {verdict}</b> (summary key <code>consistent</code>). {words}</p>"
+    verdict = "consistent" if test.inside else "NOT consistent"
+    return f"<p><b>Verdict: {verdict}</b> (the mean NIS against its bounds). {words}</p>"
+
+
+def _whiteness_words(whiteness: Whiteness) -> str:
+    outside = int(round(whiteness.fraction_outside * whiteness.lags.size))
+    q, p_value = whiteness.ljung_box
+    verdict = "white" if whiteness.white else "NOT white"
+    return (
+        f"<p><b>Innovations {verdict}</b> (Ljung-Box Q = {q:.1f} over {whiteness.lags.size} lags, "
+        f"p = {p_value:.3g}; white at the 5 % level when p &ge; 0.05): {outside} of {whiteness.lags.size} lags "
+        f"({100 * whiteness.fraction_outside:.1f} %) lie outside &plusmn;1.96/&radic;N, where a white sequence "
+        f"leaves 5 % (at most {whiteness.allowed_outside} at 95 %). Correlated innovations mean the filter "
+        "leaves structure in the data that its model does not describe.</p>"
+    )
+
+
+def _filter_section(log: TurntableLog, result: EkfCorrection) -> list[str]:
+    parts = ["<h2>The filter</h2>", "<h3>The error model it used</h3>"]
+    model, knobs = _error_model_rows(result)
+    parts.append(_side_by_side(_table(["", "value"], model), _table(["setting", "value"], knobs)))
+    parts.append(_img(figures.convergence_figure(result, log.params), "EKF convergence"))
+    truth = figures.sidecar_true_states(log, result)
+    parts.append(_img(figures.states_figure(result, truth), "filter states with 3 sigma"))
+    parts.append("<h3>Consistency: the NIS over time</h3>")
+    try:
+        windows = nis_windows(result)
+        whiteness = innovation_whiteness(result)
+    except InputError as exc:
+        return parts + [f'<div class="warn">{html.escape(str(exc))}</div>']
+    parts.append(_nis_verdict(windows, result.summary()))
+    parts.append(_img(figures.nis_figure(windows), "NIS over time against chi-square bounds"))
+    parts.append("<h3>Innovation whiteness</h3>")
+    parts.append(_whiteness_words(whiteness))
+    parts.append(_img(figures.whiteness_figure(whiteness), "innovation whiteness"))
+    return parts
+
+
+def _allan_section(comparison: Comparison) -> list[str]:
+    parts = ["<h2>Allan deviation of the raw and corrected outputs</h2>"]
+    try:
+        curves, terms, what = figures.output_allan_deviations(comparison)
+    except InputError as exc:
+        return parts + [f'<div class="warn">No Allan deviation: {html.escape(str(exc))}</div>']
+    parts.append(
+        f"<p>Overlapping Allan deviation (allantools) of each output's error against {html.escape(what)}, "
+        "read off by IEEE Std 952: N is the slope -1/2 line at &tau; = 1 s, Q the readout (white angle) noise, "
+        "B the curve's minimum / 0.664 (&le;: the curve has no flat part in range, an upper bound). "
+        "Inside reference segments the filter is tied to the reference, so there its long-&tau; values "
+        "describe the reference more than the gyro.</p>"
+    )
+    rows = [(html.escape(name), html.escape(read.describe())) for name, read in terms.items()]
+    parts.append(_table(["output", "IEEE 952 read-off"], rows, numeric_from=2))
+    parts.append(_img(figures.allan_figure(curves, terms, what), "Allan deviation of raw and corrected outputs"))
+    return parts
+
+
+def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Report:
+    """Run every method on ``log`` and render the report page.
+
+    Parameters
+    ----------
+    log : TurntableLog
+        Needs reference samples (the methods are scored against them).
+    bryan_factor : float, optional
+        k; default ``log.bryan_factor()`` (DESIGN 5.2).
+
+    Returns
+    -------
+    Report
+    """
+    from cvgnav.compare import compare_log
+    from cvgnav.workflow import resolve_bryan_factor
+
+    k, k_source = resolve_bryan_factor(log, bryan_factor)
+    comparison = compare_log(log, bryan_factor=bryan_factor)
+    parts = [
+        f"<h1>cvgnav report: {html.escape(Path(log.name).name)}</h1>",
+        f'<p class="small">cvgnav {__version__}, {datetime.now(timezone.utc).isoformat(timespec="seconds")}'
+        f", log <code>{html.escape(log.name)}</code></p>",
+    ]
+    parts += _log_section(log, k, k_source)
+    parts += _parameters_section(log)
+    parts += _corrections_section(log, comparison)
+    ekf = next((s.result for s in comparison.scores if s.method == "ekf" and s.corrected is not None), None)
+    if ekf is not None:
+        parts += _filter_section(log, ekf)
+    parts += _allan_section(comparison)
     lsq = next((s.summary for s in comparison.scores if s.method == "lsq" and s.corrected is not None), None)
     parts.append("<h2>The periodic bias against the pattern angle</h2>")
-    parts.append(_img(_pattern_figure(log, k, lsq), "error rate against pattern angle"))
+    parts.append(_img(figures.pattern_figure(log, k, lsq), "error rate against pattern angle"))
     body = "\n".join(parts)
     page = (
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
