@@ -70,7 +70,6 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     p = SEED_GYRO
-    k = p.bryan_factor
     print(
         f"seed gyro: Delta w/(2k) = {p.dead_zone_rate / DEG:.2f} deg/s, "
         f"Delta w/(2 sqrt2 k) = {p.dead_zone_rate / math.sqrt(2) / DEG:.2f} deg/s, "

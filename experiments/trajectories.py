@@ -60,7 +60,8 @@ def trajectory(quadrature_ratio: float, q_mismatch: float, theta0: float = 0.0):
         ConstantRate(rate),
         np.array([0.0, duration]),
         controls=ControlLoops(amplitude="off", quadrature="off"),
-        options=fast.FastOptions(steps_per_cycle=STEPS),
+        # the PLL only reads out here (no forces); its bandwidth must suit a 20 Hz carrier
+        options=fast.FastOptions(steps_per_cycle=STEPS, pll_bandwidth=0.01 * F_R),
         theta0=theta0,
         quadrature_ratio=quadrature_ratio,
         record_steps=CYCLES * STEPS,
@@ -89,7 +90,7 @@ def main() -> None:
     fig_all, axes = plt.subplots(2, 3, figsize=(12, 8))
     ideal, _ = trajectory(0.0, 0.0)
     ideal_last = ideal[(CYCLES - 1) * STEPS : CYCLES * STEPS]
-    for ax_all, (name, (title, qr, dq)) in zip(axes.flat, CASES.items()):
+    for ax_all, (name, (title, qr, dq)) in zip(axes.flat, CASES.items(), strict=False):
         traj, rate = trajectory(qr, dq)
         fig, ax = plt.subplots(figsize=(5, 5))
         last = traj[(CYCLES - 1) * STEPS : CYCLES * STEPS]

@@ -480,6 +480,23 @@ def test_asymmetries_drift_through_the_amplitude_loop(changes, amplitude):
     assert abs(_drift_coefficients(th_ideal, t, rate, [(2, axis)])[0]) < 0.01 * abs(closed)
 
 
+def test_pickoff_misalignment_biases_the_amplitude_loop():
+    """Loop mode: a force axis mu cos^2 theta off the pattern turns it at (mu/tau) cos^2 theta, a bias mu/(2 tau)."""
+    p = SEED_GYRO.replace(quality_factor_mismatch=0.0, pickoff_misalignment=0.2 * DEG)
+    rate, t = 30 * DEG, np.arange(0, 20.0, 0.01)
+    keep = t > 1.0
+    expected = p.pickoff_misalignment / (2 * p.tau)
+    for theta in (
+        fast.run(p, ConstantRate(rate), t, controls=LOOPS).column("true_theta"),
+        averaged.run(p, ConstantRate(rate).angle, t, controls=LOOPS)[:, 0],
+    ):
+        drift = np.gradient(theta, t) + K * rate
+        x = np.column_stack([np.cos(2 * theta[keep]), np.sin(2 * theta[keep]), np.ones(keep.sum())])
+        c2, s2, bias = np.linalg.lstsq(x, drift[keep], rcond=None)[0]
+        assert bias == pytest.approx(expected, rel=0.02) and c2 == pytest.approx(expected, rel=0.02)
+        assert abs(s2) < 0.02 * expected
+
+
 def test_temperature_moves_damping_as_its_coefficients_say():
     """A 20 -> 40 degC ramp through d Delta(1/tau)/dT, d theta_tau/dT, d(1/tau)/dT: fast = averaged = closed form."""
     from cvgnav.simulate import parse_temperature
