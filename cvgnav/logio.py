@@ -1,44 +1,35 @@
-"""Turntable log I/O (DESIGN 5.1): reading, repairing and the simulator's sidecar files.
+"""Turntable log I/O (DESIGN 5.1): reading, repairing, and the simulator's sidecar files.
 
 A log is a CSV or Parquet table with ``time_s`` and ``gyro_angle_deg``, and
 optionally ``table_angle_deg`` (NaN outside reference segments) and
-``pattern_angle_deg``; other columns are carried through untouched.
+``pattern_angle_deg``; other columns are carried through untouched. Every
+problem with a file is one :class:`~cvgnav.errors.InputError` line naming
+the file, the row or the column; rows are counted from 1 for the first data
+row (line 2 of a CSV file). Writing lives in :mod:`cvgnav.outputs`.
 
-Sidecars (:func:`sidecar_paths`). When the simulator writes a log it also
-writes, beside it, a ``.sim.json`` (format version, gyro parameters,
-simulation settings) and a truth table (the true rate, case angle, pattern
-angle, energy and quadrature), so that experiments can score against truth:
+Sidecars. Beside a simulated log the simulator writes a ``.sim.json``
+(format, gyro parameters, settings) and a truth table (true rate, case and
+pattern angle, energy, quadrature), named by :func:`sidecar_paths`:
+``run.csv`` gets ``run.sim.json`` and ``run.truth.csv``, ``run.parquet`` gets
+``run.parquet.sim.json`` and ``run.parquet.truth.parquet``, so the logs of
+one stem never share one. A Parquet log falls back to the old names
+(``run.sim.json``, ``run.truth.parquet``) only when its own are absent and no
+``run.csv`` owns them (:func:`find_sidecars`). Correction methods read only
+the Bryan factor; :attr:`TurntableLog.truth` reads the truth file on first
+use, so a damaged or huge truth file cannot stop a correction.
 
-- ``run.csv`` gets ``run.sim.json`` and ``run.truth.csv``;
-- ``run.parquet`` gets ``run.parquet.sim.json`` and ``run.parquet.truth.parquet``,
-
-so a CSV and a Parquet log of one stem never share a sidecar. Parquet logs
-written under the old names (``run.sim.json``, ``run.truth.parquet``) are
-still read: the old names are used for a Parquet log only when the new ones
-are absent and no ``run.csv`` exists to own them (:func:`find_sidecars`).
-Correction methods never read the truth; they read only the Bryan factor
-from the sidecar. :attr:`TurntableLog.truth` loads the truth file on first
-use, so only what scores against truth reads it, and a damaged or huge truth
-file cannot stop a correction.
-
-Repairs. Every reader (:func:`read_log` and the chunked :func:`iter_log_chunks`
-of the streamed filter) passes the rows through one
-:class:`cvgnav.repair.LogRepairer`: angle columns logged modulo a turn are
-unwrapped, a single glitch row is skipped, and what cannot be repaired by
-rule is refused; the same numbers come out whatever the chunk size. What was
-done is on the result: :attr:`TurntableLog.repairs` (warning lines) and
-:attr:`TurntableLog.repair_counts`, or the same attributes of
-:class:`LogChunks` once it is exhausted. A ``time_s`` of timestamps (a Parquet
-timestamp column, naive or with a time zone, or ISO 8601 text in a CSV) is
-converted to seconds from the first sample, with a warning.
-
-Every problem with a file is one :class:`~cvgnav.errors.InputError` line
-naming the file, the row or the column. Rows are counted from 1 for the
-first data row (line 2 of a CSV file). Writing lives in :mod:`cvgnav.outputs`.
+Repairs. Every reader, :func:`read_log` and the chunked :func:`iter_log_chunks`
+of the streamed filter, checks the rows and passes them through one
+:class:`cvgnav.repair.LogRepairer` (see :mod:`cvgnav.repair` for the rules):
+wrapped angles unwrapped, a single glitch row skipped, timestamps made
+seconds, the rest refused; the same numbers whatever the chunk size. What
+was done is on :attr:`TurntableLog.repairs` (warning lines) and
+:attr:`TurntableLog.repair_counts`, or on the exhausted :class:`LogChunks`.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,9 +37,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from cvgnav import validate
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
-from cvgnav.repair import LogRepairer
+from cvgnav.repair import LogRepairer, validate_chunk
 from cvgnav.units import DEG
 
 REQUIRED = ("time_s", "gyro_angle_deg")
@@ -57,8 +49,6 @@ SIDECAR_FORMAT = "cvgnav-sim/1"
 CSV_SUFFIXES = (".csv",)
 PARQUET_SUFFIXES = (".parquet", ".pq")
 DEFAULT_CHUNK_ROWS = 1_000_000
-TIME_LIMIT_S = 1e12
-"""Largest |time_s| accepted, s (31 700 years: Unix times fit, 1e300 does not)."""
 
 
 def _kind(path: Path) -> str:
@@ -167,18 +157,9 @@ class TurntableLog:
         repair_counts: dict[str, int] | None = None,
         skipped_rows: tuple[int, ...] = (),
     ):
-        values = {
-            "frame": frame,
-            "path": path,
-            "params": params,
-            "settings": settings,
-            "truth_path": truth_path,
-            "repairs": tuple(repairs),
-            "repair_counts": dict(repair_counts or {}),
-            "skipped_rows": tuple(skipped_rows),
-            "_truth": _UNREAD if truth is None and truth_path is not None else truth,
-        }
-        for name, value in values.items():
+        truth = _UNREAD if truth is None and truth_path is not None else truth
+        given = (frame, path, params, settings, truth_path, tuple(repairs), dict(repair_counts or {}))
+        for name, value in zip(self.__slots__, (*given, tuple(skipped_rows), truth), strict=True):
             object.__setattr__(self, name, value)
 
     def __setattr__(self, name, value):
@@ -197,7 +178,13 @@ class TurntableLog:
             When the truth file cannot be read or does not match the log's rows.
         """
         if self._truth is _UNREAD:
-            object.__setattr__(self, "_truth", _load_truth(self.truth_path, self))
+            truth = _read_table(self.truth_path)
+            if self.skipped_rows and len(truth) == len(self.frame) + len(self.skipped_rows):
+                truth = truth.drop(index=truth.index[np.asarray(self.skipped_rows) - 1]).reset_index(drop=True)
+            t = pd.to_numeric(truth.get("time_s", pd.Series(dtype=float)), errors="coerce").to_numpy(dtype=float)
+            if "true_case_angle_deg" not in truth or t.shape != self.time.shape or not np.allclose(t, self.time):
+                raise InputError(f"{self.truth_path}: truth file does not match the rows of {self.name}")
+            object.__setattr__(self, "_truth", truth)
         return self._truth
 
     @property
@@ -240,9 +227,6 @@ class TurntableLog:
         bryan_factor : float, optional
             k for the derived angle; default :meth:`bryan_factor`.
 
-        Returns
-        -------
-        ndarray, shape (N,)
         """
         if self.has_pattern_angle:
             return self.frame["pattern_angle_deg"].to_numpy(dtype=float) * DEG
@@ -256,15 +240,9 @@ class TurntableLog:
         override : float, optional
             ``--bryan-factor``.
 
-        Returns
-        -------
-        float
-            k.
         """
         if override is not None:
-            if not 0.0 < override <= 1.0:
-                raise InputError(f"--bryan-factor must lie in (0, 1], got {override}")
-            return float(override)
+            return validate.bryan_factor(override)
         if self.params is not None:
             return self.params.bryan_factor
         return SEED_GYRO.bryan_factor
@@ -284,159 +262,13 @@ class TurntableLog:
         ----------
         result : SimulationResult
             A simulated run.
-
-        Returns
-        -------
-        TurntableLog
         """
         return cls(
             frame=result.to_frame(), params=result.params, truth=result.truth_frame(), settings=dict(result.settings)
         )
 
 
-def _load_truth(truth_path: Path, log: TurntableLog) -> pd.DataFrame:
-    """Read a truth file and drop the rows the reader skipped; refuse one that does not match the log."""
-    truth = _read_table(truth_path)
-    if log.skipped_rows and len(truth) == len(log.frame) + len(log.skipped_rows):
-        truth = truth.drop(index=truth.index[np.asarray(log.skipped_rows) - 1]).reset_index(drop=True)
-    if "time_s" not in truth or "true_case_angle_deg" not in truth:
-        raise InputError(f"{truth_path}: not a cvgnav truth file (needs time_s and true_case_angle_deg)")
-    t = pd.to_numeric(truth["time_s"], errors="coerce").to_numpy(dtype=float)
-    if len(truth) != len(log.frame) or not np.allclose(t, log.frame["time_s"].to_numpy(dtype=float)):
-        raise InputError(f"{truth_path}: truth file does not match the rows of {log.name}")
-    return truth
-
-
 # --- reading -----------------------------------------------------------------
-
-
-def _numbers(raw: pd.Series, path: Path, first_row: int, name: str) -> np.ndarray:
-    """A column as floats; refuses text that is not a number and timestamps in an angle column."""
-    if pd.api.types.is_datetime64_any_dtype(raw) or pd.api.types.is_timedelta64_dtype(raw):
-        raise InputError(f"{path}: column '{name}' holds timestamps, not numbers")
-    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
-    unparsable = np.isnan(values) & ~raw.isna().to_numpy()
-    if unparsable.any():
-        i = int(np.argmax(unparsable))
-        raise InputError(f"{path}: row {first_row + i}, column '{name}': {raw.iloc[i]!r} is not a number")
-    return values
-
-
-_ZONE = r"\d:\d\d(?::\d\d(?:\.\d*)?)?\s*(?:Z|[+-]\d\d(?::?\d\d)?)$"
-
-
-def _time_seconds(raw: pd.Series, path: Path, first_row: int, state: dict) -> np.ndarray:
-    """``time_s`` as float seconds; timestamps become seconds from the log's first sample (UTC if zoned)."""
-    kind, ns = "number", None
-    if pd.api.types.is_datetime64_any_dtype(raw):
-        kind, aware = "timestamps", getattr(raw.dt, "tz", None) is not None
-        ns = raw.dt.tz_convert("UTC").dt.tz_localize(None) if aware else raw
-    elif pd.api.types.is_timedelta64_dtype(raw):
-        kind, aware, ns = "durations", False, raw
-    elif not pd.api.types.is_numeric_dtype(raw) and not pd.api.types.is_bool_dtype(raw):
-        numbers = pd.to_numeric(raw, errors="coerce")
-        if (numbers.isna() & raw.notna()).any():
-            text = raw.astype("string").str.strip()
-            zoned = text.str.contains(_ZONE, regex=True, na=False)
-            aware = bool(zoned.any())
-            if aware and not zoned[text.notna()].all():
-                i = int(np.argmax((~zoned & text.notna()).to_numpy()))
-                raise InputError(
-                    f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} has no time zone, "
-                    "unlike other timestamps of the log"
-                )
-            ns = pd.to_datetime(text, format="ISO8601", utc=aware, errors="coerce")
-            bad = (ns.isna() & text.notna()).to_numpy()
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise InputError(
-                    f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} is not a number "
-                    "(nor an ISO 8601 timestamp)"
-                )
-            kind = "timestamps"
-            ns = ns.dt.tz_localize(None) if aware else ns
-    if state.setdefault("kind", kind) != kind or state.setdefault("aware", ns is not None and aware) != (
-        ns is not None and aware
-    ):
-        raise InputError(f"{path}: from row {first_row}, column 'time_s' holds {kind}, unlike the rows before")
-    if ns is None:
-        return _numbers(raw, path, first_row, "time_s")
-    if kind == "durations":
-        return raw.dt.total_seconds().to_numpy(dtype=float)
-    stamps = ns.to_numpy(dtype="datetime64[ns]")
-    ints = stamps.astype(np.int64)
-    valid = ~np.isnat(stamps)
-    if "origin" not in state and valid.any():
-        state["origin"] = int(ints[np.argmax(valid)])
-        state["note"] = (
-            f"time_s: timestamps converted to seconds from the first sample "
-            f"({pd.Timestamp(state['origin']).isoformat()}{' UTC' if aware else ''})"
-        )
-    seconds = (ints - state.get("origin", 0)) / 1e9
-    return np.where(valid, seconds, np.nan)
-
-
-def _validate_chunk(
-    chunk: pd.DataFrame,
-    path: Path,
-    first_row: int,
-    last_time: float | None,
-    columns: list[str],
-    time_state: dict | None = None,
-) -> pd.DataFrame:
-    """Check one chunk; returns it with the log columns as float (``time_s`` in seconds).
-
-    ``time_state`` carries a timestamp column's origin and kind from chunk to chunk.
-    """
-    for name in REQUIRED:
-        if name not in columns:
-            raise InputError(f"{path}: missing required column '{name}' (columns: {', '.join(columns)})")
-    out = chunk.copy()
-    time_state = {} if time_state is None else time_state
-    for name in REQUIRED + OPTIONAL:
-        if name not in chunk:
-            continue
-        raw = chunk[name]
-        if name == "time_s":
-            values = _time_seconds(raw, path, first_row, time_state)
-        else:
-            values = _numbers(raw, path, first_row, name)
-        missing = np.isnan(values)
-        if np.isinf(values).any():
-            i = int(np.argmax(np.isinf(values)))
-            raise InputError(f"{path}: row {first_row + i}, column '{name}': infinite value")
-        if name in REQUIRED + ("pattern_angle_deg",) and missing.any():
-            i = int(np.argmax(missing))
-            raise InputError(f"{path}: row {first_row + i}, column '{name}': empty value (or NaN)")
-        out[name] = values
-    t = out["time_s"].to_numpy()
-    huge = np.abs(t) > TIME_LIMIT_S
-    if huge.any():
-        i = int(np.argmax(huge))
-        raise InputError(
-            f"{path}: row {first_row + i}, column 'time_s': {t[i]:g} s is out of range (|t| <= {TIME_LIMIT_S:g} s)"
-        )
-    if t.size:
-        steps = np.diff(np.concatenate([[last_time], t])) if last_time is not None else np.diff(t)
-        bad = ~(steps > 0)
-        if bad.any():
-            i = int(np.argmax(bad)) + (0 if last_time is not None else 1)
-            raise InputError(f"{path}: row {first_row + i}, column 'time_s': time is not strictly increasing")
-    return out
-
-
-def _check_csv_header(path: Path) -> None:
-    """Refuse duplicate column names (pandas would silently rename them)."""
-    import csv
-
-    with open(path, newline="", encoding="utf-8") as handle:
-        header = next(csv.reader(handle), None)
-    if header is None:
-        raise pd.errors.EmptyDataError("no header")
-    names = [h.strip() for h in header]
-    for name in names:
-        if names.count(name) > 1:
-            raise InputError(f"{path}: column '{name}' appears twice")
 
 
 _FROM_SIDECAR = object()
@@ -485,8 +317,6 @@ class LogChunks:
         self._time: dict = {}
         self._out: list[pd.DataFrame] = []
         self._out_rows = 0
-        self.rows = 0
-        """Rows yielded so far."""
         self._chunks = self._generate()
 
     def __iter__(self) -> "LogChunks":
@@ -494,11 +324,6 @@ class LogChunks:
 
     def __next__(self) -> pd.DataFrame:
         return next(self._chunks)
-
-    @property
-    def finished(self) -> bool:
-        """Whether every row has been read and decided (the repairs are complete)."""
-        return self._repairer.finished
 
     @property
     def repairs(self) -> tuple[str, ...]:
@@ -534,7 +359,11 @@ class LogChunks:
         path, label = self.path, "CSV" if self.kind == "csv" else "Parquet"
         try:
             if self.kind == "csv":
-                _check_csv_header(path)
+                with open(path, newline="", encoding="utf-8") as handle:  # pandas would rename a duplicate
+                    header = [h.strip() for h in next(csv.reader(handle), None) or ()]
+                if not header:
+                    raise pd.errors.EmptyDataError("no header")
+                self._duplicates(header)
                 source = pd.read_csv(path, chunksize=self.chunk_rows, skipinitialspace=True)
             else:
                 import pyarrow.parquet as pq
@@ -547,22 +376,22 @@ class LogChunks:
             raise
         except pd.errors.EmptyDataError:
             raise InputError(f"{path}: the file is empty (no header)") from None
-        except (pd.errors.ParserError, UnicodeDecodeError, ValueError, OSError) as exc:
+        except Exception as exc:  # a damaged Parquet page: OSError or pyarrow's ArrowInvalid, named here
+            known = (pd.errors.ParserError, UnicodeDecodeError, ValueError, OSError)
+            if not (isinstance(exc, known) or type(exc).__module__.startswith("pyarrow")):
+                raise
             message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise InputError(f"{path}: cannot read {label} log: {message}") from None
-        except Exception as exc:  # pyarrow's own errors
-            if type(exc).__module__.startswith("pyarrow"):
-                raise InputError(f"{path}: cannot read {label} log: {str(exc).splitlines()[0]}") from None
-            raise
+
+    def _duplicates(self, columns: list[str]) -> None:
+        for name in (c for c in columns if columns.count(c) > 1):
+            raise InputError(f"{self.path}: column '{name}' appears twice")
 
     def _generate(self) -> Iterator[pd.DataFrame]:
         first_row, last_time = 1, None
         for chunk in self._raw():
-            columns = [str(c) for c in chunk.columns]
-            if len(set(columns)) != len(columns):
-                dup = next(c for c in columns if columns.count(c) > 1)
-                raise InputError(f"{self.path}: column '{dup}' appears twice")
-            chunk = _validate_chunk(chunk, self.path, first_row, last_time, columns, self._time)
+            self._duplicates([str(c) for c in chunk.columns])
+            chunk = validate_chunk(chunk, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
             if len(chunk):
                 last_time = float(chunk["time_s"].iloc[-1])
             first_row += len(chunk)
@@ -581,7 +410,6 @@ class LogChunks:
             frame = pd.concat(self._out) if len(self._out) > 1 else self._out[0]
             piece, rest = frame.iloc[: self.chunk_rows], frame.iloc[self.chunk_rows :]
             self._out, self._out_rows = ([rest] if len(rest) else []), len(rest)
-            self.rows += len(piece)
             yield piece
 
 
@@ -598,9 +426,7 @@ def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> L
     Returns
     -------
     LogChunks
-        An iterator of consecutive repaired chunks of ``chunk_rows`` rows;
-        its ``repairs``, ``repair_counts`` and ``skipped_rows`` are complete
-        once it is exhausted.
+        Chunks of ``chunk_rows`` repaired rows; its ``repairs`` are complete once it is exhausted.
     """
     return LogChunks(path, chunk_rows)
 
@@ -618,7 +444,7 @@ def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
     Returns
     -------
     TurntableLog
-        The first ``rows`` rows (no truth, no repairs: those belong to the whole log).
+        The first ``rows`` rows, without truth or repairs (those are the whole log's).
     """
     path = Path(path)
     params, settings = read_sidecar(path)

@@ -7,6 +7,12 @@ no integration error.
 
 Reference segments are the stretches of a run during which the turntable
 angle is written to the log (``table_angle_deg``).
+
+Every value is range-checked where it enters (one line each): rates finite
+and within :data:`MAX_RATE_DEG_S`, so that the angle stays finite for any
+duration the simulator can hold; durations and periods finite, within
+[:data:`MIN_PERIOD_S`, :data:`MAX_TIME_S`]; table times within
+:data:`MAX_TIME_S`.
 """
 
 from __future__ import annotations
@@ -18,26 +24,65 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import PchipInterpolator
 
+from cvgnav import validate
 from cvgnav.errors import InputError
 from cvgnav.units import DEG
+
+MAX_RATE_DEG_S = 1e6
+"""Largest |rate| of a profile, deg/s: 24 h at it is 8.6e10 deg, finite and resolved to 1e-5 deg."""
+MIN_PERIOD_S = 1e-6
+"""Shortest step duration or sine period, s."""
+MAX_TIME_S = 1e12
+"""Largest step duration, period or table time, s."""
+
+
+def _rate(name: str, value: float) -> float:
+    """A rate in rad/s checked in deg/s: finite, |rate| <= MAX_RATE_DEG_S."""
+    return validate.finite(name, float(value) / DEG, low=-MAX_RATE_DEG_S, high=MAX_RATE_DEG_S) * DEG
+
+
+def _duration(name: str, value: float) -> float:
+    """A duration or period, s: finite, within [MIN_PERIOD_S, MAX_TIME_S]."""
+    return validate.finite(name, value, low=MIN_PERIOD_S, high=MAX_TIME_S)
 
 
 class Profile:
     """A turntable profile: ``rate(t)`` in rad/s and ``angle(t)`` in rad, t in s."""
 
     def rate(self, t: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        """Table (case) rate Omega(t), rad/s.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         raise NotImplementedError
 
     def angle(self, t: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        """Case angle alpha(t), the integral of Omega from 0, rad.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         raise NotImplementedError
 
     def acceleration(self, t: np.ndarray) -> np.ndarray:
-        """Angular acceleration, rad/s^2 (numerical unless a profile knows better)."""
+        """Angular acceleration, rad/s^2 (numerical unless a profile knows better).
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         h = 1e-4
         return (self.rate(t + h) - self.rate(t - h)) / (2 * h)
 
     def describe(self) -> str:  # pragma: no cover - interface
+        """The profile as the command line writes it."""
         raise NotImplementedError
 
 
@@ -47,16 +92,41 @@ class ConstantRate(Profile):
 
     rate_value: float
 
+    def __post_init__(self):
+        _rate("constant profile: the rate (deg/s)", self.rate_value)
+
     def rate(self, t):
+        """Omega(t), rad/s.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         return np.full_like(np.asarray(t, dtype=float), self.rate_value)
 
     def angle(self, t):
+        """alpha(t), rad.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         return self.rate_value * np.asarray(t, dtype=float)
 
     def acceleration(self, t):
+        """dOmega/dt, rad/s^2.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         return np.zeros_like(np.asarray(t, dtype=float))
 
     def describe(self) -> str:
+        """The profile as the command line writes it."""
         return f"constant:{self.rate_value / DEG:g}"
 
 
@@ -70,17 +140,32 @@ class RateSteps(Profile):
     def __post_init__(self):
         if not self.rates:
             raise InputError("steps profile needs at least one rate")
-        if not self.step_duration > 0:
-            raise InputError(f"steps profile: step duration must be positive, got {self.step_duration}")
+        for i, rate in enumerate(self.rates, start=1):
+            _rate(f"steps profile: rate {i} (deg/s)", rate)
+        _duration("steps profile: the step duration (s)", self.step_duration)
 
     def _index(self, t):
         idx = np.floor(np.asarray(t, dtype=float) / self.step_duration).astype(np.int64)
         return np.clip(idx, 0, len(self.rates) - 1)
 
     def rate(self, t):
+        """Omega(t), rad/s.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         return np.asarray(self.rates, dtype=float)[self._index(t)]
 
     def angle(self, t):
+        """alpha(t), rad.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         rates = np.asarray(self.rates, dtype=float)
         starts = np.concatenate([[0.0], np.cumsum(rates[:-1] * self.step_duration)])
@@ -88,9 +173,17 @@ class RateSteps(Profile):
         return starts[idx] + rates[idx] * (t - idx * self.step_duration)
 
     def acceleration(self, t):
+        """dOmega/dt, rad/s^2.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         return np.zeros_like(np.asarray(t, dtype=float))
 
     def describe(self) -> str:
+        """The profile as the command line writes it."""
         return "steps:" + ",".join(f"{r / DEG:g}" for r in self.rates) + f"@{self.step_duration:g}"
 
 
@@ -103,24 +196,48 @@ class SineRate(Profile):
     period: float
 
     def __post_init__(self):
-        if not self.period > 0:
-            raise InputError(f"sine profile: period must be positive, got {self.period}")
+        _rate("sine profile: the mean rate (deg/s)", self.mean)
+        _rate("sine profile: the amplitude (deg/s)", self.amplitude)
+        _rate("sine profile: mean + amplitude (deg/s)", abs(self.mean) + abs(self.amplitude))
+        _duration("sine profile: the period (s)", self.period)
 
     def rate(self, t):
+        """Omega(t), rad/s.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         return self.mean + self.amplitude * np.sin(2 * np.pi * t / self.period)
 
     def angle(self, t):
+        """alpha(t), rad.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         w = 2 * np.pi / self.period
         return self.mean * t + self.amplitude * (1.0 - np.cos(w * t)) / w
 
     def acceleration(self, t):
+        """dOmega/dt, rad/s^2.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         w = 2 * np.pi / self.period
         return self.amplitude * w * np.cos(w * t)
 
     def describe(self) -> str:
+        """The profile as the command line writes it."""
         return f"sine:{self.mean / DEG:g},{self.amplitude / DEG:g},{self.period:g}"
 
 
@@ -138,19 +255,40 @@ class TabulatedProfile(Profile):
 
     def __post_init__(self):
         t = np.asarray(self.times, dtype=float)
-        if t.size < 2:
-            raise InputError(f"{self.source}: a profile table needs at least two rows")
+        v = np.asarray(self.values, dtype=float)
+        if t.size < 2 or v.shape != t.shape:
+            raise InputError(f"{self.source}: a profile table needs at least two rows of time and value")
+        bad_time, bad_value = ~(np.abs(t) <= MAX_TIME_S), ~np.isfinite(v)
+        if bad_time.any():
+            row = int(np.argmax(bad_time)) + 1
+            raise InputError(f"{self.source}: row {row}: time_s must be finite, within +-{MAX_TIME_S:g} s")
+        if bad_value.any():
+            raise InputError(f"{self.source}: row {int(np.argmax(bad_value)) + 1}: the {self.kind} must be finite")
         if not np.all(np.diff(t) > 0):
             row = int(np.argmax(~(np.diff(t) > 0))) + 2
             raise InputError(f"{self.source}: row {row}: time_s must be strictly increasing")
         if self.kind == "angle":
-            object.__setattr__(self, "_spline", PchipInterpolator(t, np.asarray(self.values, float)))
+            spline = PchipInterpolator(t, v)
+            object.__setattr__(self, "_spline", spline)
+            # the rate is the spline's derivative, a quadratic per interval: its extremes are at knots or vertices
+            vertices = spline.derivative(2).roots(extrapolate=False)  # NaN where it is 0 on a whole interval
+            rates = spline.derivative()(np.concatenate([t, vertices[np.isfinite(vertices)]]))
         else:
-            v = np.asarray(self.values, dtype=float)
             cum = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
             object.__setattr__(self, "_cum", cum)
+            rates = v
+        fast = float(np.max(np.abs(rates))) / DEG
+        if not fast <= MAX_RATE_DEG_S:
+            raise InputError(f"{self.source}: the table's rate reaches {fast:g} deg/s; at most {MAX_RATE_DEG_S:g}")
 
     def rate(self, t):
+        """Omega(t), rad/s.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         if self.kind == "angle":
             tc = np.clip(t, self.times[0], self.times[-1])
@@ -158,6 +296,13 @@ class TabulatedProfile(Profile):
         return np.interp(t, self.times, self.values)
 
     def angle(self, t):
+        """alpha(t), rad.
+
+        Parameters
+        ----------
+        t : ndarray
+            Times, s.
+        """
         t = np.asarray(t, dtype=float)
         t0, t1 = self.times[0], self.times[-1]
         if self.kind == "angle":
@@ -174,11 +319,18 @@ class TabulatedProfile(Profile):
         return inside + np.where(t < t0, (t - t0) * v[0], 0.0) + np.where(t > t1, (t - t1) * v[-1], 0.0)
 
     def describe(self) -> str:
+        """The profile as the command line writes it."""
         return f"{self.source} ({self.kind} table, {len(self.times)} rows)"
 
     @classmethod
     def from_csv(cls, path: str | Path) -> "TabulatedProfile":
-        """Read ``time_s`` and either ``rate_deg_s`` or ``angle_deg`` from a CSV file."""
+        """Read ``time_s`` and either ``rate_deg_s`` or ``angle_deg`` from a CSV file.
+
+        Parameters
+        ----------
+        path : str or Path
+            The table.
+        """
         path = Path(path)
         try:
             frame = pd.read_csv(path)
@@ -219,23 +371,11 @@ def parse_profile(spec: str) -> Profile:
         table with ``time_s`` and ``rate_deg_s`` or ``angle_deg``.
     """
     kind, sep, rest = spec.partition(":")
-    try:
-        if sep and kind == "constant":
-            return ConstantRate(float(rest) * DEG)
-        if sep and kind == "steps":
-            rates, at, seconds = rest.partition("@")
-            if not at:
-                raise ValueError("missing '@SECONDS'")
-            return RateSteps(tuple(float(r) * DEG for r in rates.split(",")), float(seconds))
-        if sep and kind == "sine":
-            parts = [float(p) for p in rest.split(",")]
-            if len(parts) != 3:
-                raise ValueError("expected MEAN,AMPLITUDE,PERIOD")
-            return SineRate(parts[0] * DEG, parts[1] * DEG, parts[2])
-    except ValueError as exc:
-        if isinstance(exc, InputError):
-            raise
-        raise InputError(f"bad profile {spec!r}: {exc}") from None
+    if sep and kind in ("constant", "steps", "sine"):
+        try:
+            return _parse_inline(kind, rest)
+        except ValueError as exc:  # an InputError too: say which profile
+            raise InputError(f"bad profile {spec!r}: {exc}") from None
     path = Path(spec)
     if path.suffix.lower() == ".csv" or path.exists():
         return TabulatedProfile.from_csv(path)
@@ -243,6 +383,21 @@ def parse_profile(spec: str) -> Profile:
         f"bad profile {spec!r}: expected constant:RATE, steps:R1,R2,...@SECONDS, "
         "sine:MEAN,AMPLITUDE,PERIOD or a CSV table"
     )
+
+
+def _parse_inline(kind: str, rest: str) -> Profile:
+    """``constant``, ``steps`` or ``sine`` from the text after the colon (deg/s and s)."""
+    if kind == "constant":
+        return ConstantRate(float(rest) * DEG)
+    if kind == "steps":
+        rates, at, seconds = rest.partition("@")
+        if not at:
+            raise ValueError("missing '@SECONDS'")
+        return RateSteps(tuple(float(r) * DEG for r in rates.split(",")), float(seconds))
+    parts = [float(p) for p in rest.split(",")]
+    if len(parts) != 3:
+        raise ValueError("expected MEAN,AMPLITUDE,PERIOD")
+    return SineRate(parts[0] * DEG, parts[1] * DEG, parts[2])
 
 
 @dataclass(frozen=True)
@@ -255,7 +410,13 @@ class ReferenceSegments:
     intervals: tuple[tuple[float, float], ...] | None = None
 
     def mask(self, t: np.ndarray) -> np.ndarray:
-        """Boolean mask of the samples inside a reference segment."""
+        """Boolean mask of the samples inside a reference segment.
+
+        Parameters
+        ----------
+        t : ndarray
+            Sample times, s.
+        """
         t = np.asarray(t, dtype=float)
         if self.intervals is None:
             return np.ones(t.shape, dtype=bool)
@@ -265,6 +426,7 @@ class ReferenceSegments:
         return inside
 
     def describe(self) -> str:
+        """The segments as the command line writes them."""
         if self.intervals is None:
             return "all"
         if not self.intervals:
@@ -273,7 +435,13 @@ class ReferenceSegments:
 
     @classmethod
     def parse(cls, spec: str) -> "ReferenceSegments":
-        """Parse ``all``, ``none`` or ``START-END[,START-END...]`` (seconds)."""
+        """Parse the command line's reference segments.
+
+        Parameters
+        ----------
+        spec : str
+            ``all``, ``none`` or ``START-END[,START-END...]`` (seconds).
+        """
         spec = spec.strip()
         if spec == "all":
             return cls(None)

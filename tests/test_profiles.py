@@ -74,3 +74,64 @@ def test_reference_segments():
     for bad in ("3-1", "a-b", "5"):
         with pytest.raises(InputError, match="bad reference segment"):
             ReferenceSegments.parse(bad)
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("constant:nan", r"constant profile: the rate \(deg/s\) must be finite, got nan"),
+        ("constant:inf", r"constant profile: the rate \(deg/s\) must be finite, got inf"),
+        ("constant:1e308", r"must be at most 1e\+06, got 1e\+308"),
+        ("constant:-2e6", r"must be at least -1e\+06"),
+        ("steps:10,nan@5", r"steps profile: rate 2 \(deg/s\) must be finite"),
+        ("steps:10,-1e308@5", r"steps profile: rate 2 \(deg/s\) must be at least"),
+        ("steps:10@inf", r"steps profile: the step duration \(s\) must be finite"),
+        ("steps:10@1e-300", r"the step duration \(s\) must be at least 1e-06"),
+        ("sine:nan,1,1", r"sine profile: the mean rate \(deg/s\) must be finite"),
+        ("sine:1,1e308,1", r"sine profile: the amplitude \(deg/s\) must be at most"),
+        ("sine:6e5,-6e5,1", r"sine profile: mean \+ amplitude \(deg/s\) must be at most"),
+        ("sine:1,1,0", r"sine profile: the period \(s\) must be at least"),
+        ("sine:1,1,nan", r"sine profile: the period \(s\) must be finite"),
+    ],
+)
+def test_profile_values_are_range_checked(spec, message):
+    with pytest.raises(InputError, match=message) as info:
+        parse_profile(spec)
+    assert str(info.value).startswith(f"bad profile {spec!r}: ") and "\n" not in str(info.value)
+
+
+def test_bad_values_are_refused_however_a_profile_is_made():
+    for make in (
+        lambda: ConstantRate(float("nan")),
+        lambda: RateSteps((0.0, float("inf")), 1.0),
+        lambda: SineRate(0.0, 1e300, 1.0),
+    ):
+        with pytest.raises(InputError, match="must be"):
+            make()
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("time_s,rate_deg_s\n0,0\n1,1e308\n", r"the table's rate reaches 1e\+308 deg/s; at most 1e\+06"),
+        ("time_s,angle_deg\n0,0\n1,1e9\n2,2e9\n", r"the table's rate reaches 1e\+09 deg/s"),
+        ("time_s,rate_deg_s\n0,0\n1e300,1\n", r"row 2: time_s must be finite, within \+-1e\+12 s"),
+        ("time_s,angle_deg\n0,0\n1,nan\n", r"row 2: column 'angle_deg' is not a finite number"),
+    ],
+)
+def test_profile_tables_are_range_checked(tmp_path, text, message):
+    path = tmp_path / "p.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=message) as info:
+        parse_profile(str(path))
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "spec", ["constant:1e6", "steps:-1e6,1e6@1e-6", "sine:5e5,-5e5,1e-6", "sine:0,1e6,1e12", "steps:1@1e12"]
+)
+def test_profiles_at_the_bounds_keep_angles_finite_for_any_duration(spec):
+    profile = parse_profile(spec)
+    t = np.array([0.0, 1.0, 86400.0, 1e7, 1e9])
+    assert np.all(np.isfinite(profile.angle(t))) and np.all(np.isfinite(profile.rate(t)))
+    assert np.max(np.abs(profile.rate(t))) <= 1e6 * DEG * (1 + 1e-12)
