@@ -87,10 +87,10 @@ def test_refining_a_wrong_prior_converges_to_the_truth(calibration):
 
 
 def test_lsq_calibration_applies_too():
-    from cvgnav.batch import correct_lsq
+    from cvgnav.lsq import correct_lsq
 
     log = _calibration_log(2)
-    cal = Calibration.from_lsq(correct_lsq(log), log)
+    cal = correct_lsq(log, bryan_factor=log.bryan_factor()).calibration(log)
     sim, field = _field_run(40)
     out = apply_calibration(field, cal)
     err = out.corrected_angle - sim.case_angle
