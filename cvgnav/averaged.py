@@ -288,7 +288,15 @@ def _rhs(theta, E, Q, IE, IQ, temp, p, out):
 
 
 @njit(cache=True)
-def integrate(alpha_half, temp_half, n_sub, state0, p, bryan_factor, arw_increments):
+def integrate(
+    alpha_half: np.ndarray,
+    temp_half: np.ndarray,
+    n_sub: int,
+    state0: np.ndarray,
+    p: np.ndarray,
+    bryan_factor: float,
+    arw_increments: np.ndarray,
+) -> np.ndarray:
     """RK4 over a uniform grid; returns the slow state at every sample.
 
     Parameters

@@ -74,6 +74,7 @@ not by the number of cycles.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -248,7 +249,7 @@ def _matmul4(a, b, out):
 
 
 @njit(cache=True)
-def step_matrices(p, rate, accel, h, phi, gam):
+def step_matrices(p: np.ndarray, rate: float, accel: float, h: float, phi: np.ndarray, gam: np.ndarray) -> None:
     """Exact step map of the free resonator over h at a constant rate.
 
     Parameters
@@ -355,7 +356,20 @@ def _extrapolate(last, before, count):
 
 
 @njit(cache=True)
-def integrate(p, ctrl, n_steps_per_cycle, h, j0, cycle_rate, cycle_accel, cycle_temp, arw, carry, sample_times, out):
+def integrate(
+    p: np.ndarray,
+    ctrl: np.ndarray,
+    n_steps_per_cycle: int,
+    h: float,
+    j0: int,
+    cycle_rate: np.ndarray,
+    cycle_accel: np.ndarray,
+    cycle_temp: np.ndarray,
+    arw: np.ndarray,
+    carry: np.ndarray,
+    sample_times: np.ndarray,
+    out: tuple,
+) -> None:
     """Run the pendulum and its electronics over one block of periods; the compiled loop.
 
     Parameters
@@ -654,7 +668,7 @@ def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray
     )
 
 
-def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: float):
+def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: float) -> tuple[np.ndarray, np.ndarray]:
     """State and slow variables of the orbit a cos(wt) e + q sin(wt) n at t = 0.
 
     Parameters
@@ -720,7 +734,7 @@ def run(
     rng: np.random.Generator | None = None,
     record_cycles: bool = False,
     record_steps: int = 0,
-    temperature_of_t=None,
+    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
     progress: bool = False,
 ) -> FastResult:
     """Simulate the pendulum with its control loops and readout.
@@ -886,12 +900,16 @@ def simulate_slow_states(
     quadrature_ratio: float = 0.0,
     rng: np.random.Generator | None = None,
     options: FastOptions | None = None,
-    temperature_of_t=None,
+    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """True and measured slow states at the sample times.
 
-    The hook of :func:`cvgnav.simulate.simulate` with ``model="fast"``; see
-    :func:`run` for the parameters.
+    The hook of :func:`cvgnav.simulate.simulate` with ``model="fast"``.
+
+    Parameters
+    ----------
+    params, profile, time, controls, theta0, quadrature_ratio, rng, options, temperature_of_t
+        As for :func:`run` (``time`` is its ``sample_times``).
 
     Returns
     -------

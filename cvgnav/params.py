@@ -11,8 +11,7 @@ factor, accepted range); validation, TOML reading and writing and the
 ``cvgnav params`` rows all read that table. The model behind each new term,
 its sign convention and the test that checks it are in ``docs/error_model.md``.
 
-This object is the *truth*; the filter's model of the gyro is a separate
-object (``cvgnav.ekf``), as the filter must not peek at the truth.
+This is the *truth*; the filter's model of the gyro is ``cvgnav.ekf``'s own.
 """
 
 from __future__ import annotations
@@ -30,8 +29,7 @@ from cvgnav import validate
 from cvgnav.errors import InputError
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H  # noqa: F401  (re-exported for old imports)
 
-PPM = 1e-6
-"""One part per million."""
+PPM = 1e-6  # one part per million
 
 
 def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 0.020) -> float:
@@ -79,14 +77,10 @@ class Field(NamedTuple):
 
     Attributes
     ----------
-    name : str
-        Field name (SI value).
-    table, key : str
-        TOML table and key.
-    factor : float
-        SI value = file value * factor.
-    low, high : float
-        Accepted range of the SI value (inclusive).
+    name, table, key : str
+        Field name (SI value), its TOML table and key.
+    factor, low, high : float
+        SI value = file value * factor; accepted range of the SI value (inclusive).
     label, unit : str
         Row label and file unit for ``cvgnav params``.
     """
@@ -427,26 +421,33 @@ class GyroParameters:
             k_xx = w^2 - w c_w, k_yy = w^2 + w c_w, k_xy = -w s_w.
         """
         d, w = 2 * self.mean_decay_rate, self.omega
-        c, s = self.damping_phasor(pattern_angle)
-        cw, sw = self.stiffness_phasor(pattern_angle)
+        (c, s), (cw, sw) = self.anisotropy_phasors(pattern_angle)
         return (d + c, d - c, s, w * w - w * cw, w * w + w * cw, -w * sw)
 
-    def damping_phasor(self, pattern_angle: float = 0.0) -> tuple[float, float]:
-        """(c, s) of the damping anisotropy at pattern angle theta, 1/s (see :meth:`pendulum_coefficients`)."""
-        phase4 = 4 * self.theta_tau4 - 2 * pattern_angle
-        dm, d4 = self.damping_mismatch, self.damping_harmonic4
-        return (
-            dm * math.cos(2 * self.theta_tau) + d4 * math.cos(phase4),
-            dm * math.sin(2 * self.theta_tau) + d4 * math.sin(phase4),
-        )
+    def anisotropy_phasors(self, pattern_angle: float = 0.0) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(c, s) of the damping anisotropy (1/s) and (c_w, s_w) of the frequency split (rad/s) at theta.
 
-    def stiffness_phasor(self, pattern_angle: float = 0.0) -> tuple[float, float]:
-        """(c_w, s_w) of the frequency split at pattern angle theta, rad/s (see :meth:`pendulum_coefficients`)."""
-        phase4 = 4 * self.theta_omega4 - 2 * pattern_angle
-        dw, d4 = self.frequency_mismatch_rad, self.frequency_harmonic4_rad
+        Parameters
+        ----------
+        pattern_angle : float
+            theta, rad (see :meth:`pendulum_coefficients`).
+
+        Returns
+        -------
+        ((c, s), (c_w, s_w)) : tuple of tuple of float
+        """
+        pd, pk = 4 * self.theta_tau4 - 2 * pattern_angle, 4 * self.theta_omega4 - 2 * pattern_angle
+        dm, d4 = self.damping_mismatch, self.damping_harmonic4
+        dw, w4 = self.frequency_mismatch_rad, self.frequency_harmonic4_rad
         return (
-            dw * math.cos(2 * self.theta_omega) + d4 * math.cos(phase4),
-            dw * math.sin(2 * self.theta_omega) + d4 * math.sin(phase4),
+            (
+                dm * math.cos(2 * self.theta_tau) + d4 * math.cos(pd),
+                dm * math.sin(2 * self.theta_tau) + d4 * math.sin(pd),
+            ),
+            (
+                dw * math.cos(2 * self.theta_omega) + w4 * math.cos(pk),
+                dw * math.sin(2 * self.theta_omega) + w4 * math.sin(pk),
+            ),
         )
 
     def replace(self, **changes: float) -> "GyroParameters":
@@ -490,11 +491,8 @@ class GyroParameters:
         -------
         str
         """
-        lines = ["# cvgnav gyro parameters"]
-        for table, content in self._file_values().items():
-            lines += ["", f"[{table}]"] if len(lines) > 1 else [f"[{table}]"]
-            lines += [f"{key} = {value!r}" for key, value in content.items()]
-        return "\n".join(lines) + "\n"
+        blocks = ["\n".join([f"[{t}]", *(f"{k} = {v!r}" for k, v in c.items())]) for t, c in self.to_dict().items()]
+        return "# cvgnav gyro parameters\n" + "\n\n".join(blocks) + "\n"
 
     def to_dict(self) -> dict:
         """Nested dictionary in file units, as written to TOML and JSON sidecars.
@@ -504,9 +502,6 @@ class GyroParameters:
         dict
             ``{table: {key: value}}``.
         """
-        return self._file_values()
-
-    def _file_values(self) -> dict:
         out: dict[str, dict[str, float]] = {table: {} for table in _TABLES}
         for f in FIELDS:
             out[f.table][f.key] = float(getattr(self, f.name) / f.factor)

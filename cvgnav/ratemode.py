@@ -1,4 +1,4 @@
-"""Rate (force-rebalance) mode of the same resonator (thesis 2.2), for comparison with whole angle.
+r"""Rate (force-rebalance) mode of the same resonator (thesis 2.2), for comparison with whole angle.
 
 In rate mode the electronics do not let the pattern turn: a loop applies a
 force across the pattern, in phase with the velocity along it, that cancels
@@ -13,9 +13,9 @@ with the drift of DESIGN 2.4 the loop settles where
 
 .. math::
 
-    0 = -k\\Omega + \\tfrac12 \\Delta(1/\\tau) \\sin 2(\\theta_{ref} - \\theta_\\tau) + w_r / 2,
-    \\qquad \\hat\\Omega = \\frac{w_r}{2k}
-        = \\Omega - \\frac{\\Delta(1/\\tau)}{2k} \\sin 2(\\theta_{ref} - \\theta_\\tau)
+    0 = -k\Omega + \tfrac12 \Delta(1/\tau) \sin 2(\theta_{ref} - \theta_\tau) + w_r / 2,
+    \qquad \hat\Omega = \frac{w_r}{2k}
+        = \Omega - \frac{\Delta(1/\tau)}{2k} \sin 2(\theta_{ref} - \theta_\tau)
 
 a unit scale factor (through k, which the rate reading divides by) and a
 constant bias instead of the whole-angle mode's angle-periodic error. Its
@@ -86,7 +86,20 @@ class RateModeResult:
 
 
 def rate_bias(params: GyroParameters, reference_angle: float) -> float:
-    """Bias of the force-rebalance reading, rad/s: -Delta(1/tau) sin 2(theta_ref - theta_tau) / (2k)."""
+    """Bias of the force-rebalance reading, rad/s: -Delta(1/tau) sin 2(theta_ref - theta_tau) / (2k).
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The gyro.
+    reference_angle : float
+        theta_ref, the pattern angle the loop holds, rad.
+
+    Returns
+    -------
+    float
+        rad/s.
+    """
     return -params.damping_mismatch * np.sin(2 * (reference_angle - params.theta_tau)) / (2 * params.bryan_factor)
 
 

@@ -130,6 +130,18 @@ def unwrap_pattern_angle(theta: float, previous: float) -> float:
     theta is defined modulo pi (a standing wave and its opposite are the same
     pattern), so the continuous pattern angle is kept by adding multiples of
     pi; valid while the pattern turns by less than pi/2 between two calls.
+
+    Parameters
+    ----------
+    theta : float
+        Pattern angle, rad (any representative).
+    previous : float
+        The continuous pattern angle at the last call, rad.
+
+    Returns
+    -------
+    float
+        theta + m pi, the nearest to ``previous``.
     """
     return theta + math.pi * math.floor((previous - theta) / math.pi + 0.5)
 
@@ -169,8 +181,13 @@ def slow_variables(
     )
 
 
-def pendulum_frame(cx, sx, cy, sy) -> dict[str, np.ndarray]:
+def pendulum_frame(cx: np.ndarray, sx: np.ndarray, cy: np.ndarray, sy: np.ndarray) -> dict[str, np.ndarray]:
     """Vectorised :func:`pendulum_variables` (and a, q) on arrays of slow variables.
+
+    Parameters
+    ----------
+    cx, sx, cy, sy : ndarray, shape (M,)
+        Slow variables C_x, S_x, C_y, S_y (displacement units).
 
     Returns
     -------
@@ -198,7 +215,9 @@ def pendulum_frame(cx, sx, cy, sy) -> dict[str, np.ndarray]:
     }
 
 
-def cycle_averages(x, y, vx, vy, omega: float, samples_per_period: int) -> dict[str, np.ndarray]:
+def cycle_averages(
+    x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, omega: float, samples_per_period: int
+) -> dict[str, np.ndarray]:
     """E, Q, R, S and theta from cycle-averaged quadratic forms of the state.
 
     The reference-free check of DESIGN 2.4: over each period,
