@@ -259,7 +259,7 @@ def correct_path(
     Correction
         For a streamed run the output table is on disk at ``out``.
     """
-    from cvgnav.logio import has_reference_samples, peek_log, read_log
+    from cvgnav.logio import peek_log, read_log
 
     check_choices(choices)
     if not choices.stream:
@@ -268,26 +268,23 @@ def correct_path(
         raise InputError("a streamed correction needs an output path")
     from cvgnav.stream import correct_stream
 
-    head = peek_log(path)
-    k, k_source = resolve_bryan_factor(head, choices.bryan_factor)
-    has_reference = has_reference_samples(path)
-    settings, prior = choices.settings, None
-    if choices.calibration is not None:
-        from cvgnav.calibration import filter_prior
-
-        choices.calibration.check_fits(head, k)
-        settings, prior = filter_prior(
-            choices.calibration, settings, has_reference=has_reference, inflation=choices.calibration_inflation
-        )
-    elif not has_reference:
-        raise validate.no_reference(str(path), f"--method {choices.method}")
+    # one pass over the file: the stream checks the calibration against the log and refuses a
+    # log without reference (and without calibration) at the end of the pass, with nothing kept
+    k, k_source = resolve_bryan_factor(peek_log(path, rows=1), choices.bryan_factor)
     result = correct_stream(
-        path, out, bryan_factor=k, settings=settings, prior=prior, chunk_rows=choices.chunk_rows, force=force
+        path,
+        out,
+        bryan_factor=k,
+        settings=choices.settings,
+        calibration=choices.calibration,
+        inflation=choices.calibration_inflation,
+        chunk_rows=choices.chunk_rows,
+        force=force,
     )
-    calibration = result.calibration(head) if choices.save_calibration else None
+    calibration = result.calibration() if choices.save_calibration else None
     return Correction(
         result=result,
-        summary=_calibration_summary(result.summary(), choices, has_reference),
+        summary=_calibration_summary(result.summary(), choices, result.reference_samples > 0),
         calibration=calibration,
         bryan_factor=k,
         bryan_factor_source=k_source,
