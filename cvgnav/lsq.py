@@ -34,8 +34,8 @@ import pandas as pd
 
 from cvgnav import results, validate
 from cvgnav.errors import InputError
-from cvgnav.thesis import _as_1d
 from cvgnav.units import DEG, DEG_PER_H
+from cvgnav.validate import one_dimensional as _as_1d
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.calibration import Calibration

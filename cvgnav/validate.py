@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from cvgnav.errors import InputError
 
 BRYAN_FACTOR_RANGE = (1e-3, 1.0)
@@ -96,3 +98,27 @@ def no_reference(name: str, method: str) -> InputError:
         f"{name}: no reference samples (table_angle_deg is empty or absent): {method} "
         "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
     )
+
+
+def one_dimensional(name: str, values: object, size: int | None = None) -> np.ndarray:
+    """``values`` as a 1-D float array of ``size`` samples, or an InputError naming it.
+
+    Parameters
+    ----------
+    name : str
+        The array's name, for the message.
+    values : array_like
+        The samples.
+    size : int, optional
+        The number of samples required.
+
+    Returns
+    -------
+    ndarray, shape (size,)
+    """
+    array = np.asarray(values, dtype=float)
+    if array.ndim != 1:
+        raise InputError(f"{name} must be one-dimensional, got shape {array.shape}")
+    if size is not None and array.size != size:
+        raise InputError(f"{name} has {array.size} samples, expected {size}")
+    return array
