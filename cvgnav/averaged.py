@@ -521,6 +521,11 @@ def run(
     t = np.asarray(sample_times, dtype=float)
     dt = uniform_step(t)
     energy0 = validate.finite("initial energy", energy0, low=1e-12, high=1e12)
+    if not abs(validate.finite("initial quadrature", quadrature0)) < energy0:
+        raise InputError(f"the initial quadrature |Q| must be below the energy E = {energy0:g}, got {quadrature0:g}")
+    for name, value in (("substeps", substeps), ("block_samples", block_samples)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+            raise InputError(f"{name} must be a positive integer, got {value!r}")
     if substeps is None:
         fastest = max(controls.fastest_rate(), abs(params.damping_mismatch), 2 * params.mean_decay_rate)
         substeps = max(1, int(math.ceil(fastest * dt / 0.25)))

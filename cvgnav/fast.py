@@ -780,6 +780,8 @@ def run(
     t = np.asarray(sample_times, dtype=float)
     if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) <= 0):
         raise InputError("sample times must be a non-empty, strictly increasing array of finite times >= 0")
+    theta0 = validate.finite("theta0", theta0, low=-4 * math.pi, high=4 * math.pi)
+    quadrature_ratio = validate.finite("quadrature ratio q/a", quadrature_ratio, low=-0.999, high=0.999)
     n = int(options.steps_per_cycle)
     period = 1.0 / params.resonant_frequency
     h = period / n

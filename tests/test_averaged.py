@@ -258,3 +258,18 @@ def test_memory_and_work_of_fast_loops_are_bounded():
     assert np.all(np.isfinite(out)) and abs(out[-1, 1] - 1.0) < 1e-6
     with pytest.raises(InputError, match="RK4 steps"):
         averaged.run(QUIET, ConstantRate(30 * DEG).angle, averaged.time_grid(86400.0, 5.0), controls=fast_loops)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(substeps=0), "substeps must be a positive integer"),
+        (dict(block_samples=-5), "block_samples must be a positive integer"),
+        (dict(quadrature0=1.5), "initial quadrature"),
+        (dict(energy0=float("inf")), "initial energy must be finite"),
+    ],
+)
+def test_run_settings_are_checked(kwargs, message):
+    t = np.arange(11) / 10.0
+    with pytest.raises(InputError, match=message):
+        averaged.run(QUIET, ConstantRate(0.1).angle, t, controls=ControlLoops(), **kwargs)
