@@ -56,7 +56,7 @@ def bryan_factor_cylinder(mode: int = 2, radius: float = 0.013, height: float = 
     For n = 2, r = 13 mm, h = 20 mm this gives k = 0.3762 (the thesis's 0.38).
     """
     if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or not 1 <= mode <= 20:
-        raise InputError(f"mode number must be an integer from 1 to 20, got {mode!r}")
+        raise InputError(f"mode number must be an integer from 1 to 20, got {mode!r:.40}")
     radius = validate.finite("radius", radius, low=1e-6, high=10.0)
     height = validate.finite("height", height, low=1e-6, high=10.0)
     n = float(mode)
@@ -451,17 +451,7 @@ class GyroParameters:
         )
 
     def replace(self, **changes: float) -> "GyroParameters":
-        """A copy with some fields changed.
-
-        Parameters
-        ----------
-        **changes : float
-            Field names and their new SI values.
-
-        Returns
-        -------
-        GyroParameters
-        """
+        """A copy with some fields changed (``changes``: field names and their new SI values)."""
         return dataclasses.replace(self, **changes)
 
     def describe_rows(self) -> list[tuple[str, float | str, str]]:
@@ -542,7 +532,9 @@ class GyroParameters:
                 if field is None:
                     raise InputError(f"{source}: unknown key {key!r} in [{table}]")
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise InputError(f"{source}: {key} must be a number, got {value!r}")
+                    raise InputError(f"{source}: {key} must be a number, got {value!r:.40}")
+                if abs(value) > 1e300:
+                    raise InputError(f"{source}: {key} is far out of range, got {value!r:.40}")
                 values[field.name] = float(value) * field.factor
         if "bryan_factor" in data.get("resonator", {}):
             values["bryan_factor"] = float(data["resonator"]["bryan_factor"])
@@ -586,6 +578,10 @@ def _geometry_bryan_factor(content: dict, source: str) -> float:
     mode = content.get("mode", 2)
     if isinstance(mode, float) and mode.is_integer():
         mode = int(mode)
+    for key in ("radius_mm", "height_mm"):
+        value = content.get(key, 1.0)
+        if not isinstance(value, bool) and isinstance(value, int) and abs(value) > 1e300:
+            raise InputError(f"{source}: bad [geometry]: {key} is far out of range")
     try:
         radius = validate.finite("[geometry] radius_mm", content.get("radius_mm", 13.0))
         height = validate.finite("[geometry] height_mm", content.get("height_mm", 20.0))
