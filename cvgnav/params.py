@@ -533,7 +533,7 @@ class GyroParameters:
                     raise InputError(f"{source}: unknown key {key!r} in [{table}]")
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise InputError(f"{source}: {key} must be a number, got {value!r:.40}")
-                if abs(value) > 1e300:
+                if isinstance(value, int) and abs(value) > 1e300:  # float() would overflow
                     raise InputError(f"{source}: {key} is far out of range, got {value!r:.40}")
                 values[field.name] = float(value) * field.factor
         if "bryan_factor" in data.get("resonator", {}):
