@@ -192,6 +192,8 @@ def test_every_field_is_range_checked_in_one_line(changes, message):
         ("[resonator]\nquality_factor = 1e-300\n", "quality_factor must lie in"),
         ("[temperature]\nreference_c = 1e999\n", "reference_temperature must be a finite number"),
         ("[electronics]\npickoff_gain = 0.1\n", r"unknown key 'pickoff_gain' in \[electronics\]"),
+        ("[resonator]\nquality_factor = 1" + "0" * 400 + "\n", "quality_factor is far out of range"),
+        ("[geometry]\nradius_mm = 1" + "0" * 400 + "\n", "radius_mm is far out of range"),
     ],
 )
 def test_bad_files_name_the_field(tmp_path, text, message):
