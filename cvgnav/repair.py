@@ -36,11 +36,13 @@ Glitches
 Wraps
     A step within B, or beyond it by less than half a turn, loses its whole
     turns, ``round(step / P)``, and so do the samples after it (one warning
-    per column); beyond both it is ambiguous. Across a gap step the rates fit
-    at both edges (:data:`EDGE_SAMPLES` samples) predict the angle: its turns
-    are taken when the prediction is good to P/8 and agrees to P/8 (for the
-    table, the gyro's increment to P/4 too); else the gap is ambiguous, left
-    as logged, and a column that wraps and has one is refused. When a
+    per column); beyond both it is ambiguous. Across a gap step two guesses
+    predict the angle: the rates fit at both edges (:data:`EDGE_SAMPLES`
+    samples each), and for the table the gyro's own increment, whose error
+    grows at most at r_phys (|de/dt| <= Delta(1/tau)/(2k) + |D|, DESIGN 2.4)
+    or twice the table-gyro drift seen at the edges. The turns are taken
+    when the guesses good to P/8 (spread and residual) agree; else the gap
+    is ambiguous, left as logged, and a column that wraps and has one is refused. When a
     column's first block shows a wrap, its first sample goes on the turn
     nearest its origin: 0 for the gyro (alpha_g(0) = 0, DESIGN 2.4) and the
     pattern, the gyro's angle for the table.
@@ -121,8 +123,10 @@ def _time_seconds(raw: pd.Series, path, first_row: int, state: dict) -> np.ndarr
     if pd.api.types.is_datetime64_any_dtype(raw):
         zoned = getattr(raw.dt, "tz", None) is not None
         stamps = raw.dt.tz_convert("UTC").dt.tz_localize(None) if zoned else raw
-    elif not pd.api.types.is_numeric_dtype(raw) and (pd.to_numeric(raw, errors="coerce").isna() & raw.notna()).any():
-        stamps, zoned = _iso_stamps(raw, path, first_row)
+    elif not pd.api.types.is_numeric_dtype(raw) and state.get("kind", ("timestamps",))[0] == "timestamps":
+        first = pd.to_numeric(raw.dropna().iloc[:1], errors="coerce")  # text: timestamps if the first is no number
+        if first.size and np.isnan(first.iloc[0]):
+            stamps, zoned = _iso_stamps(raw, path, first_row)
     kind = ("timestamps" if stamps is not None else "numbers", zoned)
     if state.setdefault("kind", kind) != kind:
         raise InputError(f"{path}: from row {first_row}, column 'time_s' holds {kind[0]}, unlike the rows before")
@@ -195,9 +199,6 @@ def validate_chunk(
         row = first_row + int(bad[0]) + (0 if last_time is not None else 1)
         raise InputError(f"{path}: row {row}, column 'time_s': time is not strictly increasing")
     return out
-
-
-# --- the step bound ----------------------------------------------------------------------
 
 
 def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
@@ -551,9 +552,8 @@ class LogRepairer:
         P = track.period
         if x.size < 2 or track.stats is None:
             return np.zeros(max(x.size - 1, 0), dtype=np.int64)
-        d, dt = np.diff(x), np.diff(t)
-        bound = track.bound(dt)
-        s = _reduce(d, P)
+        d = np.diff(x)
+        bound, s = track.bound(np.diff(t)), _reduce(d, P)
         gap = (np.diff(k) != 1) | (bound >= P / 4)
         n = np.where(gap, 0.0, np.round(d / P)).astype(np.int64)
         fast = ~gap & (np.abs(s) > bound) & (np.abs(d) > P / 2)
@@ -567,26 +567,26 @@ class LogRepairer:
         sid = np.r_[0, np.cumsum(gap)]
         first = np.searchsorted(sid, np.arange(sid[-1] + 1))
         last = np.r_[first[1:] - 1, x.size - 1]
-        sigma = track.stats.sigma
+        sigma, noise = track.stats.sigma, 3 * math.sqrt(2.0) * track.stats.sigma
         for j in gaps.tolist():
-            a0 = max(j - EDGE_SAMPLES + 1, int(first[sid[j]]))
-            b1 = min(j + EDGE_SAMPLES, int(last[sid[j + 1]]))
-            if j - a0 < 1 or b1 - j < 2:
-                self._ambiguous(track, row, t, d, j, "too few samples at an edge to fit a rate")
-                continue
-            va, sa = _slope(t[a0 : j + 1], np.r_[0.0, np.cumsum(s[a0:j])], sigma)
-            vb, sb = _slope(t[j + 1 : b1 + 1], np.r_[0.0, np.cumsum(s[j + 1 : b1])], sigma)
-            span = t[j + 1] - t[j]
-            pred = 0.5 * (va + vb) * span
-            spread = abs(va - vb) * span / 2 + 1.5 * (sa + sb) * span + 3 * math.sqrt(2.0) * sigma
-            m = round((d[j] - pred) / P)
-            good = spread <= P / 8 and abs(d[j] - m * P - pred) <= P / 8
-            if good and g is not None:
-                good = abs(d[j] - m * P - (g[j + 1] - g[j])) <= P / 4
-            if good:
-                n[j] = m
+            a0, b1 = max(j - EDGE_SAMPLES + 1, int(first[sid[j]])), min(j + EDGE_SAMPLES, int(last[sid[j + 1]]))
+            span, drift, guesses = t[j + 1] - t[j], track.floor[0], []  # guesses: (prediction, spread), deg
+            if j - a0 >= 1 and b1 - j >= 2:  # the rates fitted at both edges
+                left, right = slice(a0, j + 1), slice(j + 1, b1 + 1)
+                ul, ur = np.r_[0.0, np.cumsum(s[a0:j])], np.r_[0.0, np.cumsum(s[j + 1 : b1])]
+                (va, sa), (vb, sb) = _slope(t[left], ul, sigma), _slope(t[right], ur, sigma)
+                guesses.append((0.5 * (va + vb) * span, abs(va - vb) * span / 2 + 1.5 * (sa + sb) * span + noise))
+                if g is not None:  # how fast the table parts from the gyro, seen at the edges
+                    ea = _slope(t[left], ul - g[left] + g[a0], sigma)[0]
+                    drift = max(drift, 2 * abs(ea), 2 * abs(_slope(t[right], ur - g[right] + g[j + 1], sigma)[0]))
+            if g is not None:  # the gyro measured the motion: its error grows at most at lock-in + drift
+                guesses.append((g[j + 1] - g[j], drift * span + 2 * track.floor[1] + noise))
+            sure = {round((d[j] - p) / P) for p, u in guesses if u <= P / 8 and abs(_reduce(d[j] - p, P)) <= P / 8}
+            if len(sure) == 1:
+                n[j] = sure.pop()
             else:
-                self._ambiguous(track, row, t, d, j, f"the edge rates predict the angle to +-{spread:.3g} deg")
+                spreads = " and ".join(f"+-{u:.3g}" for _, u in guesses)
+                self._ambiguous(track, row, t, d, j, f"predicted to {spreads} deg" if guesses else "too few samples")
         return n
 
     def _ambiguous(self, track, row, t, d, j, why: str) -> None:

@@ -221,43 +221,52 @@ def test_ten_glitches_in_ten_thousand_rows_are_still_repaired(tmp_path, clean):
     pd.testing.assert_frame_equal(log.frame, clean.drop(index=rows).reset_index(drop=True), check_exact=True)
 
 
-def _stepped_table(tmp_path, *, wrapped, gap):
-    """60 deg/s, then 150 deg/s from 10 s; the table is logged outside ``gap``."""
+def _stepped_table(tmp_path, *, wrapped, gap, duration=20.0):
+    """60 deg/s, then 150 deg/s from half-way; the table is logged outside ``gap``."""
     sim = simulate(
         SEED_GYRO,
-        RateSteps((60 * DEG, 150 * DEG), 10.0),
-        duration=20.0,
+        RateSteps((60 * DEG, 150 * DEG), duration / 2),
+        duration=duration,
         sample_rate=200.0,
-        reference=ReferenceSegments(((0.0, gap[0]), (gap[1], 20.0))),
+        reference=ReferenceSegments(((0.0, gap[0]), (gap[1], duration))),
         rng=np.random.default_rng(5),
     )
-    frame = sim.to_frame()
+    clean = sim.to_frame()
+    frame = clean.copy()
     if wrapped:
-        frame["table_angle_deg"] = np.mod(frame["table_angle_deg"], 360.0)
-    return frame, _write(frame, tmp_path, f"steps_{wrapped}_{gap[0]}.csv")
+        frame["table_angle_deg"] = np.mod(clean["table_angle_deg"], 360.0)
+    return clean, _write(frame, tmp_path, f"steps_{wrapped}_{gap[0]}.csv")
+
+
+def test_a_gap_across_a_rate_change_is_unwrapped_by_the_gyro(tmp_path):
+    # the edges (60 and 150 deg/s) predict 3 s later only to +-135 deg; the gyro, whose error grows at
+    # most at the lock-in rate (1.05 deg/s), to +-5 deg
+    clean, path = _stepped_table(tmp_path, wrapped=True, gap=(8.5, 11.5))
+    log = _read_every_way(path)
+    np.testing.assert_allclose(log.frame["table_angle_deg"], clean["table_angle_deg"], rtol=0, atol=1e-9)
+    assert log.repair_counts["unwrapped_table_angle"] == _full_turn_jumps(clean["table_angle_deg"].to_numpy(), 360)
 
 
 def test_an_ambiguous_gap_in_a_wrapped_table_is_refused(tmp_path):
-    # the rate changes in the gap: the edges (60 and 150 deg/s) predict 3 s later only to +-135 deg
-    _, path = _stepped_table(tmp_path, wrapped=True, gap=(8.5, 11.5))
+    # 60 s without the table, across the rate change: neither the edges nor the gyro (+-63 deg) can tell the turns
+    _, path = _stepped_table(tmp_path, wrapped=True, gap=(20.0, 80.0), duration=100.0)
     for read in (read_log, lambda p: list(LogChunks(p, 7))):
-        with pytest.raises(InputError, match=r"rows 1701-2301, column 'table_angle_deg': the column wraps") as info:
+        with pytest.raises(InputError, match=r"rows 4001-16001, column 'table_angle_deg': the column wraps") as info:
             read(path)
         assert "cannot be told" in str(info.value) and "\n" not in str(info.value)
 
 
-def test_the_same_gap_is_fine_when_the_table_does_not_wrap(tmp_path):
-    clean, path = _stepped_table(tmp_path, wrapped=False, gap=(8.5, 11.5))
-    log = read_log(path)
-    pd.testing.assert_frame_equal(log.frame, clean, check_exact=True)
-    assert log.repairs == ()
+def test_the_same_gaps_are_fine_when_the_table_does_not_wrap(tmp_path):
+    for gap, duration in (((8.5, 11.5), 20.0), ((20.0, 80.0), 100.0)):
+        clean, path = _stepped_table(tmp_path, wrapped=False, gap=gap, duration=duration)
+        log = read_log(path)
+        pd.testing.assert_frame_equal(log.frame, clean, check_exact=True)
+        assert log.repairs == ()
 
 
 def test_a_gap_at_a_constant_rate_is_unwrapped_across(tmp_path):
-    clean, path = _stepped_table(tmp_path, wrapped=False, gap=(12.0, 16.0))
-    wrapped = clean.copy()
-    wrapped["table_angle_deg"] = np.mod(clean["table_angle_deg"], 360.0)
-    log = _read_every_way(_write(wrapped, tmp_path, "steps_gap.csv"))
+    clean, path = _stepped_table(tmp_path, wrapped=True, gap=(12.0, 16.0))
+    log = _read_every_way(path)
     np.testing.assert_allclose(log.frame["table_angle_deg"], clean["table_angle_deg"], rtol=0, atol=1e-9)
 
 
