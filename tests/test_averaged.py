@@ -273,3 +273,25 @@ def test_run_settings_are_checked(kwargs, message):
     t = np.arange(11) / 10.0
     with pytest.raises(InputError, match=message):
         averaged.run(QUIET, ConstantRate(0.1).angle, t, controls=ControlLoops(), **kwargs)
+
+
+@pytest.mark.parametrize("model", ["averaged", "fast"])
+def test_energy_decays_at_two_over_tau_of_the_temperature(model):
+    """Amplitude control off at 35 degC: ln E falls at 2/tau(35 C), both models (2/tau's temperature coefficient)."""
+    from cvgnav.simulate import parse_temperature
+
+    p = QUIET.replace(quality_factor_mismatch=0.0, mean_decay_rate_per_c=2e-3)
+    r = simulate(
+        p,
+        ConstantRate(180 * DEG),
+        duration=5.0,
+        sample_rate=200.0,
+        rng=np.random.default_rng(0),
+        controls=ControlLoops(amplitude="off", quadrature="ideal"),
+        model=model,
+        temperature=parse_temperature("constant:35"),
+    )
+    slope = np.polyfit(r.time, np.log(r.energy), 1)[0]
+    expected = -2 * float(p.temperature_terms(35.0)[0])
+    assert expected == pytest.approx(-2 / p.tau - 0.04, rel=1e-12)  # the coefficient moved it by 5 %
+    assert slope == pytest.approx(expected, rel=1e-4)
