@@ -32,6 +32,7 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,8 @@ SIDECAR_FORMAT = "cvgnav-sim/1"
 CSV_SUFFIXES = (".csv",)
 PARQUET_SUFFIXES = (".parquet", ".pq")
 DEFAULT_CHUNK_ROWS = 1_000_000
+READ_ROWS = 65_536
+"""Fewest rows read from the file at a time: a log is never parsed row by row (``peek_log(rows=1)``)."""
 
 
 def _kind(path: Path) -> str:
@@ -165,6 +168,11 @@ class TurntableLog:
     def __setattr__(self, name, value):
         raise AttributeError(f"TurntableLog is read-only ({name})")
 
+    def __reduce__(self):  # pickle and copy through the constructor (the slots are read-only)
+        truth = None if self._truth is _UNREAD else self._truth
+        named = {s: getattr(self, s) for s in ("truth_path", "repairs", "repair_counts", "skipped_rows")}
+        return partial(TurntableLog, **named), (self.frame, self.path, self.params, truth, self.settings)
+
     def __repr__(self) -> str:
         return f"TurntableLog({self.name}, {len(self.frame)} rows, columns {list(self.frame.columns)})"
 
@@ -277,11 +285,10 @@ _FROM_SIDECAR = object()
 class LogChunks:
     """The validated and repaired rows of a log, chunk by chunk, in bounded memory.
 
-    An iterator of :class:`pandas.DataFrame` of ``chunk_rows`` rows each (the
-    last one shorter). Once it is exhausted, :attr:`repairs`,
-    :attr:`repair_counts` and :attr:`skipped_rows` say what the reader did to
-    the whole log; a refusal found late (too many glitches) is raised by the
-    last ``next()``, so a streamed output is never completed from such a log.
+    An iterator of :class:`pandas.DataFrame` of ``chunk_rows`` rows (the last
+    one shorter). Once exhausted, :attr:`repairs`, :attr:`repair_counts` and
+    :attr:`skipped_rows` say what the reader did to the whole log; a refusal
+    found late (too many glitches) is raised by the last ``next()``.
 
     Parameters
     ----------
@@ -357,6 +364,7 @@ class LogChunks:
     def _raw(self) -> Iterator[pd.DataFrame]:
         """The file's chunks as read; reading errors become one line naming the file."""
         path, label = self.path, "CSV" if self.kind == "csv" else "Parquet"
+        rows = max(self.chunk_rows, READ_ROWS)  # the repairer holds a whole block anyway
         try:
             if self.kind == "csv":
                 with open(path, newline="", encoding="utf-8") as handle:  # pandas would rename a duplicate
@@ -364,13 +372,13 @@ class LogChunks:
                 if not header:
                     raise pd.errors.EmptyDataError("no header")
                 self._duplicates(header)
-                source = pd.read_csv(path, chunksize=self.chunk_rows, skipinitialspace=True)
+                source = pd.read_csv(path, chunksize=rows, skipinitialspace=True)
             else:
                 import pyarrow.parquet as pq
 
                 # page checksums, when the writer kept them, catch a damaged data page
                 parquet = pq.ParquetFile(path, page_checksum_verification=True)
-                source = (batch.to_pandas() for batch in parquet.iter_batches(batch_size=self.chunk_rows))
+                source = (batch.to_pandas() for batch in parquet.iter_batches(batch_size=rows))
             yield from source
         except InputError:
             raise
@@ -476,7 +484,7 @@ def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS
             return any(pd.to_numeric(c["table_angle_deg"], errors="coerce").notna().any() for c in chunks)
         import pyarrow.parquet as pq
 
-        pf = pq.ParquetFile(path)
+        pf = pq.ParquetFile(path, page_checksum_verification=True)
         if "table_angle_deg" not in pf.schema_arrow.names:
             return False
         return any(

@@ -51,6 +51,7 @@ Wraps
 from __future__ import annotations
 
 import math
+import os
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -67,8 +68,7 @@ COUNT_KEYS = {c: "unwrapped_" + c.removesuffix("_deg") for c in PERIODS}
 """The :attr:`LogRepairer.counts` key of each column's unwrapped jumps."""
 BLOCK_ROWS = 100_000
 """Rows per block (aligned on file rows, so chunking cannot change a decision)."""
-RATE_FACTOR, MIN_STATS_STEPS, STATS_SAMPLES = 10.0, 10, 20_000
-MAX_RUN, EDGE_SAMPLES = 8, 16
+RATE_FACTOR, MIN_STATS_STEPS, STATS_SAMPLES, MAX_RUN, EDGE_SAMPLES = 10.0, 10, 20_000, 8, 16
 LOOKAHEAD = EDGE_SAMPLES + MAX_RUN + 2
 MAX_GLITCH_FRACTION, MAX_LISTED = 1e-3, 20  # refused above this share of rows; glitches named in warnings
 ANGLE_LIMIT_DEG = 1e9
@@ -143,7 +143,7 @@ def _time_seconds(raw: pd.Series, path, first_row: int, state: dict) -> np.ndarr
 
 def validate_chunk(
     chunk: pd.DataFrame,
-    path,
+    path: str | os.PathLike,
     first_row: int,
     last_time: float | None,
     required: tuple[str, ...],

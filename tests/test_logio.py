@@ -133,30 +133,11 @@ def test_nothing_is_overwritten(tmp_path, sim):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv", "run.sim.json", "run.truth.csv"]
 
 
-def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
-    """A write that fails half-way (here: on the second chunk) leaves neither the target nor a temp file."""
-    import cvgnav.logio as logio
-
-    monkeypatch.setattr(logio, "WRITE_CHUNK_ROWS", 10)
-    real = pd.DataFrame.to_csv
-    calls = []
-
-    def flaky(self, *args, **kwargs):
-        calls.append(1)
-        if len(calls) == 2:
-            raise RuntimeError("disk full")
-        return real(self, *args, **kwargs)
-
-    monkeypatch.setattr(pd.DataFrame, "to_csv", flaky)
-    with pytest.raises(RuntimeError, match="disk full"):
-        write_table(pd.DataFrame({"a": range(35)}), tmp_path / "out.csv")
-    assert len(calls) == 2 and list(tmp_path.iterdir()) == []
-
-
 def test_chunked_write_is_the_plain_write(tmp_path, monkeypatch, sim):
-    import cvgnav.logio as logio
+    # a failed write leaving nothing is tests/test_outputs.py's (the writer lives in cvgnav.outputs)
+    import cvgnav.outputs as outputs
 
-    monkeypatch.setattr(logio, "WRITE_CHUNK_ROWS", 37)
+    monkeypatch.setattr(outputs, "WRITE_CHUNK_ROWS", 37)
     frame = sim.to_frame()
     for suffix in (".csv", ".parquet"):
         path = write_table(frame, tmp_path / f"chunked{suffix}")
@@ -211,3 +192,18 @@ def test_outputs_get_ordinary_permissions(tmp_path, sim):
     umask = os.umask(0)
     os.umask(umask)
     assert (path.stat().st_mode & 0o777) == (0o666 & ~umask)
+
+
+def test_a_log_pickles_and_copies_with_its_lazy_truth(tmp_path, sim):
+    import copy
+    import pickle
+
+    path = tmp_path / "run.csv"
+    write_log(sim, path)
+    log = read_log(path)
+    for clone in (pickle.loads(pickle.dumps(log)), copy.copy(log), copy.deepcopy(log)):
+        pd.testing.assert_frame_equal(clone.frame, log.frame, check_exact=True)
+        assert clone.params == log.params and clone.repair_counts == log.repair_counts
+        np.testing.assert_array_equal(clone.true_case_angle(), log.true_case_angle())
+    with pytest.raises(AttributeError, match="read-only"):
+        log.frame = None
