@@ -104,6 +104,12 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     g.add_argument(
+        "--temperature",
+        metavar="SPEC",
+        help="resonator temperature: constant:T | ramp:T0,T1[@S] | sine:MEAN,AMP,PERIOD (degC, s) | a CSV "
+        "with time_s,temperature_c; drives the [temperature] coefficients and logs temperature_c (default none)",
+    )
+    g.add_argument(
         "--theta0-deg", type=_finite_float, default=0.0, metavar="DEG", help="pattern angle at start, deg (default 0)"
     )
     g.add_argument(
@@ -179,7 +185,7 @@ def _gyro_from_args(args) -> GyroParameters:
 def _simulate_from_args(args, params: GyroParameters):
     from cvgnav.averaged import ControlLoops
     from cvgnav.profiles import ReferenceSegments, parse_profile
-    from cvgnav.simulate import simulate
+    from cvgnav.simulate import parse_temperature, simulate
 
     controls = ControlLoops(
         amplitude=args.amplitude_control,
@@ -200,6 +206,7 @@ def _simulate_from_args(args, params: GyroParameters):
         quadrature_ratio=args.quadrature_ratio,
         table_noise=args.table_noise_deg * DEG,
         seed=args.seed,
+        temperature=parse_temperature(args.temperature) if args.temperature else None,
     )
 
 
@@ -207,7 +214,7 @@ def _cmd_simulate(args) -> int:
     from cvgnav.outputs import OutputSet, log_outputs, write_log
 
     out = Path(args.out)
-    inputs = [path for path in (args.profile, args.params) if path and Path(path).is_file()]
+    inputs = [path for path in (args.profile, args.params, args.temperature) if path and Path(path).is_file()]
     outputs = OutputSet(log_outputs(out), force=args.force, protect=inputs)
     params = _gyro_from_args(args)
     if args.model == "fast":
@@ -244,24 +251,7 @@ def _cmd_params(args) -> int:
             outputs.path(path).write_text(params.to_toml(), encoding="utf-8")
         print(f"wrote {path}")
         return 0
-    rows = [
-        ("resonant frequency f_r", params.resonant_frequency, "Hz"),
-        ("quality factor Q", params.quality_factor, ""),
-        ("Q mismatch dQ", params.quality_factor_mismatch, ""),
-        ("frequency mismatch df", params.frequency_mismatch, "Hz"),
-        ("Bryan factor k", params.bryan_factor, ""),
-        ("theta_tau", params.theta_tau / DEG, "deg"),
-        ("theta_omega", params.theta_omega / DEG, "deg"),
-        ("tau (mean)", params.tau, "s"),
-        ("tau_1 / tau_2", f"{params.tau_1:.6g} / {params.tau_2:.6g}", "s"),
-        ("damping mismatch D(1/tau)", params.damping_mismatch, "1/s"),
-        ("frequency mismatch dw", params.frequency_mismatch_rad, "rad/s"),
-        ("damping lock-in rate D(1/tau)/(2k)", params.lock_in_rate / DEG, "deg/s"),
-        ("frequency dead zone dw/(2k)", params.dead_zone_rate / DEG, "deg/s"),
-        ("error amplitude at 180 deg/s", params.error_amplitude(180 * DEG) / DEG, "deg"),
-        ("readout noise", params.readout_noise / DEG, "deg"),
-        ("drift", params.drift / DEG_PER_H, "deg/h"),
-    ]
+    rows = params.describe_rows()
     width = max(len(r[0]) for r in rows)
     for name, value, unit in rows:
         text = value if isinstance(value, str) else f"{value:.6g}"
