@@ -550,16 +550,9 @@ def read_sidecar(path: str | Path) -> tuple[GyroParameters | None, dict | None]:
     ----------
     path : str or Path
         The log (its sidecar is found by :func:`find_sidecars`).
-
-    Returns
-    -------
-    params : GyroParameters or None
-    settings : dict or None
     """
     meta_path, _ = find_sidecars(path)
-    if meta_path is None:
-        return None, None
-    return _read_meta(meta_path)
+    return (None, None) if meta_path is None else _read_meta(meta_path)
 
 
 def _read_meta(path: Path) -> tuple[GyroParameters, dict]:
