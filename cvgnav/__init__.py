@@ -26,10 +26,22 @@ Noise
 
 Modules, in dependency order
 ----------------------------
-``params`` (gyro parameters, units), ``averaged`` (slow-variable physics),
-``profiles`` (turntable rate profiles and reference segments), ``simulate``
-(simulator driver and its result), ``logio`` (turntable log I/O), and on top
-of them the correction methods and the command line ``cli``.
+Foundations: ``units`` (unit constants), ``errors``, ``validate`` (the shared
+range checks). The truth and its physics: ``params`` (gyro parameters, one
+field table), ``readout`` (the demodulating electronics), ``averaged``
+(slow-variable dynamics), ``fast`` (the two-dimensional pendulum at the
+carrier), ``ratemode``, ``profiles`` (turntable and temperature profiles,
+reference segments), ``simulate`` (the driver). Logs: ``repair`` (repair or
+refuse, by rule), ``logio`` (reading), ``staging``, ``tables`` and ``outputs``
+(writing, whole or absent). The methods, all returning a ``results``
+interface: ``fitting`` and ``thesis`` (the thesis's batch method), ``lsq``
+(physics least squares), the filter ``ekf_states`` (its one state table),
+``ekf_model``, ``ekf_kernel``, ``ekf_run``, ``smoother``, ``filterpy_ekf`` (a
+filterpy block), ``ekf`` (assembly and the log-level correction), ``stream``,
+``calibration``; statistics: ``consistency``, ``monte_carlo``, ``allan``.
+On top: ``workflow`` (the one policy of every command), ``compare``,
+``plots``, ``report_figures``, ``report``, ``demo``, and the command line
+``cli``, which only parses and prints.
 """
 
 __version__ = "0.1.0"
