@@ -363,8 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "simulate",
         help="simulate a gyro on a turntable and write a log",
-        description="Simulate a whole-angle gyro on a turntable; writes LOG, LOG.sim.json "
-        "(parameters, settings) and LOG.truth.csv beside it.",
+        description="Simulate a whole-angle gyro on a turntable; writes LOG and beside it its sidecars: "
+        "RUN.sim.json (parameters, settings) and RUN.truth.csv for RUN.csv, RUN.parquet.sim.json and "
+        "RUN.parquet.truth.parquet for RUN.parquet.",
     )
     _add_simulation_options(p)
     p.add_argument("--out", required=True, metavar="LOG", help="output log, .csv or .parquet")

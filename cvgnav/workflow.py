@@ -227,14 +227,14 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
         result = _run_method(log, choices.method, k, settings=choices.settings, smooth=choices.smooth)
     calibration = result.calibration(log) if choices.save_calibration else None
     summary = _calibration_summary(result.summary(), choices, has_reference)
-    summary["input_repairs"] = dict(getattr(log, "repair_counts", {}) or {})
+    summary["input_repairs"] = dict(log.repair_counts)
     return Correction(
         result=result,
         summary=summary,
         calibration=calibration,
         bryan_factor=k,
         bryan_factor_source=k_source,
-        warnings=tuple(getattr(log, "repairs", ())) + tuple(result.warnings),
+        warnings=log.repairs + tuple(result.warnings),
     )
 
 
