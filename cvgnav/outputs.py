@@ -41,12 +41,11 @@ import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from cvgnav.errors import CvgnavError
 from cvgnav.staging import (
@@ -70,6 +69,9 @@ from cvgnav.staging import ordinary_permissions as _ordinary_permissions  # noqa
 from cvgnav.staging import remove_stale_staging as remove_stale_staging
 
 if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+    import pyarrow as pa
+
     from cvgnav.simulate import SimulationResult
 
 _PREVIOUS_PREFIX = ".cvgnav-previous-"
@@ -380,11 +382,12 @@ def _atomic_write(path: str | Path, write: Callable[[Path], object], *, force: b
 
 
 class TableWriter:
-    """Write a table chunk by chunk (CSV or Parquet by suffix), whole or not at all.
+    """Write a table chunk by chunk with pyarrow (CSV or Parquet by suffix), whole or not at all.
 
     Use as a context manager: the rows go to a staging file that becomes the
     target only when the ``with`` block ends without an error (or, with
-    ``into``, when that set is written).
+    ``into``, when that set is written). Each chunk is encoded and written
+    before the next (:mod:`cvgnav.tables`: the formats, floats exact).
 
     Parameters
     ----------
@@ -401,14 +404,14 @@ class TableWriter:
         self.kind = _kind(self.path)
         self.force = force
         self.into = into
-        self._parquet = None
+        self._sink = None
         self._rows = 0
 
     def __enter__(self) -> "TableWriter":
         stack = contextlib.ExitStack()
         self._tmp = stack.enter_context(_destination(self.path, force=self.force, into=self.into))
-        stack.callback(self._close_parquet)
-        self._stack = stack  # closes the Parquet writer, then moves the file in (or removes it)
+        stack.callback(self._close)
+        self._stack = stack  # closes the writer, then moves the file in (or removes it)
         try:
             open(self._tmp, "wb").close()
         except BaseException:
@@ -416,30 +419,27 @@ class TableWriter:
                 raise
         return self
 
-    def _close_parquet(self) -> None:
-        if self._parquet is not None:
-            self._parquet.close()
-            self._parquet = None
+    def _close(self) -> None:
+        sink, self._sink = self._sink, None
+        if sink is not None:
+            sink.close()
 
-    def write(self, frame: pd.DataFrame) -> None:
-        """Append rows (the first call fixes the columns).
+    def write(self, rows: pd.DataFrame | pa.Table | Mapping[str, np.ndarray]) -> None:
+        """Append rows (the first call fixes the columns and their types).
 
         Parameters
         ----------
-        frame : pandas.DataFrame
-            The next rows.
+        rows : pandas.DataFrame, pyarrow.Table or mapping of str to ndarray
+            The next rows; a mapping gives the columns in order, each of
+            shape (N,) (NaN is written as a missing value, as from a frame).
         """
-        if self.kind == "csv":
-            frame.to_csv(self._tmp, mode="w" if self._rows == 0 else "a", header=self._rows == 0, index=False)
-        else:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
+        from cvgnav.tables import TableSink, arrow_table
 
-            table = pa.Table.from_pandas(frame, preserve_index=False)
-            if self._parquet is None:
-                self._parquet = pq.ParquetWriter(self._tmp, table.schema)
-            self._parquet.write_table(table)
-        self._rows += len(frame)
+        table = arrow_table(rows, None if self._sink is None else self._sink.schema)
+        if self._sink is None:
+            self._sink = TableSink(self._tmp, self.kind, table.schema)
+        self._sink.write(table)
+        self._rows += table.num_rows
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         return bool(self._stack.__exit__(exc_type, exc, tb))
@@ -454,11 +454,10 @@ def _write_chunk_rows() -> int:
 def write_table(
     frame: pd.DataFrame, path: str | Path, *, force: bool = False, progress: bool = True, into: OutputSet | None = None
 ) -> Path:
-    """Write a table as CSV or Parquet (by suffix), whole or not at all.
+    """Write a table as CSV or Parquet (by suffix) through :class:`TableWriter`, whole or not at all.
 
     Large tables go out in chunks of :data:`WRITE_CHUNK_ROWS` rows behind a
-    progress bar (on a terminal): writing a long CSV takes longer than
-    simulating it.
+    progress bar (on a terminal).
 
     Parameters
     ----------

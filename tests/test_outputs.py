@@ -10,6 +10,7 @@ import textwrap
 import threading
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -112,18 +113,18 @@ def test_write_log_is_one_set_and_the_log_moves_in_last(tmp_path, sim, monkeypat
     path = tmp_path / "run.csv"
     meta, truth = sidecar_paths(path)
     assert log_outputs(path) == [meta, truth, path]
-    real = pd.DataFrame.to_csv
+    real = TableWriter.write
 
-    def interrupted_truth(self, target, *args, **kwargs):
-        if Path(target).name == truth.name:
+    def interrupted_truth(self, rows):
+        if self.path.name == truth.name:
             raise KeyboardInterrupt  # Ctrl-C during the truth write
-        return real(self, target, *args, **kwargs)
+        return real(self, rows)
 
-    monkeypatch.setattr(pd.DataFrame, "to_csv", interrupted_truth)
+    monkeypatch.setattr(TableWriter, "write", interrupted_truth)
     with pytest.raises(KeyboardInterrupt):
         write_log(sim, path)
     assert names(tmp_path) == []
-    monkeypatch.setattr(pd.DataFrame, "to_csv", real)
+    monkeypatch.setattr(TableWriter, "write", real)
     order = []
     link = outputs.create_exclusive
     monkeypatch.setattr(outputs, "create_exclusive", lambda s, t: (order.append(t.name), link(s, t)))
@@ -486,16 +487,16 @@ def test_existing_targets_are_listed_in_one_line(tmp_path):
 )
 def test_a_failed_write_is_one_line_naming_the_target_and_leaves_nothing(tmp_path, monkeypatch, sim, error, reason):
     monkeypatch.setattr(outputs, "WRITE_CHUNK_ROWS", 100)
-    real = pd.DataFrame.to_csv
+    real = TableWriter.write
     calls = []
 
-    def fails_on_the_second_chunk(self, *args, **kwargs):
+    def fails_on_the_second_chunk(self, rows):
         calls.append(1)
         if len(calls) == 2:
             raise error
-        return real(self, *args, **kwargs)
+        return real(self, rows)
 
-    monkeypatch.setattr(pd.DataFrame, "to_csv", fails_on_the_second_chunk)
+    monkeypatch.setattr(TableWriter, "write", fails_on_the_second_chunk)
     with pytest.raises(OutputError) as caught:
         write_table(pd.DataFrame({"a": range(350)}), tmp_path / "out.csv")
     assert str(caught.value) == f"{tmp_path / 'out.csv'}: {reason}; nothing was written"
@@ -537,3 +538,130 @@ def test_single_file_helpers_keep_their_contract(tmp_path):
     with pytest.raises(RuntimeError, match="inside the with block"):
         OutputSet([tmp_path / "x.json"]).path(tmp_path / "x.json")
     assert names(tmp_path) == ["page.html", "t.parquet"]
+
+
+# --- the pyarrow writers: exact values, the settings that keep memory flat ----------------
+
+
+def awkward_floats(rng, n=20_000):
+    """Floats of every magnitude (random bit patterns), and the special values."""
+    bits = rng.integers(0, 2**63, n, dtype=np.uint64) | (rng.integers(0, 2, n, dtype=np.uint64) << np.uint64(63))
+    x = bits.view(np.float64)
+    special = [0.0, -0.0, 5e-324, -2.2250738585072014e-308, 1.7976931348623157e308, 0.1, 1.0, -3.0, 1e16, 1e21, 1e-7]
+    x = np.concatenate([special, x, [np.nan, np.inf, -np.inf]])
+    x[rng.integers(len(special), x.size, 50)] = np.round(x[rng.integers(0, x.size, 50)] % 1e6)  # whole numbers
+    return x
+
+
+def same_bits(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    nan = np.isnan(a)
+    return (
+        a.shape == b.shape
+        and np.array_equal(nan, np.isnan(b))
+        and np.array_equal(a[~nan].view(np.uint64), b[~nan].view(np.uint64))
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_every_float_reads_back_bit_identical(tmp_path, monkeypatch, rng, suffix):
+    monkeypatch.setattr(outputs, "WRITE_CHUNK_ROWS", 3000)  # several chunks, several row groups
+    x = awkward_floats(rng)
+    frame = pd.DataFrame({"x": x, "whole": np.arange(x.size) * 2.0, "flag": np.arange(x.size) % 3 == 0})
+    path = write_table(frame, tmp_path / f"t{suffix}")
+    back = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+    assert list(back.columns) == ["x", "whole", "flag"]
+    assert same_bits(back["x"], x) and same_bits(back["whole"], frame["whole"])
+    assert back["whole"].dtype == np.float64 and back["flag"].dtype == bool  # whole floats stay floats
+    np.testing.assert_array_equal(back["flag"], frame["flag"])
+    if suffix == ".csv":
+        # the writer's text itself round-trips (Python's float() is correctly rounded), whatever the reader
+        fields = [line.split(",")[0] for line in path.read_text().splitlines()[1:]]
+        parsed = np.array([float(f) if f else np.nan for f in fields])
+        assert same_bits(parsed, x)
+        assert path.read_text().splitlines()[:3] == ["x,whole,flag", "0.0,0.0,true", "-0.0,2.0,false"]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_log_reads_back_identically_through_read_log(tmp_path, sim, rng, suffix):
+    path = tmp_path / f"run{suffix}"
+    frame = sim.to_frame()
+    frame["extra_noise"] = awkward_floats(rng, frame.shape[0] - 14)[: len(frame)]  # carried through untouched
+    with OutputSet([path]) as outs:
+        write_table(frame, path, into=outs)
+    log = read_log(path, sidecar=False)
+    assert list(log.frame.columns) == list(frame.columns)
+    for name in frame.columns:
+        assert same_bits(log.frame[name], frame[name]), name
+    # the same table as the previous writer's (to_csv, pyarrow's default Parquet writer), read back
+    before = tmp_path / f"before{suffix}"
+    frame.to_csv(before, index=False) if suffix == ".csv" else frame.to_parquet(before, index=False)
+    pd.testing.assert_frame_equal(read_log(before, sidecar=False).frame, log.frame, check_exact=True)
+
+
+def test_parquet_has_no_float_dictionaries_and_a_row_group_per_chunk(tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    monkeypatch.setattr(outputs, "WRITE_CHUNK_ROWS", 1000)
+    frame = pd.DataFrame({"time_s": np.arange(4500) / 500.0, "angle": np.zeros(4500), "n": np.arange(4500) % 7})
+    path = write_table(frame, tmp_path / "t.parquet")
+    meta = pq.ParquetFile(path, page_checksum_verification=True).metadata
+    assert meta.num_row_groups == 5
+    for g in range(meta.num_row_groups):
+        encodings = {meta.schema.column(c).name: meta.row_group(g).column(c).encodings for c in range(3)}
+        assert not any("DICTIONARY" in e for e in encodings["time_s"] + encodings["angle"]), encodings
+        assert any("DICTIONARY" in e for e in encodings["n"])  # integers may still use one
+    pd.testing.assert_frame_equal(pd.read_parquet(path), frame)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_the_writer_takes_frames_arrays_and_arrow_tables_alike(tmp_path, suffix):
+    import pyarrow as pa
+
+    t = np.arange(300) / 100.0
+    angle = np.where(np.arange(300) % 50 == 0, np.nan, np.sin(t))
+    frame = pd.DataFrame({"time_s": t, "angle_deg": angle})
+    paths = {kind: tmp_path / f"{kind}{suffix}" for kind in ("frame", "arrays", "arrow")}
+    for kind, path in paths.items():
+        with TableWriter(path) as writer:
+            for start in range(0, 300, 128):
+                part = frame.iloc[start : start + 128]
+                if kind == "frame":
+                    writer.write(part)
+                elif kind == "arrays":
+                    writer.write({"time_s": part["time_s"].to_numpy(), "angle_deg": part["angle_deg"].to_numpy()})
+                else:
+                    writer.write(pa.Table.from_pandas(part, preserve_index=False))
+    for path in paths.values():
+        back = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+        pd.testing.assert_frame_equal(back, frame, check_exact=True)
+    if suffix == ".csv":
+        assert len({p.read_bytes() for p in paths.values()}) == 1  # NaN is an empty field from any source
+    with pytest.raises(ValueError, match="the chunks of a table share columns"):
+        with TableWriter(tmp_path / f"bad{suffix}") as writer:
+            writer.write(frame)
+            writer.write(frame[["angle_deg", "time_s"]])
+    assert not (tmp_path / f"bad{suffix}").exists()
+
+
+def test_text_columns_are_quoted_only_where_needed(tmp_path):
+    frame = pd.DataFrame({"time_s": [0.5, 1.0], "note": ["plain", 'a, "b"'], "count": [1, 2]})
+    path = write_table(frame, tmp_path / "t.csv")
+    pd.testing.assert_frame_equal(pd.read_csv(path), frame, check_dtype=False)
+    assert path.read_text().splitlines()[0] == "time_s,note,count"
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_full_disk_under_pyarrow_is_one_line_and_leaves_nothing(tmp_path, suffix):
+    """A real ENOSPC from pyarrow's writer (the staging file pointed at /dev/full)."""
+    target = tmp_path / f"out{suffix}"
+    frame = pd.DataFrame({"time_s": np.arange(200_000) / 500.0})
+    with pytest.raises(OutputError) as caught:
+        with TableWriter(target) as writer:
+            writer._tmp.unlink()
+            writer._tmp.symlink_to("/dev/full")
+            for _ in range(5):
+                writer.write(frame)
+    assert str(caught.value) == f"{target}: cannot write: No space left on device; nothing was written"
+    assert names(tmp_path) == []

@@ -1,0 +1,185 @@
+"""Encoding tables with pyarrow: the CSV and Parquet files behind :class:`cvgnav.outputs.TableWriter`.
+
+A table goes out chunk by chunk through one :class:`TableSink`; each chunk is
+encoded and written before the next, so memory is set by the chunk, not by
+the table (issue 13: pyarrow's CSV writer is about 9 times faster than
+``DataFrame.to_csv``, ``benchmarks/bench_io.py``).
+
+CSV
+    The header as pandas writes it (names quoted only where needed), then
+    the rows from pyarrow's CSV writer. Its floats are the shortest text that
+    parses back to the same float64, so ``pandas.read_csv`` and
+    :func:`cvgnav.logio.read_log` give every value back exactly (-0.0 and
+    subnormals included, ``tests/test_outputs.py``); a whole number gets
+    ``.0`` (``1.0``, as ``to_csv`` writes it) so that a float column still
+    reads as floats. NaN and missing values are empty fields, as ``to_csv``
+    writes them; booleans are ``true``/``false`` (read back as booleans).
+Parquet
+    Snappy compression, no dictionary encoding of float columns (measured
+    values do not repeat: a dictionary only costs time and memory before it
+    falls back), page checksums (which :mod:`cvgnav.logio` verifies), one
+    row group per chunk. NaN in a float column is stored as null and reads
+    back as NaN; the values read back are bit-identical.
+
+This module opens files where it is told; writing whole or not at all is
+:mod:`cvgnav.outputs`' job.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+    import pyarrow as pa
+
+CSV_BATCH_ROWS = 8192
+"""Rows that pyarrow's CSV writer formats at a time (its default, 1024, is slower)."""
+
+
+def arrow_table(
+    rows: pd.DataFrame | pa.Table | pa.RecordBatch | Mapping[str, np.ndarray], schema: pa.Schema | None = None
+) -> pa.Table:
+    """Rows as a pyarrow table, with the column types of ``schema`` when given.
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame, pyarrow.Table, pyarrow.RecordBatch or mapping of str to ndarray
+        The rows; a mapping gives the columns in order, each of shape (N,),
+        with NaN taken as a missing value (as from a frame).
+    schema : pyarrow.Schema, optional
+        The types fixed by a table's first chunk; later chunks are cast to it.
+
+    Returns
+    -------
+    pyarrow.Table
+
+    Raises
+    ------
+    ValueError
+        The column names differ from ``schema``'s.
+    """
+    import pyarrow as pa
+
+    if isinstance(rows, pa.RecordBatch):
+        rows = pa.Table.from_batches([rows])
+    if not isinstance(rows, pa.Table):
+        import pandas as pd
+
+        if isinstance(rows, pd.DataFrame):
+            rows = pa.Table.from_pandas(rows, preserve_index=False)
+        else:
+            rows = pa.table({str(k): pa.array(np.asarray(v), from_pandas=True) for k, v in rows.items()})
+    if schema is not None and not rows.schema.equals(schema, check_metadata=False):
+        if rows.schema.names != schema.names:
+            raise ValueError(f"columns {rows.schema.names} after {schema.names}: the chunks of a table share columns")
+        rows = rows.cast(schema)
+    return rows
+
+
+def _float_column(column: pa.ChunkedArray | pa.Array) -> pa.ChunkedArray | pa.Array:
+    """A float column as CSV will show it: itself, or as text where some value is a whole number.
+
+    pyarrow writes the shortest text that parses back to the same float64,
+    but a whole number without a point (``1``), which a reader would take
+    for an integer column. Where some value is whole, the column becomes
+    that same text with ``.0`` added to the plain integers (``1.0``;
+    ``1e+16`` stays), as ``to_csv`` writes them; nulls stay null.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if isinstance(column, pa.ChunkedArray):
+        chunks = [_float_column(chunk) for chunk in column.chunks]
+        if all(pa.types.is_floating(chunk.type) for chunk in chunks):
+            return column  # no whole number in it
+        return pa.chunked_array([pc.cast(chunk, pa.string()) for chunk in chunks], type=pa.string())
+    x = column.to_numpy(zero_copy_only=False)
+    with np.errstate(invalid="ignore"):
+        whole = np.isfinite(x) & (x == np.trunc(x))
+    if not whole.any():
+        return column  # pyarrow's writer formats it with the same text
+    text = pc.cast(column, pa.string())
+    some = pc.take(text, np.flatnonzero(whole))
+    some = pc.if_else(pc.match_substring(some, "e"), some, pc.binary_join_element_wise(some, ".0", ""))
+    return pc.replace_with_mask(text, pa.array(whole), some)
+
+
+class TableSink:
+    """An open CSV or Parquet file that takes a table's chunks (see the module notes for the encoding).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write (created or truncated).
+    kind : {"csv", "parquet"}
+        The format.
+    schema : pyarrow.Schema
+        The columns and their types (from the first chunk).
+    """
+
+    def __init__(self, path: str | Path, kind: str, schema: pa.Schema):
+        import pyarrow as pa
+
+        self.schema = schema
+        self._file = None
+        if kind == "parquet":
+            import pyarrow.parquet as pq
+
+            coded = [f.name for f in schema if not pa.types.is_floating(f.type)]
+            self._writer = pq.ParquetWriter(
+                str(path), schema, use_dictionary=coded or False, write_page_checksum=True, compression="snappy"
+            )
+            return
+        if kind != "csv":
+            raise ValueError(f"unknown table format {kind!r}")
+        import pyarrow.csv as pcsv
+
+        header = io.StringIO()
+        csv.writer(header, lineterminator="\n").writerow(schema.names)
+        # numbers and booleans never hold a comma, a quote or a line break: no quotes then
+        plain = all(
+            pa.types.is_integer(f.type) or pa.types.is_floating(f.type) or pa.types.is_boolean(f.type) for f in schema
+        )
+        self._options = pcsv.WriteOptions(
+            include_header=False, batch_size=CSV_BATCH_ROWS, quoting_style="none" if plain else "needed"
+        )
+        self._writer = None
+        self._file = pa.OSFile(str(path), "wb")
+        try:
+            self._file.write(header.getvalue().encode("utf-8"))
+        except BaseException:
+            self._file.close()
+            raise
+
+    def write(self, table: pa.Table) -> None:
+        """Encode and append one chunk.
+
+        Parameters
+        ----------
+        table : pyarrow.Table
+            Rows with the sink's schema (:func:`arrow_table`).
+        """
+        if self._file is None:
+            self._writer.write_table(table)
+            return
+        import pyarrow as pa
+        import pyarrow.csv as pcsv
+
+        columns = [_float_column(c) if pa.types.is_floating(c.type) else c for c in table.columns]
+        pcsv.write_csv(pa.table(columns, names=table.column_names), self._file, self._options)
+
+    def close(self) -> None:
+        """Finish the file (Parquet footer) and close it."""
+        try:
+            if self._writer is not None:
+                self._writer.close()
+        finally:
+            if self._file is not None:
+                self._file.close()
