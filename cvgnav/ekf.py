@@ -399,6 +399,7 @@ class EkfCorrection:
             data[spec.sigma_column] = sd[:, j] / spec.scale
         data["normalized_innovation"] = self.run.normalized_innovation
         data["lock_in"] = self.run.lock_in
+        data["gated"] = self.run.gated
         return pd.DataFrame(data)
 
     def parameter_estimate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -460,6 +461,7 @@ class EkfCorrection:
             "smoothed": self.smoothed is not None,
             "samples": int(self.run.time.size),
             "reference_samples": int(np.count_nonzero(self.run.updated)),
+            "gated_samples": int(np.count_nonzero(self.run.gated)),
             "lock_in_samples": int(np.count_nonzero(self.run.lock_in)),
             "readout_noise_deg": model.readout_noise / DEG,
             "readout_noise_estimated": self.readout_noise_estimated,

@@ -38,10 +38,6 @@ Process noise (per step of length dt)
     correlation is neglected). This term scales with Delta(1/tau): for
     Delta(1/tau) = 0.3 1/s at 100 Hz it is several times P_00.
 
-Measurement (only where the table angle alpha_T is logged)
-    z = alpha_g - alpha_T = e + v, v ~ N(0, R), R = sigma_r^2 + sigma_T^2,
-    H = [1, 0, ..., 0]. Prediction only elsewhere.
-
 Jacobians
     F = d f / d x is the identity plus row e: dt for D, -I_s/(2k) and +I_c/(2k)
     for c and s (and the 4-theta analogues), and the chain rule through m and
@@ -56,6 +52,9 @@ Lock-in
     ``lock_in_margin * Delta_hat/(2k)``: in that zone the correction rests on
     sin 2(theta - theta_tau) = 2 k Omega / Delta alone and is flagged, not
     trusted.
+
+Measurement, innovation gate and update
+    :mod:`cvgnav.ekf_measure` (re-exported here).
 
 The compiled functions address the state through
 :class:`cvgnav.ekf_model.StateIndex` and the model's scalars through
@@ -72,7 +71,14 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel, KernelConstants, StateIndex
+from cvgnav.ekf_measure import (
+    innovation,
+    innovation_gate,
+    measurement_function,
+    measurement_jacobian,
+    update,
+)
+from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
 
 __all__ = [
     "KernelCarry",
@@ -86,12 +92,15 @@ __all__ = [
     "measurement_function",
     "measurement_jacobian",
     "predict",
+    "innovation",
     "update",
+    "innovation_gate",
     "run_kernel",
 ]
 
 KernelCarry = namedtuple(
-    "KernelCarry", ("time", "pattern_angle", "lock_in_block_time", "lock_in_block_angle", "lock_in_block_rate")
+    "KernelCarry",
+    ("time", "pattern_angle", "lock_in_block_time", "lock_in_block_angle", "lock_in_block_rate", "gate_run"),
 )
 KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
 
@@ -278,35 +287,6 @@ def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, mod
     return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[3]
 
 
-def measurement_jacobian(x: np.ndarray) -> np.ndarray:
-    """H = dh/dx for z = alpha_g - alpha_T = e + v (filterpy's ``HJacobian``).
-
-    Parameters
-    ----------
-    x : ndarray, shape (n,)
-        State, SI.
-
-    Returns
-    -------
-    ndarray, shape (1, n)
-        1 at the angle error, 0 elsewhere.
-    """
-    H = np.zeros((1, np.asarray(x).shape[0]))
-    H[0, ANGLE_ERROR_INDEX] = 1.0
-    return H
-
-
-def measurement_function(x: np.ndarray) -> np.ndarray:
-    """h(x) = [e], the predicted measurement (filterpy's ``Hx``): a (1,) array, rad.
-
-    Parameters
-    ----------
-    x : ndarray
-        The (n,) state whose angle error the table comparison measures.
-    """
-    return np.asarray(x, float)[ANGLE_ERROR_INDEX : ANGLE_ERROR_INDEX + 1].copy()
-
-
 def predict(
     x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -328,56 +308,29 @@ def predict(
     return x1, F @ P @ F.T + Q
 
 
-def update(x: np.ndarray, P: np.ndarray, z: float, model: EkfModel) -> tuple[np.ndarray, np.ndarray, float, float]:
-    r"""One measurement update, Joseph form, pure numpy.
-
-    Parameters
-    ----------
-    x : ndarray, shape (n,)
-        Prior state, SI.
-    P : ndarray, shape (n, n)
-        Its covariance.
-    z : float
-        alpha_g - alpha_T, rad.
-    model : EkfModel
-        The filter's model (R).
-
-    Returns
-    -------
-    x, P : ndarray, shapes (n,) and (n, n)
-        Posterior.
-    y, S : float
-        Innovation (rad) and its variance (rad^2).
-
-    Notes
-    -----
-    .. math:: K = P H^T S^{-1},\; P^+ = (I - K H) P (I - K H)^T + K R K^T
-
-    The Joseph form keeps P symmetric and positive even with the 1e7 ratio
-    between the prior angle variance and R at the first update.
-    """
-    H = measurement_jacobian(x)
-    R = model.measurement_variance
-    PHT = P @ H.T
-    S = float((H @ PHT)[0, 0] + R)
-    K = PHT[:, 0] / S
-    y = float(z - measurement_function(x)[0])
-    x1 = x + K * y
-    IKH = np.eye(x.shape[0]) - np.outer(K, H[0])
-    P1 = IKH @ P @ IKH.T + R * np.outer(K, K)
-    return x1, P1, y, S
-
-
 # --- the compiled whole-log kernel -----------------------------------------------
 KernelOutputs = namedtuple(
     "KernelOutputs",
-    ("x", "variance", "innovation", "innovation_variance", "lock_in", "updated", "P", "x_prior", "P_prior", "F", "Q"),
+    (
+        "x",
+        "variance",
+        "innovation",
+        "innovation_variance",
+        "lock_in",
+        "updated",
+        "gated",
+        "P",
+        "x_prior",
+        "P_prior",
+        "F",
+        "Q",
+    ),
 )
 KernelOutputs.__doc__ = """The arrays the kernel writes, named as the fields of :class:`cvgnav.ekf.FilterRun`.
 
 x, variance (N, n): posterior states and covariance diagonals; innovation,
-innovation_variance (N,): y and S, NaN where not updated; lock_in, updated
-(N,) bool; P, x_prior, P_prior, F, Q: posterior covariances, priors,
+innovation_variance (N,): y and S, NaN where not updated; lock_in, updated,
+gated (N,) bool; P, x_prior, P_prior, F, Q: posterior covariances, priors,
 transition and process-noise matrices (N, ...) when the full run is kept,
 else of length 0 (:data:`FULL_RUN_FIELDS`).
 """
@@ -409,6 +362,7 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         innovation_variance=np.empty(samples),
         lock_in=np.empty(samples, dtype=np.bool_),
         updated=np.empty(samples, dtype=np.bool_),
+        gated=np.empty(samples, dtype=np.bool_),
         P=np.empty((full, dim, dim)),
         x_prior=np.empty((full, dim)),
         P_prior=np.empty((full, dim, dim)),
@@ -478,13 +432,15 @@ def run_kernel(
     block_time = carry.lock_in_block_time
     block_angle = carry.lock_in_block_angle
     block_rate = carry.lock_in_block_rate
-    xs, Pd, innov, innov_var, lock, updated = (
+    gate_run = carry.gate_run
+    xs, Pd, innov, innov_var, lock, updated, gated = (
         out.x,
         out.variance,
         out.innovation,
         out.innovation_variance,
         out.lock_in,
         out.updated,
+        out.gated,
     )
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     for i in range(N):
@@ -524,11 +480,14 @@ def run_kernel(
                     Ps_prior[i, a, b] = P[a, b]
                     Fs[i, a, b] = F[a, b]
                     Qs[i, a, b] = Q[a, b]
+        S = P[ia, ia] + R
+        y = z[i] - x[ia]
+        gated[i] = False
         if not math.isnan(z[i]):
-            S = P[ia, ia] + R
+            gated[i], gate_run = innovation_gate(y, S, const.gate_threshold, gate_run, const.gate_max_consecutive)
+        if not (math.isnan(z[i]) or gated[i]):
             for a in range(n):
                 K[a] = P[a, ia] / S
-            y = z[i] - x[ia]
             for a in range(n):
                 x[a] += K[a] * y
             # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with H = e_ia^T
@@ -570,4 +529,5 @@ def run_kernel(
         lock_in_block_time=block_time,
         lock_in_block_angle=block_angle,
         lock_in_block_rate=block_rate,
+        gate_run=gate_run,
     )

@@ -1,34 +1,13 @@
 """What the filter assumes: its knobs, its one table of states, and the model built from them.
 
 The filter's model of the gyro (not the simulator's truth, :mod:`cvgnav.params`)
-is an augmented state of the indicated-angle error and the periodic-bias
-parameters, every one of them described once, in :data:`STATES`. The model's
-state names, the compiled kernel's indices (:meth:`EkfModel.state_index`), the
-output columns (:meth:`cvgnav.ekf.EkfCorrection.to_frame`), the calibration
+is an augmented state of the indicated-angle error and the error parameters,
+every one of them described once, in the state table :data:`STATES`
+(:mod:`cvgnav.ekf_states`, its rows :class:`StateSpec`; re-exported here). The
+model's state names, the compiled kernel's indices (:meth:`EkfModel.state_index`),
+the output columns (:meth:`cvgnav.ekf.EkfCorrection.to_frame`), the calibration
 files (:mod:`cvgnav.calibration`) and the truth mapping
 (:func:`cvgnav.consistency.true_states`) all read that table.
-
-State (1-D array, SI units, in table order; optional rows only when switched on)
---------------------------------------------------------------------------------
-=========================  =====  ===========================================
-name                       unit   meaning
-=========================  =====  ===========================================
-``angle_error``            rad    e = alpha_g,clean - alpha: indicated minus
-                                  true case angle, readout noise excluded
-                                  (includes the table offset)
-``damping_mismatch_cos``   1/s    c = Delta(1/tau) cos 2 theta_tau
-``damping_mismatch_sin``   1/s    s = Delta(1/tau) sin 2 theta_tau
-``drift``                  rad/s  D, constant drift of the indicated angle
-``harmonic4_cos/sin``      1/s    c4, s4 of an optional 4-theta term
-``bryan_factor_error``     1      optional epsilon: the pattern angle is
-                                  theta_0 + (1 + epsilon)(theta_in - theta_0)
-=========================  =====  ===========================================
-
-(c, s) are the Cartesian components of the damping-mismatch phasor: unlike an
-amplitude and a phase they are linear in the model and well defined at zero
-amplitude, so a resonator without mismatch gives no singular Jacobian and no
-NaN. Delta(1/tau) = |(c, s)| and theta_tau = atan2(s, c) / 2 are reported
-(:func:`damping_mismatch_estimate`).
 
 The process and measurement equations are in :mod:`cvgnav.ekf_kernel`; the
 driver, the log-level correction and the corrected angle's sigma in
@@ -45,15 +24,18 @@ from dataclasses import asdict, dataclass
 from functools import cached_property
 
 import numpy as np
+from scipy.stats import chi2
 
 from cvgnav import validate
+from cvgnav.ekf_states import ANGLE_ERROR_INDEX, STATE_NAMES, STATES, StateIndex, StateSpec, active_states
 from cvgnav.errors import InputError
-from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
+from cvgnav.units import DEG
 
 __all__ = [
     "EkfSettings",
     "StateSpec",
     "STATES",
+    "STATE_NAMES",
     "ANGLE_ERROR_INDEX",
     "StateIndex",
     "KernelConstants",
@@ -98,10 +80,28 @@ class EkfSettings:
         without ``pattern_angle_deg`` and an uncertain k). Nonlinear.
     bryan_factor_error_prior_sigma : float
         Prior 1 sigma of epsilon (dimensionless).
+    model : str
+        The error model: ``"auto"`` (default) chooses the optional states
+        from the reference data (:mod:`cvgnav.model_selection`) unless an
+        option knob above is switched on, which makes the model explicit;
+        or an explicit ``"+"``-separated list of ``"base"`` and optional
+        groups, such as ``"base+harmonic4"`` or ``"base+bryan_factor_error"``
+        (an option knob's name without ``estimate_``).
     lock_in_window_s : float
         Block length of the gyro-rate average of the lock-in flag, s.
     lock_in_margin : float
         A sample is flagged when |block gyro rate| < margin * Delta_hat / (2k).
+    gate_probability : float
+        Innovation gate on the reference: a table sample whose normalised
+        innovation squared y^2/S exceeds the chi2(1) quantile of this
+        probability is not used (prediction only) and is flagged ``gated``.
+        The default 1 - 1e-6 gates at y^2/S > 23.93 (4.9 sigma): one false
+        alarm in a million consistent samples. 0 or 1: no gate.
+    gate_max_consecutive : float
+        After this many consecutive gated reference samples (an integer >= 1)
+        the state, not the samples, is taken to be off: the gate opens, and
+        the measurements are used until one passes it again (a glitch on the
+        first reference sample would otherwise lock every later one out).
     """
 
     readout_noise_deg: float | None = None
@@ -115,12 +115,17 @@ class EkfSettings:
     harmonic4: bool = False
     estimate_bryan_factor_error: bool = False
     bryan_factor_error_prior_sigma: float = 0.01
+    model: str = "auto"
     lock_in_window_s: float = 0.5
     lock_in_margin: float = 1.0
+    gate_probability: float = 1.0 - 1e-6
+    gate_max_consecutive: float = 10.0
 
     def __post_init__(self):
+        if not (isinstance(self.model, str) and self.model.strip()):
+            raise InputError(f"EKF setting model must be 'auto' or a list such as 'base+harmonic4', got {self.model!r}")
         for name, value in asdict(self).items():
-            if isinstance(value, bool) or value is None:
+            if isinstance(value, bool) or value is None or name == "model":
                 continue
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise InputError(f"EKF setting {name} must be a finite number >= 0, got {value!r}")
@@ -134,6 +139,18 @@ class EkfSettings:
         ):
             if not getattr(self, name) > 0:
                 raise InputError(f"EKF setting {name} must be positive, got {getattr(self, name)}")
+        if not self.gate_probability <= 1:
+            raise InputError(f"EKF setting gate_probability must lie in [0, 1], got {self.gate_probability}")
+        if not (self.gate_max_consecutive >= 1 and float(self.gate_max_consecutive).is_integer()):
+            raise InputError(
+                f"EKF setting gate_max_consecutive must be a whole number >= 1, got {self.gate_max_consecutive}"
+            )
+
+    @property
+    def gate_threshold(self) -> float:
+        """The innovation gate on y^2/S: the chi2(1) quantile of :attr:`gate_probability`; inf when off."""
+        p = self.gate_probability
+        return float(chi2.ppf(p, 1)) if 0 < p < 1 else math.inf
 
     @classmethod
     def from_pairs(cls, pairs: Iterable[str]) -> EkfSettings:
@@ -142,8 +159,9 @@ class EkfSettings:
         Parameters
         ----------
         pairs : iterable of str
-            ``"KEY=VALUE"``; booleans take true/false (or 1/0, yes/no), every
-            other knob a number.
+            ``"KEY=VALUE"``; booleans take true/false (or 1/0, yes/no),
+            ``model`` takes ``auto`` or a list such as ``base+harmonic4``,
+            every other knob a number.
 
         Returns
         -------
@@ -161,6 +179,9 @@ class EkfSettings:
                 if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
                     raise InputError(f"--ekf {key}: expected true or false, got {text!r}")
                 changes[key] = text.lower() in ("true", "1", "yes")
+                continue
+            if key == "model":
+                changes[key] = "+".join(part.strip() for part in text.lower().split("+"))
                 continue
             try:
                 changes[key] = float(text)
@@ -183,163 +204,28 @@ class EkfSettings:
         return dataclasses.replace(self, **changes)
 
 
-# --- the state table ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class StateSpec:
-    """One state of the filter: a row of :data:`STATES`.
-
-    Attributes
-    ----------
-    name : str
-        The state's name (``EkfModel.state_names``, calibration files).
-    unit : str
-        Its SI unit, as written in calibration files.
-    suffix : str
-        Output-unit suffix of its columns: the estimate is in column
-        ``name + suffix``, its 1 sigma in ``name + "_sigma" + suffix``.
-    scale : float
-        SI value of one output unit (column value = SI value / scale).
-    prior_setting : str
-        The :class:`EkfSettings` knob that gives its prior 1 sigma.
-    prior_scale : float
-        SI value of one unit of that knob.
-    walk_setting : str or None
-        The knob that gives the root PSD of its random walk; None: a constant.
-    walk_scale : float
-        SI value of one unit of that knob (PSD = (knob * walk_scale)^2).
-    option : str or None
-        The boolean knob that switches the state on; None: always present.
-    parameter : bool
-        A gyro parameter (carried by a calibration), unlike the per-log angle error.
-    prior_floor : float
-        Prior 1 sigma used when the knob is 0, SI (keeps P positive definite).
-    """
-
-    name: str
-    unit: str
-    suffix: str
-    scale: float
-    prior_setting: str
-    prior_scale: float
-    walk_setting: str | None
-    walk_scale: float
-    option: str | None
-    parameter: bool
-    prior_floor: float = 0.0
-
-    @property
-    def column(self) -> str:
-        """Output column of the estimate."""
-        return self.name + self.suffix
-
-    @property
-    def sigma_column(self) -> str:
-        """Output column of its 1 sigma."""
-        return self.name + "_sigma" + self.suffix
-
-    def enabled(self, settings: EkfSettings) -> bool:
-        """Whether this state is in the filter.
-
-        Parameters
-        ----------
-        settings : EkfSettings
-            Read: the state's :attr:`option` knob, if it has one.
-
-        Returns
-        -------
-        bool
-        """
-        return self.option is None or bool(getattr(settings, self.option))
-
-    def prior_sigma(self, settings: EkfSettings) -> float:
-        """Prior 1 sigma of this state at the first sample, SI (:attr:`prior_floor` for a zero knob).
-
-        Parameters
-        ----------
-        settings : EkfSettings
-            Read: the :attr:`prior_setting` knob, in its user unit.
-
-        Returns
-        -------
-        float
-        """
-        sigma = getattr(settings, self.prior_setting) * self.prior_scale
-        return float(sigma) if sigma > 0 else self.prior_floor
-
-    def walk_psd(self, settings: EkfSettings) -> float:
-        """PSD of the white-noise rate of this state, (SI unit)^2/s; 0 for a constant.
-
-        Parameters
-        ----------
-        settings : EkfSettings
-            Read: the :attr:`walk_setting` knob (a root PSD in user units).
-
-        Returns
-        -------
-        float
-        """
-        if self.walk_setting is None:
-            return 0.0
-        return float((getattr(settings, self.walk_setting) * self.walk_scale) ** 2)
-
-
-_CS_PRIOR = "damping_mismatch_prior_sigma_per_s"
-_CS_WALK = "damping_mismatch_walk_per_s_per_rt_h"
-
-STATES: tuple[StateSpec, ...] = (
-    StateSpec("angle_error", "rad", "_deg", DEG, "angle_prior_sigma_deg", DEG,
-              "angle_random_walk_deg_per_rt_h", DEG_PER_RT_H, None, False),
-    StateSpec("damping_mismatch_cos", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, None, True),
-    StateSpec("damping_mismatch_sin", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, None, True),
-    StateSpec("drift", "rad/s", "_deg_per_h", DEG_PER_H, "drift_prior_sigma_deg_per_h", DEG_PER_H,
-              "drift_walk_deg_per_h_per_rt_h", DEG_PER_H_PER_RT_H, None, True),
-    StateSpec("harmonic4_cos", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, "harmonic4", True),
-    StateSpec("harmonic4_sin", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, "harmonic4", True),
-    StateSpec("bryan_factor_error", "1", "", 1.0, "bryan_factor_error_prior_sigma", 1.0,
-              None, 1.0, "estimate_bryan_factor_error", True, prior_floor=1e-12),
-)  # fmt: skip
-"""The filter's states, in order: the one place the layout is written (module table)."""
-
-_NAMES = tuple(spec.name for spec in STATES)
-# the always-present states come first, so their positions do not depend on the options
-# (tests/test_ekf_model.py checks it)
-
-ANGLE_ERROR_INDEX = _NAMES.index("angle_error")
-"""Position of the angle error (the measured state) in every layout."""
-
-StateIndex = namedtuple("StateIndex", _NAMES)
-StateIndex.__doc__ = """Position of each state of :data:`STATES` in a model's state vector, -1 when absent.
-
-The compiled kernel addresses the state through these named fields
-(``ix.drift``), never through literal positions.
-"""
-
 KernelConstants = namedtuple(
     "KernelConstants",
-    ("bryan_factor", "measurement_variance", "theta_noise", "theta_origin", "lock_in_window", "lock_in_margin"),
+    (
+        "bryan_factor",
+        "measurement_variance",
+        "theta_noise",
+        "theta_origin",
+        "lock_in_window",
+        "lock_in_margin",
+        "gate_threshold",
+        "gate_max_consecutive",
+    ),
 )
 KernelConstants.__doc__ = """The scalar model constants the compiled kernel reads, by name.
 
 Built by :meth:`EkfModel.kernel_constants`:
 
 bryan_factor k; measurement_variance R (rad^2); theta_noise sigma_theta = k sigma_r (rad);
-theta_origin (rad); lock_in_window (s); lock_in_margin (1).
+theta_origin (rad); lock_in_window (s); lock_in_margin (1); gate_threshold, the
+innovation gate on y^2/S (1; inf: no gate); gate_max_consecutive, the gated run
+after which the gate opens (samples).
 """
-
-
-def active_states(settings: EkfSettings) -> tuple[StateSpec, ...]:
-    """The rows of :data:`STATES` that ``settings`` switch on, in order.
-
-    Parameters
-    ----------
-    settings : EkfSettings
-        The knobs.
-
-    Returns
-    -------
-    tuple of StateSpec
-    """
-    return tuple(spec for spec in STATES if spec.enabled(settings))
 
 
 # --- the model ---------------------------------------------------------------------------------
@@ -368,6 +254,10 @@ class EkfModel:
         Lock-in flag (s; dimensionless).
     theta_origin : float
         Pattern angle about which epsilon scales, rad (the first sample's).
+    gate_threshold : float
+        A reference sample with y^2/S above it is gated (not used); inf: no gate.
+    gate_max_consecutive : float
+        The gate opens after this many consecutive gated reference samples.
     """
 
     bryan_factor: float
@@ -379,6 +269,8 @@ class EkfModel:
     lock_in_window: float = 0.5
     lock_in_margin: float = 1.0
     theta_origin: float = 0.0
+    gate_threshold: float = math.inf
+    gate_max_consecutive: float = 10.0
 
     @classmethod
     def from_settings(
@@ -415,6 +307,8 @@ class EkfModel:
             lock_in_window=settings.lock_in_window_s,
             lock_in_margin=settings.lock_in_margin,
             theta_origin=float(theta_origin),
+            gate_threshold=settings.gate_threshold,
+            gate_max_consecutive=float(settings.gate_max_consecutive),
         )
 
     @property
@@ -470,8 +364,10 @@ class EkfModel:
             theta_origin=self.theta_origin,
             lock_in_window=self.lock_in_window,
             lock_in_margin=self.lock_in_margin,
+            gate_threshold=self.gate_threshold,
+            gate_max_consecutive=self.gate_max_consecutive,
         )
-        return StateIndex(**{name: self.index(name) for name in _NAMES}), constants, psd
+        return StateIndex(**{name: self.index(name) for name in STATE_NAMES}), constants, psd
 
     def state_index(self) -> StateIndex:
         """The kernel's named indices of every state (-1 for an absent one)."""
@@ -561,7 +457,7 @@ def damping_mismatch_estimate(x: np.ndarray, P: np.ndarray, names: Sequence[str]
     Below 2 sigma of amplitude theta_tau is undetermined: its sigma is then
     capped at that of a uniform angle, pi/sqrt(12).
     """
-    names = list(_NAMES if names is None else names)
+    names = list(STATE_NAMES if names is None else names)
     ic, i_s = names.index("damping_mismatch_cos"), names.index("damping_mismatch_sin")
     c, s = float(x[ic]), float(x[i_s])
     Pcs = np.asarray(P)[np.ix_([ic, i_s], [ic, i_s])]

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel, update
+from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel
+from cvgnav.ekf_measure import innovation, innovation_gate, update
 from cvgnav.ekf_model import EkfModel
 from cvgnav.errors import InputError
 
@@ -63,6 +64,8 @@ class FilterState:
         Start time (s) and indicated angle (rad) of the lock-in flag's current block.
     lock_in_block_rate : float
         Indicated rate over the last complete block, rad/s; NaN before one.
+    gate_run : float
+        Consecutive reference samples gated so far (:func:`cvgnav.ekf_measure.innovation_gate`).
     """
 
     x: np.ndarray
@@ -72,6 +75,7 @@ class FilterState:
     lock_in_block_time: float = math.nan
     lock_in_block_angle: float = math.nan
     lock_in_block_rate: float = math.nan
+    gate_run: float = 0.0
 
     @property
     def started(self) -> bool:
@@ -137,6 +141,8 @@ class FilterRun:
         y (rad) and S (rad^2) where updated, NaN elsewhere.
     updated, lock_in : ndarray of bool, shape (N,)
         Measurement update applied; lock-in flag.
+    gated : ndarray of bool, shape (N,)
+        A reference sample rejected by the innovation gate (not updated).
     model : EkfModel
         The model filtered with.
     final_state : FilterState
@@ -155,6 +161,7 @@ class FilterRun:
     innovation_variance: np.ndarray
     updated: np.ndarray
     lock_in: np.ndarray
+    gated: np.ndarray
     model: EkfModel
     final_state: FilterState
     P: np.ndarray | None = None
@@ -309,20 +316,21 @@ def _run_python(model, t, gyro, theta, table, state, backend):
     innov = np.full(N, np.nan)
     innov_var = np.full(N, np.nan)
     updated = np.zeros(N, dtype=bool)
+    gated = np.zeros(N, dtype=bool)
     lock = np.zeros(N, dtype=bool)
     x, P = state.x.copy(), state.P.copy()
     kf = None
     if backend == "filterpy":
         from cvgnav.filterpy_ekf import GyroErrorEkf
 
-        kf = GyroErrorEkf(model, x, P)
+        kf = GyroErrorEkf(model, x, P, gate_run=state.gate_run)
     monitor = LockInMonitor(
         model,
         block_time=state.lock_in_block_time,
         block_angle=state.lock_in_block_angle,
         block_rate=state.lock_in_block_rate,
     )
-    t_prev, theta_prev = state.time, state.pattern_angle
+    t_prev, theta_prev, gate_run = state.time, state.pattern_angle, state.gate_run
     for i in range(N):
         if not math.isnan(t_prev):
             u = (t[i] - t_prev, theta_prev, theta[i])
@@ -331,13 +339,17 @@ def _run_python(model, t, gyro, theta, table, state, backend):
             else:
                 x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model)
         z = gyro[i] - table[i]
-        if np.isfinite(z):
-            if kf is not None:
-                kf.update(z)
+        if kf is not None and np.isfinite(z):
+            kf.update(z)
+            gated[i], updated[i] = kf.gated, not kf.gated
+            if updated[i]:
                 innov[i], innov_var[i] = float(kf.y[0]), float(kf.S[0, 0])
-            else:
+        elif np.isfinite(z):
+            y, S = innovation(x, P, z, model)
+            gated[i], gate_run = innovation_gate(y, S, model.gate_threshold, gate_run, model.gate_max_consecutive)
+            if not gated[i]:
                 x, P, innov[i], innov_var[i] = update(x, P, z, model)
-            updated[i] = True
+                updated[i] = True
         if kf is not None:
             x, P = kf.x.copy(), kf.P.copy()
         lock[i] = monitor.flag(t[i], gyro[i], x)
@@ -352,6 +364,7 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         lock_in_block_time=float(monitor.block_time),
         lock_in_block_angle=float(monitor.block_angle),
         lock_in_block_rate=float(monitor.block_rate),
+        gate_run=float(kf.gate_run if kf is not None else gate_run),
     )
     return FilterRun(
         time=t,
@@ -363,6 +376,7 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         innovation_variance=innov_var,
         updated=updated,
         lock_in=lock,
+        gated=gated,
         model=model,
         final_state=final,
         P=Ps,

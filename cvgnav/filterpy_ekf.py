@@ -13,7 +13,10 @@ plugged into filterpy's own hooks, in filterpy's vocabulary:
   ``predict()``, whose ``predict_x`` is the nonlinear process f(x, u);
 - ``update(z)`` with z = alpha_g - alpha_T (rad), where the table angle is
   known; ``HJacobian`` and ``Hx`` default to this model's ``H = [1, 0, ...]``
-  and ``h(x) = [e]``, and filterpy's Joseph-form covariance update is used.
+  and ``h(x) = [e]``, and filterpy's Joseph-form covariance update is used;
+  a measurement that fails the innovation gate (y^2/S above the model's
+  ``gate_threshold``) is not used: filterpy keeps the prior, as for
+  ``z=None``, and :attr:`GyroErrorEkf.gated` is set.
 
 Call ``predict()`` then ``update()``; never ``predict_update``, which
 evaluates the Jacobian before predicting and mislabels ``x_prior``. It is the
@@ -28,7 +31,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from cvgnav.ekf_kernel import linearize, measurement_function, measurement_jacobian, process
+from cvgnav.ekf_kernel import linearize, process
+from cvgnav.ekf_measure import innovation_gate, measurement_function, measurement_jacobian
 from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
 
 __all__ = ["GyroErrorEkf"]
@@ -45,6 +49,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         Initial state (n,) and covariance (n, n), SI (:meth:`EkfModel.prior`:
         zeros and the settings' diffuse prior by default); a saved calibration
         enters here (:func:`cvgnav.calibration.filter_prior`).
+    gate_run : float
+        Consecutive reference samples gated before the first (to continue a run).
 
     Attributes
     ----------
@@ -53,6 +59,12 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     x, P, F, Q, R, y, S, K, x_prior, P_prior, x_post, P_post
         filterpy's: ``x`` is 1-D; ``F`` and ``Q`` are set by :meth:`predict`,
         ``R`` = [[sigma_r^2 + sigma_T^2]] (rad^2).
+    updated : bool
+        Whether the last :meth:`update` since the last :meth:`predict` used its measurement.
+    gated : bool
+        Whether the last :meth:`update` rejected its measurement at the innovation gate.
+    gate_run : float
+        Consecutive measurements gated so far (:func:`cvgnav.ekf_measure.innovation_gate`).
 
     Examples
     --------
@@ -85,7 +97,9 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     True
     """
 
-    def __init__(self, model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None):
+    def __init__(
+        self, model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None, *, gate_run: float = 0.0
+    ):
         n = model.dim
         super().__init__(dim_x=n, dim_z=1)
         x, P = model.prior(x0, P0)
@@ -95,6 +109,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.x_post, self.P_post = x.copy(), P.copy()
         self.K = np.zeros((n, 1))
         self.R = np.array([[model.measurement_variance]])
+        self.updated = self.gated = False
+        self.gate_run = float(gate_run)
 
     # --- the model in filterpy's terms -------------------------------------------------------
     def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
@@ -142,6 +158,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         dt, theta0, theta1 = u
         _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
         super().predict(u)
+        self.updated = self.gated = False
 
     def update(
         self,
@@ -153,7 +170,11 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         hx_args: tuple = (),
         residual: Callable = np.subtract,
     ) -> None:
-        """The ``update()`` of filterpy with this model's ``HJacobian`` and ``Hx`` as defaults.
+        """The ``update()`` of filterpy with this model's ``HJacobian`` and ``Hx`` as defaults, gated.
+
+        A measurement with y^2 / S above the model's ``gate_threshold``
+        (:func:`cvgnav.ekf_measure.innovation_gate`) is not used (filterpy
+        keeps the prior) and sets :attr:`gated`.
 
         Parameters
         ----------
@@ -168,15 +189,29 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         residual : callable
             filterpy's residual z - h(x).
         """
+        HJacobian, Hx = HJacobian or self.HJacobian, Hx or self.hx
+        self.gated = False
+        if z is not None:
+            args = args if isinstance(args, tuple) else (args,)
+            hx_args = hx_args if isinstance(hx_args, tuple) else (hx_args,)
+            H = HJacobian(self.x, *args)
+            variance = self.R if R is None else np.atleast_2d(R)
+            S = float((H @ self.P @ H.T + variance)[0, 0])
+            y = float(np.ravel(residual(np.ravel(z), Hx(self.x, *hx_args)))[0])
+            gated, self.gate_run = innovation_gate(
+                y, S, self.model.gate_threshold, self.gate_run, self.model.gate_max_consecutive
+            )
+            self.gated = bool(gated)
         super().update(
-            z,
-            HJacobian or self.HJacobian,
-            Hx or self.hx,
+            None if self.gated else z,
+            HJacobian,
+            Hx,
             R=R,
             args=args,
             hx_args=hx_args,
             residual=residual,
         )
+        self.updated = z is not None and not self.gated
 
     # --- what the engineer wants out -----------------------------------------------------------
     def corrected_angle(self, gyro_angle: float) -> float:

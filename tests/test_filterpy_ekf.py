@@ -64,6 +64,8 @@ def test_an_engineers_loop_gives_the_compiled_numbers():
     )
     keep = np.sort(np.random.default_rng(1).choice(res.time.size, 900, replace=False))  # irregular sampling
     t, gyro, theta, table = (a[keep] for a in (res.time, res.gyro_angle, res.measured_pattern_angle, res.table_angle))
+    glitch = np.flatnonzero(np.isfinite(table))[250]
+    table[glitch] += 2.0 * DEG  # the adapter's update gates it as the kernel does
     model = EkfModel.from_settings(EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
     kf = GyroErrorEkf(model)
     xs, corrected, sigma = [], [], []
@@ -74,8 +76,10 @@ def test_an_engineers_loop_gives_the_compiled_numbers():
             kf.update(gyro[i] - table[i])
         xs.append(kf.x.copy())
         corrected.append(kf.corrected_angle(gyro[i]))
-        sigma.append(kf.corrected_angle_sigma(updated=bool(np.isfinite(table[i]))))
+        sigma.append(kf.corrected_angle_sigma(updated=kf.updated))
+        assert kf.gated == (i == glitch)
     run = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table)
+    assert np.flatnonzero(run.gated).tolist() == [glitch]
     scale = np.maximum(np.abs(run.x), np.sqrt(run.variance))
     assert np.max(np.abs(np.array(xs) - run.x) / scale) < 1e-12
     np.testing.assert_allclose(corrected, run.corrected_angle, rtol=1e-15, atol=0)  # angles of ~15 rad

@@ -1,0 +1,194 @@
+"""The filter's one table of states: every layout (model, kernel, outputs, calibrations) is read from it.
+
+The filter's model of the gyro (not the simulator's truth, :mod:`cvgnav.params`)
+is an augmented state of the indicated-angle error and the error parameters,
+every one of them described once, in :data:`STATES`: its name, unit, output
+columns, the knobs of :class:`cvgnav.ekf_model.EkfSettings` that give its prior
+and random walk, the knob that switches it on. The model's layout
+(:meth:`cvgnav.ekf_model.EkfModel.state_names`), the compiled kernel's indices
+(:class:`StateIndex`), the output columns, the calibration files and the truth
+mapping all read it.
+
+State (1-D array, SI units, in table order; optional rows only when switched on)
+--------------------------------------------------------------------------------
+=========================  =====  ===========================================
+name                       unit   meaning
+=========================  =====  ===========================================
+``angle_error``            rad    e = alpha_g,clean - alpha: indicated minus
+                                  true case angle, readout noise excluded
+                                  (includes the table offset)
+``damping_mismatch_cos``   1/s    c = Delta(1/tau) cos 2 theta_tau
+``damping_mismatch_sin``   1/s    s = Delta(1/tau) sin 2 theta_tau
+``drift``                  rad/s  D, constant drift of the indicated angle
+``harmonic4_cos/sin``      1/s    c4, s4 of an optional 4-theta term
+``bryan_factor_error``     1      optional epsilon: the pattern angle is
+                                  theta_0 + (1 + epsilon)(theta_in - theta_0)
+=========================  =====  ===========================================
+
+(c, s) are the Cartesian components of the damping-mismatch phasor: unlike an
+amplitude and a phase they are linear in the model and well defined at zero
+amplitude, so a resonator without mismatch gives no singular Jacobian and no
+NaN. Delta(1/tau) = |(c, s)| and theta_tau = atan2(s, c) / 2 are reported
+(:func:`cvgnav.ekf_model.damping_mismatch_estimate`).
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.ekf_model import EkfSettings
+
+__all__ = ["StateSpec", "STATES", "STATE_NAMES", "ANGLE_ERROR_INDEX", "StateIndex", "active_states"]
+
+
+# --- the state table ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StateSpec:
+    """One state of the filter: a row of :data:`STATES`.
+
+    Attributes
+    ----------
+    name : str
+        The state's name (``EkfModel.state_names``, calibration files).
+    unit : str
+        Its SI unit, as written in calibration files.
+    suffix : str
+        Output-unit suffix of its columns: the estimate is in column
+        ``name + suffix``, its 1 sigma in ``name + "_sigma" + suffix``.
+    scale : float
+        SI value of one output unit (column value = SI value / scale).
+    prior_setting : str
+        The :class:`EkfSettings` knob that gives its prior 1 sigma.
+    prior_scale : float
+        SI value of one unit of that knob.
+    walk_setting : str or None
+        The knob that gives the root PSD of its random walk; None: a constant.
+    walk_scale : float
+        SI value of one unit of that knob (PSD = (knob * walk_scale)^2).
+    option : str or None
+        The boolean knob that switches the state on; None: always present.
+    parameter : bool
+        A gyro parameter (carried by a calibration), unlike the per-log angle error.
+    prior_floor : float
+        Prior 1 sigma used when the knob is 0, SI (keeps P positive definite).
+    """
+
+    name: str
+    unit: str
+    suffix: str
+    scale: float
+    prior_setting: str
+    prior_scale: float
+    walk_setting: str | None
+    walk_scale: float
+    option: str | None
+    parameter: bool
+    prior_floor: float = 0.0
+
+    @property
+    def column(self) -> str:
+        """Output column of the estimate."""
+        return self.name + self.suffix
+
+    @property
+    def sigma_column(self) -> str:
+        """Output column of its 1 sigma."""
+        return self.name + "_sigma" + self.suffix
+
+    def enabled(self, settings: EkfSettings) -> bool:
+        """Whether this state is in the filter.
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            Read: the state's :attr:`option` knob, if it has one.
+
+        Returns
+        -------
+        bool
+        """
+        return self.option is None or bool(getattr(settings, self.option))
+
+    def prior_sigma(self, settings: EkfSettings) -> float:
+        """Prior 1 sigma of this state at the first sample, SI (:attr:`prior_floor` for a zero knob).
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            Read: the :attr:`prior_setting` knob, in its user unit.
+
+        Returns
+        -------
+        float
+        """
+        sigma = getattr(settings, self.prior_setting) * self.prior_scale
+        return float(sigma) if sigma > 0 else self.prior_floor
+
+    def walk_psd(self, settings: EkfSettings) -> float:
+        """PSD of the white-noise rate of this state, (SI unit)^2/s; 0 for a constant.
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            Read: the :attr:`walk_setting` knob (a root PSD in user units).
+
+        Returns
+        -------
+        float
+        """
+        if self.walk_setting is None:
+            return 0.0
+        return float((getattr(settings, self.walk_setting) * self.walk_scale) ** 2)
+
+
+_CS_PRIOR = "damping_mismatch_prior_sigma_per_s"
+_CS_WALK = "damping_mismatch_walk_per_s_per_rt_h"
+
+STATES: tuple[StateSpec, ...] = (
+    StateSpec("angle_error", "rad", "_deg", DEG, "angle_prior_sigma_deg", DEG,
+              "angle_random_walk_deg_per_rt_h", DEG_PER_RT_H, None, False),
+    StateSpec("damping_mismatch_cos", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, None, True),
+    StateSpec("damping_mismatch_sin", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, None, True),
+    StateSpec("drift", "rad/s", "_deg_per_h", DEG_PER_H, "drift_prior_sigma_deg_per_h", DEG_PER_H,
+              "drift_walk_deg_per_h_per_rt_h", DEG_PER_H_PER_RT_H, None, True),
+    StateSpec("harmonic4_cos", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, "harmonic4", True),
+    StateSpec("harmonic4_sin", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, "harmonic4", True),
+    StateSpec("bryan_factor_error", "1", "", 1.0, "bryan_factor_error_prior_sigma", 1.0,
+              None, 1.0, "estimate_bryan_factor_error", True, prior_floor=1e-12),
+)  # fmt: skip
+"""The filter's states, in order: the one place the layout is written (module table)."""
+
+STATE_NAMES = tuple(spec.name for spec in STATES)
+"""The names of :data:`STATES`, in order."""
+# the always-present states come first, so their positions do not depend on the options
+# (tests/test_ekf_model.py checks it)
+
+ANGLE_ERROR_INDEX = STATE_NAMES.index("angle_error")
+"""Position of the angle error (the measured state) in every layout."""
+
+StateIndex = namedtuple("StateIndex", STATE_NAMES)
+StateIndex.__doc__ = """Position of each state of :data:`STATES` in a model's state vector, -1 when absent.
+
+The compiled kernel addresses the state through these named fields
+(``ix.drift``), never through literal positions.
+"""
+
+
+def active_states(settings: EkfSettings) -> tuple[StateSpec, ...]:
+    """The rows of :data:`STATES` that ``settings`` switch on, in order.
+
+    Parameters
+    ----------
+    settings : EkfSettings
+        The knobs.
+
+    Returns
+    -------
+    tuple of StateSpec
+    """
+    return tuple(spec for spec in STATES if spec.enabled(settings))
