@@ -71,6 +71,7 @@ from cvgnav.ekf_run import (
     step,
 )
 from cvgnav.errors import InputError
+from cvgnav.noise import estimate_readout_noise
 from cvgnav.smoother import SmoothedRun, rts_smooth
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
 
@@ -142,46 +143,6 @@ def __getattr__(name: str):
 
 
 # --- assembling a filter ---------------------------------------------------------------------
-def estimate_readout_noise(gyro_angle: np.ndarray) -> float:
-    """Readout white-noise sigma from the log itself, rad.
-
-    Parameters
-    ----------
-    gyro_angle : ndarray, shape (N,)
-        Indicated case angle, rad, N >= 10, (nearly) uniformly sampled.
-
-    Returns
-    -------
-    float
-        sigma_r, rad.
-
-    Notes
-    -----
-    Second differences of alpha_g cancel the smooth true angle and leave
-    v_{i+1} - 2 v_i + v_{i-1}, of variance 6 sigma^2. A first robust estimate
-    sigma_0 = 1.4826 MAD(Delta^2 alpha_g) / sqrt(6) sets a 5-sigma clip (rate
-    steps and glitches), then the RMS of the kept differences gives
-    sigma = RMS / sqrt(6), which is about twice as efficient as the MAD
-    (relative standard error about 1.6/sqrt(N)). Exact for uniform sampling
-    and white noise; quantisation adds its LSB^2/12 to sigma^2, which is what
-    the filter should use anyway.
-    """
-    a = np.asarray(gyro_angle, float)
-    if a.size < 10:
-        raise InputError("need at least 10 samples to estimate the readout noise")
-    d2 = np.diff(a, 2)
-    mad = np.median(np.abs(d2 - np.median(d2)))
-    sigma0 = 1.4826 * mad / math.sqrt(6.0)
-    keep = np.abs(d2) <= 5.0 * math.sqrt(6.0) * sigma0 if sigma0 > 0 else np.ones(d2.shape, bool)
-    sigma = float(np.sqrt(np.mean(d2[keep] ** 2) / 6.0))
-    if not sigma > 0:
-        raise InputError(
-            "the gyro angle has no measurable noise: give the readout noise "
-            "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)"
-        )
-    return float(sigma)
-
-
 @dataclass(frozen=True, eq=False)
 class FilterSetup:
     """A filter ready to run: what :func:`assemble_filter` returns.

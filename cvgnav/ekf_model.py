@@ -56,7 +56,7 @@ class EkfSettings:
     readout_noise_deg : float or None
         White noise of the indicated angle, deg (1 sigma per sample). None:
         estimated from the log (robust second differences,
-        :func:`cvgnav.ekf.estimate_readout_noise`).
+        :func:`cvgnav.noise.estimate_readout_noise`).
     table_noise_deg : float
         White noise of the table reference angle, deg.
     angle_random_walk_deg_per_rt_h : float
