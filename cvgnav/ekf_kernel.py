@@ -76,6 +76,7 @@ from cvgnav.ekf_measure import (
     innovation_gate,
     measurement_function,
     measurement_jacobian,
+    output_variance,
     update,
 )
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
@@ -319,6 +320,7 @@ KernelOutputs = namedtuple(
         "lock_in",
         "updated",
         "gated",
+        "corrected_angle_variance",
         "P",
         "x_prior",
         "P_prior",
@@ -330,9 +332,10 @@ KernelOutputs.__doc__ = """The arrays the kernel writes, named as the fields of 
 
 x, variance (N, n): posterior states and covariance diagonals; innovation,
 innovation_variance (N,): y and S, NaN where not updated; lock_in, updated,
-gated (N,) bool; P, x_prior, P_prior, F, Q: posterior covariances, priors,
-transition and process-noise matrices (N, ...) when the full run is kept,
-else of length 0 (:data:`FULL_RUN_FIELDS`).
+gated (N,) bool; corrected_angle_variance (N,): of the corrected output,
+rad^2; P, x_prior, P_prior, F, Q: posterior covariances, priors, transition
+and process-noise matrices (N, ...) when the full run is kept, else of length
+0 (:data:`FULL_RUN_FIELDS`).
 """
 FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
 """The fields of :class:`KernelOutputs` filled only when the full run is kept."""
@@ -363,6 +366,7 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         lock_in=np.empty(samples, dtype=np.bool_),
         updated=np.empty(samples, dtype=np.bool_),
         gated=np.empty(samples, dtype=np.bool_),
+        corrected_angle_variance=np.empty(samples),
         P=np.empty((full, dim, dim)),
         x_prior=np.empty((full, dim)),
         P_prior=np.empty((full, dim, dim)),
@@ -433,7 +437,7 @@ def run_kernel(
     block_angle = carry.lock_in_block_angle
     block_rate = carry.lock_in_block_rate
     gate_run = carry.gate_run
-    xs, Pd, innov, innov_var, lock, updated, gated = (
+    xs, Pd, innov, innov_var, lock, updated, gated, out_var = (
         out.x,
         out.variance,
         out.innovation,
@@ -441,6 +445,7 @@ def run_kernel(
         out.lock_in,
         out.updated,
         out.gated,
+        out.corrected_angle_variance,
     )
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     for i in range(N):
@@ -517,6 +522,7 @@ def run_kernel(
         for a in range(n):
             xs[i, a] = x[a]
             Pd[i, a] = P[a, a]
+        out_var[i] = output_variance(P[ia, ia], updated[i], const.readout_variance, R)
         if store_full:
             for a in range(n):
                 for b in range(n):

@@ -19,6 +19,27 @@ Innovation gate
     until an innovation passes it again. A burst of faults longer than that,
     or a lasting one (a table that jumps), is followed after that many
     samples, as without a gate.
+
+Corrected output and its sigma
+    alpha_hat = alpha_g - e_hat, whose error is (e_hat - e) + v_r: the
+    readout noise v_r of this sample, not the table's. The measurement noise
+    is n = v_r - v_T, and the update gives (Joseph form, K = P^- H^T S^-1)
+
+    .. math::
+
+        x - \hat x^+ = (I - K H)(x - \hat x^-) - K n,
+        \qquad \mathrm{cov}(x - \hat x^+, v_r) = -K \sigma_r^2,
+        \qquad K = P^+ H^T R^{-1}
+
+    so the output variance is P_ee + sigma_r^2 - 2 K_e sigma_r^2 =
+    P_ee + sigma_r^2 (1 - 2 P_ee / R) at an updated sample and P_ee +
+    sigma_r^2 at a predicted one (:func:`corrected_angle_variance`). Without
+    table noise R = sigma_r^2 and the first is sigma_r^2 - P_ee, the formula
+    used before; with sigma_T = 0.2 deg and sigma_r = 0.087 deg that formula
+    (R - P_ee, R + P_ee) gave 0.22 deg against an actual 0.088 deg. A
+    smoothed estimate is orthogonal to every measurement, so cov(x - x_s,
+    n_k) = -P_s H^T, of which v_r holds the share sigma_r^2 / R: the same
+    formula with the smoothed P_ee.
 """
 
 from __future__ import annotations
@@ -28,7 +49,15 @@ from numba import njit
 
 from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
 
-__all__ = ["measurement_function", "measurement_jacobian", "innovation", "innovation_gate", "update"]
+__all__ = [
+    "measurement_function",
+    "measurement_jacobian",
+    "innovation",
+    "innovation_gate",
+    "update",
+    "corrected_angle_variance",
+    "output_variance",
+]
 
 
 def measurement_jacobian(x: np.ndarray) -> np.ndarray:
@@ -155,3 +184,50 @@ def innovation_gate(y: float, S: float, threshold: float, run: float, max_run: f
             return True, run + 1.0
         return False, run
     return False, 0.0
+
+
+# --- the corrected output ------------------------------------------------------------------------
+def corrected_angle_variance(model: EkfModel, angle_error_variance: np.ndarray, updated: np.ndarray) -> np.ndarray:
+    """Variance of the corrected minus the true case angle (module notes), rad^2.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (sigma_r and R).
+    angle_error_variance : ndarray, shape (N,)
+        P_ee of each sample, filtered or smoothed, rad^2.
+    updated : ndarray of bool, shape (N,)
+        Where the sample's measurement was used.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        P_ee + sigma_r^2 (1 - 2 P_ee / R) where updated, P_ee + sigma_r^2 elsewhere.
+    """
+    v = np.asarray(angle_error_variance, float)
+    readout = model.readout_noise**2
+    share = np.where(updated, 2.0 * readout / model.measurement_variance, 0.0)
+    return np.maximum(v + readout - share * v, 0.0)
+
+
+@njit(cache=True)
+def output_variance(P_ee: float, updated: bool, readout_variance: float, measurement_variance: float) -> float:
+    """One sample of :func:`corrected_angle_variance`, compiled (the kernel's), rad^2.
+
+    Parameters
+    ----------
+    P_ee : float
+        Posterior variance of the angle error, rad^2.
+    updated : bool
+        Whether the sample's measurement was used.
+    readout_variance : float
+        sigma_r^2, rad^2.
+    measurement_variance : float
+        R = sigma_r^2 + sigma_T^2, rad^2.
+
+    Returns
+    -------
+    float
+    """
+    share = 2.0 * readout_variance / measurement_variance if updated else 0.0
+    return max(P_ee + readout_variance - share * P_ee, 0.0)

@@ -209,6 +209,7 @@ KernelConstants = namedtuple(
     (
         "bryan_factor",
         "measurement_variance",
+        "readout_variance",
         "theta_noise",
         "theta_origin",
         "lock_in_window",
@@ -221,7 +222,8 @@ KernelConstants.__doc__ = """The scalar model constants the compiled kernel read
 
 Built by :meth:`EkfModel.kernel_constants`:
 
-bryan_factor k; measurement_variance R (rad^2); theta_noise sigma_theta = k sigma_r (rad);
+bryan_factor k; measurement_variance R (rad^2); readout_variance sigma_r^2 (rad^2);
+theta_noise sigma_theta = k sigma_r (rad);
 theta_origin (rad); lock_in_window (s); lock_in_margin (1); gate_threshold, the
 innovation gate on y^2/S (1; inf: no gate); gate_max_consecutive, the gated run
 after which the gate opens (samples).
@@ -360,6 +362,7 @@ class EkfModel:
         constants = KernelConstants(
             bryan_factor=self.bryan_factor,
             measurement_variance=self.measurement_variance,
+            readout_variance=self.readout_noise**2,
             theta_noise=self.bryan_factor * self.readout_noise,
             theta_origin=self.theta_origin,
             lock_in_window=self.lock_in_window,

@@ -14,10 +14,11 @@ python paths compute the lock-in flag with their own implementation
 gives the whole-log numbers exactly.
 
 Corrected output
-    alpha_hat = alpha_g - e_hat. Its error is (e - e_hat) + v; since the
-    estimation error is orthogonal to the measurement, cov(e - e_hat, v) =
-    -P_ee at an updated sample, so var = R - P_ee there and R + P_ee at a
-    predicted-only sample (:func:`corrected_angle_sigma`).
+    alpha_hat = alpha_g - e_hat. Its error is (e_hat - e) + v_r, with the
+    readout noise v_r of the sample (not the table's): var = P_ee +
+    sigma_r^2 (1 - 2 P_ee / R) at an updated sample, P_ee + sigma_r^2 at a
+    predicted-only one (:mod:`cvgnav.ekf_measure` notes,
+    :func:`corrected_angle_sigma`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel
-from cvgnav.ekf_measure import innovation, innovation_gate, update
+from cvgnav.ekf_measure import corrected_angle_variance, innovation, innovation_gate, update
 from cvgnav.ekf_model import EkfModel
 from cvgnav.errors import InputError
 
@@ -143,6 +144,8 @@ class FilterRun:
         Measurement update applied; lock-in flag.
     gated : ndarray of bool, shape (N,)
         A reference sample rejected by the innovation gate (not updated).
+    corrected_angle_variance : ndarray, shape (N,)
+        Variance of the corrected minus the true case angle, rad^2.
     model : EkfModel
         The model filtered with.
     final_state : FilterState
@@ -162,6 +165,7 @@ class FilterRun:
     updated: np.ndarray
     lock_in: np.ndarray
     gated: np.ndarray
+    corrected_angle_variance: np.ndarray
     model: EkfModel
     final_state: FilterState
     P: np.ndarray | None = None
@@ -183,7 +187,7 @@ class FilterRun:
     @property
     def corrected_angle_sigma(self) -> np.ndarray:
         """1 sigma of corrected minus true case angle, rad, shape (N,) (module notes)."""
-        return corrected_angle_sigma(self.model, self.variance, self.updated)
+        return np.sqrt(self.corrected_angle_variance)
 
 
 def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.ndarray) -> np.ndarray:
@@ -201,11 +205,9 @@ def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.nda
     Returns
     -------
     ndarray, shape (N,)
-        sqrt(R - P_ee) at updated samples, sqrt(R + P_ee) elsewhere.
+        sqrt(P_ee + sigma_r^2 (1 - 2 P_ee / R)) at updated samples, sqrt(P_ee + sigma_r^2) elsewhere.
     """
-    R = model.measurement_variance
-    v = variance[:, model.index("angle_error")]
-    return np.sqrt(np.maximum(np.where(updated, R - v, R + v), 0.0))
+    return np.sqrt(corrected_angle_variance(model, variance[:, model.index("angle_error")], updated))
 
 
 def check_inputs(
@@ -366,12 +368,14 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         lock_in_block_rate=float(monitor.block_rate),
         gate_run=float(kf.gate_run if kf is not None else gate_run),
     )
+    variance = np.einsum("nii->ni", Ps).copy()
     return FilterRun(
         time=t,
         gyro_angle=gyro,
         pattern_angle=theta,
         x=xs,
-        variance=np.einsum("nii->ni", Ps).copy(),
+        variance=variance,
+        corrected_angle_variance=corrected_angle_variance(model, variance[:, model.index("angle_error")], updated),
         innovation=innov,
         innovation_variance=innov_var,
         updated=updated,

@@ -32,7 +32,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from cvgnav.ekf_kernel import linearize, process
-from cvgnav.ekf_measure import innovation_gate, measurement_function, measurement_jacobian
+from cvgnav.ekf_measure import corrected_angle_variance, innovation_gate, measurement_function, measurement_jacobian
 from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
 
 __all__ = ["GyroErrorEkf"]
@@ -228,20 +228,22 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         """
         return float(gyro_angle - self.x[ANGLE_ERROR_INDEX])
 
-    def corrected_angle_sigma(self, *, updated: bool) -> float:
+    def corrected_angle_sigma(self, *, updated: bool | None = None) -> float:
         """1 sigma of the corrected minus the true angle, rad.
 
         Parameters
         ----------
-        updated : bool
-            Whether the current sample had a measurement update.
+        updated : bool, optional
+            Whether the current sample had a measurement update; default
+            :attr:`updated` (False after a gated measurement).
 
         Returns
         -------
         float
-            sqrt(R - P_ee) after an update (the estimation error is orthogonal
-            to the measurement), sqrt(R + P_ee) after a prediction only.
+            sqrt(P_ee + sigma_r^2 (1 - 2 P_ee / R)) after an update, sqrt(P_ee
+            + sigma_r^2) after a prediction only (:mod:`cvgnav.ekf_measure`
+            notes: the output carries the readout noise, not the table's).
         """
-        R = self.model.measurement_variance
-        v = float(self.P[ANGLE_ERROR_INDEX, ANGLE_ERROR_INDEX])
-        return float(np.sqrt(max(R - v if updated else R + v, 0.0)))
+        used = self.updated if updated is None else updated
+        v = np.array([self.P[ANGLE_ERROR_INDEX, ANGLE_ERROR_INDEX]])
+        return float(np.sqrt(corrected_angle_variance(self.model, v, np.array([used]))[0]))

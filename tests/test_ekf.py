@@ -464,3 +464,70 @@ def test_prior_from_a_calibration_corrects_a_log_without_reference():
     err = corr.corrected_angle - res.case_angle
     assert np.sqrt(np.mean(err**2)) / SIGMA < 1.5
     assert 0.6 < np.mean(np.abs(err) < corr.corrected_angle_sigma) < 0.76
+
+
+# --- the corrected angle's sigma (the readout noise is in the output, the table's is not) ----------
+def test_without_table_noise_the_sigma_is_the_old_formula():
+    model = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
+    run = ekf.run_filter(model, **_irregular_inputs())
+    R, v = model.measurement_variance, run.variance[:, 0]
+    assert R == SIGMA**2 and run.updated.any() and not run.updated.all()
+    old = np.sqrt(np.where(run.updated, R - v, R + v))
+    np.testing.assert_allclose(run.corrected_angle_sigma, old, rtol=1e-12)
+    np.testing.assert_allclose(ekf.corrected_angle_sigma(model, run.variance, run.updated), old, rtol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["filterpy", "numpy"])
+def test_every_implementation_gives_the_same_sigma_with_table_noise(backend):
+    model = ekf.EkfModel.from_settings(ekf.EkfSettings(table_noise_deg=0.2), bryan_factor=K, readout_noise=SIGMA)
+    inputs = _irregular_inputs()
+    fast = ekf.run_filter(model, **inputs)
+    ref = ekf.run_filter(model, backend=backend, **inputs)
+    np.testing.assert_allclose(fast.corrected_angle_sigma, ref.corrected_angle_sigma, rtol=1e-12)
+    # the table's noise is not in the output: between updates sqrt(P_ee + sigma_r^2), not sqrt(P_ee + R)
+    predicted = ~fast.updated
+    np.testing.assert_allclose(fast.corrected_angle_sigma[predicted], np.sqrt(fast.variance[predicted, 0] + SIGMA**2))
+
+
+def _coverage(seed, *, table_noise_deg, duration, reference, smooth=False):
+    """Fraction of samples after 5 s whose corrected-angle error is inside 1 sigma, and the same for the old formula."""
+    res = simulate(
+        SEED_GYRO,
+        PROFILES["sine"],
+        duration=duration,
+        sample_rate=500.0,
+        reference=ReferenceSegments(reference),
+        table_noise=table_noise_deg * DEG,
+        rng=np.random.default_rng(seed),
+    )
+    settings = ekf.EkfSettings(table_noise_deg=table_noise_deg, readout_noise_deg=SIGMA / DEG)
+    corr = ekf.correct_log(TurntableLog.from_simulation(res), settings=settings, smooth=smooth)
+    late = res.time > 5.0
+    err = np.abs(corr.corrected_angle - res.case_angle)[late]
+    R, v = corr.model.measurement_variance, corr.state_variance[:, 0]
+    old = np.sqrt(np.where(corr.run.updated, R - v, R + v))[late]
+    return np.mean(err < corr.corrected_angle_sigma[late]), np.mean(err < old)
+
+
+@pytest.mark.parametrize("table_noise_deg", [0.0, 0.2])
+def test_the_sigma_covers_the_error_with_and_without_table_noise(table_noise_deg):
+    reference = ((0.0, 20.0), (40.0, 45.0))
+    inside, old_inside = np.array(
+        [
+            _coverage(100 + seed, table_noise_deg=table_noise_deg, duration=60.0, reference=reference)
+            for seed in range(4)
+        ]
+    ).T
+    assert 0.62 < min(inside) and max(inside) < 0.74, inside
+    if table_noise_deg:  # the formula without the table-noise term was far too cautious (measured 0.988)
+        assert min(old_inside) > 0.95
+
+
+def test_the_smoothed_sigma_covers_the_error_with_table_noise():
+    # the smoothed estimate is orthogonal to every measurement: the same formula with the smoothed P_ee
+    reference = ((0.0, 10.0), (20.0, 25.0))
+    inside = [
+        _coverage(200 + seed, table_noise_deg=0.2, duration=30.0, reference=reference, smooth=True)[0]
+        for seed in range(2)
+    ]
+    assert 0.62 < min(inside) and max(inside) < 0.74, inside
