@@ -1,4 +1,4 @@
-"""Filter consistency: NEES, NIS, their chi-square bounds, and a Monte Carlo runner.
+"""Filter consistency: NEES, NIS, their chi-square bounds, whiteness, and a Monte Carlo runner.
 
 A filter is consistent when its errors are as large as its covariance says.
 Two statistics test it (Bar-Shalom, Li and Kirubarajan 2001, sec. 5.4):
@@ -11,6 +11,9 @@ NEES (normalised estimation error squared), needs the truth
 NIS (normalised innovation squared), needs only the data
     nu_k = y_k^2 / S_k ~ chi2(1), independent over k for a consistent filter;
     the time average over N updates has bounds chi2.ppf(., N)/N.
+
+The test that every filter run passes or fails (summary key ``consistent``:
+mean and windowed NIS, whiteness) is :mod:`cvgnav.innovations`.
 
 The truth for the NEES is the simulator's, mapped onto the filter's states
 by :func:`true_states` (angle error from the true pattern and case angles, c
@@ -35,7 +38,6 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from cvgnav import ekf
 from cvgnav.ekf_model import EkfModel, EkfSettings, active_states, damping_mismatch_estimate
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
@@ -108,6 +110,31 @@ def nis(innovation: np.ndarray, innovation_variance: np.ndarray) -> np.ndarray:
     return np.asarray(innovation, float) ** 2 / np.asarray(innovation_variance, float)
 
 
+def window_count(means: np.ndarray, window: int, *, level: float) -> tuple[int, int]:
+    """Windows whose mean NIS lies outside its 95 % band, and the most a consistent filter leaves there.
+
+    Parameters
+    ----------
+    means : ndarray, shape (M,)
+        Mean NIS of M windows of ``window`` updates each.
+    window : int
+        Updates per window W.
+    level : float
+        False-alarm probability of the count.
+
+    Returns
+    -------
+    outside : int
+        Windows outside [chi2.ppf(0.025, W), chi2.ppf(0.975, W)] / W.
+    allowed : int
+        binom.ppf(1 - level, M, 0.05): independent windows of a consistent
+        filter exceed it with probability at most ``level``.
+    """
+    low, high = chi2_bounds(1, window)
+    outside = int(np.count_nonzero((means < low) | (means > high)))
+    return outside, int(stats.binom.ppf(1.0 - level, means.size, 0.05)) if means.size else 0
+
+
 @dataclass(frozen=True)
 class NisTest:
     """NIS of one run.
@@ -122,6 +149,12 @@ class NisTest:
         Fraction of consecutive windows of ``window`` updates whose average
         NIS lies inside its own 95 % bounds (about 0.95 when consistent).
     updates, window : int
+        N, and updates per window.
+    windows_outside, windows_allowed : int
+        Windows outside their band, and the most a consistent filter leaves
+        there at the false-alarm probability ``level`` (:func:`window_count`).
+    level : float
+        That probability.
     """
 
     mean: float
@@ -129,14 +162,24 @@ class NisTest:
     window_fraction_inside: float
     updates: int
     window: int
+    windows_outside: int = 0
+    windows_allowed: int = 0
+    level: float = 0.05
 
     @property
     def inside(self) -> bool:
         """Whether the mean NIS lies inside its bounds."""
         return self.bounds[0] <= self.mean <= self.bounds[1]
 
+    @property
+    def windows_consistent(self) -> bool:
+        """Whether no more windows lie outside their band than a consistent filter leaves there."""
+        return self.windows_outside <= self.windows_allowed
 
-def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window: int = 500) -> NisTest:
+
+def nis_test(
+    innovation: np.ndarray, innovation_variance: np.ndarray, *, window: int = 500, level: float = 0.05
+) -> NisTest:
     """Test the NIS of one run, overall and over windows of ``window`` updates.
 
     Parameters
@@ -145,6 +188,8 @@ def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window:
         y (rad) and S (rad^2) of one run, as :func:`nis` takes them.
     window : int
         Updates per window; at least that many updates are needed.
+    level : float
+        False-alarm probability of the windows' count (:func:`window_count`).
 
     Returns
     -------
@@ -157,10 +202,16 @@ def nis_test(innovation: np.ndarray, innovation_variance: np.ndarray, *, window:
     lo, hi = chi2_bounds(1, v.size)
     m = v.size // window
     means = v[: m * window].reshape(m, window).mean(axis=1)
-    wlo, whi = chi2_bounds(1, window)
-    frac = float(np.mean((means >= wlo) & (means <= whi)))
+    outside, allowed = window_count(means, window, level=level)
     return NisTest(
-        mean=float(v.mean()), bounds=(lo, hi), window_fraction_inside=frac, updates=int(v.size), window=window
+        mean=float(v.mean()),
+        bounds=(lo, hi),
+        window_fraction_inside=1.0 - outside / m,
+        updates=int(v.size),
+        window=window,
+        windows_outside=outside,
+        windows_allowed=allowed,
+        level=level,
     )
 
 
@@ -306,20 +357,22 @@ def true_states(
     -----
     e = -(theta - theta_0)/k - alpha - offset (readout noise excluded),
     c = Delta(1/tau) cos 2 theta_tau', s = Delta(1/tau) sin 2 theta_tau',
-    D = drift, harmonics 0, epsilon = k_true/k_model - 1 when theta is derived
+    D = drift, (c4, s4) = D_4 (cos 4 theta_tau4', sin 4 theta_tau4') (the damping
+    harmonic; the stiffness harmonic acts only through quadrature), epsilon = k_true/k_model - 1 when theta is derived
     from the gyro angle, else 0.
     """
     p = result.params
     theta0 = result.pattern_angle[0]
     e = -(result.pattern_angle - theta0) / p.bryan_factor - result.case_angle - table_offset
     th = p.theta_tau if pattern_angle_logged else p.theta_tau - theta0
+    th4 = p.theta_tau4 if pattern_angle_logged else p.theta_tau4 - theta0
     truth = {
         "angle_error": e,
         "damping_mismatch_cos": p.damping_mismatch * math.cos(2 * th),
         "damping_mismatch_sin": p.damping_mismatch * math.sin(2 * th),
         "drift": p.drift,
-        "harmonic4_cos": 0.0,
-        "harmonic4_sin": 0.0,
+        "harmonic4_cos": p.damping_harmonic4 * math.cos(4 * th4),
+        "harmonic4_sin": p.damping_harmonic4 * math.sin(4 * th4),
         "bryan_factor_error": 0.0 if pattern_angle_logged else p.bryan_factor / model.bryan_factor - 1.0,
     }
     missing = [spec.name for spec in model.states if spec.name not in truth]
@@ -342,6 +395,7 @@ def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistic
     -------
     RunStatistics
     """
+    from cvgnav import ekf  # the filter builds on this module
     from cvgnav.simulate import simulate
 
     rng = np.random.default_rng(seed)

@@ -34,13 +34,13 @@ from __future__ import annotations
 
 import importlib
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-from cvgnav import results, validate
+from cvgnav import model_selection, results, validate
 from cvgnav.ekf_kernel import (
     measurement_function,
     measurement_jacobian,
@@ -71,6 +71,8 @@ from cvgnav.ekf_run import (
     step,
 )
 from cvgnav.errors import InputError
+from cvgnav.innovations import ConsistencyTest, InnovationMonitor
+from cvgnav.model_selection import ModelSelection, error_model_evidence, filter_warnings, review_run
 from cvgnav.noise import estimate_readout_noise
 from cvgnav.smoother import SmoothedRun, rts_smooth
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S_PER_RT_H
@@ -164,6 +166,27 @@ class FilterSetup:
     state: FilterState
     readout_noise_estimated: bool
 
+    def with_settings(self, settings: EkfSettings) -> FilterSetup:
+        """The same filter (k, theta origin, readout noise) with other knobs and their default prior.
+
+        Parameters
+        ----------
+        settings : EkfSettings
+            The knobs (a candidate model of :func:`cvgnav.model_selection.select_model`).
+
+        Returns
+        -------
+        FilterSetup
+        """
+        model = self.model
+        other = assemble_filter(
+            bryan_factor=model.bryan_factor,
+            theta_origin=model.theta_origin,
+            settings=settings,
+            readout_noise=model.readout_noise,
+        )
+        return replace(other, readout_noise_estimated=self.readout_noise_estimated)
+
 
 def assemble_filter(
     *,
@@ -186,7 +209,10 @@ def assemble_filter(
     theta_origin : float
         Pattern angle of the first sample, rad (the Bryan-factor-error state's origin).
     settings : EkfSettings, optional
-        Knobs; default :class:`EkfSettings`.
+        Knobs; default :class:`EkfSettings`. An explicit ``model`` switches
+        its option knobs (:func:`cvgnav.model_selection.resolve_settings`);
+        ``"auto"`` leaves them as they are (the choice from data is
+        :func:`correct`'s).
     gyro_angle : ndarray, shape (N,), optional
         Indicated angle (rad) to estimate the readout noise from
         (:func:`estimate_readout_noise`) when neither ``readout_noise`` nor
@@ -201,7 +227,7 @@ def assemble_filter(
     -------
     FilterSetup
     """
-    settings = settings or EkfSettings()
+    settings = model_selection.resolve_settings(settings or EkfSettings())
     estimated = readout_noise is None and settings.readout_noise_deg is None
     if readout_noise is not None:
         sigma = float(readout_noise)
@@ -243,34 +269,6 @@ def filter_inputs(log: TurntableLog, bryan_factor: float) -> dict[str, np.ndarra
     }
 
 
-def filter_warnings(lock_in_samples: int, samples: int, final_state: FilterState) -> list[str]:
-    """What a user must be told after a filter pass: lock-in samples, an undetermined theta_tau.
-
-    Parameters
-    ----------
-    lock_in_samples : int
-        Samples flagged inside the lock-in zone.
-    samples : int
-        All samples.
-    final_state : FilterState
-        The state after the last sample.
-
-    Returns
-    -------
-    list of str
-        One line each.
-    """
-    warnings = []
-    if lock_in_samples:
-        warnings.append(
-            f"{100 * lock_in_samples / samples:.1f} % of samples are inside the lock-in zone (flagged "
-            "in column lock_in); the correction there is not reliable"
-        )
-    if not damping_mismatch_estimate(final_state.x, final_state.P)["theta_tau_determined"]:
-        warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
-    return warnings
-
-
 # --- the log-level API -------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class EkfCorrection:
@@ -292,6 +290,13 @@ class EkfCorrection:
         theta from ``pattern_angle_deg`` (else -k alpha_g, theta_0 = 0).
     warnings : tuple of str
         Conditions the user should know about.
+    consistency : ConsistencyTest or None
+        The run's consistency test (:mod:`cvgnav.innovations`).
+    selection : ModelSelection or None
+        The model selection run on the log: the one that chose the model
+        (``model_selected``), or the check of an explicit model that failed its test.
+    model_selected : bool
+        Whether the model was chosen from the data (``model=auto``).
     """
 
     run: FilterRun
@@ -300,6 +305,9 @@ class EkfCorrection:
     readout_noise_estimated: bool
     pattern_angle_logged: bool
     warnings: tuple = field(default_factory=tuple)
+    consistency: ConsistencyTest | None = None
+    selection: ModelSelection | None = None
+    model_selected: bool = False
     method = "ekf"
 
     @property
@@ -400,8 +408,12 @@ class EkfCorrection:
         -------
         dict
             Every key of :data:`cvgnav.results.COMMON_SUMMARY_KEYS`, the
-            filter's own (``lock_in_rate_deg_s``, ``mean_nis``, counts, the
-            optional states) and ``setting_*`` for each knob.
+            filter's own (``lock_in_rate_deg_s``, counts, the optional
+            states), ``error_model`` (the state names) and
+            ``error_model_evidence`` (:func:`cvgnav.model_selection.error_model_evidence`), the
+            consistency test's (``consistent``, ``mean_nis`` ...,
+            :meth:`cvgnav.innovations.ConsistencyTest.summary`) and
+            ``setting_*`` for each knob.
         """
         x, P = self.parameter_estimate()
         model = self.model
@@ -435,10 +447,10 @@ class EkfCorrection:
             i_eps = model.index("bryan_factor_error")
             out["bryan_factor_error"] = float(x[i_eps])
             out["bryan_factor_error_sigma"] = math.sqrt(P[i_eps, i_eps])
-        nis = self.run.normalized_innovation
-        nis = nis[np.isfinite(nis)]
-        if nis.size:
-            out["mean_nis"] = float(np.mean(nis * nis))
+        out["error_model"] = list(model.state_names)
+        out["error_model_evidence"] = error_model_evidence(model, self.selection, self.model_selected)
+        if self.consistency is not None:
+            out.update(self.consistency.summary())
         for key, value in asdict(self.settings).items():
             out[f"setting_{key}"] = value
         return out
@@ -484,6 +496,15 @@ def correct(
     Returns
     -------
     EkfCorrection
+
+    Notes
+    -----
+    With ``settings.model = "auto"`` (the default), no option knob on and no
+    prior, the model is chosen from the reference data first
+    (:func:`cvgnav.model_selection.select_model`); the chosen model then
+    filters the whole log. Every run ends with its consistency test
+    (:class:`cvgnav.innovations.InnovationMonitor`) and, when it fails, the
+    warnings of :func:`cvgnav.model_selection.review_run`.
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
     if prior is None and not np.any(np.isfinite(table)):
@@ -491,22 +512,29 @@ def correct(
     setup = assemble_filter(
         bryan_factor=bryan_factor, theta_origin=float(theta[0]), settings=settings, gyro_angle=gyro, prior=prior
     )
-    run = run_filter(
-        setup.model,
-        time=t,
-        gyro_angle=gyro,
-        pattern_angle=theta,
-        table_angle=table,
-        state=setup.state,
-        keep_full=smooth,
+    inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
+    selection = None
+    if prior is None and model_selection.is_auto(setup.settings):
+        selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
+        setup = setup.with_settings(selection.settings)
+    run = run_filter(setup.model, **inputs, state=setup.state, keep_full=smooth)
+    monitor = InnovationMonitor(
+        noise_samples=gyro.size if setup.readout_noise_estimated else None,
+        gate_probability=setup.settings.gate_probability,
     )
+    monitor.add_run(run, table)
+    test = monitor.result()
+    warnings, checked = review_run(setup, test, run.final_state, run.lock_in, selection=selection, inputs=inputs)
     return EkfCorrection(
         run=run,
         smoothed=rts_smooth(run) if smooth else None,
         settings=setup.settings,
         readout_noise_estimated=setup.readout_noise_estimated,
         pattern_angle_logged=pattern_angle_logged,
-        warnings=tuple(filter_warnings(int(np.count_nonzero(run.lock_in)), run.lock_in.size, run.final_state)),
+        warnings=tuple(warnings),
+        consistency=test,
+        selection=checked,
+        model_selected=selection is not None,
     )
 
 

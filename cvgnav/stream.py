@@ -15,6 +15,19 @@ difference: a readout noise left to be estimated is estimated from the first
 chunk (at least ``chunk_rows`` samples) instead of the whole log. The RTS
 smoother needs the whole log and is not available here.
 
+The error model is chosen as the whole-log path chooses it
+(:func:`cvgnav.model_selection.select_model`, ``model=auto``), on the same
+prefix of the log: the first
+:data:`~cvgnav.model_selection.SELECTION_REFERENCE_SAMPLES` reference samples
+within the first :data:`~cvgnav.model_selection.SELECTION_MAX_SAMPLES` rows.
+The filter inputs of those rows (4 floats a row, at most 32 MB) are held
+until the choice is made, then filtered and written, and the stream goes on
+chunk by chunk; they are kept to the end so that an explicit model that
+fails its consistency test can be checked against the selection. The
+consistency test (:class:`cvgnav.innovations.InnovationMonitor`) takes every
+chunk, so the summary's ``consistent``, ``mean_nis`` and the rest are the
+whole log's.
+
 A calibration given as ``calibration=`` needs to know, before the first
 sample, whether the log has any reference (its angle prior depends on it):
 when the first chunk has none, the table-angle column alone is scanned once
@@ -29,10 +42,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cvgnav import ekf, validate
+from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
+from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
 
 __all__ = ["StreamResult", "correct_stream"]
@@ -55,7 +69,7 @@ class StreamResult:
     ----------
     last : EkfCorrection
         The last chunk's correction (its final state is the filter's after the whole log).
-    samples, reference_samples, lock_in_samples : int
+    samples, reference_samples, lock_in_samples, gated_samples : int
         Counts over the whole log.
     nis_sum : float
         Sum of the normalised innovations squared over the updates.
@@ -66,6 +80,12 @@ class StreamResult:
     source : TurntableLog or None
         The log's header as read: path, columns (no rows) and simulator
         sidecar; what :meth:`calibration` records by default.
+    consistency : ConsistencyTest or None
+        The whole log's consistency test.
+    selection : ModelSelection or None
+        The model selection run on the prefix (module notes).
+    model_selected : bool
+        Whether it chose the model (``model=auto``).
     """
 
     last: ekf.EkfCorrection
@@ -76,6 +96,10 @@ class StreamResult:
     warnings: tuple = ()
     out: Path | None = None
     source: TurntableLog | None = None
+    gated_samples: int = 0
+    consistency: ConsistencyTest | None = None
+    selection: model_selection.ModelSelection | None = None
+    model_selected: bool = False
     method = "ekf"
 
     # --- what the whole log gives ---------------------------------------------------------------
@@ -106,10 +130,16 @@ class StreamResult:
         out.update(
             samples=self.samples,
             reference_samples=self.reference_samples,
+            gated_samples=self.gated_samples,
             lock_in_samples=self.lock_in_samples,
             streamed=True,
         )
+        out["error_model_evidence"] = model_selection.error_model_evidence(
+            self.model, self.selection, self.model_selected
+        )
         out["mean_nis"] = self.nis_sum / self.reference_samples if self.reference_samples else None
+        if self.consistency is not None:
+            out.update(self.consistency.summary())
         return out
 
     def parameter_estimate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -221,58 +251,136 @@ def correct_stream(
         from tqdm import tqdm
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
-    setup = state = last = source = None
-    k = None
-    samples = reference = lock = 0
-    nis_sum = 0.0
+    run = _Stream(bryan_factor, settings, prior, calibration, inflation)
     with TableWriter(out, force=force) as writer:
         for chunk in iter_log_chunks(path, chunk_rows):
             log = TurntableLog(frame=chunk, path=path, params=params)
-            if setup is None:
-                source = TurntableLog(frame=chunk.iloc[:0], path=path, params=params)
-                k = validate.bryan_factor(bryan_factor) if bryan_factor is not None else log.bryan_factor()
-                if calibration is not None:
-                    calibration.check_fits(log, k)
-                    has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path)
-                    settings, prior = filter_prior(
-                        calibration, settings, has_reference=has_reference, inflation=inflation
-                    )
-                setup = ekf.assemble_filter(
-                    bryan_factor=k,
-                    theta_origin=float(log.pattern_angle(k)[0]),
-                    settings=settings,
-                    gyro_angle=log.gyro_angle,
-                    prior=prior,
-                )
-                state = setup.state
-            run = ekf.run_filter(setup.model, **ekf.filter_inputs(log, k), state=state)
-            state = run.final_state
-            last = ekf.EkfCorrection(
-                run=run,
-                smoothed=None,
-                settings=setup.settings,
-                readout_noise_estimated=setup.readout_noise_estimated,
-                pattern_angle_logged=log.has_pattern_angle,
-            )
-            writer.write(last.to_frame())
-            samples += run.time.size
-            reference += int(np.count_nonzero(run.updated))
-            lock += int(np.count_nonzero(run.lock_in))
-            nu = run.normalized_innovation
-            nis_sum += float(np.nansum(nu * nu))
+            if run.setup is None:
+                run.start(log, path)
+            for frame in run.take(log):
+                writer.write(frame)
             if bar is not None:
-                bar.update(run.time.size)
-        if reference == 0 and prior is None:
+                bar.update(len(chunk))
+        for frame in run.take(None):
+            writer.write(frame)
+        if run.reference == 0 and run.prior is None:
             raise validate.no_reference(str(path), "the EKF")
     if bar is not None:
         bar.close()
-    return StreamResult(
-        last=last,
-        samples=samples,
-        reference_samples=reference,
-        lock_in_samples=lock,
-        nis_sum=nis_sum,
-        warnings=tuple(ekf.filter_warnings(lock, samples, state)),
-        out=Path(out),
-        source=source,
-    )
+    return run.result(Path(out))
+
+
+class _Stream:
+    """The streamed filter's state between chunks: setup, buffered prefix, carried state, counts."""
+
+    def __init__(self, bryan_factor, settings, prior, calibration, inflation):
+        self.bryan_factor, self.settings, self.prior = bryan_factor, settings, prior
+        self.calibration, self.inflation = calibration, inflation
+        self.setup = self.state = self.last = self.source = self.selection = None
+        self.k = None
+        self.pattern_angle_logged = True
+        self.buffer: list[dict[str, np.ndarray]] | None = []
+        self.prefix: dict[str, np.ndarray] | None = None
+        self.samples = self.reference = self.lock = self.gated = 0
+        self.buffered_rows = self.buffered_reference = 0
+        self.nis_sum = 0.0
+        self.monitor = None
+
+    def start(self, log: TurntableLog, path: Path) -> None:
+        """Assemble the filter on the first chunk (Bryan factor, calibration, readout noise)."""
+        self.source = TurntableLog(frame=log.frame.iloc[:0], path=path, params=log.params)
+        k = validate.bryan_factor(self.bryan_factor) if self.bryan_factor is not None else log.bryan_factor()
+        if self.calibration is not None:
+            self.calibration.check_fits(log, k)
+            has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path)
+            self.settings, self.prior = filter_prior(
+                self.calibration, self.settings, has_reference=has_reference, inflation=self.inflation
+            )
+        self.k = k
+        self.setup = ekf.assemble_filter(
+            bryan_factor=k,
+            theta_origin=float(log.pattern_angle(k)[0]),
+            settings=self.settings,
+            gyro_angle=log.gyro_angle,
+            prior=self.prior,
+        )
+        self.monitor = InnovationMonitor(
+            noise_samples=len(log.frame) if self.setup.readout_noise_estimated else None,
+            gate_probability=self.setup.settings.gate_probability,
+        )
+
+    def take(self, log: TurntableLog | None):
+        """Yield the output frames this chunk completes (None: the log has ended)."""
+        if log is not None:
+            self.pattern_angle_logged = log.has_pattern_angle
+            inputs = ekf.filter_inputs(log, self.k)
+            if self.buffer is None:
+                yield self._filter(inputs)
+                return
+            self.buffer.append(inputs)
+            self.buffered_rows += inputs["time"].size
+            self.buffered_reference += int(np.count_nonzero(np.isfinite(inputs["table_angle"])))
+            if (
+                self.buffered_rows < model_selection.SELECTION_MAX_SAMPLES
+                and self.buffered_reference < model_selection.SELECTION_REFERENCE_SAMPLES
+            ):
+                return
+        if self.buffer is None or not self.buffer:
+            return
+        n = model_selection.selection_prefix(
+            np.concatenate([np.isfinite(chunk["table_angle"]) for chunk in self.buffer])
+        )
+        self.prefix = {key: np.concatenate([b[key] for b in self.buffer])[:n] for key in self.buffer[0]}
+        if self.prior is None and model_selection.is_auto(self.setup.settings):
+            self.selection = model_selection.select_model(self.prefix, self.setup.settings, self.setup.with_settings)
+            self.setup = self.setup.with_settings(self.selection.settings)
+            self.prefix = None  # the model was chosen: nothing left to check it against
+        buffered, self.buffer = self.buffer, None
+        for inputs in buffered:
+            yield self._filter(inputs)
+
+    def _filter(self, inputs: dict[str, np.ndarray]) -> pd.DataFrame:
+        run = ekf.run_filter(self.setup.model, **inputs, state=self.state or self.setup.state)
+        self.state = run.final_state
+        self.last = ekf.EkfCorrection(
+            run=run,
+            smoothed=None,
+            settings=self.setup.settings,
+            readout_noise_estimated=self.setup.readout_noise_estimated,
+            pattern_angle_logged=self.pattern_angle_logged,
+        )
+        self.monitor.add_run(run, inputs["table_angle"])
+        self.samples += run.time.size
+        self.reference += int(np.count_nonzero(run.updated))
+        self.lock += int(np.count_nonzero(run.lock_in))
+        self.gated += int(np.count_nonzero(run.gated))
+        nu = run.normalized_innovation
+        self.nis_sum += float(np.nansum(nu * nu))
+        return self.last.to_frame()
+
+    def result(self, out: Path) -> StreamResult:
+        """The streamed result, with the whole log's test and warnings."""
+        test = self.monitor.result()
+        warnings, checked = model_selection.review_run(
+            self.setup,
+            test,
+            self.state,
+            self.lock,
+            samples=self.samples,
+            selection=self.selection,
+            inputs=self.prefix,
+        )
+        return StreamResult(
+            last=self.last,
+            samples=self.samples,
+            reference_samples=self.reference,
+            lock_in_samples=self.lock,
+            nis_sum=self.nis_sum,
+            warnings=tuple(warnings),
+            out=out,
+            source=self.source,
+            gated_samples=self.gated,
+            consistency=test,
+            selection=checked,
+            model_selected=self.selection is not None,
+        )
