@@ -1,6 +1,9 @@
-"""Throughput of the EKF paths: compiled kernel, pure numpy, filterpy reference.
+"""Throughput of the EKF paths: compiled kernel, pure numpy, filterpy reference, as ratios in one process.
 
-.venv/bin/python benchmarks/bench_ekf.py [--samples 300000]
+.venv/bin/python benchmarks/bench_ekf.py [--samples 300000] [--reference-samples 20000] [--repeat 3]
+
+Each path filters the same simulated log (a sine rate profile, reference throughout), best of --repeat; the
+ratios of samples/s are what to quote (the machine is shared: absolute speeds move, ratios much less).
 """
 
 import argparse
@@ -15,9 +18,22 @@ from cvgnav.simulate import simulate
 from cvgnav.units import DEG
 
 
+def speed(model, inputs, backend, n, repeat):
+    """Samples/s of ``backend`` on the first ``n`` samples, best of ``repeat``."""
+    sub = {k: v[:n] for k, v in inputs.items()}
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        ekf.run_filter(model, backend=backend, **sub)
+        best = min(best, time.perf_counter() - t0)
+    return n / best
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
-    parser.add_argument("--samples", type=int, default=300_000)
+    parser.add_argument("--samples", type=int, default=300_000, help="samples for the compiled kernel")
+    parser.add_argument("--reference-samples", type=int, default=20_000, help="samples for numpy and filterpy")
+    parser.add_argument("--repeat", type=int, default=3, help="best of N")
     args = parser.parse_args(argv)
     res = simulate(
         SEED_GYRO,
@@ -33,12 +49,18 @@ def main(argv=None):
         time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle, table_angle=res.table_angle
     )
     ekf.run_filter(model, **{k: v[:10] for k, v in inputs.items()})  # compile / load the cache
-    for backend, n in (("compiled", res.time.size), ("numpy", 20_000), ("filterpy", 20_000)):
-        sub = {k: v[:n] for k, v in inputs.items()}
-        t0 = time.perf_counter()
-        ekf.run_filter(model, backend=backend, **sub)
-        dt = time.perf_counter() - t0
-        print(f"{backend:9s} {n:8d} samples  {dt:8.3f} s  {n / dt / 1e3:9.1f} k samples/s")
+    n_ref = min(args.reference_samples, res.time.size)
+    speeds = {
+        "compiled": speed(model, inputs, "compiled", res.time.size, args.repeat),
+        "numpy": speed(model, inputs, "numpy", n_ref, args.repeat),
+        "filterpy": speed(model, inputs, "filterpy", n_ref, args.repeat),
+    }
+    sizes = {"compiled": res.time.size, "numpy": n_ref, "filterpy": n_ref}
+    for backend, rate in speeds.items():
+        print(f"{backend:9s} {sizes[backend]:8d} samples  {rate / 1e3:9.1f} k samples/s (best of {args.repeat})")
+    print(f"compiled / filterpy = {speeds['compiled'] / speeds['filterpy']:6.1f}x")
+    print(f"compiled / numpy    = {speeds['compiled'] / speeds['numpy']:6.1f}x")
+    print(f"numpy / filterpy    = {speeds['numpy'] / speeds['filterpy']:6.2f}x")
     t0 = time.perf_counter()
     run = ekf.run_filter(model, keep_full=True, **{k: v[:100_000] for k, v in inputs.items()})
     ekf.rts_smooth(run)

@@ -67,6 +67,7 @@ from cvgnav.staging import Interrupted as Interrupted
 from cvgnav.staging import OutputError as OutputError
 from cvgnav.staging import ordinary_permissions as _ordinary_permissions  # noqa: F401 (logio re-exports it)
 from cvgnav.staging import remove_stale_staging as remove_stale_staging
+from cvgnav.tables import TableSink, arrow_table
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -433,8 +434,6 @@ class TableWriter:
             The next rows; a mapping gives the columns in order, each of
             shape (N,) (NaN is written as a missing value, as from a frame).
         """
-        from cvgnav.tables import TableSink, arrow_table
-
         table = arrow_table(rows, None if self._sink is None else self._sink.schema)
         if self._sink is None:
             self._sink = TableSink(self._tmp, self.kind, table.schema)
@@ -487,10 +486,11 @@ def write_table(
         bar = tqdm(
             total=len(frame), unit="row", unit_scale=True, desc=f"writing {path.name}", leave=False, disable=None
         )
+    table = arrow_table(frame)  # one conversion (float columns are not copied), then zero-copy slices
     try:
         with TableWriter(path, force=force, into=into) as writer:
             for start in range(0, max(len(frame), 1), rows):
-                writer.write(frame.iloc[start : start + rows])
+                writer.write(table.slice(start, rows))
                 if bar is not None:
                     bar.update(min(rows, len(frame) - start))
     finally:
