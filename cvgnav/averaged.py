@@ -58,27 +58,35 @@ the Q term of theta_dot then has the mean k Omega Delta w^2 / (2 K_i): a
 scale-factor error -Delta w^2 / (2 K_i) of the indicated angle (-4.5 ppm for
 the seed gyro at 10 Hz), which ideal control does not have (docs/fast_model.md).
 
-Integration. The k*Omega term is integrated exactly: the solver carries
-psi = theta + k alpha(t), with alpha(t) the exact table angle of the
-profile, so rate steps cost no accuracy; RK4 handles the slow remainder.
+Virtual precession (issue 12): a commanded electronic precession Omega_v(t)
+of the pattern, applied by the force 2 Omega_v (v . e) n across the pattern
+(the rebalance force of rate mode), adds Omega_v a^2 / R to dtheta/dt (just
+Omega_v on a line orbit, Q = 0), divided by 1 + g for an actuator gain error g
+like every control force; docs/error_model.md 8 derives it with the other
+control-force terms and the loops' efforts (:func:`loop_efforts`).
+
+Integration (``cvgnav.averaged_kernel``). The k*Omega term and the virtual
+angle are integrated exactly: the solver carries psi = theta + k alpha(t) -
+beta(t), with alpha(t) the exact table angle of the profile, so rate steps
+cost no accuracy; RK4 handles the slow remainder. :func:`run_blocks` yields
+the run block by block (the state carried over exactly, so the numbers do
+not depend on how the samples are consumed); :func:`run` collects it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from cvgnav import validate
+from cvgnav.averaged_kernel import MODES as _MODES
+from cvgnav.averaged_kernel import N_RHS, efforts, integrate, pack_parameters, rhs
 from cvgnav.errors import InputError
 from cvgnav.params import GyroParameters
-from cvgnav.readout import pickoff_matrix
-
-IDEAL, LOOP, OFF = 0, 1, 2
-_MODES = {"ideal": IDEAL, "loop": LOOP, "off": OFF}
+from cvgnav.profiles import Profile
 
 MAX_LOOP_BANDWIDTH = 1e4
 """Largest accepted loop bandwidth, Hz (the fast model's digital loops need far less than f_r)."""
@@ -150,217 +158,6 @@ class ControlLoops:
         return max(rates)
 
 
-# Layout of the parameter vector of the compiled kernels (written once, here).
-_P_LEN = 30
-_P_STEP = 14
-
-
-def pack_parameters(params: GyroParameters, controls: ControlLoops, energy_ref: float, step: float = 0.0) -> np.ndarray:
-    """The parameter vector of the compiled kernels (order fixed by ``_rhs``).
-
-    Parameters
-    ----------
-    params : GyroParameters
-        The gyro (truth).
-    controls : ControlLoops
-        Loop modes and gains.
-    energy_ref : float
-        E_ref the amplitude loop holds.
-    step : float
-        RK4 substep h, s.
-
-    Returns
-    -------
-    ndarray, shape (30,)
-    """
-    kpa, kia, kpq, kiq = controls.gains()
-    m = pickoff_matrix(params.pickoff_gain_asymmetry, params.theta_pickoff, params.pickoff_misalignment)
-    perfect_pickoff = params.pickoff_gain_asymmetry == 0.0 and params.pickoff_misalignment == 0.0
-    p = np.zeros(_P_LEN)
-    p[:_P_STEP] = [
-        params.mean_decay_rate,
-        params.damping_mismatch,
-        params.frequency_mismatch_rad,
-        params.theta_tau,
-        params.theta_omega,
-        params.bryan_factor,
-        params.drift,
-        energy_ref,
-        kpa,
-        kia,
-        kpq,
-        kiq,
-        float(_MODES[controls.amplitude]),
-        float(_MODES[controls.quadrature]),
-    ]
-    p[_P_STEP] = step
-    p[15:19] = [params.damping_harmonic4, params.theta_tau4, params.frequency_harmonic4_rad, params.theta_omega4]
-    p[19:23] = m.ravel()
-    p[23:25] = [params.forcer_gain_asymmetry, params.theta_forcer]
-    p[25:29] = [
-        params.reference_temperature,
-        params.mean_decay_rate_per_c,
-        params.damping_mismatch_per_c,
-        params.theta_tau_per_c,
-    ]
-    p[29] = 0.0 if perfect_pickoff else 1.0
-    return p
-
-
-@njit(cache=True)
-def _rhs(theta, E, Q, IE, IQ, temp, p, out):
-    """Slow-state derivatives without the -k Omega term (see module notes).
-
-    Writes (dpsi, dE, dQ, dIE, dIQ) into ``out``; ``temp`` is the temperature, degC.
-    """
-    dT = temp - p[25]
-    inv_tau = p[0] + p[26] * dT
-    dmis = p[1] + p[27] * dT
-    th_tau = p[3] + p[28] * dT
-    dw, th_om, k, drift, eref = p[2], p[4], p[5], p[6], p[7]
-    kpa, kia, kpq, kiq = p[8], p[9], p[10], p[11]
-    amode, qmode = int(p[12]), int(p[13])
-    d4, th_tau4, dw4, th_om4 = p[15], p[16], p[17], p[18]
-    r2 = E * E - Q * Q
-    root = math.sqrt(r2) if r2 > 1e-300 else 1e-150
-    a2 = 0.5 * (E + root)
-    s_tau = math.sin(2.0 * (theta - th_tau))
-    c_tau = math.cos(2.0 * (theta - th_tau))
-    s_om = math.sin(2.0 * (theta - th_om))
-    c_om = math.cos(2.0 * (theta - th_om))
-    dE = -2.0 * inv_tau * E - dmis * c_tau * root
-    dQ = -2.0 * inv_tau * Q - dw * s_om * root
-    dpsi = 0.5 * dmis * s_tau * E / root + 0.5 * dw * c_om * Q / root - k * drift
-    if d4 != 0.0:
-        dE -= d4 * math.cos(4.0 * (theta - th_tau4)) * root
-        dpsi += 0.5 * d4 * math.sin(4.0 * (theta - th_tau4)) * E / root
-    if dw4 != 0.0:
-        dQ -= dw4 * math.sin(4.0 * (theta - th_om4)) * root
-        dpsi += 0.5 * dw4 * math.cos(4.0 * (theta - th_om4)) * Q / root
-    # what the loops see through the pickoffs (module notes)
-    e_meas = E
-    q_meas = Q
-    gain_e = 1.0
-    eps = 0.0
-    if p[29] != 0.0:
-        c = math.cos(theta)
-        s = math.sin(theta)
-        mex = p[19] * c + p[20] * s
-        mey = p[21] * c + p[22] * s
-        mnx = -p[19] * s + p[20] * c
-        mny = -p[21] * s + p[22] * c
-        gain_e = math.sqrt(mex * mex + mey * mey)
-        eps = math.atan2(-s * mex + c * mey, c * mex + s * mey)
-        e_meas = a2 * gain_e * gain_e + (E - a2) * (mnx * mnx + mny * mny)
-        q_meas = (p[19] * p[22] - p[20] * p[21]) * Q
-    gamma, th_f = p[23], p[24]
-    dIE = 0.0
-    dIQ = 0.0
-    if amode == 1:
-        err = (eref - e_meas) / eref
-        g = kpa * err + IE
-        along = g * gain_e
-        if gamma != 0.0:
-            along *= 1.0 + gamma * math.cos(theta - th_f) ** 2
-        dE += along * a2
-        dQ += 0.5 * along * Q
-        across = g * gain_e * (eps + 0.5 * gamma * math.sin(2.0 * (th_f - theta)))
-        dpsi += 0.5 * across
-        dIE = kia * err
-    if qmode == 1:
-        pq = q_meas / e_meas
-        u_over_w = -(kpq * pq + IQ)
-        uq = u_over_w * gain_e
-        dE += 0.5 * uq * Q
-        if gamma != 0.0:
-            uq *= 1.0 + gamma * math.sin(theta - th_f) ** 2
-        dQ += uq * a2
-        dIQ = kiq * pq
-    if amode == 0:
-        dE = 0.0
-    if qmode == 0:
-        dQ = 0.0
-    out[0] = dpsi
-    out[1] = dE
-    out[2] = dQ
-    out[3] = dIE
-    out[4] = dIQ
-
-
-@njit(cache=True)
-def integrate(
-    alpha_half: np.ndarray,
-    temp_half: np.ndarray,
-    n_sub: int,
-    state0: np.ndarray,
-    p: np.ndarray,
-    bryan_factor: float,
-    arw_increments: np.ndarray,
-) -> np.ndarray:
-    """RK4 over a uniform grid; returns the slow state at every sample.
-
-    Parameters
-    ----------
-    alpha_half : ndarray, shape ((N-1) * n_sub * 2 + 1,)
-        Exact table angle alpha (rad) on the half-substep grid.
-    temp_half : ndarray, same shape as ``alpha_half``
-        Resonator temperature (degC) on the same grid.
-    n_sub : int
-        RK4 substeps per sample interval.
-    state0 : ndarray, shape (5,)
-        (theta, E, Q, I_E, I_Q) at the first sample.
-    p : ndarray
-        Parameter vector of :func:`pack_parameters`.
-    bryan_factor : float
-        k, to map alpha to the pattern angle.
-    arw_increments : ndarray, shape (N-1,)
-        Random-walk increments of the pattern angle (rad) added at the end
-        of each sample interval.
-
-    Returns
-    -------
-    ndarray, shape (N, 5)
-        (theta, E, Q, I_E, I_Q) at each sample, theta in rad.
-    """
-    n_samples = arw_increments.shape[0] + 1
-    out = np.empty((n_samples, 5))
-    k = bryan_factor
-    s = np.empty(5)
-    s[0] = state0[0] + k * alpha_half[0]
-    for m in range(1, 5):
-        s[m] = state0[m]
-    out[0, :] = state0
-    k1 = np.empty(5)
-    k2 = np.empty(5)
-    k3 = np.empty(5)
-    k4 = np.empty(5)
-    tmp = np.empty(5)
-    h = p[14]  # RK4 substep, s
-    j = 0
-    for i in range(1, n_samples):
-        for _ in range(n_sub):
-            a0, am, a1 = alpha_half[j], alpha_half[j + 1], alpha_half[j + 2]
-            t0, tm, t1 = temp_half[j], temp_half[j + 1], temp_half[j + 2]
-            _rhs(s[0] - k * a0, s[1], s[2], s[3], s[4], t0, p, k1)
-            for m in range(5):
-                tmp[m] = s[m] + 0.5 * h * k1[m]
-            _rhs(tmp[0] - k * am, tmp[1], tmp[2], tmp[3], tmp[4], tm, p, k2)
-            for m in range(5):
-                tmp[m] = s[m] + 0.5 * h * k2[m]
-            _rhs(tmp[0] - k * am, tmp[1], tmp[2], tmp[3], tmp[4], tm, p, k3)
-            for m in range(5):
-                tmp[m] = s[m] + h * k3[m]
-            _rhs(tmp[0] - k * a1, tmp[1], tmp[2], tmp[3], tmp[4], t1, p, k4)
-            for m in range(5):
-                s[m] += h / 6.0 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m])
-            j += 2
-        s[0] += arw_increments[i - 1]
-        out[i, 0] = s[0] - k * alpha_half[j]
-        for m in range(1, 5):
-            out[i, m] = s[m]
-    return out
-
-
 def derivatives(
     theta: float,
     energy: float,
@@ -397,13 +194,13 @@ def derivatives(
     controls = controls or ControlLoops(amplitude="off", quadrature="off")
     p = pack_parameters(params, controls, energy, 1.0)
     temp = params.reference_temperature if temperature_c is None else float(temperature_c)
-    out = np.empty(5)
-    _rhs(theta, energy, quadrature, 2 * params.mean_decay_rate, 0.0, temp, p, out)
+    out = np.empty(N_RHS)
+    rhs(theta, energy, quadrature, 2 * params.mean_decay_rate, 0.0, temp, 0.0, p, out)
     return out[0] - params.bryan_factor * rate, out[1], out[2]
 
 
 def time_grid(duration: float, sample_rate: float, start: float = 0.0) -> np.ndarray:
-    """Sample times start + i / f_s, i = 0 ... round(duration f_s), s.
+    """Sample times start + i / f_s, i = 0 ... round(duration f_s), s (:class:`SampleGrid`, all at once).
 
     Built from the integer index, so no spacing error accumulates over a long
     run (24 h at 500 Hz is 43.2 M samples).
@@ -421,12 +218,105 @@ def time_grid(duration: float, sample_rate: float, start: float = 0.0) -> np.nda
     -------
     ndarray, shape (round(duration f_s) + 1,)
     """
-    n = int(round(duration * sample_rate)) + 1
-    t = np.arange(n, dtype=float)  # exact integers; divided in place (one array of memory)
-    t /= sample_rate
-    if start:
-        t += start
-    return t
+    grid = SampleGrid(int(round(duration * sample_rate)) + 1, sample_rate, start)
+    return grid.times(0, grid.n)
+
+
+@dataclass(frozen=True)
+class SampleGrid:
+    """The sample times start + i / f_s, i = 0 ... n - 1, a piece at a time (the values of :func:`time_grid`).
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+    sample_rate : float
+        f_s, Hz.
+    start : float
+        First sample time, s.
+    """
+
+    n: int
+    sample_rate: float
+    start: float = 0.0
+
+    def times(self, i0: int, i1: int) -> np.ndarray:
+        """Times of samples i0 ... i1 - 1, s (exact integers divided by f_s: one array of memory).
+
+        Parameters
+        ----------
+        i0, i1 : int
+            Sample indices, 0 <= i0 <= i1 <= n.
+
+        Returns
+        -------
+        ndarray, shape (i1 - i0,)
+        """
+        t = np.arange(i0, i1, dtype=float)
+        t /= self.sample_rate
+        if self.start:
+            t += self.start
+        return t
+
+    def index_bound(self, t: float) -> int:
+        """An index above every sample at or before time t (at most n).
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+
+        Returns
+        -------
+        int
+        """
+        return int(min(self.n, max(0.0, math.floor((t - self.start) * self.sample_rate) + 2)))
+
+
+@dataclass(frozen=True, eq=False)
+class SampleTimes:
+    """Any increasing sample times, with the interface of :class:`SampleGrid`.
+
+    Parameters
+    ----------
+    array : ndarray, shape (n,)
+        Increasing times, s.
+    """
+
+    array: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.array.size)
+
+    def times(self, i0: int, i1: int) -> np.ndarray:
+        """Times of samples i0 ... i1 - 1, s.
+
+        Parameters
+        ----------
+        i0, i1 : int
+            Sample indices.
+
+        Returns
+        -------
+        ndarray, shape (i1 - i0,)
+        """
+        return self.array[i0:i1]
+
+    def index_bound(self, t: float) -> int:
+        """The number of samples at or before time t.
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+
+        Returns
+        -------
+        int
+        """
+        return int(np.searchsorted(self.array, t, side="right"))
 
 
 def uniform_step(t: np.ndarray, *, chunk: int = 1 << 20) -> float:
@@ -485,6 +375,7 @@ def run(
     block_samples: int = 1_000_000,
     progress: bool = True,
     temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
+    virtual: Profile | None = None,
 ) -> np.ndarray:
     """Integrate the averaged model on a uniform sample grid.
 
@@ -512,6 +403,9 @@ def run(
     temperature_of_t : callable, optional
         Resonator temperature (degC) at times t, vectorised; default the
         reference temperature throughout.
+    virtual : Profile, optional
+        Commanded virtual precession of the pattern: its ``rate`` (rad/s of
+        pattern) and ``angle`` (rad); default none.
 
     Returns
     -------
@@ -519,7 +413,72 @@ def run(
         (theta, E, Q, I_E, I_Q) at each sample.
     """
     t = np.asarray(sample_times, dtype=float)
-    dt = uniform_step(t)
+    uniform_step(t)
+    arw = None if arw_increments is None else np.asarray(arw_increments, dtype=float)
+    out = np.empty((t.size, 5))
+    for start, states in run_blocks(
+        params,
+        alpha_of_t,
+        SampleTimes(t),
+        controls=controls,
+        theta0=theta0,
+        energy0=energy0,
+        quadrature0=quadrature0,
+        arw_increments=None if arw is None else (lambda i0, i1: arw[i0:i1]),
+        substeps=substeps,
+        block_samples=block_samples,
+        progress=progress,
+        temperature_of_t=temperature_of_t,
+        virtual=virtual,
+    ):
+        out[start : start + states.shape[0]] = states
+    return out
+
+
+def run_blocks(
+    params: GyroParameters,
+    alpha_of_t: Callable[[np.ndarray], np.ndarray],
+    grid: SampleGrid | SampleTimes,
+    *,
+    controls: ControlLoops,
+    theta0: float = 0.0,
+    energy0: float = 1.0,
+    quadrature0: float = 0.0,
+    arw_increments: Callable[[int, int], np.ndarray] | None = None,
+    substeps: int | None = None,
+    block_samples: int = 1_000_000,
+    progress: bool = True,
+    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
+    virtual: Profile | None = None,
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Integrate the averaged model block by block, in bounded memory.
+
+    Parameters
+    ----------
+    params, alpha_of_t, controls, theta0, energy0, quadrature0, substeps, block_samples, progress
+        As for :func:`run`.
+    temperature_of_t, virtual
+        As for :func:`run`.
+    grid : SampleGrid or SampleTimes
+        The N >= 2 uniformly spaced sample times.
+    arw_increments : callable, optional
+        ``arw_increments(i0, i1)``: the random-walk increments (rad) added at
+        the end of sample intervals i0 ... i1 - 1 (interval i ends at sample i + 1).
+
+    Yields
+    ------
+    start : int
+        Index of the first sample of the block.
+    states : ndarray, shape (M, 5)
+        (theta, E, Q, I_E, I_Q) at samples start ... start + M - 1; the blocks
+        cover the grid in order, the first one starting with the initial state.
+    """
+    times, n_samples = grid.times, grid.n
+    if n_samples < 2:
+        raise InputError("need at least two sample times")
+    t01 = np.asarray(times(0, 2), dtype=float)
+    dt = float(t01[1] - t01[0])  # the first step, as the RK4 grid has always used it
+    span = float(times(n_samples - 1, n_samples)[0] - t01[0])
     energy0 = validate.finite("initial energy", energy0, low=1e-12, high=1e12)
     if not abs(validate.finite("initial quadrature", quadrature0)) < energy0:
         raise InputError(f"the initial quadrature |Q| must be below the energy E = {energy0:g}, got {quadrature0:g}")
@@ -529,49 +488,97 @@ def run(
     if substeps is None:
         fastest = max(controls.fastest_rate(), abs(params.damping_mismatch), 2 * params.mean_decay_rate)
         substeps = max(1, int(math.ceil(fastest * dt / 0.25)))
-    if substeps * (t.size - 1) > MAX_RK4_STEPS:
+    if substeps * (n_samples - 1) > MAX_RK4_STEPS:
         raise InputError(
-            f"the averaged model would need {substeps * (t.size - 1):.3g} RK4 steps (loop rate "
-            f"{controls.fastest_rate():.3g} rad/s over {t[-1] - t[0]:g} s); lower the loop bandwidth or shorten the run"
+            f"the averaged model would need {substeps * (n_samples - 1):.3g} RK4 steps (loop rate "
+            f"{controls.fastest_rate():.3g} rad/s over {span:g} s); lower the loop bandwidth or shorten the run"
         )
     h = dt / substeps
-    if arw_increments is None:
-        arw_increments = np.zeros(t.size - 1)
-    arw_increments = np.asarray(arw_increments, dtype=float)
     p = pack_parameters(params, controls, energy0, h)
-    temp0 = params.reference_temperature if temperature_of_t is None else float(temperature_of_t(t[:1])[0])
+    temp0 = params.reference_temperature if temperature_of_t is None else float(temperature_of_t(t01[:1])[0])
     state = np.array(
         [
             theta0,
             energy0,
             quadrature0 if controls.quadrature != "ideal" else 0.0,
-            2 * float(params.temperature_terms(temp0)[0]),
+            2 * float(params.temperature_terms(temp0)[0]) * (1.0 + params.actuator_gain_error),
             0.0,
         ]
     )
-    out = np.empty((t.size, 5))
-    out[0] = state
+    none = np.empty(0)
     # Blocks bound the memory of the half-step grid and drive the progress bar; the state
     # (theta and the loop integrators) carries over exactly from block to block.
     block = max(1, min(int(block_samples), HALF_GRID_ELEMENTS // (2 * substeps)))
     bar = None
-    if progress and t.size > block:
+    if progress and n_samples > block:
         from tqdm import tqdm
 
-        bar = tqdm(total=t.size - 1, unit="sample", unit_scale=True, desc="averaged model", leave=False, disable=None)
-    for i0 in range(0, t.size - 1, block):
-        i1 = min(i0 + block, t.size - 1)
-        half_grid = t[i0] + 0.5 * h * np.arange((i1 - i0) * substeps * 2 + 1)
-        alpha_half = np.asarray(alpha_of_t(half_grid), dtype=float)
-        if temperature_of_t is None:
-            temp_half = np.full(half_grid.shape, params.reference_temperature)
-        else:
-            temp_half = np.asarray(temperature_of_t(half_grid), dtype=float)
-        chunk = integrate(alpha_half, temp_half, int(substeps), state, p, params.bryan_factor, arw_increments[i0:i1])
-        out[i0 + 1 : i1 + 1] = chunk[1:]
-        state = chunk[-1].copy()
+        bar = tqdm(
+            total=n_samples - 1, unit="sample", unit_scale=True, desc="averaged model", leave=False, disable=None
+        )
+    try:
+        for i0 in range(0, n_samples - 1, block):
+            i1 = min(i0 + block, n_samples - 1)
+            half_grid = float(times(i0, i0 + 1)[0]) + 0.5 * h * np.arange((i1 - i0) * substeps * 2 + 1)
+            alpha_half = np.asarray(alpha_of_t(half_grid), dtype=float)
+            if temperature_of_t is None:
+                temp_half = np.full(half_grid.shape, params.reference_temperature)
+            else:
+                temp_half = np.asarray(temperature_of_t(half_grid), dtype=float)
+            beta_half = vrate_half = none
+            if virtual is not None:
+                beta_half = p[30] * np.asarray(virtual.angle(half_grid), dtype=float)
+                vrate_half = np.asarray(virtual.rate(half_grid), dtype=float)
+            arw = np.zeros(i1 - i0) if arw_increments is None else np.asarray(arw_increments(i0, i1), dtype=float)
+            chunk = integrate(
+                alpha_half, temp_half, beta_half, vrate_half, int(substeps), state, p, params.bryan_factor, arw
+            )
+            del half_grid, alpha_half, temp_half, beta_half, vrate_half
+            yield (0, chunk) if i0 == 0 else (i0 + 1, chunk[1:])
+            state = chunk[-1].copy()
+            if bar is not None:
+                bar.update(i1 - i0)
+    finally:
         if bar is not None:
-            bar.update(i1 - i0)
-    if bar is not None:
-        bar.close()
-    return out
+            bar.close()
+
+
+def loop_efforts(
+    params: GyroParameters,
+    controls: ControlLoops,
+    states: np.ndarray,
+    temperature: np.ndarray,
+    virtual_rate: np.ndarray | None = None,
+    *,
+    energy_ref: float = 1.0,
+) -> np.ndarray:
+    """The amplitude and quadrature loops' efforts at the samples (DESIGN 5.1, docs/error_model.md 8).
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The gyro (truth).
+    controls : ControlLoops
+        Loop modes and gains.
+    states : ndarray, shape (M, 5)
+        (theta, E, Q, I_E, I_Q) from :func:`run` or :func:`run_blocks`.
+    temperature : ndarray, shape (M,)
+        Resonator temperature, degC.
+    virtual_rate : ndarray, shape (M,), optional
+        Commanded virtual precession rate, rad/s.
+    energy_ref : float
+        E_ref of the amplitude loop (the run's ``energy0``).
+
+    Returns
+    -------
+    ndarray, shape (M, 2)
+        Amplitude effort (1/s) and quadrature effort (rad/s). An ideal loop
+        reports the rate it cancels, -dE/E and -dQ/E of everything else (at
+        Q = 0: 2/tau + Delta(1/tau) cos 2(theta - theta_tau) + D_4 cos 4(theta - theta_tau4)
+        and Delta w sin 2(theta - theta_w) + Delta w_4 sin 4(theta - theta_w4)); a PI
+        loop its output g and u / w; a loop that is off, 0.
+    """
+    p = pack_parameters(params, controls, energy_ref)
+    vr = np.empty(0) if virtual_rate is None else np.ascontiguousarray(virtual_rate, dtype=float)
+    temps = np.ascontiguousarray(temperature, dtype=float)
+    return efforts(np.ascontiguousarray(states, dtype=float), temps, vr, p)

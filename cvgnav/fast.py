@@ -34,7 +34,10 @@ the carrier (one update per reference period T = N h):
   w_r = -2 (K_p (theta - theta_ref) + integral(K_i (theta - theta_ref))).
   Its averaged effect is dtheta/dt = w_r / 2 (the Coriolis force is the same
   force with w_r = -2 k Omega), so the rate reading is w_r / (2k);
-* the forcers apply (I + gamma a a^T) f, a = (cos theta_f, sin theta_f).
+* a virtual precession (``virtual``, whole-angle mode) is the same force with
+  w_r = 2 Omega_v: the pattern turns at the commanded Omega_v on a stationary case;
+* the forcers apply (I + gamma a a^T) f, a = (cos theta_f, sin theta_f), and
+  every control force is 1/(1 + g) of the commanded one (actuator gain error g).
 
 The velocity and displacement along e are synthesised from the measured
 demodulated components, (x . e) = C_e cos phi_r + S_e sin phi_r, as the
@@ -50,27 +53,27 @@ cancel (DESIGN 5.1): -ln(E ratio)/T = 2/tau + Delta(1/tau) cos 2(theta - theta_t
 and the quadrature kick per period over T. In open-loop rate mode the
 amplitude must act along the drive axis, so ``ideal`` is the PI loop there.
 
-The compiled core (the exact step map, the force synthesis and the
-carrier-clocked loop) is :mod:`cvgnav.fast_kernel`; this module sets a run up
-and drives it over blocks of carrier periods, with the whole state carried
-over, so memory is bounded by the log, not by the number of cycles.
+The compiled core is :mod:`cvgnav.fast_kernel`; this module sets a run up and
+drives it over blocks of carrier periods with the whole state carried over
+(:func:`run`, or :func:`run_blocks` a block at a time), so memory is bounded
+by the block, not by the number of cycles.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from cvgnav import validate
-from cvgnav.averaged import ControlLoops
+from cvgnav.averaged import ControlLoops, SampleGrid, SampleTimes
 from cvgnav.errors import InputError
 from cvgnav.fast_kernel import MODES as _MODES
 from cvgnav.fast_kernel import N_CARRY as _N_CARRY
-from cvgnav.fast_kernel import (
+from cvgnav.fast_kernel import (  # noqa: F401  (re-exported: this module's interface)
     N_OUT,
     OUTPUT_COLUMNS,
     RATE_CLOSED,
@@ -78,27 +81,12 @@ from cvgnav.fast_kernel import (
     WHOLE_ANGLE,
     force_coefficients,
     integrate,
+    resonator_vector,
     step_matrices,
 )
 from cvgnav.params import GyroParameters
 from cvgnav.profiles import Profile
 from cvgnav.readout import pendulum_variables, pickoff_matrix, unwrap_pattern_angle
-
-__all__ = [
-    "N_OUT",
-    "OUTPUT_COLUMNS",
-    "RATE_CLOSED",
-    "RATE_OPEN",
-    "WHOLE_ANGLE",
-    "FastOptions",
-    "FastResult",
-    "initial_orbit",
-    "integrate",
-    "resonator_vector",
-    "run",
-    "simulate_slow_states",
-    "step_matrices",
-]
 
 
 @dataclass(frozen=True)
@@ -230,47 +218,6 @@ class FastResult:
 # --- drivers ---------------------------------------------------------------------
 
 
-def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray:
-    """Parameter vector of :func:`step_matrices` and :func:`integrate` (order fixed there).
-
-    Parameters
-    ----------
-    params : GyroParameters
-        The gyro.
-    options : FastOptions
-        For the centripetal and angular-acceleration switches.
-
-    Returns
-    -------
-    ndarray, shape (18,)
-        (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
-        D_4, theta_tau4, Delta w_4, theta_w4, theta (0, set per period),
-        T_ref, d(1/tau)/dT, d Delta(1/tau)/dT, d theta_tau/dT).
-    """
-    return np.array(
-        [
-            params.omega,
-            params.mean_decay_rate,
-            params.damping_mismatch,
-            params.frequency_mismatch_rad,
-            params.theta_tau,
-            params.theta_omega,
-            params.bryan_factor,
-            float(options.centripetal_factor),
-            1.0 if options.angular_acceleration else 0.0,
-            params.damping_harmonic4,
-            params.theta_tau4,
-            params.frequency_harmonic4_rad,
-            params.theta_omega4,
-            0.0,
-            params.reference_temperature,
-            params.mean_decay_rate_per_c,
-            params.damping_mismatch_per_c,
-            params.theta_tau_per_c,
-        ]
-    )
-
-
 def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: float) -> tuple[np.ndarray, np.ndarray]:
     """State and slow variables of the orbit a cos(wt) e + q sin(wt) n at t = 0.
 
@@ -300,7 +247,7 @@ def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: 
     return state, slow
 
 
-def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_rate) -> np.ndarray:
+def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_rate, virtual_rate) -> np.ndarray:
     """The carried state at t = 0 (layout read and written by :func:`integrate`)."""
     m = ctrl[17:21].reshape(2, 2)
     meas = np.concatenate([m @ slow0[[0, 2]], m @ slow0[[1, 3]]])  # (C_x, C_y, S_x, S_y) measured
@@ -312,7 +259,9 @@ def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_r
     g = ctrl[13] if ctrl[9] > 0.5 else 0.0
     uw = -ctrl[14] if ctrl[10] > 0.5 else 0.0
     axis = ctrl[12] if mode == RATE_OPEN else th_m
-    forces = force_coefficients(cx, sx, cy, sy, axis, g, uw * w0, 0.0, w0, isotropic)
+    forces = np.array(force_coefficients(cx, sx, cy, sy, axis, g, uw * w0, 2.0 * virtual_rate, w0, isotropic))
+    if ctrl[25] != 1.0:
+        forces *= ctrl[25]
     carry = np.zeros(_N_CARRY)
     carry[0:4] = [state0[0], state0[1], state0[2] / w0, state0[3] / w0]
     carry[5] = w0
@@ -323,6 +272,146 @@ def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_r
     carry[34:36] = np.nan
     carry[36:] = [th_m, e0, q0, 0.0, w0, g, uw, 0.0, theta0, te0, tq0]
     return carry
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """A checked run, ready to integrate: the compiled loop's vectors and its initial carried state."""
+
+    params: GyroParameters
+    profile: Profile
+    options: FastOptions
+    pvec: np.ndarray
+    ctrl: np.ndarray
+    carry: np.ndarray
+    n_cycles: int
+    rng: np.random.Generator | None
+    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None
+    virtual: Profile | None
+
+
+def _setup(params, profile, t_last, controls, options, theta0, quadrature_ratio, rng, temperature_of_t, virtual):
+    """Check a run and build the compiled loop's vectors (one path for :func:`run` and :func:`run_blocks`)."""
+    controls = controls or ControlLoops()
+    options = options or FastOptions()
+    theta0 = validate.finite("theta0", theta0, low=-4 * math.pi, high=4 * math.pi)
+    quadrature_ratio = validate.finite("quadrature ratio q/a", quadrature_ratio, low=-0.999, high=0.999)
+    n = int(options.steps_per_cycle)
+    mode = _MODES[options.mode]
+    _check_loop_rates(params, controls, options)
+    n_cycles = cycle_count(params, t_last, options)
+    if n_cycles * n > 2**62:
+        raise InputError("run too long for the fast model")
+    if params.angle_random_walk > 0 and rng is None:
+        raise InputError("a gyro with angle random walk needs an explicit rng")
+    if virtual is not None and mode != WHOLE_ANGLE:
+        raise InputError("a virtual precession needs the whole-angle mode (the rate modes hold the pattern)")
+    amp_ideal = controls.amplitude == "ideal" and mode != RATE_OPEN
+    amp_loop = controls.amplitude == "loop" or (controls.amplitude == "ideal" and mode == RATE_OPEN)
+    quad_ideal = controls.quadrature == "ideal"
+    kpa, kia, kpq, kiq = controls.gains()
+    wp = 2 * math.pi * options.pll_bandwidth
+    wr = 2 * math.pi * options.rate_bandwidth
+    e_ref = float(options.energy)
+    state0, slow0 = initial_orbit(theta0, e_ref, 0.0 if quad_ideal else quadrature_ratio, params.omega)
+    temp0 = params.reference_temperature if temperature_of_t is None else float(temperature_of_t(np.zeros(1))[0])
+    decay0 = float(params.temperature_terms(temp0)[0])
+    pick = pickoff_matrix(params.pickoff_gain_asymmetry, params.theta_pickoff, params.pickoff_misalignment)
+    gain = 1.0 + params.actuator_gain_error  # commanded / applied: a PI loop settles at (1 + g) times the loss
+    ctrl = np.array(
+        [
+            e_ref,
+            kpa,
+            kia,
+            kpq,
+            kiq,
+            2 * options.pll_damping * wp,
+            wp * wp,
+            2 * controls.damping_ratio * wr,
+            wr * wr,
+            1.0 if amp_loop else 0.0,
+            1.0 if controls.quadrature == "loop" else 0.0,
+            float(mode),
+            float(options.reference_angle),
+            2 * decay0 * gain if amp_loop else 0.0,
+            0.0,
+            float(theta0),
+            1.0 if options.amplitude_force == "isotropic" else 0.0,
+            *pick.ravel(),
+            params.forcer_gain_asymmetry,
+            params.theta_forcer,
+            1.0 if amp_ideal else 0.0,
+            1.0 if quad_ideal else 0.0,
+            1.0 / gain,
+        ]
+    )
+    period = 1.0 / params.resonant_frequency
+    v0 = 0.0 if virtual is None else float(np.diff(virtual.angle(np.array([0.0, period])))[0] / period)
+    isotropic = options.amplitude_force == "isotropic"
+    carry = _initial_carry(params, ctrl, state0, slow0, float(theta0), isotropic, mode, decay0, v0)
+    pvec = resonator_vector(params, options)
+    return _Setup(params, profile, options, pvec, ctrl, carry, n_cycles, rng, temperature_of_t, virtual)
+
+
+def _blocks(setup: _Setup, grid, out: tuple, progress: bool):
+    """Integrate block by block; yields (first sample index, samples (M, 11)) in order, covering the grid."""
+    params, profile, options = setup.params, setup.profile, setup.options
+    n = int(options.steps_per_cycle)
+    period = 1.0 / params.resonant_frequency
+    h = period / n
+    T = n * h
+    carry = setup.carry.copy()
+    first = 1 if float(grid.times(0, 1)[0]) <= 0.0 else 0  # a sample at t = 0 reads the initial state
+    if first:
+        yield 0, carry[36:][None, :].copy()
+    carry[22] = first
+    n_cycles, block = setup.n_cycles, int(options.block_cycles)
+    bar = None
+    if progress and n_cycles > block:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_cycles * n, unit="step", unit_scale=True, desc="fast model", leave=False, disable=None)
+    none = np.empty(0)
+    try:
+        for b0 in range(0, n_cycles, block):
+            b1 = min(b0 + block, n_cycles)
+            edges = np.arange(b0, b1 + 1) * period
+            cycle_rate = np.diff(np.asarray(profile.angle(edges), dtype=float)) / period
+            centres = edges[:-1] + 0.5 * period
+            if options.angular_acceleration:
+                cycle_accel = np.asarray(profile.acceleration(centres), dtype=float)
+            else:
+                cycle_accel = np.zeros(b1 - b0)
+            if setup.temperature_of_t is None:
+                cycle_temp = np.full(b1 - b0, params.reference_temperature)
+            else:
+                cycle_temp = np.asarray(setup.temperature_of_t(centres), dtype=float)
+            if params.angle_random_walk > 0:
+                scale = -params.bryan_factor * params.angle_random_walk * math.sqrt(period)
+                arw = scale * setup.rng.standard_normal(b1 - b0)
+            else:
+                arw = np.zeros(b1 - b0)
+            cycle_virtual = none
+            if setup.virtual is not None:
+                v_edges = np.arange(b0, b1 + 2) * period
+                cycle_virtual = np.diff(np.asarray(setup.virtual.angle(v_edges), dtype=float)) / period
+            k0 = int(carry[22])
+            k1 = max(k0, grid.index_bound((b1 - 1) * T + 0.5 * (n + 2) * h))  # the last period's centre
+            window = np.empty((k1 - k0, N_OUT))
+            integrate(
+                setup.pvec, setup.ctrl, n, h, b0, cycle_rate, cycle_accel, cycle_temp, arw, cycle_virtual,
+                carry, grid.times(k0, k1), k0, (window, *out),
+            )  # fmt: skip
+            k = int(carry[22])
+            if k > k0:
+                yield k0, window[: k - k0]
+            if bar is not None:
+                bar.update((b1 - b0) * n)
+    finally:
+        if bar is not None:
+            bar.close()
+    for k0 in range(int(carry[22]), grid.n, 1 << 20):  # samples after the last period's centre: its readout
+        yield k0, np.tile(carry[36:], (min(1 << 20, grid.n - k0), 1))
 
 
 def run(
@@ -339,6 +428,7 @@ def run(
     record_steps: int = 0,
     temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
     progress: bool = False,
+    virtual: Profile | None = None,
 ) -> FastResult:
     """Simulate the pendulum with its control loops and readout.
 
@@ -373,108 +463,87 @@ def run(
         gyro's reference temperature.
     progress : bool
         Show a progress bar over the blocks (on a terminal).
+    virtual : Profile, optional
+        Commanded virtual precession of the pattern (its ``angle``, rad of
+        pattern): the force 2 Omega_v (v . e) n across the pattern, in phase
+        with the velocity along it, in whole-angle mode (module notes).
 
     Returns
     -------
     FastResult
     """
-    controls = controls or ControlLoops()
-    options = options or FastOptions()
     t = np.asarray(sample_times, dtype=float)
     if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) <= 0):
         raise InputError("sample times must be a non-empty, strictly increasing array of finite times >= 0")
-    theta0 = validate.finite("theta0", theta0, low=-4 * math.pi, high=4 * math.pi)
-    quadrature_ratio = validate.finite("quadrature ratio q/a", quadrature_ratio, low=-0.999, high=0.999)
-    n = int(options.steps_per_cycle)
-    period = 1.0 / params.resonant_frequency
-    h = period / n
-    mode = _MODES[options.mode]
-    _check_loop_rates(params, controls, options)
-    n_cycles = max(1, int(math.ceil((t[-1] - 0.5 * (n + 2) * h) / period)) + 1)
-    if n_cycles * n > 2**62 or int(record_steps) < 0:
-        raise InputError("run too long for the fast model (or a negative record_steps)")
+    setup = _setup(params, profile, t[-1], controls, options, theta0, quadrature_ratio, rng, temperature_of_t, virtual)
+    n_cycles, n = setup.n_cycles, int(setup.options.steps_per_cycle)
+    if int(record_steps) < 0:
+        raise InputError("record_steps must not be negative")
     if record_cycles and n_cycles > 50_000_000:
         raise InputError(f"record_cycles over {n_cycles} periods would hold {n_cycles * 96 / 1e9:.1f} GB")
-    if params.angle_random_walk > 0 and rng is None:
-        raise InputError("a gyro with angle random walk needs an explicit rng")
-    amp_ideal = controls.amplitude == "ideal" and mode != RATE_OPEN
-    amp_loop = controls.amplitude == "loop" or (controls.amplitude == "ideal" and mode == RATE_OPEN)
-    quad_ideal = controls.quadrature == "ideal"
-    kpa, kia, kpq, kiq = controls.gains()
-    wp = 2 * math.pi * options.pll_bandwidth
-    wr = 2 * math.pi * options.rate_bandwidth
-    e_ref = float(options.energy)
-    state0, slow0 = initial_orbit(theta0, e_ref, 0.0 if quad_ideal else quadrature_ratio, params.omega)
-    temp0 = params.reference_temperature if temperature_of_t is None else float(temperature_of_t(np.zeros(1))[0])
-    decay0 = float(params.temperature_terms(temp0)[0])
-    pick = pickoff_matrix(params.pickoff_gain_asymmetry, params.theta_pickoff, params.pickoff_misalignment)
-    ctrl = np.array(
-        [
-            e_ref,
-            kpa,
-            kia,
-            kpq,
-            kiq,
-            2 * options.pll_damping * wp,
-            wp * wp,
-            2 * controls.damping_ratio * wr,
-            wr * wr,
-            1.0 if amp_loop else 0.0,
-            1.0 if controls.quadrature == "loop" else 0.0,
-            float(mode),
-            float(options.reference_angle),
-            2 * decay0 if amp_loop else 0.0,
-            0.0,
-            float(theta0),
-            1.0 if options.amplitude_force == "isotropic" else 0.0,
-            *pick.ravel(),
-            params.forcer_gain_asymmetry,
-            params.theta_forcer,
-            1.0 if amp_ideal else 0.0,
-            1.0 if quad_ideal else 0.0,
-        ]
-    )
-    pvec = resonator_vector(params, options)
-    carry = _initial_carry(
-        params, ctrl, state0, slow0, float(theta0), options.amplitude_force == "isotropic", mode, decay0
-    )
-    samples = np.empty((t.size, N_OUT))
-    first = int(np.searchsorted(t, 0.0, side="right"))  # samples at t = 0 read the initial state
-    samples[:first] = carry[36:]
-    carry[22] = first
     n_rec = n_cycles if record_cycles else 0
     out = (np.empty(n_rec), np.empty((n_rec, N_OUT)), np.empty((int(record_steps), 5)))
-    block = int(options.block_cycles)
-    bar = None
-    if progress and n_cycles > block:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_cycles * n, unit="step", unit_scale=True, desc="fast model", leave=False, disable=None)
-    for b0 in range(0, n_cycles, block):
-        b1 = min(b0 + block, n_cycles)
-        edges = np.arange(b0, b1 + 1) * period
-        cycle_rate = np.diff(np.asarray(profile.angle(edges), dtype=float)) / period
-        centres = edges[:-1] + 0.5 * period
-        if options.angular_acceleration:
-            cycle_accel = np.asarray(profile.acceleration(centres), dtype=float)
-        else:
-            cycle_accel = np.zeros(b1 - b0)
-        if temperature_of_t is None:
-            cycle_temp = np.full(b1 - b0, params.reference_temperature)
-        else:
-            cycle_temp = np.asarray(temperature_of_t(centres), dtype=float)
-        if params.angle_random_walk > 0:
-            scale = -params.bryan_factor * params.angle_random_walk * math.sqrt(period)
-            arw = scale * rng.standard_normal(b1 - b0)
-        else:
-            arw = np.zeros(b1 - b0)
-        integrate(pvec, ctrl, n, h, b0, cycle_rate, cycle_accel, cycle_temp, arw, carry, t, (samples, *out))
-        if bar is not None:
-            bar.update((b1 - b0) * n)
-    if bar is not None:
-        bar.close()
-    samples[int(carry[22]) :] = carry[36:]
+    samples = np.empty((t.size, N_OUT))
+    for k0, chunk in _blocks(setup, SampleTimes(t), out, progress):
+        samples[k0 : k0 + chunk.shape[0]] = chunk
     return FastResult(time=t, samples=samples, cycle_time=out[0], cycles=out[1], trajectory=out[2], steps=n_cycles * n)
+
+
+def run_blocks(
+    params: GyroParameters,
+    profile: Profile,
+    grid: SampleGrid | SampleTimes,
+    *,
+    controls: ControlLoops | None = None,
+    options: FastOptions | None = None,
+    theta0: float = 0.0,
+    quadrature_ratio: float = 0.0,
+    rng: np.random.Generator | None = None,
+    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
+    progress: bool = False,
+    virtual: Profile | None = None,
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Simulate block by block, in memory bounded by the block, not the run (:func:`run`'s numbers).
+
+    Parameters
+    ----------
+    params, profile, controls, options, theta0, quadrature_ratio, rng, temperature_of_t, progress, virtual
+        As for :func:`run`.
+    grid : SampleGrid or SampleTimes
+        The increasing sample times >= 0 (``cvgnav.averaged``), produced a piece at a time.
+
+    Yields
+    ------
+    start : int
+        Index of the block's first sample.
+    samples : ndarray, shape (M, 11)
+        Readout at samples start ... start + M - 1, columns :data:`OUTPUT_COLUMNS`;
+        the blocks cover the grid in order.
+    """
+    t_last = float(grid.times(grid.n - 1, grid.n)[0])
+    setup = _setup(params, profile, t_last, controls, options, theta0, quadrature_ratio, rng, temperature_of_t, virtual)
+    yield from _blocks(setup, grid, (np.empty(0), np.empty((0, N_OUT)), np.empty((0, 5))), progress)
+
+
+def cycle_count(params: GyroParameters, t_last: float, options: FastOptions | None = None) -> int:
+    """Carrier periods a run integrates (and random-walk increments it draws): to a readout at ``t_last`` or after.
+
+    Parameters
+    ----------
+    params : GyroParameters
+        For f_r.
+    t_last : float
+        Last sample time, s.
+    options : FastOptions, optional
+        For the steps per cycle (default :class:`FastOptions`).
+
+    Returns
+    -------
+    int
+    """
+    n = int((options or FastOptions()).steps_per_cycle)
+    period = 1.0 / params.resonant_frequency
+    return max(1, int(math.ceil((t_last - 0.5 * (n + 2) * (period / n)) / period)) + 1)
 
 
 def _check_loop_rates(params: GyroParameters, controls: ControlLoops, options: FastOptions) -> None:
@@ -493,51 +562,3 @@ def _check_loop_rates(params: GyroParameters, controls: ControlLoops, options: F
                 f"{name} {bandwidth:g} Hz is too fast for the fast model's digital loops, updated once per "
                 f"carrier period: keep 2 pi B (1 + 2 zeta) below f_r / 10 ({limit:g} rad/s)"
             )
-
-
-def simulate_slow_states(
-    params: GyroParameters,
-    profile: Profile,
-    time: np.ndarray,
-    *,
-    controls: ControlLoops | None = None,
-    theta0: float = 0.0,
-    quadrature_ratio: float = 0.0,
-    rng: np.random.Generator | None = None,
-    options: FastOptions | None = None,
-    temperature_of_t: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> dict[str, np.ndarray]:
-    """True and measured slow states at the sample times.
-
-    The hook of :func:`cvgnav.simulate.simulate` with ``model="fast"``.
-
-    Parameters
-    ----------
-    params, profile, time, controls, theta0, quadrature_ratio, rng, options, temperature_of_t
-        As for :func:`run` (``time`` is its ``sample_times``).
-
-    Returns
-    -------
-    dict of ndarray, shape (M,)
-        ``theta``, ``energy``, ``quadrature``: the physical orbit's pattern
-        angle (rad, continuous), E and Q; ``measured_theta``: the pattern
-        angle the electronics read through the pickoffs (rad).
-    """
-    result = run(
-        params,
-        profile,
-        time,
-        controls=controls,
-        options=options,
-        theta0=theta0,
-        quadrature_ratio=quadrature_ratio,
-        rng=rng,
-        temperature_of_t=temperature_of_t,
-        progress=True,
-    )
-    return {
-        "theta": result.column("true_theta"),
-        "energy": result.column("true_energy"),
-        "quadrature": result.column("true_quadrature"),
-        "measured_theta": result.column("theta"),
-    }

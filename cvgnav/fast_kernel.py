@@ -28,11 +28,16 @@ not by the number of cycles.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from cvgnav.readout import pendulum_variables, unwrap_pattern_angle
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.fast import FastOptions
+    from cvgnav.params import GyroParameters
 
 WHOLE_ANGLE, RATE_CLOSED, RATE_OPEN = 0, 1, 2
 MODES = {"whole_angle": WHOLE_ANGLE, "rate": RATE_CLOSED, "rate_open_loop": RATE_OPEN}
@@ -55,6 +60,47 @@ N_OUT = len(OUTPUT_COLUMNS)
 N_CARRY = 36 + N_OUT
 
 
+def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray:
+    """Parameter vector of :func:`step_matrices` and :func:`integrate` (the layout they read).
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The gyro.
+    options : FastOptions
+        For the centripetal and angular-acceleration switches.
+
+    Returns
+    -------
+    ndarray, shape (18,)
+        (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
+        D_4, theta_tau4, Delta w_4, theta_w4, theta (0, set per period),
+        T_ref, d(1/tau)/dT, d Delta(1/tau)/dT, d theta_tau/dT).
+    """
+    return np.array(
+        [
+            params.omega,
+            params.mean_decay_rate,
+            params.damping_mismatch,
+            params.frequency_mismatch_rad,
+            params.theta_tau,
+            params.theta_omega,
+            params.bryan_factor,
+            float(options.centripetal_factor),
+            1.0 if options.angular_acceleration else 0.0,
+            params.damping_harmonic4,
+            params.theta_tau4,
+            params.frequency_harmonic4_rad,
+            params.theta_omega4,
+            0.0,
+            params.reference_temperature,
+            params.mean_decay_rate_per_c,
+            params.damping_mismatch_per_c,
+            params.theta_tau_per_c,
+        ]
+    )
+
+
 @njit(cache=True)
 def _matmul4(a, b, out):
     for i in range(4):
@@ -74,7 +120,7 @@ def step_matrices(p: np.ndarray, rate: float, accel: float, h: float, phi: np.nd
     p : ndarray
         (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
         D_4, theta_tau4, Delta w_4, theta_w4, pattern angle theta), see
-        :func:`cvgnav.fast.resonator_vector`; the 4-theta entries are optional.
+        :func:`resonator_vector`; the 4-theta entries are optional.
     rate, accel : float
         Omega (rad/s) and dOmega/dt (rad/s^2), constant over the step.
     h : float
@@ -217,8 +263,10 @@ def integrate(
     cycle_accel: np.ndarray,
     cycle_temp: np.ndarray,
     arw: np.ndarray,
+    cycle_virtual: np.ndarray,
     carry: np.ndarray,
     sample_times: np.ndarray,
+    sample_offset: int,
     out: tuple,
 ) -> None:
     """Run the pendulum and its electronics over one block of periods; the compiled loop.
@@ -226,10 +274,10 @@ def integrate(
     Parameters
     ----------
     p : ndarray, shape (18,)
-        Resonator vector of :func:`cvgnav.fast.resonator_vector`.
-    ctrl : ndarray, shape (25,)
+        Resonator vector of :func:`resonator_vector`.
+    ctrl : ndarray, shape (26,)
         Electronics vector of :func:`cvgnav.fast.run` (E_ref, loop gains, modes, pickoff
-        matrix, forcer asymmetry and axis).
+        matrix, forcer asymmetry and axis, ideal flags, 1 / (1 + actuator gain error)).
     n_steps_per_cycle : int
         N.
     h : float
@@ -241,14 +289,22 @@ def integrate(
         temperature (degC).
     arw : ndarray, shape (C,)
         Pattern-angle random-walk increment applied after each period, rad.
+    cycle_virtual : ndarray, shape (C + 1,), or empty
+        Commanded virtual precession rate of the pattern over each period and
+        the one after the block, rad/s: the force 2 Omega_v (v.e) n set at the
+        end of a period acts over the next (empty: none).
     carry : ndarray, shape (47,)
         In and out: the state carried between blocks (orbit, phase, loops,
         histories, last outputs; laid out by ``cvgnav.fast._initial_carry``).
     sample_times : ndarray, shape (M,)
-        Increasing times (s) at which the readout is reported.
+        Increasing times (s) of samples ``sample_offset`` ... ``sample_offset + M - 1``
+        of the run: a window that holds at least the samples this block reaches.
+    sample_offset : int
+        Index in the run of ``sample_times[0]``.
     out : tuple of ndarray
         (samples (M, 11), cycle_time (R,), cycles (R, 11), trajectory (S, 5)):
-        written in place; R is 0 unless every period is recorded.
+        written in place (the window's rows as far as the block reaches, the
+        run's index in ``carry[22]``); R is 0 unless every period is recorded.
     """
     samples, cycle_time, cycles, traj = out
     N = n_steps_per_cycle
@@ -270,6 +326,8 @@ def integrate(
     m00, m01, m10, m11 = ctrl[17], ctrl[18], ctrl[19], ctrl[20]
     gamma, fax, fay = ctrl[21], math.cos(ctrl[22]), math.sin(ctrl[22])
     amp_ideal, quad_ideal = ctrl[23] > 0.5, ctrl[24] > 0.5
+    act = ctrl[25]  # applied / commanded force: 1 / (1 + actuator gain error)
+    virtual = cycle_virtual.shape[0] > 0
     harmonics = p[9] != 0.0 or p[11] != 0.0
     thermal = p[15] != 0.0 or p[16] != 0.0 or p[17] != 0.0
     x, y, ux, uy, phase, wref = carry[0], carry[1], carry[2], carry[3], carry[4], carry[5]
@@ -285,7 +343,7 @@ def integrate(
     pv = p[:14].copy()
     phi = np.empty((4, 4))
     gam = np.empty((4, 2))
-    m_samples = sample_times.shape[0]
+    m_end = sample_offset + sample_times.shape[0]
     record = cycle_time.shape[0] > 0
     n_traj = traj.shape[0]
     for j in range(cycle_rate.shape[0]):
@@ -389,11 +447,17 @@ def integrate(
         # ideal control applies no force: its g and u/w are reported efforts only
         g_force = g if amp_loop else 0.0
         u_force = uw * w0 if quad_loop else 0.0
-        fcx, fsx, fcy, fsy = force_coefficients(cx, sx, cy, sy, axis, g_force, u_force, wr, wref, isotropic)
+        wr_force = wr
+        if virtual:
+            # virtual precession: the rebalance force with w_r = 2 Omega_v turns the pattern at Omega_v
+            wr_force = wr + 2.0 * cycle_virtual[j + 1]
+        fcx, fsx, fcy, fsy = force_coefficients(cx, sx, cy, sy, axis, g_force, u_force, wr_force, wref, isotropic)
         if gamma != 0.0:
             pc = gamma * (fax * fcx + fay * fcy)
             ps = gamma * (fax * fsx + fay * fsy)
             fcx, fcy, fsx, fsy = fcx + pc * fax, fcy + pc * fay, fsx + ps * fax, fsy + ps * fay
+        if act != 1.0:
+            fcx, fsx, fcy, fsy = act * fcx, act * fsx, act * fcy, act * fsy
         if quad_ideal:
             # next period's demodulated Q/E = this one + free growth + kick: choose the kick to make it 0
             pt = t_quad / t_energy
@@ -456,10 +520,10 @@ def integrate(
             cycle_time[j0 + j] = t_mid
             for col in range(N_OUT):
                 cycles[j0 + j, col] = cur[col]
-        while k_out < m_samples and sample_times[k_out] <= t_mid:
-            frac = (sample_times[k_out] - t_prev) / (t_mid - t_prev)
+        while k_out < m_end and sample_times[k_out - sample_offset] <= t_mid:
+            frac = (sample_times[k_out - sample_offset] - t_prev) / (t_mid - t_prev)
             for col in range(N_OUT):
-                samples[k_out, col] = prev[col] + frac * (cur[col] - prev[col])
+                samples[k_out - sample_offset, col] = prev[col] + frac * (cur[col] - prev[col])
             k_out += 1
         for col in range(N_OUT):
             prev[col] = cur[col]

@@ -119,6 +119,8 @@ FIELDS: tuple[Field, ...] = (
     Field("forcer_gain_asymmetry", _L, "forcer_gain_asymmetry", 1.0, -0.5, 0.5, "forcer gain asymmetry", ""),
     Field("theta_forcer", _L, "theta_forcer_deg", DEG, -_A, _A, "theta_forcer", "deg"),
     Field("scale_factor_error", _L, "scale_factor_error_ppm", PPM, -0.1, 0.1, "scale-factor error", "ppm"),
+    Field("effort_noise", _E, "effort_noise_per_s", 1.0, 0.0, 1e3, "loop-effort noise", "1/s"),
+    Field("actuator_gain_error", _L, "actuator_gain_error", 1.0, -0.5, 0.5, "actuator gain error g", ""),
     Field("reference_temperature", _T, "reference_c", 1.0, -273.15, 1000.0, "reference temperature", "C"),
     Field("damping_mismatch_per_c", _T, "damping_mismatch_per_s_per_c", 1.0, -1e3, 1e3, "dD(1/tau)/dT", "1/s/C"),
     Field("theta_tau_per_c", _T, "theta_tau_deg_per_c", DEG, -math.pi, math.pi, "d theta_tau/dT", "deg/C"),
@@ -175,6 +177,8 @@ class GyroParameters:
         scaled by 1 + gamma (acts through the amplitude and quadrature loops).
     scale_factor_error : float
         sigma: the electronics indicate (1 + sigma) times -(theta_m - theta_m0)/k.
+    effort_noise, actuator_gain_error : float
+        Logged loop efforts' white noise (1/s, rad/s; 1 sigma per sample); g: forces are 1/(1 + g) of commanded.
     reference_temperature : float
         Temperature at which the resonator fields hold, degC.
     damping_mismatch_per_c, theta_tau_per_c, mean_decay_rate_per_c : float
@@ -203,6 +207,8 @@ class GyroParameters:
     forcer_gain_asymmetry: float = 0.0
     theta_forcer: float = 0.0
     scale_factor_error: float = 0.0
+    effort_noise: float = 0.0
+    actuator_gain_error: float = 0.0
     reference_temperature: float = 25.0
     damping_mismatch_per_c: float = 0.0
     theta_tau_per_c: float = 0.0

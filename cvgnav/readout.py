@@ -58,15 +58,21 @@ which is -(delta/2) sin 2(theta - theta_g) + (delta^2/8) sin 4(theta - theta_g)
 
 All functions are plain numba-compiled scalar functions, so the compiled
 fast-variable loop (``cvgnav.fast``) and vectorised post-processing use the
-same formulas.
+same formulas. :func:`measured_pattern_angle` and :func:`indicated_angle` are
+the simulators' readout chain: the pattern angle the electronics read, then the
+indicated case angle with its scale factor, readout noise and quantisation.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.params import GyroParameters
 
 
 @njit(cache=True)
@@ -340,3 +346,74 @@ def measured_pendulum(
     wrapped = 0.5 * np.arctan2(frame["s"], frame["r"])
     frame["theta"] = theta + ((wrapped - theta + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
     return frame
+
+
+def measured_pattern_angle(
+    pattern_angle: np.ndarray, energy: np.ndarray, quadrature: np.ndarray, params: GyroParameters
+) -> np.ndarray:
+    """The pattern angle the electronics read through the pickoffs (docs/error_model.md 2), rad.
+
+    Parameters
+    ----------
+    pattern_angle, energy, quadrature : ndarray, shape (N,)
+        True theta (rad), E and Q.
+    params : GyroParameters
+        For the pickoff gain asymmetry, its axis and the misalignment.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        theta_m (the true angle itself for perfect pickoffs).
+    """
+    if params.pickoff_gain_asymmetry == 0.0 and params.pickoff_misalignment == 0.0:
+        return np.asarray(pattern_angle, dtype=float)
+    matrix = pickoff_matrix(params.pickoff_gain_asymmetry, params.theta_pickoff, params.pickoff_misalignment)
+    return measured_pendulum(pattern_angle, energy, quadrature, matrix)["theta"]
+
+
+def indicated_angle(
+    pattern_angle: np.ndarray,
+    theta0: float,
+    params: GyroParameters,
+    rng: np.random.Generator,
+    virtual_angle: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indicated case angle and logged pattern angle from the measured pattern angle.
+
+    Parameters
+    ----------
+    pattern_angle : ndarray, shape (N,)
+        theta_m, the pattern angle the electronics read, rad.
+    theta0 : float
+        theta_m at the first sample, rad.
+    params : GyroParameters
+        Scale-factor error, readout noise and quantisation.
+    rng : numpy.random.Generator
+        Source of the readout noise.
+    virtual_angle : ndarray, shape (N,), optional
+        beta, the commanded virtual precession's angle of the pattern, rad (removed).
+
+    Returns
+    -------
+    gyro_angle, logged_pattern_angle : ndarray, shape (N,)
+        rad.
+
+    Notes
+    -----
+    alpha_g = -(1 + sigma)(theta_m - theta_m0 - beta)/k, then white readout noise and
+    quantisation; the logged pattern angle is theta_m0 - k alpha_g / (1 + sigma) + beta,
+    so the two columns agree exactly (a scale-factor error of the angle
+    computation, not of the pattern angle).
+    """
+    k = params.bryan_factor
+    gain = 1.0 + params.scale_factor_error
+    turned = pattern_angle - theta0 if virtual_angle is None else (pattern_angle - theta0) - virtual_angle
+    gyro = -turned / k
+    if params.scale_factor_error != 0.0:
+        gyro = gain * gyro
+    if params.readout_noise > 0:
+        gyro = gyro + params.readout_noise * rng.standard_normal(gyro.shape)
+    if params.quantization > 0:
+        gyro = np.round(gyro / params.quantization) * params.quantization
+    logged = theta0 - k * gyro / gain
+    return gyro, logged if virtual_angle is None else logged + virtual_angle

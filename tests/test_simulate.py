@@ -1,11 +1,22 @@
+import json
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from cvgnav.averaged import ControlLoops
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
-from cvgnav.simulate import parse_temperature, rng_from_seed, simulate
+from cvgnav.simulate import (
+    MAX_SAMPLES,
+    SimulationSpec,
+    parse_temperature,
+    rng_from_seed,
+    simulate,
+    simulate_blocks,
+    simulate_to,
+)
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
 
@@ -158,3 +169,101 @@ def test_forcer_asymmetry_needs_the_amplitude_loop(rng):
         simulate(p, duration=1, rng=rng)
     loops = ControlLoops(amplitude="loop", quadrature="loop")
     assert simulate(p, duration=1, rng=rng, controls=loops).time.size == 501
+
+
+# --- the streamed simulator (issue 13 item 4) ------------------------------------------------
+
+NOISY = SEED_GYRO.replace(angle_random_walk=0.3 * DEG_PER_RT_H, readout_noise=0.01 * DEG, effort_noise=1e-4)
+STREAM_RUN = dict(
+    profile=SineRate(60 * DEG, 90 * DEG, 3.0),
+    sample_rate=500.0,
+    reference=ReferenceSegments.parse("0.2-0.9,1.5-2"),
+    table_noise=0.001 * DEG,
+    temperature=parse_temperature("ramp:20,30"),
+    efforts=True,
+    theta0=0.3,
+)
+
+
+def _fields(result):
+    names = ["time", "rate", "case_angle", "pattern_angle", "energy", "quadrature", "gyro_angle"]
+    names += ["measured_pattern_angle", "table_angle", "temperature", "efforts", "true_efforts", "stationary"]
+    return {name: getattr(result, name) for name in names}
+
+
+@pytest.fixture
+def small_blocks(monkeypatch):
+    """Internal model blocks of a few hundred samples (averaged) or periods (fast): the state must carry."""
+    from functools import partial
+
+    from cvgnav import averaged, fast
+
+    monkeypatch.setattr(averaged, "HALF_GRID_ELEMENTS", 2 * 333)
+    monkeypatch.setattr(fast, "FastOptions", partial(fast.FastOptions, block_cycles=777))
+
+
+@pytest.mark.parametrize("model, duration", [("averaged", 2.0), ("fast", 0.6)])
+def test_blocks_give_the_whole_run_numbers(model, duration, small_blocks):
+    """simulate_blocks at 7, 1000 and all rows = simulate, noise included, and leaves rng where simulate does."""
+    spec = SimulationSpec(NOISY, model=model, duration=duration, seed=5, **STREAM_RUN)
+    whole_rng = np.random.default_rng(5)
+    whole = _fields(simulate(NOISY, model=model, duration=duration, seed=5, rng=whole_rng, **STREAM_RUN))
+    assert np.std(np.diff(whole["gyro_angle"])) > 0.005 * DEG  # the noise is there to be compared
+    for rows in (7, 1000, spec.n):
+        rng = np.random.default_rng(5)
+        blocks = list(simulate_blocks(spec, rng=rng, block_rows=rows))
+        assert [len(b.time) for b in blocks[:-1]] == [rows] * (len(blocks) - 1) and len(blocks[-1].time) <= rows
+        for name, value in whole.items():
+            np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in blocks]), value, err_msg=name)
+        assert rng.bit_generator.state == whole_rng.bit_generator.state
+    assert blocks[0].settings == spec.settings and spec.settings["efforts"] is True
+
+
+def test_each_noise_source_draws_what_one_generator_drew_in_turn():
+    """The streams reproduce the one-generator order: averaged random walk (n - 1 draws), readout, table."""
+    p = SEED_GYRO.replace(readout_noise=0.02 * DEG)
+    kw = dict(duration=1.0, sample_rate=100.0, table_noise=0.003 * DEG)
+    noisy = simulate(p, rng=np.random.default_rng(9), **kw)
+    clean = simulate(p.replace(readout_noise=0.0), duration=1.0, sample_rate=100.0, rng=np.random.default_rng(0))
+    z = np.random.default_rng(9).standard_normal(100 + 101 + 101)
+    np.testing.assert_allclose(noisy.gyro_angle - clean.gyro_angle, 0.02 * DEG * z[100:201], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(noisy.table_angle - clean.table_angle, 0.003 * DEG * z[201:], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_simulate_to_writes_what_write_log_writes(tmp_path, suffix):
+    from cvgnav.logio import sidecar_paths
+    from cvgnav.outputs import write_log
+
+    spec = SimulationSpec(NOISY, duration=3.0, seed=2, **STREAM_RUN)
+    streamed, whole = tmp_path / f"s{suffix}", tmp_path / f"w{suffix}"
+    paths = simulate_to(streamed, spec, rng=np.random.default_rng(2), block_rows=777)
+    assert paths == [streamed, *sidecar_paths(streamed)]
+    write_log(simulate(NOISY, duration=3.0, seed=2, rng=np.random.default_rng(2), **STREAM_RUN), whole)
+    for a, b in zip([streamed, *sidecar_paths(streamed)], [whole, *sidecar_paths(whole)], strict=True):
+        if a.suffix == ".json":
+            meta_a, meta_b = json.loads(a.read_text()), json.loads(b.read_text())
+            assert meta_a.pop("log") == streamed.name and meta_b.pop("log") == whole.name and meta_a == meta_b
+        elif suffix == ".csv":
+            assert a.read_bytes() == b.read_bytes()
+        else:
+            pd.testing.assert_frame_equal(pd.read_parquet(a), pd.read_parquet(b))
+    log = pd.read_csv(streamed) if suffix == ".csv" else pd.read_parquet(streamed)
+    assert {"amplitude_control_per_s", "quadrature_control_per_s", "stationary", "temperature_c"} <= set(log)
+
+
+def test_streaming_refusals_are_one_line(tmp_path, rng):
+    spec = SimulationSpec(SEED_GYRO, duration=1.0)
+    with pytest.raises(InputError, match="block_rows must be a positive integer"):
+        next(simulate_blocks(spec, rng=rng, block_rows=0))
+    with pytest.raises(InputError, match="efforts must be True or False"):
+        SimulationSpec(SEED_GYRO, efforts="yes")
+    with pytest.raises(InputError, match="virtual rate must be a rate profile"):
+        SimulationSpec(SEED_GYRO, virtual_rate=3.0)
+    with pytest.raises(InputError):
+        simulate_to(tmp_path / "log.txt", spec, rng=rng)
+    assert not list(tmp_path.iterdir())  # nothing written, not even a staging folder
+    # simulate holds the run in memory and says so; the stream takes it (a day at 500 Hz is 43.2 M rows)
+    assert SimulationSpec(SEED_GYRO, duration=86400.0 * 3).n > MAX_SAMPLES
+    with pytest.raises(InputError, match="holds in memory"):
+        simulate(SEED_GYRO, duration=86400.0 * 3, rng=rng)
