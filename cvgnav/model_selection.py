@@ -1,7 +1,7 @@
 """Which error model the data support: forward selection of the filter's optional states, and what a run misses.
 
 The filter's optional states come in groups, one per option knob of the state
-table (:data:`cvgnav.ekf_model.STATES`, :attr:`~cvgnav.ekf_model.StateSpec.option`):
+table (:data:`cvgnav.ekf_states.STATES`, :attr:`~cvgnav.ekf_states.StateSpec.option`):
 ``harmonic4`` (c4, s4), ``bryan_factor_error`` (epsilon), and whatever rows
 are added there later. A model is named ``"base"`` plus groups, in table
 order: ``"base+harmonic4"``. With ``EkfSettings.model = "auto"`` (the default)
@@ -11,20 +11,22 @@ Criterion
     BIC = -2 ln L + k ln n, lower is better, with ln L the innovation
     log-likelihood of the filter run, sum over the n reference updates of
     -1/2 (ln 2 pi S + y^2 / S) (the prediction-error decomposition of the
-    Gaussian likelihood), and k the number of states. docs/md
-    says why this criterion and what it costs.
+    Gaussian likelihood), and k the number of states.
+    docs/model_selection.md says why this criterion and what it costs.
 Search
     Forward from the four-state base: each remaining group is added in turn,
-    the one with the lowest BIC is kept if it lowers the BIC, and the search
-    goes on from there; so a choice costs at most g + (g - 1) + ... runs for g
-    groups and, on a log that needs nothing, g + 1.
+    the one with the lowest BIC is kept if it lowers the BIC by more than
+    :data:`SELECTION_MARGIN` (strong evidence), and the search goes on from
+    there; so a choice costs at most g + (g - 1) + ... runs for g groups
+    and, on a log that needs nothing, g + 1.
 Data
     The first :data:`SELECTION_REFERENCE_SAMPLES` reference samples, within
     the first :data:`SELECTION_MAX_SAMPLES` samples
-    (:func:`selection_prefix`): the whole log when it is shorter. The chosen
-    model then filters the whole log (the selection's own run is the result
-    when it covered the whole log). The streamed filter selects on the same
-    prefix, buffered, so both give the same model and the same numbers.
+    (:func:`selection_prefix`): the whole log when it is shorter. The
+    candidates run without the innovation gate (each is scored on every
+    reference sample); the chosen model then filters the whole log with the
+    settings' gate. The streamed filter selects on the same prefix, buffered,
+    so both give the same model and the same numbers.
 
 An explicit list (``"base+harmonic4"``) or an option knob switched on
 (``harmonic4=true``) fixes the model: :func:`resolve_settings`. When such a
@@ -57,6 +59,7 @@ __all__ = [
     "BASE",
     "SELECTION_REFERENCE_SAMPLES",
     "SELECTION_MAX_SAMPLES",
+    "SELECTION_MARGIN",
     "option_groups",
     "model_name",
     "parse_model",
@@ -80,6 +83,8 @@ SELECTION_REFERENCE_SAMPLES = 200_000
 """Reference samples the selection runs on, at most (the first ones)."""
 SELECTION_MAX_SAMPLES = 1_000_000
 """Samples the selection's prefix spans, at most (a log with sparse reference)."""
+SELECTION_MARGIN = 6.0
+"""BIC decrease a group must bring to be kept: "strong" evidence, 2 ln B > 6 (Kass and Raftery 1995)."""
 
 _DESCRIPTIONS = {
     "harmonic4": "a 4-theta drift harmonic (damping, or the quadrature of a frequency split)",
@@ -93,8 +98,8 @@ def option_groups() -> dict[str, str]:
     Returns
     -------
     dict
-        One entry per distinct :attr:`~cvgnav.ekf_model.StateSpec.option` of
-        :data:`~cvgnav.ekf_model.STATES`, named by the knob without a leading
+        One entry per distinct :attr:`~cvgnav.ekf_states.StateSpec.option` of
+        :data:`~cvgnav.ekf_states.STATES`, named by the knob without a leading
         ``estimate_`` (``harmonic4``, ``bryan_factor_error``).
     """
     groups: dict[str, str] = {}
@@ -322,7 +327,7 @@ class ModelSelection:
         return {
             "selection": how,
             "criterion": "BIC = -2 ln L + k ln n (innovation log-likelihood without the gate, k states, "
-            "n reference updates)",
+            f"n reference updates); a group is kept when it lowers the BIC by more than {SELECTION_MARGIN:g}",
             "winner": self.chosen.name,
             "samples": self.samples,
             "reference_samples": self.chosen.updates,
@@ -337,6 +342,7 @@ def select_model(
     start: Callable[[EkfSettings], FilterSetup],
     *,
     also: tuple[str, ...] | None = None,
+    complete: bool = True,
 ) -> ModelSelection:
     """Choose the optional state groups by forward selection on BIC (module notes).
 
@@ -354,6 +360,8 @@ def select_model(
         the innovation gate, so that each is scored on every reference sample.
     also : tuple of str, optional
         Groups of one more model to run and report (an explicit model being checked).
+    complete : bool
+        Whether ``inputs`` are the whole log (a stream's buffer may not be).
 
     Returns
     -------
@@ -380,7 +388,7 @@ def select_model(
     while remaining:
         trials = [(evaluate((*current, g)), g) for g in remaining]
         trial, group = min(trials, key=lambda item: item[0][0].bic)
-        if not trial[0].bic < best[0].bic:
+        if not trial[0].bic < best[0].bic - SELECTION_MARGIN:
             break
         best, current = trial, (*current, group)
         remaining.remove(group)
@@ -391,7 +399,7 @@ def select_model(
         candidates=tuple(candidates),
         settings=best[1],
         samples=n,
-        whole=n == np.asarray(inputs["time"]).size,
+        whole=complete and n == np.asarray(inputs["time"]).size,
     )
 
 
@@ -476,6 +484,7 @@ def review_run(
     samples: int | None = None,
     selection: ModelSelection | None = None,
     inputs: dict[str, np.ndarray] | None = None,
+    complete: bool = True,
 ) -> tuple[list[str], ModelSelection | None]:
     """The warnings of a filter pass, and the selection that checks an explicit model that failed its test.
 
@@ -497,12 +506,14 @@ def review_run(
         The filter's inputs (of the log, or of a stream's selection prefix):
         when the model was explicit and the test fails, the selection runs on
         them and a warning names the model the data support.
+    complete : bool
+        Whether ``inputs`` are the whole log (:func:`select_model`).
 
     Returns
     -------
     warnings : list of str
-        :func:`cvgnav.filter_warnings`, then
-        :func:`cvgnav.inconsistency_warnings`.
+        :func:`filter_warnings`, then
+        :func:`cvgnav.innovations.inconsistency_warnings`.
     selection : ModelSelection or None
         ``selection``, or the check of the explicit model.
     """
@@ -512,7 +523,7 @@ def review_run(
     model, hint = setup.model, None
     if test.consistent is False and selection is None and inputs is not None:
         used = groups_of(model.state_names)
-        selection = select_model(inputs, setup.settings, setup.with_settings, also=used)
+        selection = select_model(inputs, setup.settings, setup.with_settings, also=used, complete=complete)
         hint = selection_hint(selection, model_name(used))
     est = damping_mismatch_estimate(final_state.x, final_state.P, model.state_names)
     lock_in_rate = est["damping_mismatch"] / (2 * model.bryan_factor)
@@ -534,7 +545,7 @@ def error_model_evidence(model: EkfModel, selection: ModelSelection | None, sele
     Returns
     -------
     dict
-        :meth:`cvgnav.ModelSelection.evidence`, or for an
+        :meth:`ModelSelection.evidence`, or for an
         explicit model without a check ``selection`` ("explicit"), ``model``
         and an empty ``candidates``.
     """

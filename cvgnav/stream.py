@@ -20,10 +20,11 @@ The error model is chosen as the whole-log path chooses it
 prefix of the log: the first
 :data:`~cvgnav.model_selection.SELECTION_REFERENCE_SAMPLES` reference samples
 within the first :data:`~cvgnav.model_selection.SELECTION_MAX_SAMPLES` rows.
-The filter inputs of those rows (4 floats a row, at most 32 MB) are held
-until the choice is made, then filtered and written, and the stream goes on
-chunk by chunk; they are kept to the end so that an explicit model that
-fails its consistency test can be checked against the selection. The
+The filter inputs of the chunks that hold them (4 floats a row: 32 MB for
+a million rows, plus a chunk) are held until the choice is made, then
+filtered and written, and the stream goes on chunk by chunk; with an
+explicit model they are kept to the end, so that a model that fails its
+consistency test can be checked against the selection. The
 consistency test (:class:`cvgnav.innovations.InnovationMonitor`) takes every
 chunk, so the summary's ``consistent``, ``mean_nis`` and the rest are the
 whole log's.
@@ -281,6 +282,7 @@ class _Stream:
         self.pattern_angle_logged = True
         self.buffer: list[dict[str, np.ndarray]] | None = []
         self.prefix: dict[str, np.ndarray] | None = None
+        self.complete = False
         self.samples = self.reference = self.lock = self.gated = 0
         self.buffered_rows = self.buffered_reference = 0
         self.nis_sum = 0.0
@@ -327,12 +329,12 @@ class _Stream:
                 return
         if self.buffer is None or not self.buffer:
             return
-        n = model_selection.selection_prefix(
-            np.concatenate([np.isfinite(chunk["table_angle"]) for chunk in self.buffer])
-        )
-        self.prefix = {key: np.concatenate([b[key] for b in self.buffer])[:n] for key in self.buffer[0]}
+        self.prefix = {key: np.concatenate([chunk[key] for chunk in self.buffer]) for key in self.buffer[0]}
+        self.complete = log is None
         if self.prior is None and model_selection.is_auto(self.setup.settings):
-            self.selection = model_selection.select_model(self.prefix, self.setup.settings, self.setup.with_settings)
+            self.selection = model_selection.select_model(
+                self.prefix, self.setup.settings, self.setup.with_settings, complete=self.complete
+            )
             self.setup = self.setup.with_settings(self.selection.settings)
             self.prefix = None  # the model was chosen: nothing left to check it against
         buffered, self.buffer = self.buffer, None
@@ -369,6 +371,7 @@ class _Stream:
             samples=self.samples,
             selection=self.selection,
             inputs=self.prefix,
+            complete=self.complete,
         )
         return StreamResult(
             last=self.last,

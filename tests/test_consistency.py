@@ -1,5 +1,6 @@
 """Consistency statistics and the Monte Carlo runner: the EKF's covariance tells the truth."""
 
+import re
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import numpy as np
@@ -7,11 +8,11 @@ import pytest
 from scipy import stats
 
 from cvgnav import consistency as cs
-from cvgnav import ekf
+from cvgnav import ekf, innovations
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
-from cvgnav.profiles import ReferenceSegments, SineRate
+from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.units import DEG
 
@@ -143,3 +144,209 @@ def test_true_states_follow_the_model_layout():
     assert column["bryan_factor_error"][0] == pytest.approx(1 / 0.9 - 1, rel=1e-14)
     logged = true_states(res, model)
     assert not logged[:, model.index("bryan_factor_error")].any()
+
+
+# --- the running consistency test of one run (cvgnav.innovations) ------------------------------
+def _white(n, rng, gaps=50):
+    y = rng.standard_normal(n + gaps)
+    y[rng.choice(n + gaps, gaps, replace=False)] = np.nan  # samples without reference
+    t = np.arange(n + gaps) * 0.01
+    return {
+        "time": t,
+        "gyro_angle": 2.0 * t,
+        "table_angle": 2.0 * t,
+        "innovation": 3e-3 * y,
+        "innovation_variance": np.full(n + gaps, 9e-6),
+        "lock_in": np.zeros(n + gaps, bool),
+    }
+
+
+def test_window_count_is_binomial():
+    assert cs.window_count(np.ones(0), 20, level=0.01) == (0, 0)
+    means = np.r_[np.ones(95), np.full(5, 3.0)]
+    outside, allowed = cs.window_count(means, 500, level=0.01)
+    assert outside == 5 and allowed == int(stats.binom.ppf(0.99, 100, 0.05))
+    rng = np.random.default_rng(3)
+    y = rng.standard_normal(50_000)
+    test = cs.nis_test(y, np.ones_like(y), window=500, level=0.01)
+    assert test.windows_consistent and test.window_fraction_inside == 1 - test.windows_outside / 100
+
+
+def test_the_monitor_is_the_direct_formulas_whatever_the_chunks():
+    rng = np.random.default_rng(11)
+    assert [innovations.window_size(n) for n in (19, 600, 5000, 12_499, 12_500, 10**7)] == [20, 20, 240, 500, 500, 500]
+    for n in (30, 601, 5000, 30_001):
+        data = _white(n, rng)
+        whole = innovations.InnovationMonitor()
+        whole.add(**data)
+        a = whole.result()
+        chunked = innovations.InnovationMonitor()
+        for part in np.array_split(np.arange(n + 50), 7):
+            chunked.add(**{key: value[part] for key, value in data.items()})
+        b = chunked.result()
+        nu = data["innovation"] / np.sqrt(data["innovation_variance"])
+        nu = nu[np.isfinite(nu)]
+        assert a.updates == b.updates == n
+        assert a.mean_nis == pytest.approx(np.mean(nu * nu), rel=1e-13)
+        assert b.mean_nis == pytest.approx(a.mean_nis, rel=1e-13)
+        w = innovations.window_size(n)
+        m = n // w
+        np.testing.assert_allclose(a.window_nis, (nu[: m * w] ** 2).reshape(m, w).mean(axis=1), rtol=1e-13)
+        np.testing.assert_array_equal(a.window_nis, b.window_nis)
+        np.testing.assert_allclose(a.window_table_rate, 2.0, rtol=1e-12)
+        c = nu - nu.mean()
+        lags = np.arange(1, min(20, n // 5) + 1)
+        r = np.array([np.dot(c[:-k], c[k:]) for k in lags]) / np.dot(c, c)
+        np.testing.assert_allclose(a.autocorrelation, r, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(b.autocorrelation, r, rtol=0, atol=1e-13)
+        q = n * (n + 2) * np.sum(r * r / (n - lags))
+        assert a.ljung_box == pytest.approx(q, rel=1e-9)
+        assert a.whiteness_p_value == pytest.approx(stats.chi2.sf(q, lags.size), rel=1e-9)
+    empty = innovations.InnovationMonitor().result()
+    assert empty.updates == 0 and empty.consistent is None and empty.summary()["mean_nis"] is None
+
+
+def test_the_mean_nis_bounds_know_the_readout_noise_was_estimated():
+    # the constants of the bounds' degrees of freedom, by Monte Carlo on white noise
+    from cvgnav.noise import estimate_readout_noise
+
+    rng = np.random.default_rng(5)
+    n, runs = 4000, 600
+    same, other, estimate = [], [], []
+    for _ in range(runs):
+        v, w = rng.standard_normal(n), rng.standard_normal(n)
+        s2 = estimate_readout_noise(v) ** 2
+        estimate.append(s2)
+        same.append(np.mean(v * v) / s2)
+        other.append(np.mean(w * w) / s2)
+    # the sample variances of 600 draws are good to about 6 % (1 sigma)
+    assert n * np.var(estimate) == pytest.approx(innovations.READOUT_NOISE_VARIANCE, rel=0.25)
+    assert n * np.var(same) == pytest.approx(
+        2 + innovations.READOUT_NOISE_VARIANCE - 2 * innovations.READOUT_NOISE_COVARIANCE, rel=0.25
+    )
+    assert n * np.var(other) == pytest.approx(2 + innovations.READOUT_NOISE_VARIANCE, rel=0.25)
+    # and the monitor's bounds are those of that variance
+    data = _white(n, rng, gaps=0)
+    given, estimated, elsewhere = (innovations.InnovationMonitor(noise_samples=m) for m in (None, n, 10**9))
+    for monitor in (given, estimated, elsewhere):
+        monitor.add(**data)
+    assert given.result().mean_nis_bounds == pytest.approx(cs.chi2_bounds(1, n, probability=1 - 0.01 / 4))
+    lo, hi = estimated.result().mean_nis_bounds
+    dof = 2 / (2 / n + innovations.READOUT_NOISE_VARIANCE / n - 4 / n)
+    assert (lo, hi) == pytest.approx((stats.chi2.ppf(0.00125, dof) / dof, stats.chi2.ppf(0.99875, dof) / dof))
+
+
+def test_the_gate_count_is_a_part_of_the_test():
+    rng = np.random.default_rng(2)
+    data = _white(20_000, rng, gaps=0)
+    gated = np.zeros(20_000, bool)
+    for count, passes in ((0, True), (1, True), (40, False)):
+        gated[:count] = True
+        monitor = innovations.InnovationMonitor(gate_probability=1 - 1e-6)
+        monitor.add(**data, gated=gated)
+        test = monitor.result()
+        assert test.parts["gate"] is passes and test.gated == count
+        assert test.gated_allowed == int(stats.binom.ppf(1 - 0.01 / 4, 20_000 + count, 1e-6))
+
+
+def _ideal_consistency(runs, duration, sample_rate, seed0):
+    outcomes = []
+    for j, profile in enumerate(
+        (
+            ConstantRate(180 * DEG),
+            RateSteps((90 * DEG, -180 * DEG, 270 * DEG), duration / 3),
+            SineRate(120 * DEG, 90 * DEG, 10.0),
+        )
+    ):
+        for i in range(runs):
+            res = simulate(
+                SEED_GYRO,
+                profile,
+                duration=duration,
+                sample_rate=sample_rate,
+                rng=np.random.default_rng(seed0 + 1000 * j + i),
+            )
+            s = ekf.correct_log(TurntableLog.from_simulation(res)).summary()
+            outcomes.append((s["consistent"], s["error_model_evidence"]["winner"]))
+    return outcomes
+
+
+def test_ideal_resonator_logs_are_consistent():
+    # 12 seeded runs at the 1 % level: one false alarm would already be a 11 % event
+    outcomes = _ideal_consistency(4, 20.0, 200.0, seed0=500)
+    assert sum(not ok for ok, _ in outcomes) <= 1
+    assert all(winner == "base" for _, winner in outcomes)
+
+
+@pytest.mark.slow
+def test_the_false_alarm_rate_on_ideal_resonator_logs():
+    # 40 seeded runs of each profile, the seed gyro for 60 s at 500 Hz (docs/model_selection.md): measured
+    # 120 of 120 consistent, base chosen in all
+    outcomes = _ideal_consistency(40, 60.0, 500.0, seed0=10_000)
+    assert sum(ok for ok, _ in outcomes) >= 0.95 * len(outcomes)
+    assert all(winner == "base" for _, winner in outcomes)
+
+
+@pytest.mark.parametrize(("amplitude", "rate"), [("loop", 10), ("loop", 20), ("loop", 30), ("ideal", 20)])
+def test_a_quadrature_off_run_in_its_dead_zone_is_not_consistent(amplitude, rate):
+    from cvgnav.averaged import ControlLoops
+
+    res = simulate(
+        SEED_GYRO,
+        ConstantRate(rate * DEG),
+        duration=30.0,
+        sample_rate=200.0,
+        controls=ControlLoops(amplitude, "off"),
+        rng=np.random.default_rng(rate),
+    )
+    corr = ekf.correct_log(TurntableLog.from_simulation(res))
+    assert corr.summary()["consistent"] is False
+    assert any(w.startswith("a dead zone:") and "quadrature" in w for w in corr.warnings)
+    assert any("does not describe this log" in w for w in corr.warnings)
+
+
+def test_a_4theta_harmonic_under_the_base_model_is_not_consistent():
+    params = SEED_GYRO.replace(damping_harmonic4=0.002)
+    res = simulate(params, ConstantRate(180 * DEG), duration=60.0, sample_rate=500.0, rng=np.random.default_rng(1))
+    log = TurntableLog.from_simulation(res)
+    forced = ekf.correct_log(log, settings=ekf.EkfSettings(model="base"))
+    # only 3.5 % above the noise floor, and still caught
+    late = res.time > 5
+    rms = np.sqrt(np.mean((forced.corrected_angle - res.case_angle)[late] ** 2)) / params.readout_noise
+    assert rms < 1.05 and forced.summary()["consistent"] is False
+    assert ekf.correct_log(log).summary()["consistent"] is True
+
+
+@pytest.mark.parametrize("scale", [0.8, 1.25])
+def test_a_wrong_readout_noise_is_not_consistent(scale):
+    res = simulate(SEED_GYRO, duration=20.0, sample_rate=200.0, rng=np.random.default_rng(3))
+    settings = ekf.EkfSettings(readout_noise_deg=scale * SEED_GYRO.readout_noise / DEG)
+    test = ekf.correct_log(TurntableLog.from_simulation(res), settings=settings).consistency
+    assert test.consistent is False and not test.parts["mean_nis"]
+    right = ekf.EkfSettings(readout_noise_deg=SEED_GYRO.readout_noise / DEG)
+    assert ekf.correct_log(TurntableLog.from_simulation(res), settings=right).consistency.consistent is True
+
+
+def test_a_column_in_the_wrong_unit_is_named():
+    res = simulate(SEED_GYRO, duration=20.0, sample_rate=200.0, rng=np.random.default_rng(4))
+    frame = res.to_frame()
+    frame["gyro_angle_deg"] *= DEG  # radians written as degrees
+    corr = ekf.correct_log(TurntableLog(frame=frame, params=res.params))
+    assert corr.summary()["consistent"] is False
+    (unit,) = [w for w in corr.warnings if "wrong unit" in w]
+    assert float(re.search(r"moves ([0-9.]+) times", unit).group(1)) == pytest.approx(DEG, rel=0.01)
+    assert "gyro_angle_deg in radians" in unit
+    assert not any(w.startswith("lock-in:") for w in corr.warnings)
+
+
+def test_true_states_carry_the_damping_harmonic():
+    params = SEED_GYRO.replace(damping_harmonic4=0.003, theta_tau4=10 * DEG)
+    res = simulate(params, duration=2.0, sample_rate=100.0, theta0=0.2, rng=np.random.default_rng(4))
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(harmonic4=True), bryan_factor=params.bryan_factor, readout_noise=1e-3
+    )
+    column = dict(zip(model.state_names, cs.true_states(res, model).T, strict=True))
+    assert column["harmonic4_cos"][0] == pytest.approx(0.003 * np.cos(40 * DEG), rel=1e-14)
+    relative = dict(zip(model.state_names, cs.true_states(res, model, pattern_angle_logged=False).T, strict=True))
+    th4 = 10 * DEG - res.pattern_angle[0]
+    assert relative["harmonic4_sin"][0] == pytest.approx(0.003 * np.sin(4 * th4), rel=1e-14)

@@ -226,3 +226,60 @@ def test_a_log_without_reference_leaves_nothing(tmp_path):
     with pytest.raises(InputError, match="no reference samples"):
         correct_stream(path, tmp_path / "o.csv", chunk_rows=100, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def _summary_agrees(streamed, whole):
+    s, w = streamed.summary(), whole.summary()
+    assert s["error_model"] == w["error_model"]
+    assert s["error_model_evidence"] == w["error_model_evidence"]
+    for key in (
+        "consistent",
+        "nis_window",
+        "nis_windows",
+        "nis_windows_outside",
+        "nis_windows_allowed",
+        "whiteness_lags",
+    ):
+        assert s[key] == w[key], key
+    for key in ("mean_nis", "mean_nis_low", "mean_nis_high", "whiteness_p_value"):
+        assert s[key] == pytest.approx(w[key], rel=1e-9), key
+    np.testing.assert_array_equal(streamed.consistency.window_nis, whole.consistency.window_nis)
+
+
+def test_the_stream_chooses_the_model_and_tests_it_as_the_whole_log(tmp_path, log_path):
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    whole = ekf.correct_log(read_log(log_path), settings=settings)
+    res = correct_stream(log_path, tmp_path / "o.csv", settings=settings, chunk_rows=777, progress=False)
+    assert res.summary()["error_model_evidence"]["winner"] == "base" and res.summary()["consistent"] is True
+    _summary_agrees(res, whole)
+
+
+def test_a_harmonic_chosen_on_a_prefix_that_spans_chunks(tmp_path, monkeypatch):
+    from cvgnav import model_selection
+
+    monkeypatch.setattr(model_selection, "SELECTION_REFERENCE_SAMPLES", 1200)  # within the third chunk of 500
+    sim = simulate(
+        SEED_GYRO.replace(damping_harmonic4=0.004),
+        SineRate(120 * DEG, 80 * DEG, 6.0),
+        duration=20,
+        sample_rate=200,
+        rng=np.random.default_rng(7),
+    )
+    path = tmp_path / "h4.csv"
+    write_log(sim, path)
+    settings = ekf.EkfSettings(readout_noise_deg=0.087)
+    whole = ekf.correct_log(read_log(path), settings=settings)
+    res = correct_stream(path, tmp_path / "o.csv", settings=settings, chunk_rows=500, progress=False)
+    evidence = res.summary()["error_model_evidence"]
+    assert evidence["winner"] == "base+harmonic4" and evidence["samples"] == 1200 and not evidence["whole_log"]
+    _summary_agrees(res, whole)
+    streamed = pd.read_csv(tmp_path / "o.csv")
+    assert "harmonic4_cos_per_s" in streamed.columns
+    np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-12)
+    # an explicit model that misses the harmonic: the same verdict and the same hint as the whole log
+    base = settings.replace(model="base")
+    res = correct_stream(path, tmp_path / "b.csv", settings=base, chunk_rows=500, progress=False)
+    whole = ekf.correct_log(read_log(path), settings=base)
+    assert res.summary()["consistent"] is False and res.warnings == whole.warnings
+    assert any("data support model=base+harmonic4" in w for w in res.warnings)
+    _summary_agrees(res, whole)
