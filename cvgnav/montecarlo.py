@@ -247,7 +247,8 @@ def engine(*, workers: int | None = None, scheduler: str | None = None) -> Itera
     Yields
     ------
     concurrent.futures.Executor or None
-        None (neither given): the runs go in this process.
+        None (neither given): the runs go in this process. If the block
+        raises (Ctrl-C, a failed run), the runs not started are cancelled.
 
     Raises
     ------
@@ -275,8 +276,13 @@ def engine(*, workers: int | None = None, scheduler: str | None = None) -> Itera
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
         yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)  # Ctrl-C or a failed run: not after every queued run
+        raise
+    pool.shutdown(wait=True)
 
 
 def run_study(
@@ -415,7 +421,12 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
         frac = result.nis_fraction_inside(PROBABILITY)
         average = result.nis[:, updated].mean(axis=0).mean()
         rows.append(
-            ("average NIS", f"{average:.4f}", f"[{lo:.4f}, {hi:.4f}]", f"{100 * frac:.1f} % of {int(updated.sum())} epochs")
+            (
+                "average NIS",
+                f"{average:.4f}",
+                f"[{lo:.4f}, {hi:.4f}]",
+                f"{100 * frac:.1f} % of {int(updated.sum())} epochs",
+            )
         )
         pooled = result.nis[np.isfinite(result.nis)]
         lo, hi = chi2_bounds(1, pooled.size, probability=PROBABILITY)

@@ -271,3 +271,16 @@ def test_the_command_is_listed_and_the_help_imports_no_science():
 def test_the_default_experiment_and_a_spec_without_keys_agree(tmp_path):
     spec = montecarlo.read_spec(write(tmp_path, "# the defaults\n"))
     assert spec == MonteCarloSpec() and spec.profile == ConstantRate(180 * DEG)
+
+
+def test_a_failure_cancels_the_queued_runs_instead_of_waiting_for_them():
+    import time
+
+    with pytest.raises(KeyboardInterrupt):
+        with montecarlo.engine(workers=1) as pool:
+            futures = [pool.submit(time.sleep, 0.5) for _ in range(8)]
+            raise KeyboardInterrupt  # as Ctrl-C in the middle of a study
+    from concurrent.futures import wait
+
+    wait(futures, timeout=120)  # the pool's manager thread cancels them: cancelled ones count as done
+    assert futures[-1].cancelled() and sum(f.cancelled() for f in futures) >= 5  # at most 3 reached the worker
