@@ -146,3 +146,95 @@ def test_stationary_rows_are_where_the_case_does_not_turn():
     r = simulate(QUIET, steps, duration=3.0, rng=np.random.default_rng(0), efforts=True)
     expected = (r.time < 1.0) | (r.time > 2.0)  # the case is still in the first and last second
     np.testing.assert_array_equal(r.stationary.astype(bool), expected)
+
+
+# --- virtual precession (issue 12 items 1-2) ----------------------------------------------------
+
+STILL = ConstantRate(0.0)
+
+
+def _virtual_run(params, model, rate, duration, controls=IDEAL, sample_rate=500.0):
+    return simulate(params, STILL, duration=duration, sample_rate=sample_rate, rng=np.random.default_rng(0),
+                    model=model, controls=controls, theta0=0.3, virtual_rate=ConstantRate(rate))  # fmt: skip
+
+
+@pytest.mark.parametrize("controls", [IDEAL, LOOPS], ids=["ideal", "loop"])
+@pytest.mark.parametrize("rate_deg_s", [30.0, -90.0])
+def test_virtual_precession_rate_fast_against_averaged(controls, rate_deg_s):
+    """The virtual force turns the pattern as the averaged term says: fast against averaged to 1e-3 of the turn."""
+    rate = rate_deg_s * DEG
+    turns = [_virtual_run(QUIET, model, rate, 2.0, controls).pattern_angle for model in ("averaged", "fast")]
+    commanded = rate * 2.0
+    assert abs((turns[1][-1] - turns[1][0]) - (turns[0][-1] - turns[0][0])) < 1e-3 * abs(commanded)
+    assert np.abs(turns[1] - turns[0]).max() < 1e-3 * abs(commanded)
+    # without a damping mismatch the pattern turns at the commanded rate: exactly (averaged, ideal), and to a
+    # few 1e-6 in the fast model (the force is synthesised at the PLL frequency, w -+ Delta w / 2 on the axes)
+    # and with the PI loops (the quadrature loop's scale factor -Delta w^2 / (2 K_i) = -4.5 ppm, and in the
+    # fast model the PI amplitude force's split drift, up to 4e-6 rad/s: docs/fast_model.md)
+    free = QUIET.replace(quality_factor_mismatch=0.0)
+    for model, bound in (
+        ("averaged", 1e-12 if controls is IDEAL else 1e-5),
+        ("fast", 1e-5 if controls is IDEAL else 2e-5),
+    ):
+        r = _virtual_run(free, model, rate, 1.0, controls)
+        np.testing.assert_allclose(r.pattern_angle - 0.3, rate * r.time, rtol=0, atol=bound * abs(rate))
+
+
+@pytest.mark.parametrize("model", ["averaged", "fast"])
+def test_virtual_precession_on_a_still_case_goes_round_at_the_adler_rate(model):
+    """theta_dot = Omega_v + D(1/tau)/2 sin 2(theta - theta_tau): a half turn takes pi / sqrt(Omega_v^2 - (D/2)^2)."""
+    rate = 3.0 * DEG
+    beat = math.pi / math.sqrt(rate**2 - (0.5 * QUIET.damping_mismatch) ** 2)
+    r = _virtual_run(QUIET, model, rate, beat + 0.5, sample_rate=50.0)
+    half_turn = np.interp(beat, r.time, r.pattern_angle) - 0.3
+    assert half_turn == pytest.approx(math.pi, rel=1e-3)
+    assert beat * rate - math.pi > 0.02  # slower than commanded by far more than the bound: the drift is in
+    assert r.stationary.all() and r.to_frame()["virtual_rate_deg_s"].eq(3.0).all()
+
+
+def test_indicated_angle_has_the_virtual_rotation_removed():
+    """alpha_g = -(theta_m - theta_m0 - int Omega_v)/k: on a still case, the drift's periodic error alone."""
+    rate = 30 * DEG
+    r = _virtual_run(QUIET, "averaged", rate, 4.0)
+    th, k, dm = r.pattern_angle, QUIET.bryan_factor, QUIET.damping_mismatch
+    expected = dm / (4 * k * rate) * (np.cos(2 * (th - QUIET.theta_tau)) - math.cos(2 * (0.3 - QUIET.theta_tau)))
+    expected += (rate - math.sqrt(rate**2 - (0.5 * dm) ** 2)) * r.time / k  # the mean rate is Adler's
+    assert np.abs(r.gyro_angle - expected).max() < 0.02 * dm / (4 * k * rate)
+    frame = r.to_frame()  # the log carries the electronics' pattern angle, virtual turn included
+    np.testing.assert_allclose(frame["pattern_angle_deg"] * DEG, th, rtol=0, atol=1e-9)
+    assert list(frame)[4:] == ["virtual_rate_deg_s", "stationary"] and r.settings["virtual_rate"] == "constant:30"
+    np.testing.assert_allclose(r.truth_frame()["virtual_angle_deg"] * DEG, rate * r.time, rtol=1e-12)
+    # on a turning case with the pattern driven too (both turn it the same way), the gyro still measures the
+    # case, with the periodic error of the pattern's rate: that of a case rate Omega - Omega_v / k
+    turning = simulate(QUIET, ConstantRate(100 * DEG), duration=2.0, rng=np.random.default_rng(0),
+                       virtual_rate=ConstantRate(-rate))  # fmt: skip
+    amplitude = QUIET.error_amplitude(100 * DEG + rate / k)
+    assert 0.5 * amplitude < np.abs(turning.indicated_error).max() < 2 * amplitude
+    assert not turning.stationary.any()
+
+
+@pytest.mark.parametrize("model", ["averaged", "fast"])
+def test_virtual_precession_with_an_actuator_gain_error(model):
+    """Forces 1/(1 + g) of commanded: the pattern turns at Omega_v/(1 + g), alpha_g gains (g/(1 + g)) beta / k."""
+    g, rate = 0.02, 40 * DEG
+    p = QUIET.replace(quality_factor_mismatch=0.0, actuator_gain_error=g)
+    r = _virtual_run(p, model, rate, 1.0)
+    bound = 1e-12 if model == "averaged" else 1e-5  # as without the gain error
+    np.testing.assert_allclose(r.pattern_angle - 0.3, rate * r.time / (1 + g), rtol=0, atol=bound * rate)
+    effect = g / (1 + g) * rate * r.time / p.bryan_factor
+    np.testing.assert_allclose(r.gyro_angle, effect, rtol=0, atol=bound * rate / p.bryan_factor)
+    assert effect[-1] > 1e3 * bound * rate / p.bryan_factor
+
+
+def test_virtual_precession_streams_and_is_refused_where_it_cannot_act(rng):
+    from cvgnav import fast
+    from cvgnav.errors import InputError
+    from cvgnav.simulate import SimulationSpec, simulate_blocks
+
+    spec = SimulationSpec(QUIET, STILL, duration=1.0, virtual_rate=RateSteps((20 * DEG, -45 * DEG), 0.4), efforts=True)
+    whole = next(simulate_blocks(spec, rng=np.random.default_rng(1), block_rows=spec.n))
+    small = list(simulate_blocks(spec, rng=np.random.default_rng(1), block_rows=7))
+    for name in ("pattern_angle", "gyro_angle", "efforts", "virtual_rate", "stationary"):
+        np.testing.assert_array_equal(np.concatenate([getattr(b, name) for b in small]), getattr(whole, name))
+    with pytest.raises(InputError, match="virtual precession needs the whole-angle mode"):
+        fast.run(QUIET, STILL, np.array([0.0, 0.01]), options=fast.FastOptions(mode="rate"), virtual=STILL)
