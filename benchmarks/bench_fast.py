@@ -4,7 +4,8 @@ Prints integration steps per second of ``cvgnav.fast`` (numba, one core,
 readout closed) on a minute of the seed gyro's 4 kHz carrier at 64 steps per
 cycle, with ideal control, with the PI loops, and with the pattern- and
 temperature-dependent coefficients (4-theta harmonics, a temperature ramp)
-that recompute the step map every period; then the same short run (free
+that recompute the step map every period, and with a virtual precession
+(issue 12); then the same short run (free
 resonator, DESIGN 2.2) by ``scipy.integrate.solve_ivp`` (DOP853, rtol 1e-10)
 and by ``cvgnav.fast``, with the wall-time ratio and the agreement of the
 final state. With ``--residuals`` it also prints the fast model's scale-factor
@@ -65,6 +66,7 @@ def main() -> None:
         ("ideal control", p, {}),
         ("PI loops", p, {"controls": LOOPS}),
         ("4-theta + temperature ramp", varying, {"temperature_of_t": ramp.temperature}),
+        ("virtual precession 30 deg/s", p, {"virtual": ConstantRate(30 * DEG)}),
     ):
         t0 = time.perf_counter()
         res = fast.run(gyro, rate, t, **kw)

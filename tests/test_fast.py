@@ -551,3 +551,14 @@ def test_blocks_carry_the_whole_state():
     np.testing.assert_array_equal(one.samples, many.samples)
     np.testing.assert_array_equal(one.cycles, many.cycles)
     np.testing.assert_array_equal(one.trajectory, many.trajectory)
+
+
+def test_run_blocks_hand_out_what_run_returns():
+    """fast.run_blocks (the streamed simulator's source): run's samples, block by block, in order."""
+    p = SEED_GYRO.replace(angle_random_walk=0.5 * DEG)
+    grid = averaged.SampleGrid(251, 500.0)
+    kw = dict(controls=LOOPS, theta0=0.2, options=fast.FastOptions(block_cycles=333), virtual=ConstantRate(20 * DEG))
+    one = fast.run(p, SineRate(30 * DEG, 90 * DEG, 0.3), grid.times(0, grid.n), rng=np.random.default_rng(3), **kw)
+    blocks = list(fast.run_blocks(p, SineRate(30 * DEG, 90 * DEG, 0.3), grid, rng=np.random.default_rng(3), **kw))
+    assert len(blocks) > 5 and [b[0] for b in blocks] == list(np.cumsum([0] + [len(b[1]) for b in blocks[:-1]]))
+    np.testing.assert_array_equal(np.concatenate([b[1] for b in blocks]), one.samples)
