@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from cvgnav import __version__
-from cvgnav.errors import CvgnavError
+from cvgnav.errors import CvgnavError, InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
 
@@ -87,7 +88,7 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--profile",
-        default="constant:180",
+        default=None,
         metavar="SPEC",
         help="constant:RATE | steps:R1,R2,...@SECONDS | sine:MEAN,AMPLITUDE,PERIOD (deg/s, s) "
         "| a CSV table with time_s and rate_deg_s or angle_deg (default constant:180)",
@@ -103,6 +104,22 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="where the table angle is logged: all | none | START-END[,START-END...] s (default all)",
     )
     g.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    g.add_argument(
+        "--stationary",
+        action="store_true",
+        help="the case does not rotate (profile constant:0; the log marks every row stationary)",
+    )
+    g.add_argument(
+        "--virtual-rate",
+        metavar="SPEC",
+        help="a commanded electronic precession of the pattern, in the --profile syntax (deg/s of the "
+        "pattern); the log then carries virtual_rate_deg_s and pattern_angle_deg",
+    )
+    g.add_argument(
+        "--efforts",
+        action="store_true",
+        help="log the loops' efforts: amplitude_control_per_s and quadrature_control_per_s (DESIGN 5.1)",
+    )
     g.add_argument(
         "--temperature",
         metavar="SPEC",
@@ -158,6 +175,18 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="natural frequency of the PI loops, Hz (default 10)",
     )
     g.add_argument(
+        "--effort-noise",
+        type=_nonnegative_float,
+        metavar="PER_S",
+        help="white noise of the logged loop efforts, 1/s (and rad/s) per sample (default 0)",
+    )
+    g.add_argument(
+        "--actuator-gain-error",
+        type=_finite_float,
+        metavar="G",
+        help="the actuators give 1/(1+G) of the commanded force (default 0)",
+    )
+    g.add_argument(
         "--quadrature-ratio",
         type=_nonnegative_float,
         default=0.0,
@@ -179,13 +208,17 @@ def _gyro_from_args(args) -> GyroParameters:
         changes["quantization"] = args.quantization_deg * DEG
     if args.drift_deg_h is not None:
         changes["drift"] = args.drift_deg_h * DEG_PER_H
+    if args.effort_noise is not None:
+        changes["effort_noise"] = args.effort_noise
+    if args.actuator_gain_error is not None:
+        changes["actuator_gain_error"] = args.actuator_gain_error
     return params.replace(**changes) if changes else params
 
 
-def _simulate_from_args(args, params: GyroParameters):
+def _simulation_spec(args, params: GyroParameters):
     from cvgnav.averaged import ControlLoops
     from cvgnav.profiles import ReferenceSegments, parse_profile
-    from cvgnav.simulate import parse_temperature, simulate
+    from cvgnav.simulate import SimulationSpec, parse_temperature
 
     controls = ControlLoops(
         amplitude=args.amplitude_control,
@@ -193,13 +226,13 @@ def _simulate_from_args(args, params: GyroParameters):
         amplitude_bandwidth=args.loop_bandwidth_hz,
         quadrature_bandwidth=args.loop_bandwidth_hz,
     )
-    return simulate(
+    profile = "constant:0" if args.stationary else (args.profile or "constant:180")
+    return SimulationSpec(
         params,
-        parse_profile(args.profile),
+        parse_profile(profile),
         duration=args.duration,
         sample_rate=args.sample_rate,
         reference=ReferenceSegments.parse(args.reference),
-        rng=np.random.default_rng(args.seed),
         controls=controls,
         model=args.model,
         theta0=args.theta0_deg * DEG,
@@ -207,34 +240,33 @@ def _simulate_from_args(args, params: GyroParameters):
         table_noise=args.table_noise_deg * DEG,
         seed=args.seed,
         temperature=parse_temperature(args.temperature) if args.temperature else None,
+        efforts=args.efforts,
+        virtual_rate=parse_profile(args.virtual_rate) if args.virtual_rate else None,
     )
 
 
 def _cmd_simulate(args) -> int:
-    from cvgnav.outputs import OutputSet, log_outputs, write_log
+    from cvgnav.outputs import OutputSet, log_outputs
+    from cvgnav.simulate import simulate_to
 
     out = Path(args.out)
-    inputs = [path for path in (args.profile, args.params, args.temperature) if path and Path(path).is_file()]
+    tables = (args.profile, args.params, args.temperature, args.virtual_rate)
+    inputs = [path for path in tables if path and Path(path).is_file()]
+    if args.stationary and args.profile is not None:
+        raise InputError("--stationary is the profile constant:0; give it or --profile, not both")
     outputs = OutputSet(log_outputs(out), force=args.force, protect=inputs)
-    params = _gyro_from_args(args)
+    spec = _simulation_spec(args, _gyro_from_args(args))
     if args.model == "fast":
         from cvgnav.fast import FastOptions
 
-        steps = args.duration * params.resonant_frequency * FastOptions().steps_per_cycle
+        steps = args.duration * spec.params.resonant_frequency * FastOptions().steps_per_cycle
         if steps > 2e8:
-            # one compiled call, no progress bar inside it: say what is coming
-            print(
-                f"fast model: about {steps / 1e6:.0f} M integration steps (~{steps / 5e7:.0f} s at 50 M steps/s)...",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(f"fast model: about {steps / 1e6:.0f} M integration steps...", file=sys.stderr, flush=True)
     with outputs:
-        result = _simulate_from_args(args, params)
-        written = write_log(result, out, into=outputs)
-    n = result.time.size
+        written = simulate_to(out, spec, rng=np.random.default_rng(args.seed), into=outputs)
     print(
-        f"simulated {result.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
-        f"({n} samples, {args.model} model)"
+        f"simulated {spec.settings['profile']} for {args.duration:g} s at {args.sample_rate:g} Hz "
+        f"({spec.n} samples, {args.model} model)"
     )
     for path in written:
         print(f"  wrote {path}")
@@ -466,8 +498,9 @@ def main(argv: list[str] | None = None) -> int:
 
     Every failure the user can cause or meet ends as one line on stderr:
     bad input (exit 2), an interruption (130), a full disk or another
-    operating-system error, memory exhaustion and a numerical overflow
-    (exit 2); never a traceback.
+    operating-system error, memory exhaustion and a numerical failure
+    (exit 2: an overflow, a singular matrix, or a RuntimeWarning raised in
+    cvgnav's own code); never a traceback, never a warning from numpy.
 
     Parameters
     ----------
@@ -489,7 +522,11 @@ def main(argv: list[str] | None = None) -> int:
     from cvgnav.staging import Interrupted
 
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            # a numerical warning from cvgnav's own code (overflow, invalid value) marks an answer that cannot
+            # be trusted: one line and exit 2, as the test suite treats it (pyproject.toml filterwarnings)
+            warnings.filterwarnings("error", category=RuntimeWarning, module=r"cvgnav(\.|$)")
+            return int(args.func(args) or 0)
     except Interrupted as exc:
         print(f"cvgnav: {exc}", file=sys.stderr)
         return 128 + exc.signum
@@ -506,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"cvgnav: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except (OverflowError, FloatingPointError, numpy.linalg.LinAlgError) as exc:
+    except (OverflowError, FloatingPointError, numpy.linalg.LinAlgError, RuntimeWarning) as exc:
         print(
             f"cvgnav: error: numerical failure ({type(exc).__name__}: {exc}); check the inputs' ranges", file=sys.stderr
         )
