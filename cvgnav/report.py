@@ -416,7 +416,10 @@ def _nis_verdict(windows: NisWindows, summary: dict) -> str:
     )
     if "consistent" in summary:
         verdict = "consistent" if summary["consistent"] else "NOT consistent"
-        return f"<p><b>The filter's consistency test: {verdict}</b> (summary key <code>consistent</code>). {words}</p>"
+        return (
+            f"<p><b>Verdict: {verdict}</b> (the filter's consistency test: mean NIS, windowed NIS, whiteness and "
+            f"gating together; summary key <code>consistent</code>). {words}</p>"
+        )
     verdict = "consistent" if test.inside else "NOT consistent"
     return f"<p><b>Verdict: {verdict}</b> (the mean NIS against its bounds). {words}</p>"
 
@@ -434,10 +437,33 @@ def _whiteness_words(whiteness: Whiteness) -> str:
     )
 
 
+def _evidence_table(summary: dict) -> str:
+    """The model selection's candidates with their criterion (summary key error_model_evidence)."""
+    evidence = summary.get("error_model_evidence")
+    if not isinstance(evidence, dict) or not isinstance(evidence.get("candidates"), dict):
+        return ""
+    winner = evidence.get("winner")
+    rows = [
+        (
+            ("<b>" + html.escape(str(name)) + "</b>") if name == winner else html.escape(str(name)),
+            _fmt(values.get("states")),
+            _fmt(values.get("log_likelihood")),
+            _fmt(values.get("bic")),
+        )
+        for name, values in evidence["candidates"].items()
+    ]
+    words = html.escape(str(evidence.get("criterion", "")))
+    how = html.escape(str(evidence.get("selection", "")))
+    return f"<p>Error model chosen from the data ({how}): <b>{html.escape(str(winner))}</b>. {words}.</p>" + _table(
+        ["candidate", "states", "log-likelihood", "BIC"], rows
+    )
+
+
 def _filter_section(log: TurntableLog, result: EkfCorrection) -> list[str]:
     parts = ["<h2>The filter</h2>", "<h3>The error model it used</h3>"]
     model, knobs = _error_model_rows(result)
     parts.append(_side_by_side(_table(["", "value"], model), _table(["setting", "value"], knobs)))
+    parts.append(_evidence_table(result.summary()))
     parts.append(_img(figures.convergence_figure(result, log.params), "EKF convergence"))
     truth = figures.sidecar_true_states(log, result)
     parts.append(_img(figures.states_figure(result, truth), "filter states with 3 sigma"))

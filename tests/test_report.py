@@ -142,7 +142,8 @@ def test_nis_windows_of_a_consistent_and_of_an_overconfident_filter():
     assert bad.fraction_inside < 0.2 and not bad.test.inside and bad.test.mean > bad.test.bounds[1]
     assert "above its two-sided 95 % bounds" in report._nis_verdict(bad, {})
     assert "NOT consistent" in report._nis_verdict(bad, {})
-    assert "consistency test: consistent" in report._nis_verdict(bad, {"consistent": True})
+    # the filter's own test (summary key consistent) gives the verdict when the summary has it
+    assert "Verdict: consistent</b> (the filter's consistency test" in report._nis_verdict(bad, {"consistent": True})
 
 
 def test_whiteness_tells_white_from_correlated_innovations():
