@@ -453,9 +453,24 @@ def filter_prior(
     """
     if not inflation > 0:
         raise InputError(f"calibration inflation must be positive, got {inflation}")
+    from cvgnav import model_selection
+
     settings = settings or EkfSettings()
-    carried = {spec.option: True for spec in STATES if spec.option is not None and spec.name in calibration.states}
-    settings = settings.replace(**carried)
+    # a calibration fixes the error model: its states, plus any the user switched on or named;
+    # there is no selection from the data, whose prior would not fit the calibration's
+    carried = model_selection.groups_of(calibration.states)
+    if settings.model == "auto":
+        knobs_on = [g for g, knob in model_selection.option_groups().items() if getattr(settings, knob)]
+        groups = tuple(set(carried) | set(knobs_on))
+    else:
+        groups = model_selection.parse_model(settings.model)
+        missing = [g for g in carried if g not in groups]
+        if missing:
+            raise InputError(
+                f"the calibration carries {', '.join(missing)}, which the model {settings.model!r} lacks: "
+                f"give a model with it (e.g. model={model_selection.model_name(tuple(set(groups) | set(carried)))})"
+            )
+    settings = model_selection.resolve_settings(settings.replace(model=model_selection.model_name(groups)))
     x0, P0 = calibration.prior(settings, has_reference=has_reference)
     block = [i for i, spec in enumerate(active_states(settings)) if spec.parameter]
     P0[np.ix_(block, block)] *= inflation**2
