@@ -37,7 +37,8 @@ more (:func:`cvgnav.logio.has_reference_samples`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,9 @@ class StreamResult:
         The model selection run on the prefix (module notes).
     model_selected : bool
         Whether it chose the model (``model=auto``).
+    input_repairs : dict of str to int
+        What the reader repaired (:attr:`cvgnav.logio.TurntableLog.repair_counts`);
+        its warning lines lead :attr:`warnings`.
     """
 
     last: ekf.EkfCorrection
@@ -101,6 +105,7 @@ class StreamResult:
     consistency: ConsistencyTest | None = None
     selection: model_selection.ModelSelection | None = None
     model_selected: bool = False
+    input_repairs: dict = field(default_factory=dict)
     method = "ekf"
 
     # --- what the whole log gives ---------------------------------------------------------------
@@ -141,6 +146,7 @@ class StreamResult:
         out["mean_nis"] = self.nis_sum / self.reference_samples if self.reference_samples else None
         if self.consistency is not None:
             out.update(self.consistency.summary())
+        out["input_repairs"] = dict(self.input_repairs)
         return out
 
     def parameter_estimate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +260,8 @@ def correct_stream(
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
     run = _Stream(bryan_factor, settings, prior, calibration, inflation)
     with TableWriter(out, force=force) as writer:
-        for chunk in iter_log_chunks(path, chunk_rows):
+        chunks = iter_log_chunks(path, chunk_rows)
+        for chunk in chunks:
             log = TurntableLog(frame=chunk, path=path, params=params)
             if run.setup is None:
                 run.start(log, path)
@@ -268,7 +275,10 @@ def correct_stream(
             raise validate.no_reference(str(path), "the EKF")
     if bar is not None:
         bar.close()
-    return run.result(Path(out))
+    result = run.result(Path(out))
+    return dataclasses.replace(
+        result, warnings=chunks.repairs + result.warnings, input_repairs=dict(chunks.repair_counts)
+    )
 
 
 class _Stream:
