@@ -9,10 +9,15 @@ turns that into one line and exit status 2.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cvgnav.errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
 
 BRYAN_FACTOR_RANGE = (1e-3, 1.0)
 """Accepted Bryan factors: real resonators have 0.2-0.5 (ring, hemisphere,
@@ -98,6 +103,40 @@ def no_reference(name: str, method: str) -> InputError:
         f"{name}: no reference samples (table_angle_deg is empty or absent): {method} "
         "needs turntable reference segments to estimate the bias, or --calibration CAL.json to apply a saved one"
     )
+
+
+def finite_columns(frame: pd.DataFrame, what: str, *, absent: Iterable[str] = ()) -> None:
+    """Refuse a result table that holds NaN or inf, before it is written (issue 10: nothing non-finite is written).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table; float columns are checked, others (booleans, text) are not.
+    what : str
+        What the table is (an output path), for the message.
+    absent : iterable of str
+        Columns that are empty (NaN) by design on some rows, such as a filter's
+        normalised innovation where there was no reference: NaN allowed, inf not.
+
+    Raises
+    ------
+    InputError
+        Naming the first column, row and value that is not finite.
+    """
+    absent = set(absent)
+    for name in frame.columns:
+        values = frame[name]
+        if values.dtype.kind not in "fc":
+            continue
+        x = values.to_numpy()
+        bad = np.isinf(x) if name in absent else ~np.isfinite(x)
+        if bad.any():
+            row = int(np.argmax(bad))
+            at = f" at time_s = {frame['time_s'].iloc[row]:.9g}" if "time_s" in frame else ""
+            raise InputError(
+                f"{what}: the result would hold {x[row]} in column {name} (row {row + 1}{at}; {int(bad.sum())} "
+                "such rows); nothing was written: check the inputs' ranges (calibration, settings, parameters)"
+            )
 
 
 def one_dimensional(name: str, values: object, size: int | None = None) -> np.ndarray:

@@ -42,6 +42,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 METHODS = ("batch", "lsq", "ekf")
 """The correction methods, in the order compare and report show them."""
+ABSENT_COLUMNS = ("normalized_innovation", "residual_deg")
+"""Output columns empty (NaN) by design where there was no reference; every other value written is finite."""
 
 
 @dataclass(frozen=True)
@@ -432,12 +434,18 @@ def write_correction(
 
     written = [Path(out), Path(summary)]
     if correction.table_written is None:
-        write_table(correction.result.to_frame(), out, into=outputs)
+        frame = correction.result.to_frame()
+        validate.finite_columns(frame, str(out), absent=ABSENT_COLUMNS)
+        write_table(frame, out, into=outputs)
     write_json(correction.summary, summary, into=outputs)
     if calibration is not None:
         if correction.calibration is None:
             raise InputError(f"{correction.result.method} gives no calibration to save")
-        write_json(correction.calibration.to_dict(), calibration, into=outputs)
+        saved = correction.calibration.to_dict()
+        for key in ("estimate", "covariance"):
+            if not np.all(np.isfinite(np.asarray(saved.get(key, ()), dtype=float))):
+                raise InputError(f"{calibration}: the calibration's {key} would not be finite; nothing was written")
+        write_json(saved, calibration, into=outputs)
         written.append(Path(calibration))
     if plots is not None:
         from cvgnav.plots import thesis_figures
