@@ -49,3 +49,14 @@ def test_quickstart_tells_the_truth(tmp_path, monkeypatch):
 
 def test_there_is_a_notebook():
     assert NOTEBOOKS
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_is_paired_with_its_diffable_script(path):
+    """Each notebook has a jupytext percent script beside it, with the same cells (review the .py in diffs)."""
+    jupytext = pytest.importorskip("jupytext")
+    script = path.with_suffix(".py")
+    assert script.exists(), f"{script.name} missing: run jupytext --set-formats ipynb,py:percent {path.name}"
+    cells = [(c["cell_type"], "".join(c["source"]).strip()) for c in json.loads(path.read_text())["cells"]]
+    paired = [(c["cell_type"], "".join(c["source"]).strip()) for c in jupytext.read(script)["cells"]]
+    assert paired == cells, f"{script.name} and {path.name} differ: run jupytext --sync {path.name}"
