@@ -66,7 +66,9 @@ from cvgnav.ekf_run import (
     StepOutput,
     check_inputs,
     corrected_angle_sigma,
+    corrected_output,
     initial_state,
+    measurement_side_summary,
     run_filter,
     step,
 )
@@ -339,13 +341,13 @@ class EkfCorrection:
 
     @property
     def corrected_angle(self) -> np.ndarray:
-        """alpha_g - e_hat, rad, shape (N,)."""
-        return self.run.gyro_angle - self.states[:, self.model.index("angle_error")]
+        """The corrected output, rad, shape (N,): alpha_g - e_hat for the four states (:func:`corrected_output`)."""
+        return corrected_output(self.run, self.smoothed)[0]
 
     @property
     def corrected_angle_sigma(self) -> np.ndarray:
-        """1 sigma of corrected minus true angle, rad, shape (N,) (module notes)."""
-        return corrected_angle_sigma(self.model, self.state_variance, self.run.updated)
+        """1 sigma of corrected minus true angle, rad, shape (N,) (:func:`corrected_output`)."""
+        return corrected_output(self.run, self.smoothed)[1]
 
     def to_frame(self) -> pd.DataFrame:
         """Output table: time_s, corrected angle and sigma (deg), states and 1 sigma, innovations, lock-in.
@@ -447,6 +449,7 @@ class EkfCorrection:
             i_eps = model.index("bryan_factor_error")
             out["bryan_factor_error"] = float(x[i_eps])
             out["bryan_factor_error_sigma"] = math.sqrt(P[i_eps, i_eps])
+        out.update(measurement_side_summary(model, x, P))
         out["error_model"] = list(model.state_names)
         out["error_model_evidence"] = error_model_evidence(model, self.selection, self.model_selected)
         if self.consistency is not None:

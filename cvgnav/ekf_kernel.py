@@ -1,49 +1,11 @@
-r"""The filter's mathematics: process, noise and measurement, one step in numpy, the compiled whole-log loop.
+r"""The compiled whole-log loop of the filter: predict, gate, update and the outputs, sample by sample.
 
-Process model
--------------
-From the pattern equation (DESIGN 2.4, ideal amplitude and quadrature
-control), theta_dot = -k Omega + 1/2 Delta(1/tau) sin 2(theta - theta_tau) - k D,
-and alpha_g = -(theta - theta_0)/k, the error of the indicated angle obeys
-
-.. math::
-
-    \dot e = -\frac{1}{2k}\left(c \sin 2\theta - s \cos 2\theta
-              + c_4 \sin 4\theta - s_4 \cos 4\theta\right) + D + w_e
-
-with theta the *measured* pattern angle, an input of the filter (the logged
-``pattern_angle_deg``, else -k alpha_g). This is exact for the averaged
-model: the second-order scale-factor error -1/2 (Delta(1/tau)/(2k Omega))^2
-and the non-sinusoidal shape of the error under a varying rate come out of
-it without extra terms, because theta(t) is used as it is. Between samples
-t_0 and t_1 theta is taken linear in time, so (phi = 2 theta, m = (phi_0 +
-phi_1)/2, h = (phi_1 - phi_0)/2)
-
-.. math::
-
-    \int_{t_0}^{t_1} \sin\phi\,dt = \Delta t \sin m \,\mathrm{sinc}\,h,\qquad
-    \int_{t_0}^{t_1} \cos\phi\,dt = \Delta t \cos m \,\mathrm{sinc}\,h
-
-(sinc h = sin h / h), which is exact for a constant rate and keeps irregular
-sample times and gaps well posed. The parameters are random walks:
-c, s, c4, s4, D and epsilon are constant plus optional white-noise rates.
-
-Process noise (per step of length dt)
-    Q = diag(walk_psd) dt (:attr:`cvgnav.ekf_model.EkfModel.walk_psd`: the
-    angle random walk N^2 on e, the walks of c, s, D, c4, s4, none on
-    epsilon) plus the input-noise term sigma_theta^2 (G_0 + G_1)^2 on e, with
-    G = d e_1 / d(theta_0, theta_1) and sigma_theta = k * readout noise: each
-    pattern-angle sample error enters two consecutive steps, so over many
-    steps it accumulates as a random walk of that rate (the one-step MA(1)
-    correlation is neglected). This term scales with Delta(1/tau): for
-    Delta(1/tau) = 0.3 1/s at 100 Hz it is several times P_00.
-
-Jacobians
-    F = d f / d x is the identity plus row e: dt for D, -I_s/(2k) and +I_c/(2k)
-    for c and s (and the 4-theta analogues), and the chain rule through m and
-    h for epsilon (the only nonlinear state; without it the model is linear
-    in the state and the EKF is exact). :func:`process_jacobian` gives them;
-    ``tests/test_ekf.py`` checks them against finite differences.
+:func:`run_kernel` runs the EKF over a chunk of samples in one compiled call:
+the prediction of :mod:`cvgnav.ekf_process`, the measurement, innovation gate
+and Joseph-form update of :mod:`cvgnav.ekf_measure`, the corrected angle's
+variance and the lock-in flag. Its per-step functions are the ones the pure
+numpy :func:`~cvgnav.ekf_process.predict` and :func:`~cvgnav.ekf_measure.update`
+use or reproduce; the names of both modules are re-exported here.
 
 Lock-in
     A pattern locked to a damping axis (|Omega| < Delta(1/tau)/(2k)) makes the
@@ -52,9 +14,6 @@ Lock-in
     ``lock_in_margin * Delta_hat/(2k)``: in that zone the correction rests on
     sin 2(theta - theta_tau) = 2 k Omega / Delta alone and is flagged, not
     trusted.
-
-Measurement, innovation gate and update
-    :mod:`cvgnav.ekf_measure` (re-exported here).
 
 The compiled functions address the state through
 :class:`cvgnav.ekf_model.StateIndex` and the model's scalars through
@@ -76,10 +35,22 @@ from cvgnav.ekf_measure import (
     innovation_gate,
     measurement_function,
     measurement_jacobian,
-    output_variance,
+    measurement_row,
+    output_row,
+    output_row_variance,
+    quadratic,
     update,
 )
-from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+from cvgnav.ekf_model import KernelConstants, StateIndex
+from cvgnav.ekf_process import (
+    linearize,
+    predict,
+    process,
+    process_jacobian,
+    process_noise,
+    transition,
+    transition_noise,
+)
 
 __all__ = [
     "KernelCarry",
@@ -107,206 +78,6 @@ KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the n
 
 The fields of :class:`cvgnav.ekf.FilterState` of the same names.
 """
-
-
-# --- per-step mathematics (compiled; callable from Python too) ---------------
-@njit(cache=True)
-def _sinc_and_derivative(h):
-    """Sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
-    if abs(h) < 1e-4:
-        h2 = h * h
-        return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0
-    s = math.sin(h)
-    return s / h, (h * math.cos(h) - s) / (h * h)
-
-
-@njit(cache=True)
-def _bias_integrals(phi0, phi1, dt):
-    """Integrals of sin and cos of a phase linear in time, and their partials.
-
-    Returns (I_s, I_c, dIs_dm, dIs_dh, dIc_dm, dIc_dh), where m and h are the
-    mean and half-difference of the two phases.
-    """
-    m = 0.5 * (phi0 + phi1)
-    h = 0.5 * (phi1 - phi0)
-    sc, dsc = _sinc_and_derivative(h)
-    sm = math.sin(m)
-    cm = math.cos(m)
-    return (dt * sm * sc, dt * cm * sc, dt * cm * sc, dt * sm * dsc, -dt * sm * sc, dt * cm * dsc)
-
-
-@njit(cache=True)
-def _process(x, dt, theta0, theta1, const, ix, F, G):
-    """State transition x -> f(x), its Jacobian F and the input Jacobian G.
-
-    ``x`` (n,) is the state before the step, ``dt`` the step (s), ``theta0``,
-    ``theta1`` the measured pattern angle at both ends (rad), ``const`` and
-    ``ix`` the model's :class:`KernelConstants` and :class:`StateIndex`.
-    Writes d f / d x into ``F`` (n, n) and d f_e / d(theta0, theta1) into
-    ``G`` (2,); returns f(x), shape (n,).
-    """
-    n = x.shape[0]
-    ia = ix.angle_error
-    origin = const.theta_origin
-    has_eps = ix.bryan_factor_error >= 0
-    eps = x[ix.bryan_factor_error] if has_eps else 0.0
-    g = 1.0 + eps
-    a0 = origin + g * (theta0 - origin)
-    a1 = origin + g * (theta1 - origin)
-    dm_deps = theta0 + theta1 - 2.0 * origin  # d(phi mean)/d eps for phi = 2 theta
-    dh_deps = theta1 - theta0  # d(phi half-difference)/d eps
-    c = x[ix.damping_mismatch_cos]
-    s = x[ix.damping_mismatch_sin]
-    Is, Ic, dIs_dm, dIs_dh, dIc_dm, dIc_dh = _bias_integrals(2.0 * a0, 2.0 * a1, dt)
-    w = -0.5 / const.bryan_factor
-    bias = c * Is - s * Ic
-    d_dm = c * dIs_dm - s * dIc_dm
-    d_dh = c * dIs_dh - s * dIc_dh
-    for i in range(n):
-        for j in range(n):
-            F[i, j] = 1.0 if i == j else 0.0
-    F[ia, ix.damping_mismatch_cos] = w * Is
-    F[ia, ix.damping_mismatch_sin] = -w * Ic
-    F[ia, ix.drift] = dt
-    # chain rule, phase phi = 2 a (harmonic 2) and 4 a (harmonic 4): dm/d theta_j = mult*g/2 ...
-    dfd_eps = d_dm * dm_deps + d_dh * dh_deps
-    g0 = d_dm * g - d_dh * g  # d/d theta0 of bias: dm/dtheta0 = g, dh/dtheta0 = -g
-    g1 = d_dm * g + d_dh * g
-    if ix.harmonic4_cos >= 0:
-        c4 = x[ix.harmonic4_cos]
-        s4 = x[ix.harmonic4_sin]
-        Js, Jc, dJs_dm, dJs_dh, dJc_dm, dJc_dh = _bias_integrals(4.0 * a0, 4.0 * a1, dt)
-        bias += c4 * Js - s4 * Jc
-        e_dm = c4 * dJs_dm - s4 * dJc_dm
-        e_dh = c4 * dJs_dh - s4 * dJc_dh
-        F[ia, ix.harmonic4_cos] = w * Js
-        F[ia, ix.harmonic4_sin] = -w * Jc
-        dfd_eps += 2.0 * (e_dm * dm_deps + e_dh * dh_deps)
-        g0 += 2.0 * (e_dm * g - e_dh * g)
-        g1 += 2.0 * (e_dm * g + e_dh * g)
-    if has_eps:
-        F[ia, ix.bryan_factor_error] = w * dfd_eps
-    G[0] = w * g0
-    G[1] = w * g1
-    out = x.copy()
-    out[ia] = x[ia] + w * bias + x[ix.drift] * dt
-    return out
-
-
-@njit(cache=True)
-def _process_noise(dt, G, const, ix, psd, Q):
-    """Q of one step (module notes), written into ``Q`` (n, n); ``psd`` is the model's walk PSD (n,)."""
-    n = psd.shape[0]
-    for i in range(n):
-        for j in range(n):
-            Q[i, j] = 0.0
-        Q[i, i] = psd[i] * dt
-    sig_th2 = const.theta_noise * const.theta_noise
-    # a pattern-angle sample error enters two consecutive steps (as theta1, then theta0): its
-    # accumulated effect on e is (G0 + G1) d theta, the random-walk rate of this input noise
-    gs = G[0] + G[1]
-    ia = ix.angle_error
-    Q[ia, ia] = psd[ia] * dt + sig_th2 * gs * gs
-
-
-@njit(cache=True)
-def _linearize(x, dt, theta0, theta1, const, ix, psd, F, G, Q):
-    """f(x), with F, G and Q written, in one compiled call (the per-step python paths)."""
-    f = _process(x, dt, theta0, theta1, const, ix, F, G)
-    _process_noise(dt, G, const, ix, psd, Q)
-    return f
-
-
-def linearize(
-    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Everything a prediction needs of one step, in one evaluation (module notes).
-
-    Parameters
-    ----------
-    x : ndarray, shape (n,)
-        State before the step, SI.
-    dt : float
-        Step length, s.
-    theta0, theta1 : float
-        Measured pattern angle at the start and end of the step, rad.
-    model : EkfModel
-        The filter's model.
-
-    Returns
-    -------
-    f : ndarray, shape (n,)
-        The process function f(x).
-    F : ndarray, shape (n, n)
-        d f / d x.
-    G : ndarray, shape (2,)
-        d f_e / d(theta0, theta1), dimensionless.
-    Q : ndarray, shape (n, n)
-        Process noise, SI units squared (state-dependent through G).
-    """
-    n = model.dim
-    F = np.empty((n, n))
-    G = np.empty(2)
-    Q = np.empty((n, n))
-    const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
-    f = _linearize(np.asarray(x, float), float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
-    return f, F, G, Q
-
-
-def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
-    """The process function f(x) of one step, shape (n,): :func:`linearize`'s ``f``.
-
-    Parameters
-    ----------
-    x, dt, theta0, theta1, model
-        As in :func:`linearize`.
-    """
-    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[0]
-
-
-def process_jacobian(
-    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """The Jacobians (F, G) of one step: :func:`linearize`'s ``F`` and ``G``.
-
-    Parameters
-    ----------
-    x, dt, theta0, theta1, model
-        As in :func:`linearize`.
-    """
-    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[1:3]
-
-
-def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
-    """Q of one step, shape (n, n): :func:`linearize`'s ``Q``.
-
-    Parameters
-    ----------
-    x, dt, theta0, theta1, model
-        As in :func:`linearize`.
-    """
-    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[3]
-
-
-def predict(
-    x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
-
-    Parameters
-    ----------
-    x, P : ndarray, shapes (n,) and (n, n)
-        Posterior state (SI) and covariance at the start of the step.
-    dt, theta0, theta1, model
-        As in :func:`linearize`.
-
-    Returns
-    -------
-    x, P : ndarray, shapes (n,) and (n, n)
-        Prior at the end of the step.
-    """
-    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
-    return x1, F @ P @ F.T + Q
 
 
 # --- the compiled whole-log kernel -----------------------------------------------
@@ -376,11 +147,46 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
 
 
 @njit(cache=True)
+def _joseph_update(x, P, H, y, S, R, tmp, Pn, K, HP, u):
+    """Update in place: x += K y, P = (I - K H) P (I - K H)^T + K R K^T, K = P H^T / S.
+
+    Written with the products H P and P H^T so that H = e_ia gives the
+    four-state update's numbers to the last bit (``tmp``, ``Pn``: (n, n),
+    ``K``, ``HP``, ``u``: (n,) scratch).
+    """
+    n = x.shape[0]
+    for a in range(n):
+        acc = 0.0
+        row = 0.0
+        for c in range(n):
+            acc += P[a, c] * H[c]
+            row += H[c] * P[c, a]
+        K[a] = acc / S
+        HP[a] = row
+    for a in range(n):
+        x[a] += K[a] * y
+    for a in range(n):
+        for b in range(n):
+            tmp[a, b] = P[a, b] - K[a] * HP[b]
+    for a in range(n):
+        acc = 0.0
+        for c in range(n):
+            acc += tmp[a, c] * H[c]
+        u[a] = acc
+    for a in range(n):
+        for b in range(n):
+            Pn[a, b] = tmp[a, b] - u[a] * K[b] + K[a] * R * K[b]
+    for a in range(n):
+        for b in range(n):
+            P[a, b] = Pn[a, b]
+
+
+@njit(cache=True)
 def run_kernel(
     t: np.ndarray,
     theta: np.ndarray,
     gyro: np.ndarray,
-    z: np.ndarray,
+    table: np.ndarray,
     const: KernelConstants,
     ix: StateIndex,
     psd: np.ndarray,
@@ -394,9 +200,9 @@ def run_kernel(
 
     Parameters
     ----------
-    t, theta, gyro, z : ndarray, shape (N,)
-        Sample times (s), measured pattern angle, indicated angle and
-        measurement alpha_g - alpha_T (rad, NaN without reference).
+    t, theta, gyro, table : ndarray, shape (N,)
+        Sample times (s), measured pattern angle, indicated angle and table
+        angle (rad, NaN without reference); the measurement is gyro - table.
     const : KernelConstants
         :meth:`EkfModel.kernel_constants`.
     ix : StateIndex
@@ -424,13 +230,20 @@ def run_kernel(
     G = np.empty(2)
     Pn = np.empty((n, n))
     tmp = np.empty((n, n))
+    H = np.empty(n)
+    a_out = np.empty(n)
     K = np.empty(n)
+    HP = np.empty(n)
+    u = np.empty(n)
     R = const.measurement_variance
+    readout = const.readout_variance
     window = const.lock_in_window
     margin = const.lock_in_margin
     ia = ix.angle_error
     ic = ix.damping_mismatch_cos
     i_s = ix.damping_mismatch_sin
+    # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
+    simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     t_prev = carry.time
     theta_prev = carry.pattern_angle
     block_time = carry.lock_in_block_time
@@ -451,8 +264,8 @@ def run_kernel(
     for i in range(N):
         if not math.isnan(t_prev):
             dt = t[i] - t_prev
-            xn = _process(x, dt, theta_prev, theta[i], const, ix, F, G)
-            _process_noise(dt, G, const, ix, psd, Q)
+            xn = transition(x, dt, theta_prev, theta[i], const, ix, F, G)
+            transition_noise(dt, G, const, ix, psd, Q)
             # P = F P F^T + Q
             for a in range(n):
                 for b in range(n):
@@ -485,33 +298,36 @@ def run_kernel(
                     Ps_prior[i, a, b] = P[a, b]
                     Fs[i, a, b] = F[a, b]
                     Qs[i, a, b] = Q[a, b]
-        S = P[ia, ia] + R
-        y = z[i] - x[ia]
+        updated[i] = False
         gated[i] = False
-        if not math.isnan(z[i]):
+        innov[i] = np.nan
+        innov_var[i] = np.nan
+        if not math.isnan(table[i]):
+            z = gyro[i] - table[i]
+            if simple:
+                y = z - x[ia]
+                S = P[ia, ia] + R
+            else:
+                y = z - measurement_row(x, theta[i], table[i], const, ix, H)
+                S = quadratic(P, H, H) + R
             gated[i], gate_run = innovation_gate(y, S, const.gate_threshold, gate_run, const.gate_max_consecutive)
-        if not (math.isnan(z[i]) or gated[i]):
-            for a in range(n):
-                K[a] = P[a, ia] / S
-            for a in range(n):
-                x[a] += K[a] * y
-            # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with H = e_ia^T
-            for a in range(n):
-                for b in range(n):
-                    tmp[a, b] = P[a, b] - K[a] * P[ia, b]
-            for a in range(n):
-                for b in range(n):
-                    Pn[a, b] = tmp[a, b] - tmp[a, ia] * K[b] + K[a] * R * K[b]
-            for a in range(n):
-                for b in range(n):
-                    P[a, b] = Pn[a, b]
-            innov[i] = y
-            innov_var[i] = S
-            updated[i] = True
-        else:
-            innov[i] = np.nan
-            innov_var[i] = np.nan
-            updated[i] = False
+            if not gated[i]:
+                if simple:
+                    # Joseph form with H = e_ia: (I - K H) P (I - K H)^T + K R K^T
+                    for a in range(n):
+                        K[a] = P[a, ia] / S
+                        x[a] += K[a] * y
+                    for a in range(n):
+                        for b in range(n):
+                            tmp[a, b] = P[a, b] - K[a] * P[ia, b]
+                    for a in range(n):
+                        for b in range(n):
+                            P[a, b] = tmp[a, b] - tmp[a, ia] * K[b] + K[a] * R * K[b]
+                else:
+                    _joseph_update(x, P, H, y, S, R, tmp, Pn, K, HP, u)
+                innov[i] = y
+                innov_var[i] = S
+                updated[i] = True
         # lock-in flag: block-averaged gyro rate against the estimated lock-in rate
         if t[i] - block_time >= window:
             block_rate = (gyro[i] - block_angle) / (t[i] - block_time)
@@ -522,7 +338,15 @@ def run_kernel(
         for a in range(n):
             xs[i, a] = x[a]
             Pd[i, a] = P[a, a]
-        out_var[i] = output_variance(P[ia, ia], updated[i], const.readout_variance, R)
+        # the corrected output's variance at the posterior (H there too, for the cross term)
+        if simple:
+            share = 2.0 * readout / R if updated[i] else 0.0
+            out_var[i] = max(P[ia, ia] + readout - share * P[ia, ia], 0.0)
+        else:
+            _, b_out = output_row(x, gyro[i], theta[i], const, ix, a_out)
+            if updated[i]:
+                measurement_row(x, theta[i], table[i], const, ix, H)
+            out_var[i] = output_row_variance(P, a_out, b_out, H, updated[i], const)
         if store_full:
             for a in range(n):
                 for b in range(n):

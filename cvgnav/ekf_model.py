@@ -33,6 +33,7 @@ from cvgnav.units import DEG
 
 __all__ = [
     "EkfSettings",
+    "EXCLUSIVE_OPTIONS",
     "StateSpec",
     "STATES",
     "STATE_NAMES",
@@ -42,11 +43,25 @@ __all__ = [
     "active_states",
     "EkfModel",
     "wrap_phasor",
+    "phasor_estimate",
     "damping_mismatch_estimate",
+    "pickoff_error_estimate",
 ]
 
 
 # --- the knobs -------------------------------------------------------------------------------
+EXCLUSIVE_OPTIONS = (("estimate_pickoff_error", "estimate_bryan_factor_error"),)
+"""Option knobs that cannot be on together (the filter diverges: docs/ekf.md, new states).
+
+With the pickoff error on, (c, s) and (p_c, p_s) are one 2-theta sinusoid
+until the rate varies, so (c, s) wander along that direction; epsilon's
+Jacobian is proportional to (c, s) and is then linearised about wrong
+values: measured on 60 s logs with reference 0-20 s and 40-50 s, 3.9x the
+noise floor and 25 % of samples inside 1 sigma at a constant rate, 1.3x on
+a sine, 1.8x on steps (each alone, and with the other optional states: 1.00-1.02x).
+"""
+
+
 @dataclass(frozen=True)
 class EkfSettings:
     """Tuning knobs of the filter, in user units (deg, deg/h, 1/s, s).
@@ -102,6 +117,19 @@ class EkfSettings:
         the state, not the samples, is taken to be off: the gate opens, and
         the measurements are used until one passes it again (a glitch on the
         first reference sample would otherwise lock every later one out).
+    estimate_scale_factor_error : bool
+        Add s, the relative scale error of the indicated angle
+        (alpha_g = (1 + s) alpha + ...), measured against the table angle.
+    scale_factor_error_prior_sigma : float
+        Prior 1 sigma of s (dimensionless).
+    scale_factor_error_walk_per_rt_h : float
+        Random walk of s, 1/sqrt(h); 0: a constant.
+    estimate_pickoff_error : bool
+        Add (p_c, p_s) = (delta/2)(cos 2 theta_g, sin 2 theta_g), the readout's
+        angle error of a pickoff gain asymmetry delta along theta_g (not
+        integrated: the indicated angle carries (p_c sin 2 theta - p_s cos 2 theta)/k).
+    pickoff_error_prior_sigma : float
+        Prior 1 sigma of p_c and p_s (dimensionless, delta/2).
     """
 
     readout_noise_deg: float | None = None
@@ -120,6 +148,11 @@ class EkfSettings:
     lock_in_margin: float = 1.0
     gate_probability: float = 1.0 - 1e-6
     gate_max_consecutive: float = 10.0
+    estimate_scale_factor_error: bool = False
+    scale_factor_error_prior_sigma: float = 0.01
+    scale_factor_error_walk_per_rt_h: float = 0.0
+    estimate_pickoff_error: bool = False
+    pickoff_error_prior_sigma: float = 0.01
 
     def __post_init__(self):
         if not (isinstance(self.model, str) and self.model.strip()):
@@ -145,6 +178,13 @@ class EkfSettings:
             raise InputError(
                 f"EKF setting gate_max_consecutive must be a whole number >= 1, got {self.gate_max_consecutive}"
             )
+        for first, second in EXCLUSIVE_OPTIONS:
+            if getattr(self, first) and getattr(self, second):
+                raise InputError(
+                    f"EKF settings {first} and {second} cannot be used together: the damping drift and the "
+                    "readout's angle error are told apart only where the rate varies, and epsilon, nonlinear "
+                    "in the drift, then diverges (choose one; cvgnav.ekf_model.EXCLUSIVE_OPTIONS)"
+                )
 
     @property
     def gate_threshold(self) -> float:
@@ -436,6 +476,49 @@ def wrap_phasor(c: float, s: float) -> tuple[float, float]:
     return amp, axis
 
 
+def phasor_estimate(
+    x: np.ndarray, P: np.ndarray, names: Sequence[str] | None, cos_name: str, sin_name: str
+) -> tuple[float, float, float, float]:
+    """Amplitude and axis of a 2-theta phasor state pair, with their 1 sigma.
+
+    Parameters
+    ----------
+    x : ndarray, shape (m,)
+        A state or parameter vector holding the pair (SI).
+    P : ndarray, shape (m, m)
+        Its covariance.
+    names : sequence of str or None
+        The names of the entries of ``x``; None: the filter's layout (:data:`STATES` order).
+    cos_name, sin_name : str
+        The names of the pair (A cos 2 phi, A sin 2 phi).
+
+    Returns
+    -------
+    amplitude, amplitude_sigma, axis, axis_sigma : float
+        A >= 0 and phi in [-pi/2, pi/2) (rad).
+
+    Notes
+    -----
+    First-order propagation: J_A = (c, s)/A, J_phi = (-s, c)/(2 A^2). Below 2
+    sigma of amplitude the axis is undetermined: its sigma is then capped at
+    that of a uniform angle, pi/sqrt(12).
+    """
+    names = list(STATE_NAMES if names is None else names)
+    ic, i_s = names.index(cos_name), names.index(sin_name)
+    c, s = float(x[ic]), float(x[i_s])
+    Pcs = np.asarray(P)[np.ix_([ic, i_s], [ic, i_s])]
+    amp, th = wrap_phasor(c, s)
+    if amp > 0:
+        j_amp = np.array([c, s]) / amp
+        j_th = np.array([-s, c]) / (2 * amp * amp)
+        sig_amp = math.sqrt(max(float(j_amp @ Pcs @ j_amp), 0.0))
+        sig_th = math.sqrt(max(float(j_th @ Pcs @ j_th), 0.0))
+    else:
+        sig_amp = math.sqrt(max(float(np.max(np.linalg.eigvalsh(Pcs))), 0.0))
+        sig_th = math.inf
+    return amp, sig_amp, th, min(sig_th, math.pi / math.sqrt(12.0))
+
+
 def damping_mismatch_estimate(x: np.ndarray, P: np.ndarray, names: Sequence[str] | None = None) -> dict:
     """Delta(1/tau) >= 0 (1/s) and theta_tau in [-pi/2, pi/2) (rad) with 1 sigma, from (c, s).
 
@@ -452,32 +535,43 @@ def damping_mismatch_estimate(x: np.ndarray, P: np.ndarray, names: Sequence[str]
     -------
     dict
         ``damping_mismatch``, ``damping_mismatch_sigma`` (1/s), ``theta_tau``,
-        ``theta_tau_sigma`` (rad) and ``theta_tau_determined`` (amplitude above 2 sigma).
-
-    Notes
-    -----
-    First-order propagation: J_Delta = (c, s)/Delta, J_theta = (-s, c)/(2 Delta^2).
-    Below 2 sigma of amplitude theta_tau is undetermined: its sigma is then
-    capped at that of a uniform angle, pi/sqrt(12).
+        ``theta_tau_sigma`` (rad) and ``theta_tau_determined`` (amplitude
+        above 2 sigma; :func:`phasor_estimate`).
     """
-    names = list(STATE_NAMES if names is None else names)
-    ic, i_s = names.index("damping_mismatch_cos"), names.index("damping_mismatch_sin")
-    c, s = float(x[ic]), float(x[i_s])
-    Pcs = np.asarray(P)[np.ix_([ic, i_s], [ic, i_s])]
-    amp, th = wrap_phasor(c, s)
-    if amp > 0:
-        j_amp = np.array([c, s]) / amp
-        j_th = np.array([-s, c]) / (2 * amp * amp)
-        sig_amp = math.sqrt(max(float(j_amp @ Pcs @ j_amp), 0.0))
-        sig_th = math.sqrt(max(float(j_th @ Pcs @ j_th), 0.0))
-    else:
-        sig_amp = math.sqrt(max(float(np.max(np.linalg.eigvalsh(Pcs))), 0.0))
-        sig_th = math.inf
-    cap = math.pi / math.sqrt(12.0)
+    amp, sig_amp, th, sig_th = phasor_estimate(x, P, names, "damping_mismatch_cos", "damping_mismatch_sin")
     return {
         "damping_mismatch": amp,
         "damping_mismatch_sigma": sig_amp,
         "theta_tau": th,
-        "theta_tau_sigma": min(sig_th, cap),
+        "theta_tau_sigma": sig_th,
         "theta_tau_determined": amp > 2 * sig_amp,
+    }
+
+
+def pickoff_error_estimate(x: np.ndarray, P: np.ndarray, names: Sequence[str] | None = None) -> dict:
+    """The pickoff gain asymmetry delta = 2 |(p_c, p_s)| and its axis theta_g (rad), with 1 sigma.
+
+    Parameters
+    ----------
+    x : ndarray, shape (m,)
+        A state vector holding ``pickoff_error_cos`` and ``pickoff_error_sin``.
+    P : ndarray, shape (m, m)
+        Its covariance.
+    names : sequence of str, optional
+        The names of the entries of ``x``; default the filter's layout.
+
+    Returns
+    -------
+    dict
+        ``pickoff_gain_asymmetry``, ``pickoff_gain_asymmetry_sigma``
+        (dimensionless), ``theta_pickoff``, ``theta_pickoff_sigma`` (rad, in
+        [-pi/2, pi/2)), as :attr:`cvgnav.params.GyroParameters.pickoff_gain_asymmetry`
+        and ``theta_pickoff`` describe the simulator's.
+    """
+    amp, sig_amp, th, sig_th = phasor_estimate(x, P, names, "pickoff_error_cos", "pickoff_error_sin")
+    return {
+        "pickoff_gain_asymmetry": 2.0 * amp,
+        "pickoff_gain_asymmetry_sigma": 2.0 * sig_amp,
+        "theta_pickoff": th,
+        "theta_pickoff_sigma": sig_th,
     }

@@ -29,9 +29,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel
-from cvgnav.ekf_measure import corrected_angle_variance, innovation, innovation_gate, update
-from cvgnav.ekf_model import EkfModel
+from cvgnav.ekf_lock_in import LockInMonitor
+from cvgnav.ekf_measure import (
+    MEASUREMENT_SIDE_STATES,
+    corrected_angle_variance,
+    innovation,
+    innovation_gate,
+    output,
+    output_moments,
+    update,
+)
+from cvgnav.ekf_model import EkfModel, pickoff_error_estimate
 from cvgnav.errors import InputError
+from cvgnav.smoother import SmoothedRun
+from cvgnav.units import DEG
 
 __all__ = [
     "FilterState",
@@ -42,6 +53,8 @@ __all__ = [
     "run_filter",
     "step",
     "corrected_angle_sigma",
+    "corrected_output",
+    "measurement_side_summary",
     "check_inputs",
 ]
 
@@ -132,8 +145,8 @@ class FilterRun:
 
     Attributes
     ----------
-    time, gyro_angle, pattern_angle : ndarray, shape (N,)
-        Inputs, s and rad.
+    time, gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
+        Inputs, s and rad (the table angle NaN without reference).
     x : ndarray, shape (N, n)
         Posterior states.
     variance : ndarray, shape (N, n)
@@ -158,6 +171,7 @@ class FilterRun:
     time: np.ndarray
     gyro_angle: np.ndarray
     pattern_angle: np.ndarray
+    table_angle: np.ndarray
     x: np.ndarray
     variance: np.ndarray
     innovation: np.ndarray
@@ -181,8 +195,8 @@ class FilterRun:
 
     @property
     def corrected_angle(self) -> np.ndarray:
-        """alpha_g - e_hat, rad, shape (N,)."""
-        return self.gyro_angle - self.x[:, self.model.index("angle_error")]
+        """The corrected output, rad, shape (N,): alpha_g - e_hat for the four states (:func:`output`)."""
+        return output(self.model, self.x, gyro_angle=self.gyro_angle, pattern_angle=self.pattern_angle)[0]
 
     @property
     def corrected_angle_sigma(self) -> np.ndarray:
@@ -191,12 +205,14 @@ class FilterRun:
 
 
 def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.ndarray) -> np.ndarray:
-    """1 sigma of the corrected minus the true case angle (module notes), rad.
+    """1 sigma of the corrected minus the true case angle of the four-state output (module notes), rad.
 
     Parameters
     ----------
     model : EkfModel
-        The filter's model (R).
+        The filter's model (R); without the measurement-side states
+        (:data:`cvgnav.ekf_measure.MEASUREMENT_SIDE_STATES`), whose output
+        needs the full covariances (:func:`corrected_output`).
     variance : ndarray, shape (N, n)
         Diagonal of the state covariance (filtered or smoothed).
     updated : ndarray of bool, shape (N,)
@@ -207,7 +223,37 @@ def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.nda
     ndarray, shape (N,)
         sqrt(P_ee + sigma_r^2 (1 - 2 P_ee / R)) at updated samples, sqrt(P_ee + sigma_r^2) elsewhere.
     """
+    if any(model.index(name) >= 0 for name in MEASUREMENT_SIDE_STATES):
+        raise InputError("this model's corrected-angle sigma needs the full covariances: use corrected_output")
     return np.sqrt(corrected_angle_variance(model, variance[:, model.index("angle_error")], updated))
+
+
+def corrected_output(run: FilterRun, smoothed: SmoothedRun | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The corrected angle and its 1 sigma of a filter pass, filtered or smoothed, rad.
+
+    Parameters
+    ----------
+    run : FilterRun
+        The filter pass.
+    smoothed : SmoothedRun, optional
+        Its RTS pass (:func:`cvgnav.smoother.rts_smooth`); the output then uses the smoothed states.
+
+    Returns
+    -------
+    angle, sigma : ndarray, shape (N,)
+    """
+    if smoothed is None:
+        return run.corrected_angle, run.corrected_angle_sigma
+    angle, variance = output_moments(
+        run.model,
+        smoothed.x,
+        smoothed.P,
+        gyro_angle=run.gyro_angle,
+        pattern_angle=run.pattern_angle,
+        table_angle=run.table_angle,
+        updated=run.updated,
+    )
+    return angle, np.sqrt(variance)
 
 
 def check_inputs(
@@ -295,7 +341,7 @@ def _run_compiled(model, t, gyro, theta, table, state, keep_full):
     P = state.P.copy()
     out = allocate_outputs(t.shape[0], model.dim, keep_full=keep_full)
     constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
-    carry = run_kernel(t, theta, gyro, gyro - table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out)
+    carry = run_kernel(t, theta, gyro, table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out)
     arrays = out._asdict()
     if not keep_full:
         arrays.update(dict.fromkeys(FULL_RUN_FIELDS))
@@ -303,6 +349,7 @@ def _run_compiled(model, t, gyro, theta, table, state, keep_full):
         time=t,
         gyro_angle=gyro,
         pattern_angle=theta,
+        table_angle=table,
         model=model,
         final_state=FilterState.from_kernel(x, P, carry),
         **arrays,
@@ -341,16 +388,18 @@ def _run_python(model, t, gyro, theta, table, state, backend):
             else:
                 x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model)
         z = gyro[i] - table[i]
+        sample = {"pattern_angle": theta[i], "table_angle": table[i]}
         if kf is not None and np.isfinite(z):
-            kf.update(z)
+            kf.pattern_angle = theta[i]
+            kf.update(z, table_angle=table[i])
             gated[i], updated[i] = kf.gated, not kf.gated
             if updated[i]:
                 innov[i], innov_var[i] = float(kf.y[0]), float(kf.S[0, 0])
         elif np.isfinite(z):
-            y, S = innovation(x, P, z, model)
+            y, S = innovation(x, P, z, model, **sample)
             gated[i], gate_run = innovation_gate(y, S, model.gate_threshold, gate_run, model.gate_max_consecutive)
             if not gated[i]:
-                x, P, innov[i], innov_var[i] = update(x, P, z, model)
+                x, P, innov[i], innov_var[i] = update(x, P, z, model, **sample)
                 updated[i] = True
         if kf is not None:
             x, P = kf.x.copy(), kf.P.copy()
@@ -368,14 +417,17 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         lock_in_block_rate=float(monitor.block_rate),
         gate_run=float(kf.gate_run if kf is not None else gate_run),
     )
-    variance = np.einsum("nii->ni", Ps).copy()
+    _, output_variance = output_moments(
+        model, xs, Ps, gyro_angle=gyro, pattern_angle=theta, table_angle=table, updated=updated
+    )
     return FilterRun(
         time=t,
         gyro_angle=gyro,
         pattern_angle=theta,
+        table_angle=table,
         x=xs,
-        variance=variance,
-        corrected_angle_variance=corrected_angle_variance(model, variance[:, model.index("angle_error")], updated),
+        variance=np.einsum("nii->ni", Ps).copy(),
+        corrected_angle_variance=output_variance,
         innovation=innov,
         innovation_variance=innov_var,
         updated=updated,
@@ -385,66 +437,6 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         final_state=final,
         P=Ps,
     )
-
-
-class LockInMonitor:
-    """The lock-in flag (module notes) in plain Python, sample by sample.
-
-    The compiled kernel keeps its own copy of this rule; the python and
-    filterpy paths of :func:`run_filter` use this one, so the tests
-    compare two implementations of it.
-
-    Parameters
-    ----------
-    model : EkfModel
-        Its k, lock-in window and margin.
-    block_time, block_angle : float
-        Start time (s) and indicated angle (rad) of the current averaging
-        block; NaN before the first sample.
-    block_rate : float
-        Indicated rate over the last complete block, rad/s; NaN before one.
-    """
-
-    def __init__(
-        self,
-        model: EkfModel,
-        *,
-        block_time: float = math.nan,
-        block_angle: float = math.nan,
-        block_rate: float = math.nan,
-    ):
-        self.model = model
-        self._cs = (model.index("damping_mismatch_cos"), model.index("damping_mismatch_sin"))
-        self.block_time = block_time
-        self.block_angle = block_angle
-        self.block_rate = block_rate
-
-    def flag(self, time: float, gyro_angle: float, x: np.ndarray) -> bool:
-        """Whether the sample at ``time`` lies in the lock-in zone of the estimate ``x``.
-
-        Parameters
-        ----------
-        time : float
-            Sample time, s (increasing from call to call).
-        gyro_angle : float
-            Indicated case angle, rad.
-        x : ndarray, shape (n,)
-            Posterior state at this sample.
-
-        Returns
-        -------
-        bool
-            |block rate| < margin * |(c, s)| / (2k); False until a block is complete.
-        """
-        model = self.model
-        if math.isnan(self.block_time):
-            self.block_time, self.block_angle = time, gyro_angle
-        elif time - self.block_time >= model.lock_in_window:
-            self.block_rate = (gyro_angle - self.block_angle) / (time - self.block_time)
-            self.block_time, self.block_angle = time, gyro_angle
-        amplitude = math.hypot(x[self._cs[0]], x[self._cs[1]])
-        threshold = model.lock_in_margin * amplitude / (2.0 * model.bryan_factor)
-        return not math.isnan(self.block_rate) and abs(self.block_rate) < threshold
 
 
 @dataclass(frozen=True)
@@ -523,3 +515,37 @@ def step(
         lock_in=bool(run.lock_in[0]),
     )
     return run.final_state, out
+
+
+def measurement_side_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dict:
+    """Summary keys of the scale-factor and pickoff errors, for the models that estimate them.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    x : ndarray, shape (n,)
+        State estimate (the last posterior), SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+
+    Returns
+    -------
+    dict
+        ``scale_factor_error`` and ``scale_factor_error_sigma`` (dimensionless);
+        ``pickoff_gain_asymmetry`` and its sigma (dimensionless),
+        ``theta_pickoff_deg`` and ``theta_pickoff_sigma_deg``; only the keys of
+        the states the model has.
+    """
+    out = {}
+    i = model.index("scale_factor_error")
+    if i >= 0:
+        out["scale_factor_error"] = float(x[i])
+        out["scale_factor_error_sigma"] = math.sqrt(max(float(P[i, i]), 0.0))
+    if model.index("pickoff_error_cos") >= 0:
+        pick = pickoff_error_estimate(x, P, model.state_names)
+        out["pickoff_gain_asymmetry"] = pick["pickoff_gain_asymmetry"]
+        out["pickoff_gain_asymmetry_sigma"] = pick["pickoff_gain_asymmetry_sigma"]
+        out["theta_pickoff_deg"] = pick["theta_pickoff"] / DEG
+        out["theta_pickoff_sigma_deg"] = pick["theta_pickoff_sigma"] / DEG
+    return out

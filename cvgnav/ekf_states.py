@@ -16,13 +16,23 @@ name                       unit   meaning
 =========================  =====  ===========================================
 ``angle_error``            rad    e = alpha_g,clean - alpha: indicated minus
                                   true case angle, readout noise excluded
-                                  (includes the table offset)
+                                  (includes the table offset); with the
+                                  scale or pickoff states, what is left
+                                  after s alpha and (1 + s) pi(theta)
+                                  (:mod:`cvgnav.ekf_measure`)
 ``damping_mismatch_cos``   1/s    c = Delta(1/tau) cos 2 theta_tau
 ``damping_mismatch_sin``   1/s    s = Delta(1/tau) sin 2 theta_tau
 ``drift``                  rad/s  D, constant drift of the indicated angle
 ``harmonic4_cos/sin``      1/s    c4, s4 of an optional 4-theta term
 ``bryan_factor_error``     1      optional epsilon: the pattern angle is
                                   theta_0 + (1 + epsilon)(theta_in - theta_0)
+``scale_factor_error``     1      optional s: the indicated angle is
+                                  (1 + s) times the case angle, plus errors
+``pickoff_error_cos/sin``  1      optional (p_c, p_s) = (delta/2)(cos 2
+                                  theta_g, sin 2 theta_g): the readout's angle
+                                  error, (p_c sin 2 theta - p_s cos 2 theta)/k
+                                  of indicated angle (a pickoff gain
+                                  asymmetry delta along theta_g)
 =========================  =====  ===========================================
 
 (c, s) are the Cartesian components of the damping-mismatch phasor: unlike an
@@ -148,6 +158,7 @@ class StateSpec:
 
 _CS_PRIOR = "damping_mismatch_prior_sigma_per_s"
 _CS_WALK = "damping_mismatch_walk_per_s_per_rt_h"
+_PICKOFF_PRIOR = "pickoff_error_prior_sigma"
 
 STATES: tuple[StateSpec, ...] = (
     StateSpec("angle_error", "rad", "_deg", DEG, "angle_prior_sigma_deg", DEG,
@@ -160,6 +171,13 @@ STATES: tuple[StateSpec, ...] = (
     StateSpec("harmonic4_sin", "1/s", "_per_s", 1.0, _CS_PRIOR, 1.0, _CS_WALK, PER_S_PER_RT_H, "harmonic4", True),
     StateSpec("bryan_factor_error", "1", "", 1.0, "bryan_factor_error_prior_sigma", 1.0,
               None, 1.0, "estimate_bryan_factor_error", True, prior_floor=1e-12),
+    StateSpec("scale_factor_error", "1", "", 1.0, "scale_factor_error_prior_sigma", 1.0,
+              "scale_factor_error_walk_per_rt_h", PER_S_PER_RT_H, "estimate_scale_factor_error", True,
+              prior_floor=1e-12),
+    StateSpec("pickoff_error_cos", "1", "", 1.0, _PICKOFF_PRIOR, 1.0, None, 1.0, "estimate_pickoff_error", True,
+              prior_floor=1e-12),
+    StateSpec("pickoff_error_sin", "1", "", 1.0, _PICKOFF_PRIOR, 1.0, None, 1.0, "estimate_pickoff_error", True,
+              prior_floor=1e-12),
 )  # fmt: skip
 """The filter's states, in order: the one place the layout is written (module table)."""
 

@@ -12,8 +12,11 @@ plugged into filterpy's own hooks, in filterpy's vocabulary:
   state through the pattern-angle input noise), then runs filterpy's
   ``predict()``, whose ``predict_x`` is the nonlinear process f(x, u);
 - ``update(z)`` with z = alpha_g - alpha_T (rad), where the table angle is
-  known; ``HJacobian`` and ``Hx`` default to this model's ``H = [1, 0, ...]``
-  and ``h(x) = [e]``, and filterpy's Joseph-form covariance update is used;
+  known; ``HJacobian`` and ``Hx`` default to this model's (``H = [1, 0,
+  ...]`` and ``h(x) = [e]`` for the four states; with the scale-factor error
+  give ``update(z, table_angle=...)``, with the pickoff error the sample's
+  pattern angle is the last ``predict``'s theta1, or :attr:`GyroErrorEkf.pattern_angle`
+  set by hand for the first sample), and filterpy's Joseph-form covariance update is used;
   a measurement that fails the innovation gate (y^2/S above the model's
   ``gate_threshold``) is not used: filterpy keeps the prior, as for
   ``z=None``, and :attr:`GyroErrorEkf.gated` is set.
@@ -32,8 +35,16 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from cvgnav.ekf_kernel import linearize, process
-from cvgnav.ekf_measure import corrected_angle_variance, innovation_gate, measurement_function, measurement_jacobian
-from cvgnav.ekf_model import ANGLE_ERROR_INDEX, EkfModel
+from cvgnav.ekf_measure import (
+    MEASUREMENT_SIDE_STATES,
+    innovation_gate,
+    measurement_function,
+    measurement_jacobian,
+    output,
+    output_moments,
+)
+from cvgnav.ekf_model import EkfModel
+from cvgnav.errors import InputError
 
 __all__ = ["GyroErrorEkf"]
 
@@ -51,6 +62,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         enters here (:func:`cvgnav.calibration.filter_prior`).
     gate_run : float
         Consecutive reference samples gated before the first (to continue a run).
+    pattern_angle : float, optional
+        Measured pattern angle of the first sample, rad; default the model's theta_origin.
 
     Attributes
     ----------
@@ -65,6 +78,9 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         Whether the last :meth:`update` rejected its measurement at the innovation gate.
     gate_run : float
         Consecutive measurements gated so far (:func:`cvgnav.ekf_measure.innovation_gate`).
+    pattern_angle, table_angle : float
+        The current sample's measured pattern angle (set by :meth:`predict`)
+        and table angle (set by :meth:`update`; NaN before one), rad.
 
     Examples
     --------
@@ -98,7 +114,13 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     """
 
     def __init__(
-        self, model: EkfModel, x0: np.ndarray | None = None, P0: np.ndarray | None = None, *, gate_run: float = 0.0
+        self,
+        model: EkfModel,
+        x0: np.ndarray | None = None,
+        P0: np.ndarray | None = None,
+        *,
+        gate_run: float = 0.0,
+        pattern_angle: float | None = None,
     ):
         n = model.dim
         super().__init__(dim_x=n, dim_z=1)
@@ -111,6 +133,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.R = np.array([[model.measurement_variance]])
         self.updated = self.gated = False
         self.gate_run = float(gate_run)
+        self.pattern_angle = model.theta_origin if pattern_angle is None else float(pattern_angle)
+        self.table_angle = float("nan")
 
     # --- the model in filterpy's terms -------------------------------------------------------
     def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
@@ -130,10 +154,27 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         dt, theta0, theta1 = u
         return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
 
-    HJacobian = staticmethod(measurement_jacobian)
-    """filterpy's measurement Jacobian H = [1, 0, ..., 0], shape (1, n)."""
-    hx = staticmethod(measurement_function)
-    """filterpy's measurement function h(x) = [e], shape (1,), rad."""
+    def HJacobian(self, x: np.ndarray, pattern_angle: float, table_angle: float) -> np.ndarray:
+        """The measurement Jacobian H = dh/dx, filterpy's ``HJacobian``, shape (1, n) (:mod:`cvgnav.ekf_measure`).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State, SI.
+        pattern_angle, table_angle : float
+            The sample's measured pattern angle and table angle, rad.
+        """
+        return measurement_jacobian(x, self.model, pattern_angle, table_angle)
+
+    def hx(self, x: np.ndarray, pattern_angle: float, table_angle: float) -> np.ndarray:
+        """The measurement function h(x), filterpy's ``Hx``, shape (1,), rad (``[e]`` for the four states).
+
+        Parameters
+        ----------
+        x, pattern_angle, table_angle
+            As in :meth:`HJacobian`.
+        """
+        return measurement_function(x, self.model, pattern_angle, table_angle)
 
     # --- filterpy's steps ----------------------------------------------------------------------
     def predict_x(self, u: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
@@ -159,6 +200,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
         super().predict(u)
         self.updated = self.gated = False
+        self.pattern_angle, self.table_angle = float(theta1), float("nan")
 
     def update(
         self,
@@ -169,6 +211,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         args: tuple = (),
         hx_args: tuple = (),
         residual: Callable = np.subtract,
+        *,
+        table_angle: float | None = None,
     ) -> None:
         """The ``update()`` of filterpy with this model's ``HJacobian`` and ``Hx`` as defaults, gated.
 
@@ -188,7 +232,15 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             Extra arguments of ``HJacobian`` and ``Hx``.
         residual : callable
             filterpy's residual z - h(x).
+        table_angle : float, optional
+            alpha_T of this sample, rad: needed with the scale-factor error (the
+            default hooks read it with :attr:`pattern_angle`).
         """
+        if table_angle is None and self.model.index("scale_factor_error") >= 0 and z is not None:
+            raise InputError("this model measures a scale-factor error: give update(z, table_angle=...)")
+        self.table_angle = float("nan") if table_angle is None else float(table_angle)
+        if HJacobian is None and Hx is None and not args and not hx_args:
+            args = hx_args = (self.pattern_angle, 0.0 if table_angle is None else float(table_angle))
         HJacobian, Hx = HJacobian or self.HJacobian, Hx or self.hx
         self.gated = False
         if z is not None:
@@ -215,35 +267,50 @@ class GyroErrorEkf(ExtendedKalmanFilter):
 
     # --- what the engineer wants out -----------------------------------------------------------
     def corrected_angle(self, gyro_angle: float) -> float:
-        """alpha_g - e_hat: the indicated angle with the estimated error removed, rad.
+        """The indicated angle with the estimated error removed, rad (alpha_g - e_hat for the four states).
 
         Parameters
         ----------
         gyro_angle : float
-            The indicated case angle of the current sample, rad.
+            The indicated case angle of the current sample, rad (its pattern
+            angle is :attr:`pattern_angle`).
 
         Returns
         -------
         float
         """
-        return float(gyro_angle - self.x[ANGLE_ERROR_INDEX])
+        return float(output(self.model, self.x, gyro_angle=gyro_angle, pattern_angle=self.pattern_angle)[0])
 
-    def corrected_angle_sigma(self, *, updated: bool | None = None) -> float:
-        """1 sigma of the corrected minus the true angle, rad.
+    def corrected_angle_sigma(self, *, updated: bool | None = None, gyro_angle: float | None = None) -> float:
+        """1 sigma of the corrected minus the true angle, rad (:mod:`cvgnav.ekf_measure` notes).
 
         Parameters
         ----------
         updated : bool, optional
             Whether the current sample had a measurement update; default
             :attr:`updated` (False after a gated measurement).
+        gyro_angle : float, optional
+            The sample's indicated angle, rad: needed with the measurement-side states.
 
         Returns
         -------
         float
             sqrt(P_ee + sigma_r^2 (1 - 2 P_ee / R)) after an update, sqrt(P_ee
-            + sigma_r^2) after a prediction only (:mod:`cvgnav.ekf_measure`
-            notes: the output carries the readout noise, not the table's).
+            + sigma_r^2) after a prediction only, for the four states: the
+            output carries the readout noise, not the table's.
         """
         used = self.updated if updated is None else updated
-        v = np.array([self.P[ANGLE_ERROR_INDEX, ANGLE_ERROR_INDEX]])
-        return float(np.sqrt(corrected_angle_variance(self.model, v, np.array([used]))[0]))
+        if gyro_angle is None:
+            if any(self.model.index(name) >= 0 for name in MEASUREMENT_SIDE_STATES):
+                raise InputError("this model's corrected-angle sigma needs the sample's gyro angle")
+            gyro_angle = 0.0
+        _, variance = output_moments(
+            self.model,
+            self.x[None, :],
+            self.P[None, :, :],
+            gyro_angle=np.array([gyro_angle]),
+            pattern_angle=np.array([self.pattern_angle]),
+            table_angle=np.array([self.table_angle]),
+            updated=np.array([used]),
+        )
+        return float(np.sqrt(variance[0]))

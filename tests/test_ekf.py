@@ -433,7 +433,11 @@ def test_outputs_carry_the_contract_columns_and_keys():
     ):
         assert key in s
     assert s["method"] == "ekf" and s["damping_mismatch_per_s"] >= 0 and -90 <= s["theta_tau_deg"] < 90
-    assert pd.Series(s).map(lambda v: isinstance(v, (int, float, str, bool))).all()
+    # flat values, but for the error model (DESIGN 5.2: the names of the states used) and its evidence
+    assert s["error_model"] == list(corr.model.state_names) and isinstance(s["error_model_evidence"], dict)
+    flat = {key: value for key, value in s.items() if not key.startswith("error_model")}
+    assert pd.Series(flat).map(lambda v: isinstance(v, (int, float, str, bool))).all()
+    assert s["gated_samples"] == 0 and "gated" in frame.columns
 
 
 def test_bad_inputs_are_refused():

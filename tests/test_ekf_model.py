@@ -17,6 +17,10 @@ OPTIONS = [
     {"harmonic4": True},
     {"estimate_bryan_factor_error": True},
     {"harmonic4": True, "estimate_bryan_factor_error": True},
+    {"estimate_scale_factor_error": True},
+    {"estimate_pickoff_error": True, "harmonic4": True},
+    {"estimate_scale_factor_error": True, "estimate_pickoff_error": True, "harmonic4": True},
+    {"estimate_scale_factor_error": True, "estimate_bryan_factor_error": True},
 ]
 
 
@@ -46,6 +50,10 @@ def test_the_model_layout_comes_from_the_table(options):
         expected += ["harmonic4_cos", "harmonic4_sin"]
     if options.get("estimate_bryan_factor_error"):
         expected.append("bryan_factor_error")
+    if options.get("estimate_scale_factor_error"):
+        expected.append("scale_factor_error")
+    if options.get("estimate_pickoff_error"):
+        expected += ["pickoff_error_cos", "pickoff_error_sin"]
     assert list(model.state_names) == expected and model.dim == len(expected)
     assert model.states == active_states(settings)
     ix = model.state_index()
@@ -53,6 +61,23 @@ def test_the_model_layout_comes_from_the_table(options):
         assert getattr(ix, spec.name) == (expected.index(spec.name) if spec.name in expected else -1)
     assert model.harmonic4 == bool(options.get("harmonic4"))
     assert model.bryan_factor_error == bool(options.get("estimate_bryan_factor_error"))
+
+
+def test_the_new_states_priors_and_walks():
+    settings = EkfSettings(
+        estimate_scale_factor_error=True,
+        estimate_pickoff_error=True,
+        scale_factor_error_walk_per_rt_h=1e-4,
+        pickoff_error_prior_sigma=0.002,
+    )
+    model = EkfModel.from_settings(settings, bryan_factor=K, readout_noise=SIGMA)
+    prior = dict(zip(model.state_names, model.prior_sigma, strict=True))
+    walk = dict(zip(model.state_names, model.walk_psd, strict=True))
+    assert prior["scale_factor_error"] == 0.01 and prior["pickoff_error_cos"] == prior["pickoff_error_sin"] == 0.002
+    assert walk["scale_factor_error"] == pytest.approx((1e-4 / 60) ** 2, rel=1e-14)  # 1/sqrt(h) in 1/sqrt(s)
+    assert walk["pickoff_error_cos"] == 0.0
+    with pytest.raises(InputError, match="cannot be used together"):
+        EkfSettings(estimate_pickoff_error=True, estimate_bryan_factor_error=True)
 
 
 def test_priors_and_walks_in_si_units():

@@ -7,6 +7,7 @@ from scipy.stats import chi2
 from cvgnav import ekf
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
+from cvgnav.noise import estimate_readout_noise
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
@@ -15,6 +16,23 @@ from cvgnav.units import DEG
 SIGMA = SEED_GYRO.readout_noise
 K = SEED_GYRO.bryan_factor
 SEGMENTS = ReferenceSegments(((0.0, 20.0), (40.0, 50.0)))
+
+
+def _correct(frame, params, **options):
+    """The filter's correction of a log table, without the model selection that ``correct_log`` adds."""
+    log = TurntableLog(frame=frame, params=params)
+    inputs = ekf.filter_inputs(log, K)
+    settings = ekf.EkfSettings(**options)
+    sigma = estimate_readout_noise(inputs["gyro_angle"], inputs["time"])
+    origin = float(inputs["pattern_angle"][0])
+    model = ekf.EkfModel.from_settings(settings, bryan_factor=K, readout_noise=sigma, theta_origin=origin)
+    return ekf.EkfCorrection(
+        run=ekf.run_filter(model, **inputs),
+        smoothed=None,
+        settings=settings,
+        readout_noise_estimated=True,
+        pattern_angle_logged=log.has_pattern_angle,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -43,11 +61,9 @@ def test_a_table_glitch_and_a_gyro_spike_are_gated(clean, pattern_angle_logged):
     dirty = frame.copy()
     dirty.loc[table_row, "table_angle_deg"] += 5.0
     dirty.loc[gyro_row, "gyro_angle_deg"] += 1000.0
-    base = ekf.correct_log(TurntableLog(frame=frame, params=clean.params))
-    gated = ekf.correct_log(TurntableLog(frame=dirty, params=clean.params))
-    ungated = ekf.correct_log(
-        TurntableLog(frame=dirty, params=clean.params), settings=ekf.EkfSettings(gate_probability=0.0)
-    )
+    base = _correct(frame, clean.params)
+    gated = _correct(dirty, clean.params)
+    ungated = _correct(dirty, clean.params, gate_probability=0.0)
     assert not base.run.gated.any()
     assert np.flatnonzero(gated.run.gated).tolist() == [table_row, gyro_row]
     assert not gated.run.updated[[table_row, gyro_row]].any()
@@ -65,8 +81,7 @@ def test_a_table_glitch_and_a_gyro_spike_are_gated(clean, pattern_angle_logged):
 def test_a_glitch_on_the_first_reference_sample_does_not_lock_the_filter_out(clean):
     frame = clean.to_frame()
     frame.loc[0, "table_angle_deg"] += 5.0  # taken in: the prior cannot tell it from a table offset
-    log = TurntableLog(frame=frame, params=clean.params)
-    corr = ekf.correct_log(log)
+    corr = _correct(frame, clean.params)
     gated = np.flatnonzero(corr.run.gated)
     # every good sample after it fails the gate, until ten in a row open it
     assert gated[:10].tolist() == list(range(1, 11)) and corr.run.updated[11]
@@ -74,7 +89,7 @@ def test_a_glitch_on_the_first_reference_sample_does_not_lock_the_filter_out(cle
     keep = clean.time > 5.0
     assert _rms(corr, clean, keep) < 1.1 * SIGMA
     # without the opening every later reference sample would be gated
-    shut = ekf.correct_log(log, settings=ekf.EkfSettings(gate_max_consecutive=1e9))
+    shut = _correct(frame, clean.params, gate_max_consecutive=1e9)
     assert np.count_nonzero(shut.run.gated) > 0.9 * np.count_nonzero(np.isfinite(clean.table_angle))
     assert _rms(shut, clean, keep) > 100 * SIGMA
 

@@ -1,0 +1,312 @@
+r"""The filter's process: the state transition, its Jacobians and noise, and the pure numpy prediction.
+
+Process model
+-------------
+From the pattern equation (DESIGN 2.4, ideal amplitude and quadrature
+control), theta_dot = -k Omega + 1/2 Delta(1/tau) sin 2(theta - theta_tau) - k D,
+and alpha_g = -(theta - theta_0)/k, the error of the indicated angle obeys
+
+.. math::
+
+    \dot e = -\frac{1}{2k}\left(c \sin 2\theta - s \cos 2\theta
+              + c_4 \sin 4\theta - s_4 \cos 4\theta\right) + D + w_e
+
+with theta the *measured* pattern angle, an input of the filter (the logged
+``pattern_angle_deg``, else -k alpha_g). With the scale-factor error s the
+angle error is counted in indicated units (:mod:`cvgnav.ekf_measure`), and
+the bias term is multiplied by (1 + s). This is exact for the averaged
+model: the second-order scale-factor error -1/2 (Delta(1/tau)/(2k Omega))^2
+and the non-sinusoidal shape of the error under a varying rate come out of
+it without extra terms, because theta(t) is used as it is. Between samples
+t_0 and t_1 theta is taken linear in time, so (phi = 2 theta, m = (phi_0 +
+phi_1)/2, h = (phi_1 - phi_0)/2)
+
+.. math::
+
+    \int_{t_0}^{t_1} \sin\phi\,dt = \Delta t \sin m \,\mathrm{sinc}\,h,\qquad
+    \int_{t_0}^{t_1} \cos\phi\,dt = \Delta t \cos m \,\mathrm{sinc}\,h
+
+(sinc h = sin h / h), which is exact for a constant rate and keeps irregular
+sample times and gaps well posed. The parameters are random walks:
+c, s, c4, s4, D and epsilon are constant plus optional white-noise rates.
+
+Process noise (per step of length dt)
+    Q = diag(walk_psd) dt (:attr:`cvgnav.ekf_model.EkfModel.walk_psd`: the
+    angle random walk N^2 on e, the walks of c, s, D, c4, s4, none on
+    epsilon) plus the input-noise term sigma_theta^2 (G_0 + G_1)^2 on e, with
+    G = d e_1 / d(theta_0, theta_1) and sigma_theta = k * readout noise: each
+    pattern-angle sample error enters two consecutive steps, so over many
+    steps it accumulates as a random walk of that rate (the one-step MA(1)
+    correlation is neglected). This term scales with Delta(1/tau): for
+    Delta(1/tau) = 0.3 1/s at 100 Hz it is several times P_00.
+
+Jacobians
+    F = d f / d x is the identity plus row e: dt for D, -I_s/(2k) and +I_c/(2k)
+    for c and s (and the 4-theta analogues), and the chain rule through m and
+    h for epsilon (the only nonlinear state; without it the model is linear
+    in the state and the EKF is exact). :func:`process_jacobian` gives them;
+    ``tests/test_ekf.py`` checks them against finite differences.
+
+The compiled functions address the state through
+:class:`cvgnav.ekf_model.StateIndex` and the model's scalars through
+:class:`cvgnav.ekf_model.KernelConstants`, both generated from the state
+table; the whole-log kernel (:mod:`cvgnav.ekf_kernel`) calls them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+
+__all__ = ["transition", "transition_noise", "linearize", "process", "process_jacobian", "process_noise", "predict"]
+
+
+# --- per-step mathematics (compiled; callable from Python too) ---------------
+@njit(cache=True)
+def _sinc_and_derivative(h):
+    """Sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
+    if abs(h) < 1e-4:
+        h2 = h * h
+        return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0
+    s = math.sin(h)
+    return s / h, (h * math.cos(h) - s) / (h * h)
+
+
+@njit(cache=True)
+def _bias_integrals(phi0, phi1, dt):
+    """Integrals of sin and cos of a phase linear in time, and their partials.
+
+    Returns (I_s, I_c, dIs_dm, dIs_dh, dIc_dm, dIc_dh), where m and h are the
+    mean and half-difference of the two phases.
+    """
+    m = 0.5 * (phi0 + phi1)
+    h = 0.5 * (phi1 - phi0)
+    sc, dsc = _sinc_and_derivative(h)
+    sm = math.sin(m)
+    cm = math.cos(m)
+    return (dt * sm * sc, dt * cm * sc, dt * cm * sc, dt * sm * dsc, -dt * sm * sc, dt * cm * dsc)
+
+
+@njit(cache=True)
+def transition(
+    x: np.ndarray,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    F: np.ndarray,
+    G: np.ndarray,
+) -> np.ndarray:
+    """State transition x -> f(x), its Jacobian F and the input Jacobian G (compiled).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step, s.
+    theta0, theta1 : float
+        Measured pattern angle at both ends, rad.
+    const : KernelConstants
+        :meth:`EkfModel.kernel_constants`.
+    ix : StateIndex
+        :meth:`EkfModel.state_index`.
+    F : ndarray, shape (n, n)
+        Overwritten with d f / d x.
+    G : ndarray, shape (2,)
+        Overwritten with d f_e / d(theta0, theta1).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        f(x).
+    """
+    n = x.shape[0]
+    ia = ix.angle_error
+    origin = const.theta_origin
+    has_eps = ix.bryan_factor_error >= 0
+    eps = x[ix.bryan_factor_error] if has_eps else 0.0
+    g = 1.0 + eps
+    a0 = origin + g * (theta0 - origin)
+    a1 = origin + g * (theta1 - origin)
+    dm_deps = theta0 + theta1 - 2.0 * origin  # d(phi mean)/d eps for phi = 2 theta
+    dh_deps = theta1 - theta0  # d(phi half-difference)/d eps
+    c = x[ix.damping_mismatch_cos]
+    s = x[ix.damping_mismatch_sin]
+    Is, Ic, dIs_dm, dIs_dh, dIc_dm, dIc_dh = _bias_integrals(2.0 * a0, 2.0 * a1, dt)
+    w = -0.5 / const.bryan_factor
+    w0 = w
+    if ix.scale_factor_error >= 0:
+        # the angle error is in indicated units: the scale error multiplies the drift it integrates
+        w = w * (1.0 + x[ix.scale_factor_error])
+    bias = c * Is - s * Ic
+    d_dm = c * dIs_dm - s * dIc_dm
+    d_dh = c * dIs_dh - s * dIc_dh
+    for i in range(n):
+        for j in range(n):
+            F[i, j] = 1.0 if i == j else 0.0
+    F[ia, ix.damping_mismatch_cos] = w * Is
+    F[ia, ix.damping_mismatch_sin] = -w * Ic
+    F[ia, ix.drift] = dt
+    # chain rule, phase phi = 2 a (harmonic 2) and 4 a (harmonic 4): dm/d theta_j = mult*g/2 ...
+    dfd_eps = d_dm * dm_deps + d_dh * dh_deps
+    g0 = d_dm * g - d_dh * g  # d/d theta0 of bias: dm/dtheta0 = g, dh/dtheta0 = -g
+    g1 = d_dm * g + d_dh * g
+    if ix.harmonic4_cos >= 0:
+        c4 = x[ix.harmonic4_cos]
+        s4 = x[ix.harmonic4_sin]
+        Js, Jc, dJs_dm, dJs_dh, dJc_dm, dJc_dh = _bias_integrals(4.0 * a0, 4.0 * a1, dt)
+        bias += c4 * Js - s4 * Jc
+        e_dm = c4 * dJs_dm - s4 * dJc_dm
+        e_dh = c4 * dJs_dh - s4 * dJc_dh
+        F[ia, ix.harmonic4_cos] = w * Js
+        F[ia, ix.harmonic4_sin] = -w * Jc
+        dfd_eps += 2.0 * (e_dm * dm_deps + e_dh * dh_deps)
+        g0 += 2.0 * (e_dm * g - e_dh * g)
+        g1 += 2.0 * (e_dm * g + e_dh * g)
+    if has_eps:
+        F[ia, ix.bryan_factor_error] = w * dfd_eps
+    if ix.scale_factor_error >= 0:
+        F[ia, ix.scale_factor_error] = w0 * bias
+    G[0] = w * g0
+    G[1] = w * g1
+    out = x.copy()
+    out[ia] = x[ia] + w * bias + x[ix.drift] * dt
+    return out
+
+
+@njit(cache=True)
+def transition_noise(
+    dt: float, G: np.ndarray, const: KernelConstants, ix: StateIndex, psd: np.ndarray, Q: np.ndarray
+) -> None:
+    """Q of one step (module notes), compiled.
+
+    Parameters
+    ----------
+    dt : float
+        Step, s.
+    G : ndarray, shape (2,)
+        d f_e / d(theta0, theta1) of the step (:func:`transition`).
+    const, ix
+        As in :func:`transition`.
+    psd : ndarray, shape (n,)
+        :meth:`EkfModel.process_psd`.
+    Q : ndarray, shape (n, n)
+        Overwritten with the process noise, SI units squared.
+    """
+    n = psd.shape[0]
+    for i in range(n):
+        for j in range(n):
+            Q[i, j] = 0.0
+        Q[i, i] = psd[i] * dt
+    sig_th2 = const.theta_noise * const.theta_noise
+    # a pattern-angle sample error enters two consecutive steps (as theta1, then theta0): its
+    # accumulated effect on e is (G0 + G1) d theta, the random-walk rate of this input noise
+    gs = G[0] + G[1]
+    ia = ix.angle_error
+    Q[ia, ia] = psd[ia] * dt + sig_th2 * gs * gs
+
+
+@njit(cache=True)
+def _linearize(x, dt, theta0, theta1, const, ix, psd, F, G, Q):
+    """f(x), with F, G and Q written, in one compiled call (the per-step python paths)."""
+    f = transition(x, dt, theta0, theta1, const, ix, F, G)
+    transition_noise(dt, G, const, ix, psd, Q)
+    return f
+
+
+def linearize(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Everything a prediction needs of one step, in one evaluation (module notes).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State before the step, SI.
+    dt : float
+        Step length, s.
+    theta0, theta1 : float
+        Measured pattern angle at the start and end of the step, rad.
+    model : EkfModel
+        The filter's model.
+
+    Returns
+    -------
+    f : ndarray, shape (n,)
+        The process function f(x).
+    F : ndarray, shape (n, n)
+        d f / d x.
+    G : ndarray, shape (2,)
+        d f_e / d(theta0, theta1), dimensionless.
+    Q : ndarray, shape (n, n)
+        Process noise, SI units squared (state-dependent through G).
+    """
+    n = model.dim
+    F = np.empty((n, n))
+    G = np.empty(2)
+    Q = np.empty((n, n))
+    const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
+    f = _linearize(np.asarray(x, float), float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
+    return f, F, G, Q
+
+
+def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+    """The process function f(x) of one step, shape (n,): :func:`linearize`'s ``f``.
+
+    Parameters
+    ----------
+    x, dt, theta0, theta1, model
+        As in :func:`linearize`.
+    """
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[0]
+
+
+def process_jacobian(
+    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobians (F, G) of one step: :func:`linearize`'s ``F`` and ``G``.
+
+    Parameters
+    ----------
+    x, dt, theta0, theta1, model
+        As in :func:`linearize`.
+    """
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[1:3]
+
+
+def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+    """Q of one step, shape (n, n): :func:`linearize`'s ``Q``.
+
+    Parameters
+    ----------
+    x, dt, theta0, theta1, model
+        As in :func:`linearize`.
+    """
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[3]
+
+
+def predict(
+    x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
+
+    Parameters
+    ----------
+    x, P : ndarray, shapes (n,) and (n, n)
+        Posterior state (SI) and covariance at the start of the step.
+    dt, theta0, theta1, model
+        As in :func:`linearize`.
+
+    Returns
+    -------
+    x, P : ndarray, shapes (n,) and (n, n)
+        Prior at the end of the step.
+    """
+    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    return x1, F @ P @ F.T + Q
