@@ -5,16 +5,18 @@ ekf` against the pyarrow read-and-write floor and filterpy's EKF.
 
 Every figure is a ratio measured in this run (the machine is shared: absolute times move, ratios less).
 
-.venv/bin/python benchmarks/bench_io.py [--hours 1] [--rate 500] [--repeat 3] [--workdir DIR] [--skip-correct]
+.venv/bin/python benchmarks/bench_io.py [--hours 1] [--rate 500] [--repeat 3] [--workdir DIR]
+    [--formats parquet,csv] [--skip-writers | --skip-correct] [-- EXTRA CORRECT ARGUMENTS]
 
 1. writers: a log-length output table (time, corrected angle, sigma, flags, and the filter's states) written
    by DataFrame.to_csv, by the previous writer (to_csv chunk by chunk; pyarrow's default ParquetWriter), by
    cvgnav.outputs.write_table, and by pyarrow alone (pyarrow.csv.write_csv, pyarrow.parquet.write_table);
    best of --repeat. Then the peak memory of a process that writes the table chunk by chunk, after the
    first chunk and after the last (flat: set by the chunk, not by the table).
-2. end to end: a simulated log of --hours at --rate Hz (Parquet); the floor is pyarrow alone reading its three
-   input columns and writing time, corrected angle and sigma, batch by batch; then `cvgnav correct --method
-   ekf` on it; both as whole processes (wall time and peak RSS), and filterpy's EKF on a slice, in process.
+2. end to end: a simulated log of --hours at --rate Hz (Parquet, or CSV with --formats); the floor is
+   pyarrow alone reading its three input columns and writing time, corrected angle and sigma, batch by batch;
+   then `cvgnav correct --method ekf` on it; both as whole processes (wall time and peak RSS); and
+   filterpy's EKF on a slice, in this process.
 """
 
 from __future__ import annotations
@@ -154,15 +156,22 @@ print(peaks[0], peak_rss_mb())
 
 FLOOR = """
 import sys, time
-import numpy as np, pyarrow as pa, pyarrow.parquet as pq
+import numpy as np, pyarrow as pa, pyarrow.csv as pcsv, pyarrow.parquet as pq
 t0 = time.perf_counter()
-source = pq.ParquetFile(sys.argv[1], pre_buffer=False)
+columns = ["time_s", "gyro_angle_deg", "table_angle_deg"]
+if sys.argv[1].endswith(".csv"):
+    batches = pcsv.open_csv(sys.argv[1], convert_options=pcsv.ConvertOptions(include_columns=columns))
+else:
+    batches = pq.ParquetFile(sys.argv[1], pre_buffer=False).iter_batches(batch_size=200_000, columns=columns)
 writer = None
-for batch in source.iter_batches(batch_size=200_000, columns=["time_s", "gyro_angle_deg", "table_angle_deg"]):
+for batch in batches:
     gyro = batch.column("gyro_angle_deg").to_numpy(zero_copy_only=False)
     out = pa.table({"time_s": batch.column("time_s"), "corrected_angle_deg": gyro - 0.0,
                     "corrected_angle_sigma_deg": np.full(len(gyro), 0.01)})
-    writer = writer or pq.ParquetWriter(sys.argv[2], out.schema, use_dictionary=False)
+    if writer is None and sys.argv[2].endswith(".csv"):
+        writer = pcsv.CSVWriter(sys.argv[2], out.schema)
+    elif writer is None:
+        writer = pq.ParquetWriter(sys.argv[2], out.schema, use_dictionary=False)
     writer.write_table(out)
 writer.close()
 print(time.perf_counter() - t0)
@@ -196,7 +205,7 @@ def run_measured(argv: list[str], cwd: Path) -> tuple[float, float, str]:
     return float(wall), int(rss_kb) / 1024, proc.stdout
 
 
-def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str]) -> None:
+def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str], suffix: str) -> None:
     from cvgnav import ekf
     from cvgnav.outputs import write_log
     from cvgnav.params import SEED_GYRO
@@ -204,7 +213,7 @@ def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str]) 
     from cvgnav.simulate import simulate
     from cvgnav.units import DEG
 
-    log = folder / f"log_{hours:g}h.parquet"
+    log = folder / f"log_{hours:g}h{suffix}"
     if not log.exists():
         t0 = time.perf_counter()
         result = simulate(
@@ -213,26 +222,22 @@ def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str]) 
         write_log(result, log)
         print(f"   (simulated {log.name}: {result.time.size} samples in {time.perf_counter() - t0:.1f} s)")
         del result
-    warm = folder / "warm.parquet"
+    warm = folder / f"warm{suffix}"
     if not warm.exists():
-        write_log(
-            simulate(SEED_GYRO, ConstantRate(180 * DEG), duration=5.0, sample_rate=rate, rng=np.random.default_rng(2)),
-            warm,
+        short = simulate(
+            SEED_GYRO, ConstantRate(180 * DEG), duration=5.0, sample_rate=rate, rng=np.random.default_rng(2)
         )
+        write_log(short, warm)
+    correct = [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force"]
     # untimed: fills numba's cache after any change to the kernels, so the timed run loads it as a user's does
-    run_measured(
-        [sys.executable, "-m", "cvgnav.cli", "correct", str(warm), "--method", "ekf", "--out", "w.parquet"]
-        + ["--summary", "w.json", "--force"],
-        folder,
-    )
-    samples = pq.ParquetFile(log).metadata.num_rows
+    run_measured([*correct, str(warm), "--out", f"w{suffix}", "--summary", "w.json"], folder)
+    frame = pd.read_csv(log) if suffix == ".csv" else pq.read_table(log).to_pandas()
+    samples = len(frame)
     print(f"2. end to end on {log.name}: {samples} samples")
     floor, floor_rss, inner = run_measured(
-        [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), "floor.parquet"], folder
+        [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), f"floor{suffix}"], folder
     )
-    argv = [sys.executable, "-m", "cvgnav.cli", "correct", str(log), "--method", "ekf", "--out", "ekf.parquet"]
-    argv += ["--summary", "ekf.json", "--force", *extra]
-    wall, rss, _ = run_measured(argv, folder)
+    wall, rss, _ = run_measured([*correct, str(log), "--out", f"ekf{suffix}", "--summary", "ekf.json", *extra], folder)
     start, _, _ = run_measured([sys.executable, "-c", "import cvgnav.cli, cvgnav.workflow, cvgnav.ekf"], folder)
     print(f"   pyarrow floor (read 3 columns, write 3): {floor:6.2f} s whole process", end="")
     print(f" ({float(inner):.2f} s inside), {floor_rss:6.0f} MB peak")
@@ -240,8 +245,7 @@ def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str]) 
     print(f"  ({samples / wall / 1e6:.2f} M samples/s)")
     print(f"   correct / floor = {wall / floor:5.1f}x (of it, interpreter + imports: {start:.2f} s)")
     # filterpy's EKF, in this process, on a slice of the same log
-    columns = ["time_s", "gyro_angle_deg", "table_angle_deg", "pattern_angle_deg"]
-    frame = pq.read_table(log, columns=columns).slice(0, 20_000).to_pandas()
+    frame = frame.iloc[:20_000]
     model = ekf.EkfModel.from_settings(
         ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
     )
@@ -266,6 +270,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workdir", type=Path, help="where the files go (default: a temporary folder)")
     parser.add_argument("--skip-correct", action="store_true", help="writers only")
     parser.add_argument("--skip-writers", action="store_true", help="end to end only")
+    parser.add_argument("--formats", default="parquet", help="log formats end to end: parquet, csv or parquet,csv")
     parser.add_argument("extra", nargs="*", help="extra arguments for `cvgnav correct` (after --)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_io-") as tmp:
@@ -275,7 +280,8 @@ def main(argv: list[str] | None = None) -> None:
         if not args.skip_writers:
             bench_writers(folder, rows, args.rate, args.repeat)
         if not args.skip_correct:
-            bench_end_to_end(folder, args.hours, args.rate, args.extra)
+            for name in args.formats.split(","):
+                bench_end_to_end(folder, args.hours, args.rate, args.extra, f".{name.strip()}")
 
 
 if __name__ == "__main__":
