@@ -311,6 +311,14 @@ def _filter_settings(pairs):
     return EkfSettings.from_pairs(pairs)
 
 
+def _column_map(args):
+    if not getattr(args, "columns", None):
+        return None
+    from cvgnav.columns import load_column_map
+
+    return load_column_map(args.columns)
+
+
 def _cmd_correct(args) -> int:
     from cvgnav import workflow
 
@@ -335,8 +343,17 @@ def _cmd_correct(args) -> int:
     workflow.check_choices(choices)
     names = dict(out=args.out, summary=args.summary, calibration=args.save_calibration, plots=args.plots)
     outputs = workflow.correction_outputs(args.log, calibration_in=args.calibration, force=args.force, **names)
+    columns = _column_map(args)
     with outputs:
-        correction = workflow.correct_path(args.log, choices, out=outputs.path(args.out), force=True)
+        out = outputs.path(args.out)
+        if columns is None:
+            correction = workflow.correct_path(args.log, choices, out=out, force=True)
+        elif args.stream:  # needs workflow.correct_path(columns=) passed on to the streamed reader
+            correction = workflow.correct_path(args.log, choices, out=out, force=True, columns=columns)
+        else:
+            from cvgnav.logio import read_log
+
+            correction = workflow.correct(read_log(args.log, columns=columns), choices)
         _warn(correction.warnings)
         written = workflow.write_correction(correction, outputs, **names)
     how = f", streamed in chunks of {args.chunk_rows} rows" if args.stream else ""
@@ -353,7 +370,7 @@ def _cmd_report(args) -> int:
     from cvgnav.report import build_report
 
     with OutputSet([args.out], force=args.force, protect=[args.log]) as outputs:
-        log = read_log(args.log)
+        log = read_log(args.log, columns=_column_map(args))
         build_report(log, bryan_factor=args.bryan_factor).save(outputs.path(args.out), force=True)
     print(f"wrote {args.out}")
     return 0
@@ -365,7 +382,7 @@ def _cmd_compare(args) -> int:
     from cvgnav.outputs import OutputSet
 
     with OutputSet([args.plot] if args.plot else [], force=args.force, protect=[args.log]) as outputs:
-        log = read_log(args.log)
+        log = read_log(args.log, columns=_column_map(args))
         comparison = compare_log(log, bryan_factor=args.bryan_factor, ekf_settings=_filter_settings(args.ekf))
         if args.plot:
             comparison.plot(outputs.path(args.plot), force=True)
@@ -459,6 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="rows per chunk with --stream (default 200000)",
     )
+    p.add_argument("--columns", metavar="MAP.toml", help="the log's column names and units (cvgnav.columns)")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     p.set_defaults(func=_cmd_correct)
 
@@ -467,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
     p.add_argument("--ekf", action="append", metavar="KEY=VALUE", help="a filter knob, as for 'correct'")
     p.add_argument("--plot", metavar="PNG", help="overlay plot (default: none)")
+    p.add_argument("--columns", metavar="MAP.toml", help="the log's column names and units (cvgnav.columns)")
     p.add_argument("--force", action="store_true", help="replace an existing plot")
     p.set_defaults(func=_cmd_compare)
 
@@ -474,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", metavar="LOG")
     p.add_argument("--out", required=True, metavar="REPORT.html")
     p.add_argument("--bryan-factor", type=_positive_float, metavar="K")
+    p.add_argument("--columns", metavar="MAP.toml", help="the log's column names and units (cvgnav.columns)")
     p.add_argument("--force", action="store_true", help="replace an existing report")
     p.set_defaults(func=_cmd_report)
 

@@ -25,6 +25,7 @@ wrapped angles unwrapped, a single glitch row skipped, timestamps made
 seconds, the rest refused; the same numbers whatever the chunk size. What
 was done is on :attr:`TurntableLog.repairs` (warning lines) and
 :attr:`TurntableLog.repair_counts`, or on the exhausted :class:`LogChunks`.
+Every reader takes ``columns=``, a :class:`cvgnav.columns.ColumnMap`: other names and units.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from cvgnav import validate
+from cvgnav.columns import ColumnMap
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.repair import LogRepairer, validate_chunk
@@ -276,10 +278,7 @@ class TurntableLog:
         )
 
 
-# --- reading -----------------------------------------------------------------
-
-
-_FROM_SIDECAR = object()
+_FROM_SIDECAR = object()  # --- reading: LogChunks, read_log ---
 
 
 class LogChunks:
@@ -301,6 +300,8 @@ class LogChunks:
         default the log's sidecar's, else the seed gyro's.
     block_rows : int, optional
         Rows per repair block, default :data:`cvgnav.repair.BLOCK_ROWS`.
+    columns : ColumnMap, optional
+        The log's names and units for the canonical columns (:mod:`cvgnav.columns`); default: canonical.
     """
 
     def __init__(
@@ -310,8 +311,9 @@ class LogChunks:
         *,
         params: GyroParameters | None | object = _FROM_SIDECAR,
         block_rows: int | None = None,
+        columns: ColumnMap | None = None,
     ):
-        self.path = Path(path)
+        self.path, self.columns = Path(path), columns
         self.kind = _kind(self.path)
         if not self.path.is_file():
             raise InputError(f"{self.path}: log file not found")
@@ -399,6 +401,7 @@ class LogChunks:
         first_row, last_time = 1, None
         for chunk in self._raw():
             self._duplicates([str(c) for c in chunk.columns])
+            chunk = chunk if self.columns is None else self.columns.apply(chunk, self.path, first_row)
             chunk = validate_chunk(chunk, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
             if len(chunk):
                 last_time = float(chunk["time_s"].iloc[-1])
@@ -421,7 +424,9 @@ class LogChunks:
             yield piece
 
 
-def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> LogChunks:
+def iter_log_chunks(
+    path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS, *, columns: ColumnMap | None = None
+) -> LogChunks:
     """Read, validate and repair a log chunk by chunk, in bounded memory.
 
     Parameters
@@ -430,16 +435,18 @@ def iter_log_chunks(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> L
         The log (CSV or Parquet).
     chunk_rows : int
         Rows per chunk.
+    columns : ColumnMap, optional
+        The log's names and units (:mod:`cvgnav.columns`); default: canonical.
 
     Returns
     -------
     LogChunks
         Chunks of ``chunk_rows`` repaired rows; its ``repairs`` are complete once it is exhausted.
     """
-    return LogChunks(path, chunk_rows)
+    return LogChunks(path, chunk_rows, columns=columns)
 
 
-def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
+def peek_log(path: str | Path, rows: int = 1000, *, columns: ColumnMap | None = None) -> TurntableLog:
     """The first rows of a log (validated, repaired) with its sidecar: its columns and Bryan factor, cheaply.
 
     Parameters
@@ -448,6 +455,8 @@ def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
         The log.
     rows : int
         How many rows to read (at least one repair block is read behind them).
+    columns : ColumnMap, optional
+        The log's names and units (:mod:`cvgnav.columns`); default: canonical.
 
     Returns
     -------
@@ -456,11 +465,13 @@ def peek_log(path: str | Path, rows: int = 1000) -> TurntableLog:
     """
     path = Path(path)
     params, settings = read_sidecar(path)
-    first = next(LogChunks(path, rows, params=params))
+    first = next(LogChunks(path, rows, params=params, columns=columns))
     return TurntableLog(frame=first.reset_index(drop=True), path=path, params=params, settings=settings)
 
 
-def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> bool:
+def has_reference_samples(
+    path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS, *, columns: ColumnMap | None = None
+) -> bool:
     """Whether any row of a log has a table angle (reads that column only).
 
     Parameters
@@ -469,28 +480,30 @@ def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS
         The log.
     chunk_rows : int
         Rows read at a time.
+    columns : ColumnMap, optional
+        The log's names (:mod:`cvgnav.columns`); default: canonical.
 
     Returns
     -------
     bool
     """
-    path = Path(path)
+    path, name = Path(path), "table_angle_deg" if columns is None else columns.source_column("table_angle_deg")
     try:
         if _kind(path) == "csv":
             header = pd.read_csv(path, nrows=0).columns
-            if "table_angle_deg" not in header:
+            if name not in header:
                 return False
-            chunks = pd.read_csv(path, usecols=["table_angle_deg"], chunksize=chunk_rows)
-            return any(pd.to_numeric(c["table_angle_deg"], errors="coerce").notna().any() for c in chunks)
+            chunks = pd.read_csv(path, usecols=[name], chunksize=chunk_rows)
+            return any(pd.to_numeric(c[name], errors="coerce").notna().any() for c in chunks)
         import pyarrow.parquet as pq
 
         pf = pq.ParquetFile(path, page_checksum_verification=True)
-        if "table_angle_deg" not in pf.schema_arrow.names:
+        if name not in pf.schema_arrow.names:
             return False
         return any(
             b.column(0).null_count < b.num_rows
             and np.isfinite(b.column(0).to_numpy(zero_copy_only=False).astype(float)).any()
-            for b in pf.iter_batches(batch_size=chunk_rows, columns=["table_angle_deg"])
+            for b in pf.iter_batches(batch_size=chunk_rows, columns=[name])
         )
     except InputError:
         raise
@@ -498,7 +511,7 @@ def has_reference_samples(path: str | Path, chunk_rows: int = DEFAULT_CHUNK_ROWS
         raise InputError(f"{path}: cannot read: {str(exc).splitlines()[0]}") from None
 
 
-def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
+def read_log(path: str | Path, *, sidecar: bool = True, columns: ColumnMap | None = None) -> TurntableLog:
     """Read, validate and repair a turntable log (CSV or Parquet).
 
     Parameters
@@ -508,6 +521,8 @@ def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
     sidecar : bool
         Also attach the simulator's ``.sim.json`` (read now) and truth file
         (read on first use of ``log.truth``) when present (:func:`find_sidecars`).
+    columns : ColumnMap, optional
+        The log's names and units for the canonical columns (:mod:`cvgnav.columns`); default: canonical.
 
     Returns
     -------
@@ -526,7 +541,7 @@ def read_log(path: str | Path, *, sidecar: bool = True) -> TurntableLog:
         meta_path, truth_path = find_sidecars(path)
         if meta_path is not None:
             params, settings = _read_meta(meta_path)
-    chunks = LogChunks(path, DEFAULT_CHUNK_ROWS, params=params)
+    chunks = LogChunks(path, DEFAULT_CHUNK_ROWS, params=params, columns=columns)
     frames = list(chunks)
     frame = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0].reset_index(drop=True)
     if len(frame) < 2:
@@ -579,17 +594,6 @@ def _read_table(path: Path) -> pd.DataFrame:
         raise InputError(f"{path}: cannot read: {str(exc).splitlines()[0]}") from None
 
 
-# --- writing -----------------------------------------------------------------
-
-
 # The writing half lives in cvgnav.outputs; these names stay importable from here for existing callers.
-from cvgnav.outputs import (  # noqa: E402, F401
-    WRITE_CHUNK_ROWS,
-    TableWriter,
-    _atomic_write,
-    _ordinary_permissions,
-    check_writable,
-    write_json,
-    write_log,
-    write_table,
-)
+from cvgnav.outputs import WRITE_CHUNK_ROWS, TableWriter, _atomic_write, _ordinary_permissions  # noqa: E402, F401, I001
+from cvgnav.outputs import check_writable, write_json, write_log, write_table  # noqa: E402, F401, I001
