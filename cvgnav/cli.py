@@ -392,6 +392,18 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_calibration_export(args) -> int:
+    from cvgnav.calibration import Calibration
+    from cvgnav.firmware import c_header
+    from cvgnav.outputs import OutputSet
+
+    text = c_header(Calibration.load(args.calibration), source=str(args.calibration))
+    with OutputSet([args.out], force=args.force, protect=[args.calibration]) as outputs:
+        outputs.path(args.out).write_text(text, encoding="utf-8")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``cvgnav`` argument parser with every subcommand (DESIGN 5.2).
 
@@ -496,6 +508,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--columns", metavar="MAP.toml", help="the log's column names and units (cvgnav.columns)")
     p.add_argument("--force", action="store_true", help="replace an existing report")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("calibration", help="work with a saved calibration (export it for firmware)")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser, required=True)
+    p = actions.add_parser("export", help="write a calibration as a C header (constants, covariance, drift model)")
+    p.add_argument("calibration", metavar="CAL.json", help="a calibration saved by correct --save-calibration")
+    p.add_argument("--out", required=True, metavar="CAL.h", help="the C header to write")
+    p.add_argument("--force", action="store_true", help="replace an existing header")
+    p.set_defaults(func=_cmd_calibration_export)
 
     p = sub.add_parser("params", help="show the seed gyro (or a TOML file) and derived quantities")
     p.add_argument("--params", type=Path, metavar="GYRO.toml")
