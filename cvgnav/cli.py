@@ -346,14 +346,7 @@ def _cmd_correct(args) -> int:
     columns = _column_map(args)
     with outputs:
         out = outputs.path(args.out)
-        if columns is None:
-            correction = workflow.correct_path(args.log, choices, out=out, force=True)
-        elif args.stream:  # needs workflow.correct_path(columns=) passed on to the streamed reader
-            correction = workflow.correct_path(args.log, choices, out=out, force=True, columns=columns)
-        else:
-            from cvgnav.logio import read_log
-
-            correction = workflow.correct(read_log(args.log, columns=columns), choices)
+        correction = workflow.correct_path(args.log, choices, out=out, force=True, columns=columns)
         _warn(correction.warnings)
         written = workflow.write_correction(correction, outputs, **names)
     how = f", streamed in chunks of {args.chunk_rows} rows" if args.stream else ""

@@ -46,6 +46,7 @@ import pandas as pd
 
 from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
+from cvgnav.columns import ColumnMap
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
@@ -214,6 +215,7 @@ def correct_stream(
     chunk_rows: int = 200_000,
     force: bool = False,
     progress: bool = True,
+    columns: ColumnMap | None = None,
 ) -> StreamResult:
     """Correct a log with the EKF chunk by chunk, writing ``out`` as it goes.
 
@@ -242,6 +244,8 @@ def correct_stream(
         Replace an existing ``out``.
     progress : bool
         Show a progress bar (on a terminal).
+    columns : ColumnMap, optional
+        The log's own column names and units (:mod:`cvgnav.columns`).
 
     Returns
     -------
@@ -258,9 +262,9 @@ def correct_stream(
         from tqdm import tqdm
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
-    run = _Stream(bryan_factor, settings, prior, calibration, inflation)
+    run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
     with TableWriter(out, force=force) as writer:
-        chunks = iter_log_chunks(path, chunk_rows)
+        chunks = iter_log_chunks(path, chunk_rows, columns=columns)
         for chunk in chunks:
             log = TurntableLog(frame=chunk, path=path, params=params)
             if run.setup is None:
@@ -284,9 +288,9 @@ def correct_stream(
 class _Stream:
     """The streamed filter's state between chunks: setup, buffered prefix, carried state, counts."""
 
-    def __init__(self, bryan_factor, settings, prior, calibration, inflation):
+    def __init__(self, bryan_factor, settings, prior, calibration, inflation, columns=None):
         self.bryan_factor, self.settings, self.prior = bryan_factor, settings, prior
-        self.calibration, self.inflation = calibration, inflation
+        self.calibration, self.inflation, self.columns = calibration, inflation, columns
         self.setup = self.state = self.last = self.source = self.selection = None
         self.k = None
         self.pattern_angle_logged = True
@@ -304,7 +308,7 @@ class _Stream:
         k = validate.bryan_factor(self.bryan_factor) if self.bryan_factor is not None else log.bryan_factor()
         if self.calibration is not None:
             self.calibration.check_fits(log, k)
-            has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path)
+            has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path, columns=self.columns)
             self.settings, self.prior = filter_prior(
                 self.calibration, self.settings, has_reference=has_reference, inflation=self.inflation
             )

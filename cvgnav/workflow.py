@@ -35,6 +35,7 @@ from cvgnav.params import SEED_GYRO
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.calibration import Calibration
+    from cvgnav.columns import ColumnMap
     from cvgnav.ekf import EkfSettings
     from cvgnav.logio import TurntableLog
     from cvgnav.outputs import OutputSet
@@ -241,7 +242,12 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
 
 
 def correct_path(
-    path: str | Path, choices: Choices, *, out: str | Path | None = None, force: bool = False
+    path: str | Path,
+    choices: Choices,
+    *,
+    out: str | Path | None = None,
+    force: bool = False,
+    columns: ColumnMap | None = None,
 ) -> Correction:
     """Correct a log file: whole, or streamed chunk by chunk into ``out``.
 
@@ -255,6 +261,8 @@ def correct_path(
         Where a streamed run writes its corrected table (required with ``choices.stream``).
     force : bool
         Replace an existing ``out`` (streamed run).
+    columns : ColumnMap, optional
+        The log's own column names and units (:mod:`cvgnav.columns`).
 
     Returns
     -------
@@ -265,14 +273,14 @@ def correct_path(
 
     check_choices(choices)
     if not choices.stream:
-        return correct(read_log(path), choices)
+        return correct(read_log(path, columns=columns), choices)
     if out is None:
         raise InputError("a streamed correction needs an output path")
     from cvgnav.stream import correct_stream
 
     # one pass over the file: the stream checks the calibration against the log and refuses a
     # log without reference (and without calibration) at the end of the pass, with nothing kept
-    k, k_source = resolve_bryan_factor(peek_log(path, rows=1), choices.bryan_factor)
+    k, k_source = resolve_bryan_factor(peek_log(path, rows=1, columns=columns), choices.bryan_factor)
     result = correct_stream(
         path,
         out,
@@ -282,6 +290,7 @@ def correct_path(
         inflation=choices.calibration_inflation,
         chunk_rows=choices.chunk_rows,
         force=force,
+        columns=columns,
     )
     calibration = result.calibration() if choices.save_calibration else None
     return Correction(

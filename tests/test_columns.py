@@ -159,9 +159,6 @@ def test_correct_with_columns_matches_original(logs):
     np.testing.assert_allclose(table_b["corrected_angle_deg"], table_a["corrected_angle_deg"], rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError, reason="needs workflow.correct_path(columns=) and stream.correct_stream(columns=)"
-)
 def test_correct_stream_with_columns_matches_original(logs):
     folder, original, mapped, _ = logs
     a, _ = _summary(folder, original, "sa", "--stream", "--chunk-rows", "500")
