@@ -82,20 +82,51 @@ KNOWN_BUGS = {
     "irregular-sigma": dict(
         reason="cvgnav/ekf.py: the filter setup estimates the readout noise with estimate_readout_noise(gyro_angle) "
         "without the sample times, so on irregular sampling (here 50 % of the rows kept at random) sigma comes "
-        "out about 2.5x too large (RMS error/sigma 0.3, mean NIS 0.15), silently",
+        "out 2.5x too large (RMS error/sigma 0.38 where 1 is honest; mean NIS 0.15 on a 20 s log), silently",
         argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json"],
         ops=[("subsample", 0.5, 0)],
     ),
     "calibration-contradicts-reference": dict(
         reason="cvgnav/calibration.py, cvgnav/ekf.py: a calibration whose numbers are wrong but plausible (here "
         "Delta(1/tau) cos 0.5 1/s with its saved sigma of 1e-4), refined on a log with reference, gives exit 0 "
-        "with a corrected RMS 80x the clean log's (7 deg, error/sigma 90): the filter says its model does not "
+        "with a corrected RMS 140x the clean log's (12 deg against 0.084): the filter says its model does not "
         "describe the log, yet the answer is written; the reference should win (the prior inflated or the "
         "calibration refused when its innovations contradict it)",
         argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json", "--calibration", "CAL"],
         calibration=[("estimate", 0, 0.5)],
     ),
+    "calibration-numbers-unchecked": dict(
+        reason="cvgnav/calibration.py (and cvgnav/stream.py): a calibration's estimate and covariance are not "
+        "range-checked when it is loaded; with Delta(1/tau) cos = 1e300 'correct --stream' on a log without "
+        "reference exits 0 and writes NaN sigmas (the streamed table is not checked before it is written), and "
+        "the whole-log run is refused only by the numerical-failure guard, not by a line naming the calibration",
+        argv=[
+            "correct",
+            "LOG",
+            "--method",
+            "ekf",
+            "--stream",
+            "--out",
+            "o.csv",
+            "--summary",
+            "s.json",
+            "--calibration",
+            "CAL",
+        ],  # fmt: skip
+        base="noref",
+        calibration=[("estimate", 0, 1e300)],
+    ),
+    "short-log-ekf-refused": dict(
+        reason="cvgnav/ekf_model.py, cvgnav/model_selection.py (HEAD 39d217a): on a clean 1.5-2 s log at a "
+        "constant rate (cvgnav simulate --duration 2) 'correct --method ekf' with default settings exits 2 with "
+        "'EKF settings estimate_pickoff_error and estimate_bryan_factor_error cannot be used together', options "
+        "the user never set: the automatic model choice picks both",
+        argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json"],
+        base="constant",
+        succeeds=True,
+    ),
 }
+SHORT_LOG_EKF = "cannot be used together"  # the message of "short-log-ekf-refused"
 
 
 def _float(text: str) -> float | None:
@@ -121,6 +152,7 @@ class Base:
 
 _BASES: dict[str, Base] = {}
 _CLEAN: dict[tuple, float] = {}
+_CLEAN_ERRORS: dict[tuple, str] = {}  # what the last clean run of each (name, method, options) printed
 
 
 def base(name: str) -> Base:
@@ -140,20 +172,30 @@ def base(name: str) -> Base:
     return _BASES[name]
 
 
-def clean_rms(folder: Path, name: str, method: str, extra: tuple[str, ...], capsys) -> float | None:
-    """The corrected RMS against truth of the clean log with the same method and options (None: refused)."""
+def clean_rms(folder: Path, name: str, method: str, extra: tuple[str, ...], capsys, rows=None) -> float | None:
+    """The corrected RMS against truth of the clean log with the same method and options (None: refused).
+
+    ``rows``: the original rows a corrupted log still holds (gaps, subsampling), so that lost information
+    is not counted against the repair; the whole clean log (cached) by default.
+    """
+    b = base(name)
+    rows = None if rows is None or len(rows) == len(b.frame) else rows
     key = (name, method, extra)
-    if key not in _CLEAN:
+    if rows is not None or key not in _CLEAN:
         work = Path(tempfile.mkdtemp(prefix="clean-", dir=folder))
         log = work / "run.csv"
-        b = base(name)
-        b.frame.to_csv(log, index=False)
+        frame = b.frame if rows is None else b.frame.loc[rows]
+        frame.to_csv(log, index=False)
         sidecar_paths(log)[0].write_text(json.dumps(b.sidecar))
         outcome = run(["correct", str(log), "--method", method, "--out", str(work / "o.csv"), "--summary",
                        str(work / "s.json"), *extra], capsys)  # fmt: skip
         assert outcome.code in (0, 2), outcome.err
-        _CLEAN[key] = score(pd.read_csv(work / "o.csv"), b.truth, Case(frame=b.frame))[0] if not outcome.code else None
+        rms = score(pd.read_csv(work / "o.csv"), b.truth, Case(frame=frame))[0] if not outcome.code else None
+        _CLEAN_ERRORS[key] = outcome.err
         shutil.rmtree(work)
+        if rows is not None:
+            return rms
+        _CLEAN[key] = rms
     return _CLEAN[key]
 
 
@@ -236,7 +278,7 @@ def _finite_frame(frame: pd.DataFrame, where: str) -> None:
 
 def check_finite_file(path: Path) -> None:
     """No NaN or inf in an output file (absent values only where the schema has them)."""
-    suffix = path.suffix.lower()
+    suffix = ".json" if path.read_bytes()[:1] == b"{" else path.suffix.lower()  # a calibration named x.csv
     if suffix == ".csv":
         _finite_frame(pd.read_csv(path), str(path))
     elif suffix in (".parquet", ".pq"):
@@ -250,6 +292,15 @@ def check_finite_file(path: Path) -> None:
         assert not re.search(r"(?<![\w-])(nan|-?inf(inity)?)(?![\w-])", text, re.I), f"{path}: non-finite value"
     else:
         assert suffix in (".png", ".svg"), f"unexpected output {path}"
+
+
+def finite_file(path: Path) -> bool:
+    """Whether an output file passes :func:`check_finite_file`."""
+    try:
+        check_finite_file(path)
+    except AssertionError:
+        return False
+    return True
 
 
 def check_rule(outcome: Outcome, folder: Path, before: dict, *, expect=(), replaceable=()) -> bool:
@@ -557,8 +608,12 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
         return
     fuzz_examples.append("logs:exit 0")
     if case.truth_kept and k_true and (method != "batch" or name in CONSTANT_BASES):
-        clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys)
-        assert clean is not None or BASES[name][3] == "none", f"the clean {name} log was refused with {method}"
+        rows = np.unique(case.frame.index)  # the rows gaps and subsampling left: their information is lost
+        clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys, rows)
+        if clean is None and SHORT_LOG_EKF in _CLEAN_ERRORS[(name, method, extra)]:
+            fuzz_examples.append("logs:known bug short-log-ekf-refused")
+        else:
+            assert clean is not None or BASES[name][3] == "none" or len(rows) < len(b.frame), f"clean {name} refused"
         if clean is not None:  # a log without reference that gained some: no clean answer to hold it to
             fuzz_examples.append("logs:scored against truth")
             irregular = method == "ekf" and any(op[0] == "subsample" for op in ops)
@@ -744,11 +799,11 @@ _CALIBRATIONS: dict[str, dict] = {}
 
 
 def calibration(method: str, folder: Path, capsys) -> dict:
-    """A valid calibration saved by ``correct --save-calibration`` on the clean constant-rate log (made once)."""
+    """A valid calibration saved by ``correct --save-calibration`` on the clean varying-rate log (made once)."""
     if method not in _CALIBRATIONS:
         work = Path(tempfile.mkdtemp(prefix="cal-", dir=folder))
         log = work / "run.csv"
-        base("constant").frame.to_csv(log, index=False)
+        base("sine").frame.to_csv(log, index=False)
         argv = ["correct", str(log), "--method", method, "--out", str(work / "o.csv"), "--summary",
                 str(work / "s.json"), "--save-calibration", str(work / "cal.json")]  # fmt: skip
         assert run(argv, capsys).code == 0
@@ -803,11 +858,11 @@ def edit_calibration(data: dict, edits: list) -> tuple[str, bool]:
         elif kind == "shape" and all(isinstance(data.get(k), list) for k in ("states", "estimate", "covariance")):
             if edit[1] == "drop_state":
                 data["states"], data["estimate"] = data["states"][:-1], data["estimate"][:-1]
-                data["covariance"] = [row[:-1] for row in data["covariance"][:-1]]
+                data["covariance"] = [row[:-1] if isinstance(row, list) else row for row in data["covariance"][:-1]]
             elif edit[1] == "add_state":
                 data["states"].append("bogus")
                 data["estimate"].append(0.0)
-            elif edit[1] == "asymmetric" and len(data["covariance"]) > 1:
+            elif edit[1] == "asymmetric" and len(data["covariance"]) > 1 and isinstance(data["covariance"][0], list):
                 data["covariance"][0][1] = -1.0
             else:
                 data["covariance"] = [0.0] * len(data["estimate"])
@@ -819,7 +874,7 @@ def edit_calibration(data: dict, edits: list) -> tuple[str, bool]:
 @given(
     method=st.sampled_from(["ekf", "lsq"]),
     run_method=st.sampled_from(["ekf", "ekf", "lsq", "batch"]),
-    name=st.sampled_from(["noref", "noref", "constant"]),
+    name=st.sampled_from(["noref", "noref", "sine"]),
     edits=CAL_EDITS,
     inflation=st.sampled_from([None, None, "2", "1e-300", "1e200", "nan", "0"]),
     option=st.sampled_from(
@@ -841,12 +896,15 @@ def test_calibration_files(tmp_path_factory, capsys, fuzz_examples, method, run_
     argv += ["--calibration-inflation", inflation] if inflation else []
     before = snapshot(folder)
     outcome = run(argv, capsys)
+    if not kept and "--stream" in option and not (outcome.code or finite_file(out)):
+        fuzz_examples.append("calibrations:known bug calibration-numbers-unchecked")
+        return
     if not check_rule(outcome, folder, before, expect=(out, summary)):
         fuzz_examples.append("calibrations:refused")
         return
     fuzz_examples.append("calibrations:exit 0")
-    clean = clean_rms(tmp_path_factory.getbasetemp(), "constant", "ekf", (), capsys)
-    if (kept and inflation in (None, "2")) or (name == "constant" and run_method == "ekf"):
+    clean = clean_rms(tmp_path_factory.getbasetemp(), "sine", "ekf", (), capsys)
+    if (kept and inflation in (None, "2")) or (name == "sine" and run_method == "ekf"):
         # a true calibration, or any the filter refined on reference samples: the answer must hold
         contradicted = not kept and "does not describe this log" in outcome.err
         fuzz_examples.append(
@@ -980,7 +1038,7 @@ def test_reports_and_figures(tmp_path_factory, capsys, fuzz_examples, name, ops,
 def test_known_bugs(tmp_path, tmp_path_factory, capsys, key):
     """Each fault the fuzz steps around, reproduced: it breaks the rule (xfail until it is fixed)."""
     bug = KNOWN_BUGS[key]
-    b = base("constant")
+    b = base(bug.get("base", "sine"))
     case = Case(frame=b.frame.copy())
     for op in bug.get("ops", ()):
         apply_op(case, op)
@@ -997,8 +1055,10 @@ def test_known_bugs(tmp_path, tmp_path_factory, capsys, key):
         warnings.simplefilter("always")
         warnings.showwarning = lambda *args, **kwargs: sys.stderr.write(warnings.formatwarning(*args[:4]))
         outcome = run(argv, capsys)
-    if check_rule(outcome, tmp_path, before) and argv[0] == "correct":
-        clean = clean_rms(tmp_path, "constant", argv[argv.index("--method") + 1], (), capsys)
+    ok = check_rule(outcome, tmp_path, before)
+    assert ok or not bug.get("succeeds"), f"a clean log was refused: {outcome.err}"
+    if ok and argv[0] == "correct":
+        clean = clean_rms(tmp_path, bug.get("base", "sine"), argv[argv.index("--method") + 1], (), capsys)
         check_accuracy(read_output(tmp_path / "o.csv"), b.truth, case, clean)
 
 
@@ -1017,7 +1077,7 @@ CORRECT = ["correct", "LOG", "--out", "o.csv", "--summary", "s.json", "--method"
     ],
 )
 def test_as_real_processes(tmp_path, argv, ops):
-    b = base("constant")
+    b = base("sine")
     case = Case(frame=b.frame.copy())
     for op in ops:
         apply_op(case, op)
@@ -1032,5 +1092,5 @@ def test_as_real_processes(tmp_path, argv, ops):
     if ok and case.truth_kept and argv[0] == "correct":
         out = next(p for p in tmp_path.iterdir() if p.name.startswith("o."))
         check_accuracy(
-            read_output(out), b.truth, case, clean_rms(tmp_path, "constant", argv[argv.index("--method") + 1], (), None)
+            read_output(out), b.truth, case, clean_rms(tmp_path, "sine", argv[argv.index("--method") + 1], (), None)
         )
