@@ -30,6 +30,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition, is_dropout, rate_after_gap, rate_before_gap
 from cvgnav.ekf_measure import (
     innovation,
     innovation_gate,
@@ -72,7 +73,19 @@ __all__ = [
 
 KernelCarry = namedtuple(
     "KernelCarry",
-    ("time", "pattern_angle", "lock_in_block_time", "lock_in_block_angle", "lock_in_block_rate", "gate_run"),
+    (
+        "time",
+        "pattern_angle",
+        "rate_anchor_time",
+        "rate_anchor_angle",
+        "rate_block_time",
+        "rate_block_angle",
+        "last_step",
+        "lock_in_block_time",
+        "lock_in_block_angle",
+        "lock_in_block_rate",
+        "gate_run",
+    ),
 )
 KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
 
@@ -195,6 +208,8 @@ def run_kernel(
     carry: KernelCarry,
     store_full: bool,
     out: KernelOutputs,
+    next_t: np.ndarray,
+    next_theta: np.ndarray,
 ) -> KernelCarry:
     """Filter a chunk of samples (compiled); ``x``, ``P`` and ``out`` are written in place.
 
@@ -217,6 +232,9 @@ def run_kernel(
         Fill the :data:`FULL_RUN_FIELDS` of ``out``.
     out : KernelOutputs
         The output arrays (:func:`allocate_outputs`).
+    next_t, next_theta : ndarray, shape (M,)
+        Samples after the chunk, s and rad (possibly none), for the rate
+        after a dropout that ends near the chunk's end (:mod:`cvgnav.ekf_bridge`).
 
     Returns
     -------
@@ -246,6 +264,9 @@ def run_kernel(
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     t_prev = carry.time
     theta_prev = carry.pattern_angle
+    anchor_t, anchor_a = carry.rate_anchor_time, carry.rate_anchor_angle
+    block_t, block_a = carry.rate_block_time, carry.rate_block_angle
+    last_step = carry.last_step
     block_time = carry.lock_in_block_time
     block_angle = carry.lock_in_block_angle
     block_rate = carry.lock_in_block_rate
@@ -264,9 +285,20 @@ def run_kernel(
     for i in range(N):
         if not math.isnan(t_prev):
             dt = t[i] - t_prev
-            xn = transition(x, dt, theta_prev, theta[i], const, ix, F, G)
-            transition_noise(dt, G, const, ix, psd, Q)
-            # P = F P F^T + Q
+            dropout = is_dropout(dt, last_step, const.bridge_gap)
+            last_step = dt
+            if dropout:
+                rate0, lag0 = rate_before_gap(t_prev, theta_prev, anchor_t, anchor_a, block_t, block_a)
+                rate1, lag1 = rate_after_gap(i, t, theta, const.bridge_gap, next_t, next_theta)
+                xn = bridge_transition(x, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
+                anchor_t, anchor_a, block_t, block_a = np.nan, np.nan, t[i], theta[i]
+            else:
+                xn = transition(x, dt, theta_prev, theta[i], const, ix, F, G)
+                transition_noise(dt, G, const, ix, psd, Q)
+                anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
+                    t[i], theta[i], anchor_t, anchor_a, block_t, block_a
+                )
+            # P = F P F^T + Q, written out: as a call (ekf_process.sandwich) the kernel ran 30 % slower
             for a in range(n):
                 for b in range(n):
                     acc = 0.0
@@ -287,6 +319,9 @@ def run_kernel(
             block_time = t[i]
             block_angle = gyro[i]
             block_rate = np.nan
+            anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
+                t[i], theta[i], anchor_t, anchor_a, block_t, block_a
+            )
             for a in range(n):
                 for b in range(n):
                     F[a, b] = 1.0 if a == b else 0.0
@@ -356,6 +391,11 @@ def run_kernel(
     return KernelCarry(
         time=t_prev,
         pattern_angle=theta_prev,
+        rate_anchor_time=anchor_t,
+        rate_anchor_angle=anchor_a,
+        rate_block_time=block_t,
+        rate_block_angle=block_a,
+        last_step=last_step,
         lock_in_block_time=block_time,
         lock_in_block_angle=block_angle,
         lock_in_block_rate=block_rate,

@@ -27,7 +27,15 @@ import numpy as np
 from scipy.stats import chi2
 
 from cvgnav import validate
-from cvgnav.ekf_states import ANGLE_ERROR_INDEX, STATE_NAMES, STATES, StateIndex, StateSpec, active_states
+from cvgnav.ekf_states import (
+    ANGLE_ERROR_INDEX,
+    EXCLUSIVE_OPTIONS,
+    STATE_NAMES,
+    STATES,
+    StateIndex,
+    StateSpec,
+    active_states,
+)
 from cvgnav.errors import InputError
 from cvgnav.units import DEG
 
@@ -50,18 +58,6 @@ __all__ = [
 
 
 # --- the knobs -------------------------------------------------------------------------------
-EXCLUSIVE_OPTIONS = (("estimate_pickoff_error", "estimate_bryan_factor_error"),)
-"""Option knobs that cannot be on together (the filter diverges: docs/ekf.md, new states).
-
-With the pickoff error on, (c, s) and (p_c, p_s) are one 2-theta sinusoid
-until the rate varies, so (c, s) wander along that direction; epsilon's
-Jacobian is proportional to (c, s) and is then linearised about wrong
-values: measured on 60 s logs with reference 0-20 s and 40-50 s, 3.9x the
-noise floor and 25 % of samples inside 1 sigma at a constant rate, 1.3x on
-a sine, 1.8x on steps (each alone, and with the other optional states: 1.00-1.02x).
-"""
-
-
 @dataclass(frozen=True)
 class EkfSettings:
     """Tuning knobs of the filter, in user units (deg, deg/h, 1/s, s).
@@ -130,6 +126,14 @@ class EkfSettings:
         integrated: the indicated angle carries (p_c sin 2 theta - p_s cos 2 theta)/k).
     pickoff_error_prior_sigma : float
         Prior 1 sigma of p_c and p_s (dimensionless, delta/2).
+    bridge_gap_s : float
+        A step longer than this (s) is a dropout: it is bridged along a path
+        through the rates at both edges, with process noise for what stays
+        unknown (:mod:`cvgnav.ekf_bridge`). 0: never.
+    bridge_uncertainty : float
+        The part of the periodic drift's amplitude times the gap that a
+        bridge leaves unknown, 1 sigma (plus the part of the rate change
+        across the gap, module notes); dimensionless.
     """
 
     readout_noise_deg: float | None = None
@@ -153,6 +157,8 @@ class EkfSettings:
     scale_factor_error_walk_per_rt_h: float = 0.0
     estimate_pickoff_error: bool = False
     pickoff_error_prior_sigma: float = 0.01
+    bridge_gap_s: float = 0.25
+    bridge_uncertainty: float = 0.02
 
     def __post_init__(self):
         if not (isinstance(self.model, str) and self.model.strip()):
@@ -256,6 +262,8 @@ KernelConstants = namedtuple(
         "lock_in_margin",
         "gate_threshold",
         "gate_max_consecutive",
+        "bridge_gap",
+        "bridge_uncertainty",
     ),
 )
 KernelConstants.__doc__ = """The scalar model constants the compiled kernel reads, by name.
@@ -266,7 +274,8 @@ bryan_factor k; measurement_variance R (rad^2); readout_variance sigma_r^2 (rad^
 theta_noise sigma_theta = k sigma_r (rad);
 theta_origin (rad); lock_in_window (s); lock_in_margin (1); gate_threshold, the
 innovation gate on y^2/S (1; inf: no gate); gate_max_consecutive, the gated run
-after which the gate opens (samples).
+after which the gate opens (samples); bridge_gap, the step beyond which a dropout is
+bridged (s; inf: never); bridge_uncertainty (1).
 """
 
 
@@ -300,6 +309,10 @@ class EkfModel:
         A reference sample with y^2/S above it is gated (not used); inf: no gate.
     gate_max_consecutive : float
         The gate opens after this many consecutive gated reference samples.
+    bridge_gap : float
+        Steps longer than this are bridged dropouts, s (inf: never).
+    bridge_uncertainty : float
+        The bridge's unknown part (:class:`EkfSettings`).
     """
 
     bryan_factor: float
@@ -313,6 +326,8 @@ class EkfModel:
     theta_origin: float = 0.0
     gate_threshold: float = math.inf
     gate_max_consecutive: float = 10.0
+    bridge_gap: float = 0.25
+    bridge_uncertainty: float = 0.02
 
     @classmethod
     def from_settings(
@@ -351,6 +366,8 @@ class EkfModel:
             theta_origin=float(theta_origin),
             gate_threshold=settings.gate_threshold,
             gate_max_consecutive=float(settings.gate_max_consecutive),
+            bridge_gap=settings.bridge_gap_s if settings.bridge_gap_s > 0 else math.inf,
+            bridge_uncertainty=settings.bridge_uncertainty,
         )
 
     @property
@@ -409,6 +426,8 @@ class EkfModel:
             lock_in_margin=self.lock_in_margin,
             gate_threshold=self.gate_threshold,
             gate_max_consecutive=self.gate_max_consecutive,
+            bridge_gap=self.bridge_gap,
+            bridge_uncertainty=self.bridge_uncertainty,
         )
         return StateIndex(**{name: self.index(name) for name in STATE_NAMES}), constants, psd
 

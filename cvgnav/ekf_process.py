@@ -47,6 +47,11 @@ Jacobians
     in the state and the EKF is exact). :func:`process_jacobian` gives them;
     ``tests/test_ekf.py`` checks them against finite differences.
 
+Dropout bridge
+    A step longer than ``bridge_gap_s`` is bridged instead
+    (:mod:`cvgnav.ekf_bridge`); :func:`linearize` and :func:`predict` take
+    its edge rates.
+
 The compiled functions address the state through
 :class:`cvgnav.ekf_model.StateIndex` and the model's scalars through
 :class:`cvgnav.ekf_model.KernelConstants`, both generated from the state
@@ -62,7 +67,16 @@ from numba import njit
 
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
 
-__all__ = ["transition", "transition_noise", "linearize", "process", "process_jacobian", "process_noise", "predict"]
+__all__ = [
+    "transition",
+    "transition_noise",
+    "sandwich",
+    "linearize",
+    "process",
+    "process_jacobian",
+    "process_noise",
+    "predict",
+]
 
 
 # --- per-step mathematics (compiled; callable from Python too) ---------------
@@ -213,6 +227,32 @@ def transition_noise(
 
 
 @njit(cache=True)
+def sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """Compute out = F P F^T + Q, compiled (``tmp``: (n, n) scratch; ``out`` may not be ``P``).
+
+    Parameters
+    ----------
+    F, P, Q : ndarray, shape (n, n)
+        Transition, covariance and the noise to add.
+    tmp, out : ndarray, shape (n, n)
+        Scratch and the result, overwritten.
+    """
+    n = P.shape[0]
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += F[a, c] * P[c, b]
+            tmp[a, b] = acc
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += tmp[a, c] * F[b, c]
+            out[a, b] = acc + Q[a, b]
+
+
+@njit(cache=True)
 def _linearize(x, dt, theta0, theta1, const, ix, psd, F, G, Q):
     """f(x), with F, G and Q written, in one compiled call (the per-step python paths)."""
     f = transition(x, dt, theta0, theta1, const, ix, F, G)
@@ -221,7 +261,13 @@ def _linearize(x, dt, theta0, theta1, const, ix, psd, F, G, Q):
 
 
 def linearize(
-    x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+    x: np.ndarray,
+    *,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    model: EkfModel,
+    edges: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Everything a prediction needs of one step, in one evaluation (module notes).
 
@@ -235,6 +281,11 @@ def linearize(
         Measured pattern angle at the start and end of the step, rad.
     model : EkfModel
         The filter's model.
+    edges : (float, float, float, float), optional
+        (rate0, lag0, rate1, lag1): the pattern-angle rates at the edges of a
+        dropout and how far from them they were measured (rad/s, s; NaN when
+        not known): the step is then bridged
+        (:func:`cvgnav.ekf_bridge.bridge_transition`).
 
     Returns
     -------
@@ -252,19 +303,36 @@ def linearize(
     G = np.empty(2)
     Q = np.empty((n, n))
     const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
-    f = _linearize(np.asarray(x, float), float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
+    x = np.asarray(x, float)
+    if edges is None:
+        f = _linearize(x, float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
+    else:
+        from cvgnav.ekf_bridge import bridge_transition  # the bridge builds on this module
+
+        rate0, lag0, rate1, lag1 = (float(v) for v in edges)
+        f = bridge_transition(
+            x, float(dt), float(theta0), float(theta1), rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
+        )
     return f, F, G, Q
 
 
-def process(x: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel) -> np.ndarray:
+def process(
+    x: np.ndarray,
+    *,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    model: EkfModel,
+    edges: tuple[float, float, float, float] | None = None,
+) -> np.ndarray:
     """The process function f(x) of one step, shape (n,): :func:`linearize`'s ``f``.
 
     Parameters
     ----------
-    x, dt, theta0, theta1, model
+    x, dt, theta0, theta1, model, edges
         As in :func:`linearize`.
     """
-    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)[0]
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges)[0]
 
 
 def process_jacobian(
@@ -292,7 +360,14 @@ def process_noise(x: np.ndarray, *, dt: float, theta0: float, theta1: float, mod
 
 
 def predict(
-    x: np.ndarray, P: np.ndarray, *, dt: float, theta0: float, theta1: float, model: EkfModel
+    x: np.ndarray,
+    P: np.ndarray,
+    *,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    model: EkfModel,
+    edges: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
 
@@ -300,7 +375,7 @@ def predict(
     ----------
     x, P : ndarray, shapes (n,) and (n, n)
         Posterior state (SI) and covariance at the start of the step.
-    dt, theta0, theta1, model
+    dt, theta0, theta1, model, edges
         As in :func:`linearize`.
 
     Returns
@@ -308,5 +383,5 @@ def predict(
     x, P : ndarray, shapes (n,) and (n, n)
         Prior at the end of the step.
     """
-    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model)
+    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges)
     return x1, F @ P @ F.T + Q

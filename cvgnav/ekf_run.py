@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cvgnav.ekf_bridge import advance_rate_anchors, is_dropout, rate_after_gap, rate_before_gap
 from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import (
@@ -60,6 +61,10 @@ __all__ = [
 
 
 # --- filter state and results -----------------------------------------------------
+ANCHOR_FIELDS = ("rate_anchor_time", "rate_anchor_angle", "rate_block_time", "rate_block_angle")
+"""The :class:`FilterState` fields of the dropout bridge's rate anchors, in their order."""
+
+
 @dataclass(frozen=True, eq=False)
 class FilterState:
     """Everything the filter carries from one sample to the next (SI).
@@ -74,6 +79,11 @@ class FilterState:
         Time of the last sample, s; NaN before the first.
     pattern_angle : float
         Measured pattern angle of the last sample, rad (the next step starts there).
+    rate_anchor_time, rate_anchor_angle, rate_block_time, rate_block_angle : float
+        The anchors of the pattern-angle rate before a dropout, s and rad
+        (:func:`cvgnav.ekf_bridge.advance_rate_anchors`); NaN when none.
+    last_step : float
+        The last step, s; NaN before two samples (:func:`cvgnav.ekf_bridge.is_dropout`).
     lock_in_block_time, lock_in_block_angle : float
         Start time (s) and indicated angle (rad) of the lock-in flag's current block.
     lock_in_block_rate : float
@@ -86,6 +96,11 @@ class FilterState:
     P: np.ndarray
     time: float = math.nan
     pattern_angle: float = math.nan
+    rate_anchor_time: float = math.nan
+    rate_anchor_angle: float = math.nan
+    rate_block_time: float = math.nan
+    rate_block_angle: float = math.nan
+    last_step: float = math.nan
     lock_in_block_time: float = math.nan
     lock_in_block_angle: float = math.nan
     lock_in_block_rate: float = math.nan
@@ -297,6 +312,7 @@ def run_filter(
     state: FilterState | None = None,
     keep_full: bool = False,
     backend: str = "compiled",
+    lookahead: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FilterRun:
     """Run the EKF over samples (a whole log or one chunk of a stream).
 
@@ -322,6 +338,13 @@ def run_filter(
         The numba kernel, filterpy's ``ExtendedKalmanFilter``
         (:class:`cvgnav.filterpy_ekf.GyroErrorEkf`, the reference) or the
         pure :func:`predict` / :func:`update`.
+    lookahead : (ndarray, ndarray), optional
+        Times (s) and measured pattern angles (rad) of the samples after
+        these (the next chunk's first 0.2 s or more): the rate after a
+        dropout that ends near the last sample here
+        (:mod:`cvgnav.ekf_bridge`). Without them such a dropout is bridged on
+        the rate before it alone (a larger sigma); with them chunks give the
+        whole log's numbers there too.
 
     Returns
     -------
@@ -329,19 +352,20 @@ def run_filter(
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
     state = state or initial_state(model)
+    ahead = (np.empty(0), np.empty(0)) if lookahead is None else tuple(np.asarray(a, float) for a in lookahead)
     if backend == "compiled":
-        return _run_compiled(model, t, gyro, theta, table, state, keep_full)
+        return _run_compiled(model, t, gyro, theta, table, state, keep_full, ahead)
     if backend in ("filterpy", "numpy"):
-        return _run_python(model, t, gyro, theta, table, state, backend)
+        return _run_python(model, t, gyro, theta, table, state, backend, ahead)
     raise InputError(f"backend must be 'compiled', 'filterpy' or 'numpy', got {backend!r}")
 
 
-def _run_compiled(model, t, gyro, theta, table, state, keep_full):
+def _run_compiled(model, t, gyro, theta, table, state, keep_full, ahead):
     x = state.x.copy()
     P = state.P.copy()
     out = allocate_outputs(t.shape[0], model.dim, keep_full=keep_full)
     constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
-    carry = run_kernel(t, theta, gyro, table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out)
+    carry = run_kernel(t, theta, gyro, table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out, *ahead)
     arrays = out._asdict()
     if not keep_full:
         arrays.update(dict.fromkeys(FULL_RUN_FIELDS))
@@ -356,7 +380,7 @@ def _run_compiled(model, t, gyro, theta, table, state, keep_full):
     )
 
 
-def _run_python(model, t, gyro, theta, table, state, backend):
+def _run_python(model, t, gyro, theta, table, state, backend, ahead):
     """The reference loop: filterpy or pure numpy steps, and the python lock-in flag."""
     N = t.shape[0]
     n = model.dim
@@ -380,13 +404,24 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         block_rate=state.lock_in_block_rate,
     )
     t_prev, theta_prev, gate_run = state.time, state.pattern_angle, state.gate_run
+    anchors = (state.rate_anchor_time, state.rate_anchor_angle, state.rate_block_time, state.rate_block_angle)
+    last_step = state.last_step
     for i in range(N):
-        if not math.isnan(t_prev):
+        if math.isnan(t_prev):
+            anchors = advance_rate_anchors(t[i], theta[i], *anchors)
+        else:
             u = (t[i] - t_prev, theta_prev, theta[i])
+            dropout, last_step = is_dropout(u[0], last_step, model.bridge_gap), u[0]
+            if dropout:  # bridged on the rates beside it
+                u += rate_before_gap(t_prev, theta_prev, *anchors)
+                u += rate_after_gap(i, t, theta, model.bridge_gap, *ahead)
+                anchors = (math.nan, math.nan, t[i], theta[i])
+            else:
+                anchors = advance_rate_anchors(t[i], theta[i], *anchors)
             if kf is not None:
                 kf.predict(u)
             else:
-                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model)
+                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model, edges=u[3:] or None)
         z = gyro[i] - table[i]
         sample = {"pattern_angle": theta[i], "table_angle": table[i]}
         if kf is not None and np.isfinite(z):
@@ -412,6 +447,8 @@ def _run_python(model, t, gyro, theta, table, state, backend):
         P=P,
         time=float(t_prev),
         pattern_angle=float(theta_prev),
+        **dict(zip(ANCHOR_FIELDS, map(float, anchors), strict=True)),
+        last_step=float(last_step),
         lock_in_block_time=float(monitor.block_time),
         lock_in_block_angle=float(monitor.block_angle),
         lock_in_block_rate=float(monitor.block_rate),
@@ -472,6 +509,7 @@ def step(
     gyro_angle: float,
     pattern_angle: float,
     table_angle: float = float("nan"),
+    lookahead: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[FilterState, StepOutput]:
     """One online sample: predict to ``time``, update if ``table_angle`` is finite.
 
@@ -490,6 +528,8 @@ def step(
         alpha_g and theta, rad.
     table_angle : float
         alpha_T, rad; NaN for no reference.
+    lookahead : (ndarray, ndarray), optional
+        The next samples' times and pattern angles, when known (:func:`run_filter`).
 
     Returns
     -------
@@ -504,6 +544,7 @@ def step(
         pattern_angle=np.array([pattern_angle]),
         table_angle=np.array([table_angle]),
         state=state,
+        lookahead=lookahead,
     )
     out = StepOutput(
         corrected_angle=float(run.corrected_angle[0]),

@@ -53,7 +53,15 @@ from cvgnav.units import DEG, DEG_PER_H, DEG_PER_H_PER_RT_H, DEG_PER_RT_H, PER_S
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.ekf_model import EkfSettings
 
-__all__ = ["StateSpec", "STATES", "STATE_NAMES", "ANGLE_ERROR_INDEX", "StateIndex", "active_states"]
+__all__ = [
+    "StateSpec",
+    "STATES",
+    "STATE_NAMES",
+    "ANGLE_ERROR_INDEX",
+    "StateIndex",
+    "active_states",
+    "EXCLUSIVE_OPTIONS",
+]
 
 
 # --- the state table ---------------------------------------------------------------------------
@@ -210,3 +218,15 @@ def active_states(settings: EkfSettings) -> tuple[StateSpec, ...]:
     tuple of StateSpec
     """
     return tuple(spec for spec in STATES if spec.enabled(settings))
+
+
+EXCLUSIVE_OPTIONS = (("estimate_pickoff_error", "estimate_bryan_factor_error"),)
+"""Option knobs that cannot be on together (the filter diverges: docs/ekf.md).
+
+With the pickoff error on, (c, s) and (p_c, p_s) are one 2-theta sinusoid
+until the rate varies, so (c, s) wander along that direction; epsilon's
+Jacobian is proportional to (c, s) and is then linearised about wrong
+values: measured on 60 s logs with reference 0-20 s and 40-50 s, 3.9x the
+noise floor and 25 % of samples inside 1 sigma at a constant rate, 1.3x on
+a sine, 1.8x on steps (each alone, and with the other optional states: 1.00-1.02x).
+"""

@@ -144,15 +144,21 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         ----------
         x : ndarray, shape (n,)
             State at the start of the step, SI.
-        u : sequence of 3 floats
-            (dt, theta0, theta1): step (s), measured pattern angle at both ends (rad).
+        u : sequence of 3 or 7 floats
+            (dt, theta0, theta1): step (s), measured pattern angle at both ends
+            (rad); across a dropout (dt > the model's ``bridge_gap``) also
+            (rate0, lag0, rate1, lag1), the pattern-angle rates beside it and
+            how far from it they were measured (rad/s and s, NaN when not
+            known; :func:`cvgnav.ekf_bridge.rate_before_gap` and
+            :func:`~cvgnav.ekf_bridge.rate_after_gap` give them): the step is
+            then bridged (:mod:`cvgnav.ekf_bridge`).
 
         Returns
         -------
         ndarray, shape (n,)
         """
-        dt, theta0, theta1 = u
-        return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+        dt, theta0, theta1 = u[:3]
+        return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=tuple(u[3:7]) or None)
 
     def HJacobian(self, x: np.ndarray, pattern_angle: float, table_angle: float) -> np.ndarray:
         """The measurement Jacobian H = dh/dx, filterpy's ``HJacobian``, shape (1, n) (:mod:`cvgnav.ekf_measure`).
@@ -182,8 +188,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
 
         Parameters
         ----------
-        u : sequence of 3 floats
-            (dt, theta0, theta1), s and rad.
+        u : sequence of 3 or 7 floats
+            As in :meth:`fx`.
         """
         self.x = self.fx(self.x, u)
 
@@ -192,12 +198,12 @@ class GyroErrorEkf(ExtendedKalmanFilter):
 
         Parameters
         ----------
-        u : sequence of 3 floats
-            (dt, theta0, theta1): step (s) and measured pattern angle at its
-            start and end (rad). Call it between consecutive samples.
+        u : sequence of 3 or 7 floats
+            As in :meth:`fx`. Call it between consecutive samples.
         """
-        dt, theta0, theta1 = u
-        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model)
+        dt, theta0, theta1 = u[:3]
+        edges = tuple(u[3:7]) or None
+        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges)
         super().predict(u)
         self.updated = self.gated = False
         self.pattern_angle, self.table_angle = float(theta1), float("nan")
