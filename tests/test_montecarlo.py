@@ -280,7 +280,7 @@ def test_a_failure_cancels_the_queued_runs_instead_of_waiting_for_them():
         with montecarlo.engine(workers=1) as pool:
             futures = [pool.submit(time.sleep, 0.5) for _ in range(8)]
             raise KeyboardInterrupt  # as Ctrl-C in the middle of a study
-    from concurrent.futures import wait
-
-    wait(futures, timeout=120)  # the pool's manager thread cancels them: cancelled ones count as done
+    deadline = time.monotonic() + 120  # the pool's manager thread cancels them (wait() is not told of it)
+    while not all(f.done() for f in futures) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert futures[-1].cancelled() and sum(f.cancelled() for f in futures) >= 5  # at most 3 reached the worker
