@@ -372,9 +372,9 @@ def update(
     The Joseph form keeps P symmetric and positive even with the 1e7 ratio
     between the prior angle variance and R at the first update.
     """
-    _, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=table_angle)
+    h, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=table_angle)
     R = model.measurement_variance
-    y, S = innovation(x, P, z, model, pattern_angle=pattern_angle, table_angle=table_angle)
+    y, S = float(z - h), float(H @ P @ H + R)  # as innovation() gives them
     K = P @ H / S
     IKH = np.eye(x.shape[0]) - np.outer(K, H)
     return x + K * y, IKH @ P @ IKH.T + R * np.outer(K, K), y, S
