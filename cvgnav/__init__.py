@@ -38,7 +38,7 @@ interface: ``fitting`` and ``thesis`` (the thesis's batch method), ``lsq``
 (physics least squares), the filter ``ekf_states`` (its one state table),
 ``ekf_model``, ``ekf_kernel``, ``ekf_run``, ``smoother``, ``filterpy_ekf`` (a
 filterpy block), ``ekf`` (assembly and the log-level correction), ``stream``,
-``calibration``; statistics: ``consistency``, ``monte_carlo``, ``allan``.
+``calibration``; statistics: ``consistency``, ``monte_carlo``, ``study`` (the montecarlo command), ``allan``.
 On top: ``workflow`` (the one policy of every command), ``compare``,
 ``plots``, ``report_figures``, ``report``, ``demo``, and the command line
 ``cli``, which only parses and prints.

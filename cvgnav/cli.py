@@ -520,9 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", metavar="DIR", help="where to write (default: a new ./cvgnav-demo folder)")
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=_cmd_demo)
-    from cvgnav import montecarlo
+    from cvgnav import study
 
-    montecarlo.add_parser(sub)
+    study.add_parser(sub)
     return parser
 
 

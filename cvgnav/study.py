@@ -6,7 +6,7 @@ reads its spec, picks the engine, and writes one row per run. Run ``i``
 draws all its randomness from child ``i`` of
 ``numpy.random.SeedSequence(seed)`` and the results are taken in run order,
 so the table is byte-identical whatever the engine or the number of
-workers (``tests/test_montecarlo.py`` checks serial, 1 and 2 processes and
+workers (``tests/test_study.py`` checks serial, 1 and 2 processes and
 a two-worker ``dask.distributed.LocalCluster``).
 
 The spec (every key optional; the defaults are
@@ -475,7 +475,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "montecarlo",
         help="filter consistency over many seeded simulated runs (NEES, NIS), on a pool or a dask cluster",
-        description="Simulate, filter and score RUNS seeded runs of SPEC.toml (keys: cvgnav.montecarlo); "
+        description="Simulate, filter and score RUNS seeded runs of SPEC.toml (keys: cvgnav.study); "
         "write one row per run to RESULTS and print the NEES and NIS against their chi-square bounds. "
         "The table is the same whatever the engine or the number of workers.",
     )

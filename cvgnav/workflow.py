@@ -394,10 +394,13 @@ def correction_outputs(
         To be entered with ``with`` around the run (:func:`write_correction`).
     """
     from cvgnav.outputs import OutputSet
-    from cvgnav.plots import THESIS_FIGURE_NAMES
 
     results = [Path(out), Path(summary)] + ([Path(calibration)] if calibration is not None else [])
-    figures = [Path(plots) / name for name in THESIS_FIGURE_NAMES] if plots is not None else []
+    figures = []
+    if plots is not None:
+        from cvgnav.plots import THESIS_FIGURE_NAMES  # matplotlib, only when figures are asked for
+
+        figures = [Path(plots) / name for name in THESIS_FIGURE_NAMES]
     protect = [Path(log)] + ([Path(calibration_in)] if calibration_in is not None else [])
     return OutputSet(
         results,

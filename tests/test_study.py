@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-import cvgnav.montecarlo as montecarlo
+import cvgnav.study as montecarlo
 from cvgnav.cli import main
 from cvgnav.consistency import MonteCarloSpec, run_monte_carlo
 from cvgnav.ekf_model import EkfSettings
