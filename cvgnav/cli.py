@@ -576,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"cvgnav: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except (OverflowError, FloatingPointError, numpy.linalg.LinAlgError, RuntimeWarning) as exc:
+    except (ArithmeticError, numpy.linalg.LinAlgError, RuntimeWarning) as exc:  # overflow, 1/0, singular
         print(
             f"cvgnav: error: numerical failure ({type(exc).__name__}: {exc}); check the inputs' ranges", file=sys.stderr
         )

@@ -278,7 +278,8 @@ def _finite_frame(frame: pd.DataFrame, where: str) -> None:
 
 def check_finite_file(path: Path) -> None:
     """No NaN or inf in an output file (absent values only where the schema has them)."""
-    suffix = ".json" if path.read_bytes()[:1] == b"{" else path.suffix.lower()  # a calibration named x.csv
+    head = path.read_bytes()[:8]
+    suffix = ".json" if head[:1] == b"{" else ".png" if head == b"\x89PNG\r\n\x1a\n" else path.suffix.lower()
     if suffix == ".csv":
         _finite_frame(pd.read_csv(path), str(path))
     elif suffix in (".parquet", ".pq"):
@@ -531,11 +532,11 @@ def write_case(case: Case, path: Path) -> None:
         path.write_bytes(case.raw)
         return
     frame = case.frame.reset_index(drop=True)
-    if case.duplicate in frame:
-        frame = pd.concat([frame, frame[[case.duplicate]]], axis=1)
     if case.datetime and _numeric(frame, "time_s") and len(frame) and np.nanmax(np.abs(frame["time_s"])) < 1e9:
         case.time_shift += float(frame["time_s"].iloc[0])  # timestamps become seconds from the first
         frame["time_s"] = _timestamps(frame["time_s"], case.datetime)
+    if case.duplicate in frame:
+        frame = pd.concat([frame, frame[[case.duplicate]]], axis=1)
     if path.suffix == ".csv":
         frame.to_csv(path, index=False)
     else:
@@ -932,12 +933,13 @@ EKF_PAIRS = st.lists(
     ).map("=".join),
     max_size=3,
 )
-TARGETS = {  # where an output goes: plain names, the inputs themselves, and places that cannot hold a file
-    "out": ["out.csv", "out.csv", "out.parquet", "LOG", "META", "TRUTH", "missing/out.csv", "folder", "out.txt",
-            "existing.csv"],
-    "summary": ["s.json", "s.json", "out.csv", "LOG", "META", "missing/s.json", "existing.csv"],
-    "calibration": [None, None, "cal.json", "s.json", "LOG", "existing.csv"],
+TARGETS = {  # where an output goes: plain names, the inputs (any spelling), and places that cannot hold a file
+    "out": ["out.csv", "out.csv", "out.parquet", "LOG", "ALIAS", "LINK", "META", "TRUTH", "missing/out.csv",
+            "folder", "out.txt", "existing.csv", "DANGLING", "OTHER"],
+    "summary": ["s.json", "s.json", "out.csv", "LOG", "META", "LINK", "missing/s.json", "existing.csv", "DANGLING"],
+    "calibration": [None, None, "cal.json", "s.json", "LOG", "ALIAS", "existing.csv", "OTHER"],
 }  # fmt: skip
+PROTECTED = ("LOG", "ALIAS", "LINK", "META", "TRUTH")  # the input log and its sidecars, by any name
 
 
 @settings(max_examples=_examples("commands"))
@@ -972,9 +974,17 @@ def test_command_lines(tmp_path_factory, capsys, fuzz_examples, command, name, s
     log = folder / f"run{suffix}"
     write_case(Case(frame=b.frame.copy()), log)
     write_sidecar(b, log, "keep")
+    other = log.with_suffix(".parquet" if suffix == ".csv" else ".csv")  # a log of the same stem, with sidecars
+    write_case(Case(frame=b.frame.copy()), other)
+    write_sidecar(b, other, "keep")
     (folder / "existing.csv").write_text("time_s\n0\n")
     (folder / "folder").mkdir()
-    names = {"LOG": log, "META": sidecar_paths(log)[0], "TRUTH": sidecar_paths(log)[1]}
+    (folder / "sub").mkdir()
+    (folder / "link.csv").symlink_to(log.name)
+    (folder / "dangling.csv").symlink_to("nowhere.csv")
+    names = {"LOG": log, "ALIAS": folder / "sub" / ".." / log.name, "LINK": folder / "link.csv",
+             "META": sidecar_paths(log)[0], "TRUTH": sidecar_paths(log)[1], "DANGLING": folder / "dangling.csv",
+             "OTHER": other}  # fmt: skip
     out, summary, cal = (None if t is None else names.get(t, folder / str(t)) for t in targets)
     argv = [command, str(log)] + (["--bryan-factor", bryan] if bryan else [])
     argv += [item for pair in ekf for item in ("--ekf", pair)]
@@ -983,11 +993,12 @@ def test_command_lines(tmp_path_factory, capsys, fuzz_examples, command, name, s
         argv += (["--smooth"] if smooth else []) + (["--save-calibration", str(cal)] if cal else [])
         argv += ["--calibration-inflation", inflation] if inflation else []
     elif plot == 0:
-        argv += ["--plot", str(out.with_suffix(".png"))]  # a figure costs half a second: one example in 16
+        argv += ["--plot", str(out)]  # a figure costs half a second: one example in 16
     argv += ["--force"] if force else []
     before = snapshot(folder)
     outcome = run(argv, capsys)
-    replaceable = [p for p in (out, summary, cal) if force and p is not None and p not in names.values()]
+    inputs = [names[key] for key in PROTECTED]
+    replaceable = [p for p in (out, summary, cal) if force and p is not None and p not in inputs]
     ok = check_rule(outcome, folder, before, replaceable=replaceable)
     fuzz_examples.append(f"commands:{command} " + ("exit 0" if ok else "refused"))
     if ok and command == "compare":
