@@ -48,7 +48,7 @@ import numpy as np
 
 from cvgnav.ekf_model import EkfModel, EkfSettings, damping_mismatch_estimate
 from cvgnav.ekf_run import FilterState, run_filter
-from cvgnav.ekf_states import STATES
+from cvgnav.ekf_states import EXCLUSIVE_OPTIONS, STATES
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, inconsistency_warnings
 
@@ -336,6 +336,22 @@ class ModelSelection:
         }
 
 
+def compatible(groups: tuple[str, ...] | list[str]) -> bool:
+    """Whether the option groups can be estimated together (none of ``EXCLUSIVE_OPTIONS`` both on).
+
+    Parameters
+    ----------
+    groups : sequence of str
+        Names of :func:`option_groups`.
+
+    Returns
+    -------
+    bool
+    """
+    knobs = {option_groups()[g] for g in groups}
+    return not any(first in knobs and second in knobs for first, second in EXCLUSIVE_OPTIONS)
+
+
 def select_model(
     inputs: dict[str, np.ndarray],
     settings: EkfSettings,
@@ -386,13 +402,17 @@ def select_model(
     best = evaluate(current)
     remaining = list(option_groups())
     while remaining:
+        # a group that cannot be estimated together with one already kept is not tried
+        remaining = [g for g in remaining if compatible((*current, g))]
+        if not remaining:
+            break
         trials = [(evaluate((*current, g)), g) for g in remaining]
         trial, group = min(trials, key=lambda item: item[0][0].bic)
         if not trial[0].bic < best[0].bic - SELECTION_MARGIN:
             break
         best, current = trial, (*current, group)
         remaining.remove(group)
-    if also is not None and model_name(also) not in {c.name for c in candidates}:
+    if also is not None and model_name(also) not in {c.name for c in candidates} and compatible(also):
         evaluate(also)
     return ModelSelection(
         chosen=best[0],
