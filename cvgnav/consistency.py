@@ -408,6 +408,7 @@ def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistic
         theta_origin=float(result.measured_pattern_angle[0]),
         settings=spec.settings,
         gyro_angle=result.gyro_angle,
+        time=result.time,
     )
     run = ekf.run_filter(
         setup.model,

@@ -198,6 +198,7 @@ def assemble_filter(
     gyro_angle: np.ndarray | None = None,
     readout_noise: float | None = None,
     prior: tuple[np.ndarray, np.ndarray] | None = None,
+    time: np.ndarray | None = None,
 ) -> FilterSetup:
     """The one assembly of a filter: readout noise, then model, then prior and initial state.
 
@@ -224,6 +225,9 @@ def assemble_filter(
     prior : (x0, P0), optional
         Prior state (n,) and full covariance (n, n), SI, e.g. a calibration's
         (:func:`cvgnav.calibration.filter_prior`); default the settings' diffuse prior.
+    time : ndarray, shape (N,), optional
+        The sample times of ``gyro_angle``, s: the readout-noise estimate then
+        uses the actual spacing (jitter, gaps); without them it assumes uniform sampling.
 
     Returns
     -------
@@ -236,7 +240,7 @@ def assemble_filter(
     elif settings.readout_noise_deg is not None:
         sigma = settings.readout_noise_deg * DEG
     elif gyro_angle is not None:
-        sigma = estimate_readout_noise(gyro_angle)
+        sigma = estimate_readout_noise(gyro_angle, time)
     else:
         raise InputError(
             "the readout noise is unknown: give EkfSettings.readout_noise_deg or a gyro angle to estimate it"
@@ -513,7 +517,12 @@ def correct(
     if prior is None and not np.any(np.isfinite(table)):
         raise validate.no_reference(name, "the EKF")
     setup = assemble_filter(
-        bryan_factor=bryan_factor, theta_origin=float(theta[0]), settings=settings, gyro_angle=gyro, prior=prior
+        bryan_factor=bryan_factor,
+        theta_origin=float(theta[0]),
+        settings=settings,
+        gyro_angle=gyro,
+        prior=prior,
+        time=t,
     )
     inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
     selection = None

@@ -319,6 +319,7 @@ class _Stream:
             settings=self.settings,
             gyro_angle=log.gyro_angle,
             prior=self.prior,
+            time=log.time,
         )
         self.monitor = InnovationMonitor(
             noise_samples=len(log.frame) if self.setup.readout_noise_estimated else None,
