@@ -479,7 +479,6 @@ class GyroParameters:
         ]
         return rows
 
-    # --- TOML ----------------------------------------------------------------
     def to_toml(self) -> str:
         """The parameters as TOML text, in file units (deg, deg/h, deg/sqrt(h), ppm, degC).
 
