@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cvgnav import __version__
+from cvgnav import __version__, argtypes
 from cvgnav.errors import CvgnavError, InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG, DEG_PER_H, DEG_PER_RT_H
@@ -41,36 +41,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def _number(check, requirement: str):
-    """An argparse type: a finite float that passes ``check``, else one clear error."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not np.isfinite(value) or not check(value):
-            raise argparse.ArgumentTypeError(f"{text!r} must be {requirement}")
-        return value
-
-    return parse
-
-
-def _count(low: int, high: int):
-    """An argparse type: an integer in [low, high], else one clear error."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text!r} must be an integer in [{low}, {high}]")
-        return value
-
-    return parse
-
-
+_number = argtypes.number
+_count = argtypes.count
 _seed = _count(0, 2**63 - 1)
 _chunk_rows = _count(1, 50_000_000)
 _positive_float = _number(lambda v: v > 0, "a positive number")

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cvgnav import argtypes
 from cvgnav.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -446,17 +447,7 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
 # --- the command ------------------------------------------------------------------------------
 
 
-def _bounded_int(low: int, high: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text!r} must be an integer in [{low}, {high}]")
-        return value
-
-    return parse
+_bounded_int = argtypes.count
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
