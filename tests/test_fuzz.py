@@ -79,13 +79,6 @@ CONSTANT_BASES = ("constant", "fine")  # where the thesis's method (a constant r
 # "known bug" in the summary line) and test_known_bugs runs its reproducer as a strict xfail: when the
 # fault is fixed the xfail passes, fails the suite, and the entry (and its step-around) must go.
 KNOWN_BUGS = {
-    "irregular-sigma": dict(
-        reason="cvgnav/ekf.py: the filter setup estimates the readout noise with estimate_readout_noise(gyro_angle) "
-        "without the sample times, so on irregular sampling (here 50 % of the rows kept at random) sigma comes "
-        "out 2.5x too large (RMS error/sigma 0.38 where 1 is honest; mean NIS 0.15 on a 20 s log), silently",
-        argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json"],
-        ops=[("subsample", 0.5, 0)],
-    ),
     "calibration-contradicts-reference": dict(
         reason="cvgnav/calibration.py, cvgnav/ekf.py: a calibration whose numbers are wrong but plausible (here "
         "Delta(1/tau) cos 0.5 1/s with its saved sigma of 1e-4), refined on a log with reference, gives exit 0 "
@@ -116,17 +109,7 @@ KNOWN_BUGS = {
         base="noref",
         calibration=[("estimate", 0, 1e300)],
     ),
-    "short-log-ekf-refused": dict(
-        reason="cvgnav/ekf_model.py, cvgnav/model_selection.py (HEAD 39d217a): on a clean 1.5-2 s log at a "
-        "constant rate (cvgnav simulate --duration 2) 'correct --method ekf' with default settings exits 2 with "
-        "'EKF settings estimate_pickoff_error and estimate_bryan_factor_error cannot be used together', options "
-        "the user never set: the automatic model choice picks both",
-        argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json"],
-        base="constant",
-        succeeds=True,
-    ),
 }
-SHORT_LOG_EKF = "cannot be used together"  # the message of "short-log-ekf-refused"
 
 
 def _float(text: str) -> float | None:
@@ -152,7 +135,6 @@ class Base:
 
 _BASES: dict[str, Base] = {}
 _CLEAN: dict[tuple, float] = {}
-_CLEAN_ERRORS: dict[tuple, str] = {}  # what the last clean run of each (name, method, options) printed
 
 
 def base(name: str) -> Base:
@@ -191,7 +173,6 @@ def clean_rms(folder: Path, name: str, method: str, extra: tuple[str, ...], caps
                        str(work / "s.json"), *extra], capsys)  # fmt: skip
         assert outcome.code in (0, 2), outcome.err
         rms = score(pd.read_csv(work / "o.csv"), b.truth, Case(frame=frame))[0] if not outcome.code else None
-        _CLEAN_ERRORS[key] = outcome.err
         shutil.rmtree(work)
         if rows is not None:
             return rms
@@ -209,6 +190,9 @@ class Outcome:
     err: str
 
 
+_EXAMPLE: dict = {}  # what the running example was made of, for the CVGNAV_FUZZ_LOG record
+
+
 def run(argv: list[str], capsys) -> Outcome:
     """``cvgnav.cli.main(argv)`` in process; argparse's SystemExit is an exit status like any other."""
     if capsys is None:  # outside a test's capture
@@ -223,7 +207,8 @@ def run(argv: list[str], capsys) -> Outcome:
     out, err = capsys.readouterr()
     if os.environ.get("CVGNAV_FUZZ_LOG"):  # a record of every run, to read what was refused and why
         with open(os.environ["CVGNAV_FUZZ_LOG"], "a", encoding="utf-8") as record:
-            record.write(json.dumps({"argv": argv, "code": code, "err": err.splitlines()[-1:]}) + "\n")
+            line = {"argv": argv, "code": code, "err": err.splitlines()[-1:], "example": _EXAMPLE.get("now")}
+            record.write(json.dumps(line, default=str) + "\n")
     return Outcome(int(code), out, err)
 
 
@@ -352,14 +337,12 @@ def score(out: pd.DataFrame, truth: pd.DataFrame, case: Case) -> tuple[float, fl
     return float(np.sqrt(np.mean(error**2))), float(np.sqrt(np.mean(z**2)))
 
 
-def check_accuracy(out: pd.DataFrame, truth: pd.DataFrame, case: Case, clean: float, *, sigma: bool = True) -> None:
-    """A repaired log's answer: RMS within ACCURACY x the clean log's, and (``sigma``) a sigma not 2x off."""
+def check_accuracy(out: pd.DataFrame, truth: pd.DataFrame, case: Case, clean: float) -> None:
+    """A repaired log's answer: RMS within ACCURACY x the clean log's, and a sigma not 2x off."""
     rms, z = score(out, truth, case)
     assert rms <= ACCURACY * clean, f"exit 0 with corrected RMS {rms:.4g} deg, the clean log's {clean:.4g}"
     low, high = SIGMA_BAND
-    assert not sigma or z is None or low <= z <= high, (
-        f"the reported sigma is off: RMS of error/sigma {z:.3g} (1 if honest)"
-    )
+    assert z is None or low <= z <= high, f"the reported sigma is off: RMS of error/sigma {z:.3g} (1 if honest)"
 
 
 def read_output(path: Path) -> pd.DataFrame:
@@ -384,6 +367,7 @@ class Case:
     raw: bytes | None = None  # write these bytes instead of the frame
     flips: list = field(default_factory=list)  # (position fraction, bit) of bytes to flip once written
     duplicate: str | None = None  # write this column twice
+    units: dict = field(default_factory=dict)  # column key -> unit: written so, with a --columns mapping
 
 
 GLITCH_VALUES = ("+1000", "-1000", "+180", "1e300", "-1e300", "nan", "inf", "-inf", "-0.0", "1e-300", "1e9")
@@ -403,6 +387,8 @@ REPAIRABLE = st.one_of(  # faults a real logger makes, after which the truth is 
     st.tuples(st.just("drop"), st.sampled_from(["table_angle_deg", "pattern_angle_deg"])),
     st.tuples(st.just("shuffle_columns"), st.integers(0, 99)),
     st.tuples(st.just("duplicate_row"), FRACTION),
+    st.tuples(st.just("units"), st.sampled_from(["time", "gyro_angle", "table_angle", "pattern_angle"]), st.just("")),
+    st.tuples(st.just("sigma"), st.sampled_from([0.001, 0.01, 0.05])),
 )
 HARSH = st.one_of(  # faults that lose information or break the file
     st.tuples(st.just("glitches"), COLUMN, st.integers(2, 6), st.sampled_from(GLITCH_VALUES), st.integers(0, 99)),
@@ -517,6 +503,13 @@ def apply_op(case: Case, op: tuple) -> None:  # noqa: C901 - one branch per faul
         case.raw = {"empty": b"", "header_only": header.encode(), "binary": bytes(range(256)) * 4,
                     "blank_lines": blank.encode()}[op[1]]  # fmt: skip
         case.truth_kept = False
+    elif kind == "units":
+        case.units[op[1]] = "ms" if op[1] == "time" else "rad"
+        if op[1] == "time" and case.datetime:
+            case.units[op[1]] = "datetime"
+    elif kind == "sigma" and n:
+        table = pd.to_numeric(f["table_angle_deg"], errors="coerce") if "table_angle_deg" in f else f.index * np.nan
+        f["table_sigma_deg"] = np.where(np.isfinite(table), op[1], np.nan)
     elif kind == "flip_byte":
         case.flips.append(op[1:])
         case.truth_kept = False
@@ -535,6 +528,16 @@ def write_case(case: Case, path: Path) -> None:
     if case.datetime and _numeric(frame, "time_s") and len(frame) and np.nanmax(np.abs(frame["time_s"])) < 1e9:
         case.time_shift += float(frame["time_s"].iloc[0])  # timestamps become seconds from the first
         frame["time_s"] = _timestamps(frame["time_s"], case.datetime)
+    mapping = []
+    for key, unit in case.units.items():  # other names and units, and the mapping that undoes them
+        column = {"time": "time_s"}.get(key, f"{key}_deg")
+        if column in frame and (_numeric(frame, column) or unit == "datetime"):
+            if unit in ("ms", "rad"):
+                frame[column] = frame[column] * (1e3 if unit == "ms" else math.pi / 180)
+            frame = frame.rename(columns={column: f"{key} [{unit}]"})
+            mapping.append(f'{key} = {{ name = "{key} [{unit}]", unit = "{unit}" }}\n')
+    if mapping:
+        path.with_name("columns.toml").write_text("[columns]\n" + "".join(mapping))
     if case.duplicate in frame:
         frame = pd.concat([frame, frame[[case.duplicate]]], axis=1)
     if path.suffix == ".csv":
@@ -588,6 +591,7 @@ def write_sidecar(b: Base, log: Path, kind: str) -> bool:
 )
 def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, method, suffix, out_suffix, sidecar):
     fuzz_examples.append("logs")
+    _EXAMPLE["now"] = dict(name=name, ops=ops, suffix=suffix, sidecar=sidecar)
     for op in ops:
         event(f"op {op[0]}")
     folder = fresh(tmp_path_factory)
@@ -603,6 +607,7 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
     out, summary = folder / f"out{out_suffix}", folder / "summary.json"
     before = snapshot(folder)
     argv = ["correct", str(log), "--method", method, "--out", str(out), "--summary", str(summary), *extra]
+    argv += ["--columns", str(folder / "columns.toml")] if (folder / "columns.toml").exists() else []
     outcome = run(argv, capsys)
     if not check_rule(outcome, folder, before, expect=(out, summary)):
         fuzz_examples.append("logs:refused")
@@ -611,15 +616,10 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
     if case.truth_kept and k_true and (method != "batch" or name in CONSTANT_BASES):
         rows = np.unique(case.frame.index)  # the rows gaps and subsampling left: their information is lost
         clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys, rows)
-        if clean is None and SHORT_LOG_EKF in _CLEAN_ERRORS[(name, method, extra)]:
-            fuzz_examples.append("logs:known bug short-log-ekf-refused")
-        else:
-            assert clean is not None or BASES[name][3] == "none" or len(rows) < len(b.frame), f"clean {name} refused"
+        assert clean is not None or BASES[name][3] == "none" or len(rows) < len(b.frame), f"clean {name} refused"
         if clean is not None:  # a log without reference that gained some: no clean answer to hold it to
             fuzz_examples.append("logs:scored against truth")
-            irregular = method == "ekf" and any(op[0] == "subsample" for op in ops)
-            fuzz_examples.extend(["logs:known bug irregular-sigma"] if irregular else [])
-            check_accuracy(read_output(out), b.truth, case, clean, sigma=not irregular)
+            check_accuracy(read_output(out), b.truth, case, clean)
     shutil.rmtree(folder)
 
 
@@ -727,6 +727,16 @@ SIM_FLAGS = st.lists(
         st.tuples(st.sampled_from(["--amplitude-control", "--quadrature-control"]), st.sampled_from(["loop", "off"])),
         st.tuples(st.just("--seed"), st.sampled_from(["0", "7", "-1", str(2**63), "abc", "1e3"])),
         st.tuples(st.just("--reference"), REFERENCES),
+        st.tuples(st.sampled_from(["--stationary", "--efforts"])),
+        st.tuples(st.sampled_from(["--effort-noise", "--actuator-gain-error"]), NUMBER),
+        st.tuples(st.just("--virtual-rate"), st.sampled_from(["constant:5", "sine:0,20,0.5", "steps:10,-10@0.2"])),
+        st.tuples(st.just("--virtual-rate"), PROFILES.filter(lambda p: p != "table")),
+        st.tuples(
+            st.just("--temperature"),
+            st.sampled_from(
+                ["constant:30", "ramp:20,40@1", "sine:25,5,0.5", "ramp:", "constant:nan", "sine:25,5,0", "kelvin:3"]
+            ),
+        ),  # fmt: skip
     ),
     max_size=4,
 )
@@ -748,7 +758,7 @@ def write_rate_table(path: Path, rows: list, column: str) -> None:
     table_column=st.sampled_from(["rate_deg_s", "angle_deg", "rate"]),
     flags=SIM_FLAGS,
     fast=st.integers(0, 9),
-    then=st.sampled_from([None, None, "lsq", "ekf", "batch", "params"]),
+    then=st.sampled_from([None, "lsq", "ekf", "ekf", "batch", "params"]),
     out_name=st.sampled_from(["sim.csv", "sim.csv", "sim.parquet", "sim.txt", "missing/sim.csv", "profile.csv"]),
 )
 def test_parameter_files_and_simulate(tmp_path_factory, capsys, fuzz_examples, edits, use_params, duration, rate,
@@ -788,9 +798,16 @@ def test_parameter_files_and_simulate(tmp_path_factory, capsys, fuzz_examples, e
             "--summary",
             str(folder / "c.json"),
         ]
-        fuzz_examples.append(
-            "simulate:corrected " + ("exit 0" if check_rule(run(argv, capsys), folder, before) else "refused")
-        )
+        outcome = run(argv, capsys)
+        ok = check_rule(outcome, folder, before)
+        fuzz_examples.append("simulate:corrected " + ("exit 0" if ok else "refused"))
+        truth = sidecar_paths(out)[1]
+        if ok and then == "ekf" and truth.exists() and not re.search("not to be trusted|not reliable", outcome.err):
+            # a filter that raises no doubt about itself must report an honest sigma (against the truth)
+            fuzz_examples.append("simulate:sigma checked")
+            truth = pd.read_csv(truth) if truth.suffix == ".csv" else pd.read_parquet(truth)
+            _, z = score(pd.read_csv(folder / "c.csv"), truth, Case(frame=truth))
+            assert z is None or SIGMA_BAND[0] <= z <= SIGMA_BAND[1], f"RMS error/sigma {z:.3g} with no warning"
     shutil.rmtree(folder)
 
 
@@ -947,28 +964,33 @@ PROTECTED = ("LOG", "ALIAS", "LINK", "META", "TRUTH")  # the input log and its s
     command=st.sampled_from(["correct", "correct", "correct", "compare"]),
     name=st.sampled_from(["constant", "steps", "noref"]),
     suffix=st.sampled_from([".csv", ".parquet"]),
-    method=st.sampled_from(["batch", "lsq", "lsq", "ekf", "ekf", "ekf", "ekf", "kalman"]),
+    method=st.sampled_from(["batch", "batch", "lsq", "lsq", "lsq", "ekf", "ekf", "ekf", "ekf", "ekf", "kalman"]),
     bryan=st.sampled_from([None] * 8 + ["0.38", "0.5", "1e-300", "1e300", "0", "nan", "x"]),
     ekf=EKF_PAIRS,
     inflation=st.sampled_from([None] * 6 + ["2", "1e200", "0"]),
     stream=st.sampled_from(
-        [
-            (),
-            (),
-            ("--stream",),
-            ("--stream", "--chunk-rows", "7"),
-            ("--stream", "--chunk-rows", "0"),
-            ("--chunk-rows", "1e3"),
-        ]
+        [()] * 6
+        + [("--stream",)] * 2
+        + [("--stream", "--chunk-rows", "7"), ("--stream", "--chunk-rows", "0"), ("--chunk-rows", "1e3")]
     ),  # fmt: skip
-    smooth=st.booleans(),
+    smooth=st.sampled_from([False, False, False, True]),
     targets=st.tuples(*(st.sampled_from(choices) for choices in TARGETS.values())),
     force=st.booleans(),
     plot=st.integers(0, 15),
+    tidy=st.booleans(),
 )
 def test_command_lines(tmp_path_factory, capsys, fuzz_examples, command, name, suffix, method, bryan, ekf, inflation,
-                       stream, smooth, targets, force, plot):  # fmt: skip
+                       stream, smooth, targets, force, plot, tidy):  # fmt: skip
     fuzz_examples.append("commands")
+    if tidy:  # half the examples: only choices that make sense together, so that the runs get far
+        method = method if method != "kalman" else "ekf"
+        bryan = bryan if bryan in (None, "0.38", "0.5") else None
+        ekf = [p for p in ekf if p.partition("=")[0] in EKF_KEYS[:-2] and 0 < (_float(p.partition("=")[2]) or 0) < 1]
+        ekf = ekf if method == "ekf" or command == "compare" else []
+        inflation, targets = None, ("out.csv", "s.json", targets[2] if targets[2] in (None, "cal.json") else None)
+        stream = stream if method == "ekf" and "0" not in stream and "--stream" in stream else ()
+        smooth = smooth and method == "ekf" and not stream
+        targets = targets if method != "batch" else targets[:2] + (None,)
     folder = fresh(tmp_path_factory)
     b = base(name)
     log = folder / f"run{suffix}"
