@@ -66,6 +66,10 @@ UNITS = {spec.name: spec.unit for spec in STATES if spec.parameter}
 """SI unit of every state a calibration may carry (from the state table)."""
 REQUIRED_STATES = tuple(spec.name for spec in STATES if spec.parameter and spec.option is None)
 """The states every calibration carries, first and in this order."""
+MAGNITUDE_LIMITS = {"1/s": 100.0, "rad/s": 1.0, "1": 0.5}
+"""Largest |estimate| and 1 sigma a calibration may hold, by state unit (SI): a damping phasor of
+100 1/s locks a cylinder gyro below thousands of deg/s, a drift of 1 rad/s or a relative error of
+50 % is no gyro; past these a file is refused rather than propagated into NaN."""
 BRYAN_FACTOR_TOLERANCE = 1e-6
 """Relative difference of k above which a calibration does not fit a log."""
 ANGLE_FLOOR = 1e-9
@@ -145,6 +149,13 @@ class Calibration:
             raise InputError(f"calibration estimate/covariance must have shapes ({m},) and ({m}, {m})")
         if not (np.all(np.isfinite(est)) and np.all(np.isfinite(cov))):
             raise InputError("calibration estimate and covariance must be finite")
+        for i, name in enumerate(self.states):
+            limit = MAGNITUDE_LIMITS.get(UNITS[name])
+            if limit is not None and not (abs(est[i]) <= limit and cov[i, i] <= limit**2):
+                raise InputError(
+                    f"calibration {name} = {est[i]:.6g} {UNITS[name]} (1 sigma {np.sqrt(max(cov[i, i], 0.0)):.3g}) "
+                    f"is outside what a gyro can have (|value| and 1 sigma at most {limit:g} {UNITS[name]})"
+                )
         if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-300) or np.min(np.linalg.eigvalsh(cov)) < -1e-12 * max(
             np.max(np.abs(np.diag(cov))), 1e-300
         ):

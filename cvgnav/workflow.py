@@ -22,6 +22,7 @@ The command line only parses, calls :func:`check_choices`, :func:`correct` or
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -224,6 +225,17 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
             settings=choices.settings,
             inflation=choices.calibration_inflation,
         )
+        if has_reference and result.summary().get("consistent") is False:
+            # the reference wins: a calibration its innovations contradict is not refined but dropped
+            fresh = _run_method(log, "ekf", k, settings=choices.settings, smooth=choices.smooth)
+            if fresh.summary().get("consistent") is not False:
+                note = (
+                    f"the calibration {choices.calibration_source or ''} contradicts this log's reference "
+                    "(the filter's consistency test failed with it and passes without): it was not used; "
+                    "the log is corrected from its reference alone (recalibrate, or widen an aged calibration "
+                    "with --calibration-inflation)"
+                )
+                result = dataclasses.replace(fresh, warnings=(note, *fresh.warnings))
     else:
         if choices.method in ("lsq", "ekf") and not has_reference:
             raise validate.no_reference(log.name, f"--method {choices.method}")
