@@ -38,7 +38,9 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one error line (and a pointer to --help) instead of the usage block."""
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        # every error line starts 'cvgnav: error:' (scripts grep for it); the subcommand comes next
+        command = self.prog.partition(" ")[2]
+        self.exit(2, f"cvgnav: error: {command + ': ' if command else ''}{message} (see '{self.prog} --help')\n")
 
 
 _number = argtypes.number

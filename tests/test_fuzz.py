@@ -63,7 +63,7 @@ PERIOD = {"gyro_angle_deg": 360.0, "table_angle_deg": 360.0, "pattern_angle_deg"
 # absent by the schema: a log's reference outside its segments (DESIGN 5.1); lsq's residual and the
 # filter's normalised innovation where there was no reference to compare with
 ABSENT_OK = {"table_angle_deg", "residual_deg", "normalized_innovation"}
-ERROR = re.compile(r"^cvgnav(?: [a-z]+)?: error: \S")  # argparse names the subcommand: 'cvgnav correct: error:'
+ERROR = re.compile(r"^cvgnav: error: \S")  # argparse's too: 'cvgnav: error: correct: argument --method: ...'
 BASES = {
     # name: (profile, duration s, sample rate Hz, reference)
     "constant": ("constant:180", 2.0, 500.0, "all"),
@@ -80,34 +80,12 @@ CONSTANT_BASES = ("constant", "fine")  # where the thesis's method (a constant r
 # fault is fixed the xfail passes, fails the suite, and the entry (and its step-around) must go.
 KNOWN_BUGS = {
     "calibration-contradicts-reference": dict(
-        reason="cvgnav/calibration.py, cvgnav/ekf.py: a calibration whose numbers are wrong but plausible (here "
-        "Delta(1/tau) cos 0.5 1/s with its saved sigma of 1e-4), refined on a log with reference, gives exit 0 "
-        "with a corrected RMS 140x the clean log's (12 deg against 0.084): the filter says its model does not "
-        "describe the log, yet the answer is written; the reference should win (the prior inflated or the "
-        "calibration refused when its innovations contradict it)",
-        argv=["correct", "LOG", "--method", "ekf", "--out", "o.csv", "--summary", "s.json", "--calibration", "CAL"],
+        reason="cvgnav/stream.py: a calibration whose numbers are wrong but plausible (here Delta(1/tau) cos "
+        "0.5 1/s with its saved sigma of 1e-4), refined on a log with reference: the whole-log run now sees the "
+        "reference contradict it and drops it (7d8ebeb), but 'correct --stream' still exits 0 with a corrected "
+        "RMS 140x the clean log's (11.9 deg against 0.084, error/sigma 160), only the NIS warning printed",
+        argv="correct LOG --method ekf --stream --out o.csv --summary s.json --calibration CAL".split(),
         calibration=[("estimate", 0, 0.5)],
-    ),
-    "calibration-numbers-unchecked": dict(
-        reason="cvgnav/calibration.py (and cvgnav/stream.py): a calibration's estimate and covariance are not "
-        "range-checked when it is loaded; with Delta(1/tau) cos = 1e300 'correct --stream' on a log without "
-        "reference exits 0 and writes NaN sigmas (the streamed table is not checked before it is written), and "
-        "the whole-log run is refused only by the numerical-failure guard, not by a line naming the calibration",
-        argv=[
-            "correct",
-            "LOG",
-            "--method",
-            "ekf",
-            "--stream",
-            "--out",
-            "o.csv",
-            "--summary",
-            "s.json",
-            "--calibration",
-            "CAL",
-        ],  # fmt: skip
-        base="noref",
-        calibration=[("estimate", 0, 1e300)],
     ),
 }
 
@@ -280,15 +258,6 @@ def check_finite_file(path: Path) -> None:
         assert suffix in (".png", ".svg"), f"unexpected output {path}"
 
 
-def finite_file(path: Path) -> bool:
-    """Whether an output file passes :func:`check_finite_file`."""
-    try:
-        check_finite_file(path)
-    except AssertionError:
-        return False
-    return True
-
-
 def check_rule(outcome: Outcome, folder: Path, before: dict, *, expect=(), replaceable=()) -> bool:
     """Issue 10's rule; whether the run succeeded. ``expect``: outputs a success must have written;
     ``replaceable``: existing files a success may replace (--force)."""
@@ -316,6 +285,17 @@ def check_rule(outcome: Outcome, folder: Path, before: dict, *, expect=(), repla
         if (folder / name).is_file():
             check_finite_file(folder / name)
     return True
+
+
+HEADLINE = {"batch": ("figure_of_merit",), "lsq": ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s"),
+            "ekf": ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s")}  # fmt: skip
+"""Summary keys each method estimates on every log it accepts (DESIGN 5.2): a null there is a hidden NaN."""
+
+
+def check_summary(path: Path, method: str) -> None:
+    summary = json.loads(path.read_text())
+    for key in HEADLINE.get(method, ()):
+        assert isinstance(summary.get(key), (int, float)), f"{path}: {key} is {summary.get(key)!r} after exit 0"
 
 
 def score(out: pd.DataFrame, truth: pd.DataFrame, case: Case) -> tuple[float, float | None]:
@@ -390,6 +370,7 @@ REPAIRABLE = st.one_of(  # faults a real logger makes, after which the truth is 
     st.tuples(st.just("units"), st.sampled_from(["time", "gyro_angle", "table_angle", "pattern_angle"]), st.just("")),
     st.tuples(st.just("sigma"), st.sampled_from([0.001, 0.01, 0.05])),
 )
+EXTRA_NAMES = ["time_s.1", "Unnamed: 0", "table_sigma_deg"]  # a pandas-made name, an index column, a contract one
 HARSH = st.one_of(  # faults that lose information or break the file
     st.tuples(st.just("glitches"), COLUMN, st.integers(2, 6), st.sampled_from(GLITCH_VALUES), st.integers(0, 99)),
     st.tuples(st.just("swap_times"), FRACTION),
@@ -398,11 +379,7 @@ HARSH = st.one_of(  # faults that lose information or break the file
     st.tuples(st.just("bad_cell"), st.sampled_from(("time_s", *ANGLES)), FRACTION, st.sampled_from(["abc", "", " "])),
     st.tuples(st.just("drop"), st.sampled_from(("time_s", "gyro_angle_deg"))),
     st.tuples(st.just("rename"), st.sampled_from(("time_s", *ANGLES)), st.just("short")),
-    st.tuples(
-        st.just("extra"),
-        st.sampled_from(["time_s.1", "Unnamed: 0", "table_sigma_deg"]),
-        st.sampled_from(["nan", "huge", "ints", "negative"]),
-    ),  # fmt: skip
+    st.tuples(st.just("extra"), st.sampled_from(EXTRA_NAMES), st.sampled_from(["nan", "huge", "ints", "negative"])),
     st.tuples(st.just("duplicate_column"), st.sampled_from(("time_s", *ANGLES))),
     st.tuples(st.just("truncate"), st.sampled_from([0, 1, 2, 3, 5, 20, 100])),
     st.tuples(st.just("scale"), st.sampled_from(("time_s", *ANGLES)), st.sampled_from([1e300, 1e-300, 1e8, -1.0])),
@@ -458,7 +435,7 @@ def apply_op(case: Case, op: tuple) -> None:  # noqa: C901 - one branch per faul
         case.truth_kept &= abs(op[1]) <= 1e10
     elif kind == "datetime":
         case.datetime = op[1]
-    elif kind == "dtype" and op[1] in f:
+    elif kind == "dtype" and (_numeric(f, op[1]) or (op[1] in f and op[2] == "str")):
         x = f[op[1]]
         if op[2] == "str":
             f[op[1]] = x.map(repr).where(x.notna(), None)
@@ -469,7 +446,8 @@ def apply_op(case: Case, op: tuple) -> None:  # noqa: C901 - one branch per faul
             f[op[1]] = x.fillna(0).astype(float) > 0
             case.truth_kept = False
         elif pd.api.types.is_numeric_dtype(x):
-            f[op[1]] = x.astype(np.float32)
+            with np.errstate(over="ignore"):  # 1e300 becomes inf in float32: the reader's business
+                f[op[1]] = x.astype(np.float32)
             case.truth_kept &= op[1] != "time_s"  # float32 time steps of 0.002 s near 2 s: 1e-7 s spacing
     elif kind == "bad_cell" and op[1] in f and n:
         f[op[1]] = f[op[1]].astype(object)
@@ -613,6 +591,7 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
         fuzz_examples.append("logs:refused")
         return
     fuzz_examples.append("logs:exit 0")
+    check_summary(summary, method)
     if case.truth_kept and k_true and (method != "batch" or name in CONSTANT_BASES):
         rows = np.unique(case.frame.index)  # the rows gaps and subsampling left: their information is lost
         clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys, rows)
@@ -631,24 +610,7 @@ NUMBER = st.integers(0, 3).flatmap(
     lambda i: st.sampled_from(WEIRD) if i == 0 else st.floats(-1e3, 1e3).map(repr) if i == 1 else SENSIBLE
 )
 TOML_VALUE = st.one_of(
-    st.sampled_from(
-        [
-            "nan",
-            "inf",
-            "-inf",
-            "1e308",
-            "-1e308",
-            "1e-300",
-            "-1.0",
-            "0.0",
-            "1e6",
-            '"text"',
-            "true",
-            "1" + "0" * 30,
-            "[1, 2]",
-            "{}",
-        ]
-    ),  # fmt: skip
+    st.sampled_from("nan inf -inf 1e308 -1e308 1e-300 -1.0 0.0 1e6 true [1,2] {}".split() + ['"x"', "1" + "0" * 30]),
     st.floats(allow_nan=False, allow_infinity=False).map(repr),
 )
 SEED_TOML = tomllib.loads(SEED_GYRO.to_toml())
@@ -688,55 +650,29 @@ def render_toml(edits: list) -> str:
 
 PROFILES = st.one_of(
     st.sampled_from(
-        [
-            "constant:180",
-            "steps:60,-120@0.2",
-            "sine:100,40,0.3",
-            "constant:0",
-            "steps:1@0",
-            "sine:1,2,0",
-            "steps:@1",
-            "constant:",
-            "spiral:3",
-            "table",
-        ]
-    ),  # fmt: skip
+        "constant:180 steps:60,-120@0.2 sine:100,40,0.3 constant:0 steps:1@0 sine:1,2,0 steps:@1 "
+        "constant: spiral:3 table".split()
+    ),
     st.tuples(st.sampled_from(["constant:{}", "steps:{},{}@0.1", "sine:50,{},{}"]), NUMBER, NUMBER).map(
         lambda t: t[0].format(t[1], t[2])
     ),
 )
 REFERENCES = st.sampled_from(["all", "none", "0-0.5", "0.1-0.3,0.4-0.6", "0.5-0.2", "a-b", "0-nan", "-1-2", "0-1e300"])
+SIM_NUMBERS = (
+    "--theta0-deg --table-noise-deg --noise-deg --arw-deg-rt-h --quantization-deg --drift-deg-h "
+    "--loop-bandwidth-hz --quadrature-ratio --bryan-factor --effort-noise --actuator-gain-error"
+).split()
+TEMPERATURES = "constant:30 ramp:20,40@1 sine:25,5,0.5 ramp: constant:nan sine:25,5,0 kelvin:3".split()
 SIM_FLAGS = st.lists(
     st.one_of(
-        st.tuples(
-            st.sampled_from(
-                [
-                    "--theta0-deg",
-                    "--table-noise-deg",
-                    "--noise-deg",
-                    "--arw-deg-rt-h",
-                    "--quantization-deg",
-                    "--drift-deg-h",
-                    "--loop-bandwidth-hz",
-                    "--quadrature-ratio",
-                    "--bryan-factor",
-                ]
-            ),
-            NUMBER,
-        ),  # fmt: skip
+        st.tuples(st.sampled_from(SIM_NUMBERS), NUMBER),
         st.tuples(st.sampled_from(["--amplitude-control", "--quadrature-control"]), st.sampled_from(["loop", "off"])),
         st.tuples(st.just("--seed"), st.sampled_from(["0", "7", "-1", str(2**63), "abc", "1e3"])),
         st.tuples(st.just("--reference"), REFERENCES),
         st.tuples(st.sampled_from(["--stationary", "--efforts"])),
-        st.tuples(st.sampled_from(["--effort-noise", "--actuator-gain-error"]), NUMBER),
         st.tuples(st.just("--virtual-rate"), st.sampled_from(["constant:5", "sine:0,20,0.5", "steps:10,-10@0.2"])),
         st.tuples(st.just("--virtual-rate"), PROFILES.filter(lambda p: p != "table")),
-        st.tuples(
-            st.just("--temperature"),
-            st.sampled_from(
-                ["constant:30", "ramp:20,40@1", "sine:25,5,0.5", "ramp:", "constant:nan", "sine:25,5,0", "kelvin:3"]
-            ),
-        ),  # fmt: skip
+        st.tuples(st.just("--temperature"), st.sampled_from(TEMPERATURES)),
     ),
     max_size=4,
 )
@@ -842,7 +778,7 @@ NUMERIC_EDIT = st.one_of(  # the calibration's numbers: what a bad one most like
     st.tuples(st.just("set"), st.sampled_from(["bryan_factor", "readout_noise_deg"]), EXTREME),
     st.tuples(
         st.just("setting"), st.sampled_from(["readout_noise_deg", "table_noise_deg", "angle_prior_sigma_deg"]), EXTREME
-    ),  # fmt: skip
+    ),
 )
 OTHER_EDIT = st.one_of(
     st.tuples(st.just("set"), CAL_KEYS, CAL_VALUES),
@@ -897,7 +833,7 @@ def edit_calibration(data: dict, edits: list) -> tuple[str, bool]:
     inflation=st.sampled_from([None, None, "2", "1e-300", "1e200", "nan", "0"]),
     option=st.sampled_from(
         [(), (), ("--stream",), ("--smooth",), ("--save-calibration", "SAME"), ("--save-calibration", "new.json")]
-    ),  # fmt: skip
+    ),
 )
 def test_calibration_files(tmp_path_factory, capsys, fuzz_examples, method, run_method, name, edits, inflation, option):
     fuzz_examples.append("calibrations")
@@ -914,17 +850,15 @@ def test_calibration_files(tmp_path_factory, capsys, fuzz_examples, method, run_
     argv += ["--calibration-inflation", inflation] if inflation else []
     before = snapshot(folder)
     outcome = run(argv, capsys)
-    if not kept and "--stream" in option and not (outcome.code or finite_file(out)):
-        fuzz_examples.append("calibrations:known bug calibration-numbers-unchecked")
-        return
     if not check_rule(outcome, folder, before, expect=(out, summary)):
         fuzz_examples.append("calibrations:refused")
         return
     fuzz_examples.append("calibrations:exit 0")
+    check_summary(summary, run_method)
     clean = clean_rms(tmp_path_factory.getbasetemp(), "sine", "ekf", (), capsys)
     if (kept and inflation in (None, "2")) or (name == "sine" and run_method == "ekf"):
         # a true calibration, or any the filter refined on reference samples: the answer must hold
-        contradicted = not kept and "does not describe this log" in outcome.err
+        contradicted = not kept and "--stream" in option and "does not describe this log" in outcome.err
         fuzz_examples.append(
             "calibrations:"
             + ("known bug calibration-contradicts-reference" if contradicted else "scored against truth")
@@ -956,6 +890,8 @@ TARGETS = {  # where an output goes: plain names, the inputs (any spelling), and
     "summary": ["s.json", "s.json", "out.csv", "LOG", "META", "LINK", "missing/s.json", "existing.csv", "DANGLING"],
     "calibration": [None, None, "cal.json", "s.json", "LOG", "ALIAS", "existing.csv", "OTHER"],
 }  # fmt: skip
+STREAM_OPTIONS = [()] * 6 + [("--stream",)] * 2 + [
+    ("--stream", "--chunk-rows", "7"), ("--stream", "--chunk-rows", "0"), ("--chunk-rows", "1e3")]  # fmt: skip
 PROTECTED = ("LOG", "ALIAS", "LINK", "META", "TRUTH")  # the input log and its sidecars, by any name
 
 
@@ -968,11 +904,7 @@ PROTECTED = ("LOG", "ALIAS", "LINK", "META", "TRUTH")  # the input log and its s
     bryan=st.sampled_from([None] * 8 + ["0.38", "0.5", "1e-300", "1e300", "0", "nan", "x"]),
     ekf=EKF_PAIRS,
     inflation=st.sampled_from([None] * 6 + ["2", "1e200", "0"]),
-    stream=st.sampled_from(
-        [()] * 6
-        + [("--stream",)] * 2
-        + [("--stream", "--chunk-rows", "7"), ("--stream", "--chunk-rows", "0"), ("--chunk-rows", "1e3")]
-    ),  # fmt: skip
+    stream=st.sampled_from(STREAM_OPTIONS),
     smooth=st.sampled_from([False, False, False, True]),
     targets=st.tuples(*(st.sampled_from(choices) for choices in TARGETS.values())),
     force=st.booleans(),
@@ -1061,7 +993,7 @@ def test_reports_and_figures(tmp_path_factory, capsys, fuzz_examples, name, ops,
     shutil.rmtree(folder)
 
 
-# --- a few as real processes -------------------------------------------------------------
+# --- the known bugs, reproduced ------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -1094,6 +1026,8 @@ def test_known_bugs(tmp_path, tmp_path_factory, capsys, key):
         clean = clean_rms(tmp_path, bug.get("base", "sine"), argv[argv.index("--method") + 1], (), capsys)
         check_accuracy(read_output(tmp_path / "o.csv"), b.truth, case, clean)
 
+
+# --- a few as real processes -------------------------------------------------------------
 
 CORRECT = ["correct", "LOG", "--out", "o.csv", "--summary", "s.json", "--method"]
 
