@@ -87,6 +87,15 @@ KNOWN_BUGS = {
         argv="correct LOG --method ekf --stream --out o.csv --summary s.json --calibration CAL".split(),
         calibration=[("estimate", 0, 0.5)],
     ),
+    "dead-gyro": dict(
+        reason="cvgnav/thesis.py: a gyro angle that does not move (a dead sensor logging zeros, or 1e-300 "
+        "times the angle) while the table turns: 'correct --method batch' exits 0 with no warning, "
+        "figure_of_merit null (a NaN, 0/0) and Delta(1/tau) 0 +- 0; it should refuse (nothing to fit). "
+        "lsq accepts it too, its drift taking the whole table rate (residual 6e-13 deg): also worth a refusal",
+        argv="correct LOG --method batch --out o.csv --summary s.json".split(),
+        ops=[("scale", "gyro_angle_deg", 0.0)],
+        base="constant",
+    ),
 }
 
 
@@ -382,7 +391,7 @@ HARSH = st.one_of(  # faults that lose information or break the file
     st.tuples(st.just("extra"), st.sampled_from(EXTRA_NAMES), st.sampled_from(["nan", "huge", "ints", "negative"])),
     st.tuples(st.just("duplicate_column"), st.sampled_from(("time_s", *ANGLES))),
     st.tuples(st.just("truncate"), st.sampled_from([0, 1, 2, 3, 5, 20, 100])),
-    st.tuples(st.just("scale"), st.sampled_from(("time_s", *ANGLES)), st.sampled_from([1e300, 1e-300, 1e8, -1.0])),
+    st.tuples(st.just("scale"), st.sampled_from(("time_s", *ANGLES)), st.sampled_from([1e300, 1e-300, 1e8, -1.0, 0.0])),
     st.tuples(st.just("nan_time"), FRACTION),
     st.tuples(st.just("file"), st.sampled_from(["empty", "header_only", "binary", "blank_lines"])),
     st.tuples(st.just("flip_byte"), FRACTION, st.integers(0, 7)),
@@ -591,7 +600,10 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
         fuzz_examples.append("logs:refused")
         return
     fuzz_examples.append("logs:exit 0")
-    check_summary(summary, method)
+    if method == "batch" and any(op[:2] == ("scale", "gyro_angle_deg") and abs(op[2]) < 1e-100 for op in ops):
+        fuzz_examples.append("logs:known bug dead-gyro")
+    else:
+        check_summary(summary, method)
     if case.truth_kept and k_true and (method != "batch" or name in CONSTANT_BASES):
         rows = np.unique(case.frame.index)  # the rows gaps and subsampling left: their information is lost
         clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys, rows)
@@ -1023,6 +1035,8 @@ def test_known_bugs(tmp_path, tmp_path_factory, capsys, key):
     ok = check_rule(outcome, tmp_path, before)
     assert ok or not bug.get("succeeds"), f"a clean log was refused: {outcome.err}"
     if ok and argv[0] == "correct":
+        check_summary(tmp_path / "s.json", argv[argv.index("--method") + 1])
+    if ok and argv[0] == "correct" and case.truth_kept:
         clean = clean_rms(tmp_path, bug.get("base", "sine"), argv[argv.index("--method") + 1], (), capsys)
         check_accuracy(read_output(tmp_path / "o.csv"), b.truth, case, clean)
 
