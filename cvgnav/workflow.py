@@ -193,6 +193,15 @@ def _calibration_summary(summary: dict, choices: Choices, has_reference: bool) -
     return summary
 
 
+def _contradicted(choices: Choices) -> str:
+    return (
+        f"the calibration {choices.calibration_source or ''} contradicts this log's reference "
+        "(the filter's consistency test failed with it and passes without): it was not used; "
+        "the log is corrected from its reference alone (recalibrate, or widen an aged calibration "
+        "with --calibration-inflation)"
+    )
+
+
 def correct(log: TurntableLog, choices: Choices) -> Correction:
     """Correct a log read whole into memory, by the chosen method.
 
@@ -229,13 +238,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
             # the reference wins: a calibration its innovations contradict is not refined but dropped
             fresh = _run_method(log, "ekf", k, settings=choices.settings, smooth=choices.smooth)
             if fresh.summary().get("consistent") is not False:
-                note = (
-                    f"the calibration {choices.calibration_source or ''} contradicts this log's reference "
-                    "(the filter's consistency test failed with it and passes without): it was not used; "
-                    "the log is corrected from its reference alone (recalibrate, or widen an aged calibration "
-                    "with --calibration-inflation)"
-                )
-                result = dataclasses.replace(fresh, warnings=(note, *fresh.warnings))
+                result = dataclasses.replace(fresh, warnings=(_contradicted(choices), *fresh.warnings))
     else:
         if choices.method in ("lsq", "ekf") and not has_reference:
             raise validate.no_reference(log.name, f"--method {choices.method}")
@@ -293,17 +296,26 @@ def correct_path(
     # one pass over the file: the stream checks the calibration against the log and refuses a
     # log without reference (and without calibration) at the end of the pass, with nothing kept
     k, k_source = resolve_bryan_factor(peek_log(path, rows=1, columns=columns), choices.bryan_factor)
-    result = correct_stream(
-        path,
-        out,
-        bryan_factor=k,
-        settings=choices.settings,
-        calibration=choices.calibration,
-        inflation=choices.calibration_inflation,
-        chunk_rows=choices.chunk_rows,
-        force=force,
-        columns=columns,
-    )
+
+    def stream(calibration: Calibration | None) -> CorrectionResult:
+        return correct_stream(
+            path,
+            out,
+            bryan_factor=k,
+            settings=choices.settings,
+            calibration=calibration,
+            inflation=choices.calibration_inflation,
+            chunk_rows=choices.chunk_rows,
+            force=force,
+            columns=columns,
+        )
+
+    result = stream(choices.calibration)
+    if choices.calibration is not None and result.reference_samples > 0 and result.summary().get("consistent") is False:
+        # the reference wins, as for the whole log: a second pass without the calibration
+        fresh = stream(None)
+        if fresh.summary().get("consistent") is not False:
+            result = dataclasses.replace(fresh, warnings=(_contradicted(choices), *fresh.warnings))
     calibration = result.calibration() if choices.save_calibration else None
     return Correction(
         result=result,

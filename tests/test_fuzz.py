@@ -79,14 +79,6 @@ CONSTANT_BASES = ("constant", "fine")  # where the thesis's method (a constant r
 # "known bug" in the summary line) and test_known_bugs runs its reproducer as a strict xfail: when the
 # fault is fixed the xfail passes, fails the suite, and the entry (and its step-around) must go.
 KNOWN_BUGS = {
-    "calibration-contradicts-reference": dict(
-        reason="cvgnav/stream.py: a calibration whose numbers are wrong but plausible (here Delta(1/tau) cos "
-        "0.5 1/s with its saved sigma of 1e-4), refined on a log with reference: the whole-log run now sees the "
-        "reference contradict it and drops it (7d8ebeb), but 'correct --stream' still exits 0 with a corrected "
-        "RMS 140x the clean log's (11.9 deg against 0.084, error/sigma 160), only the NIS warning printed",
-        argv="correct LOG --method ekf --stream --out o.csv --summary s.json --calibration CAL".split(),
-        calibration=[("estimate", 0, 0.5)],
-    ),
     "dead-gyro": dict(
         reason="cvgnav/thesis.py: a gyro angle that does not move (a dead sensor logging zeros, or 1e-300 "
         "times the angle) while the table turns: 'correct --method batch' exits 0 with no warning, "
