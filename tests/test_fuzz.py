@@ -862,13 +862,8 @@ def test_calibration_files(tmp_path_factory, capsys, fuzz_examples, method, run_
     clean = clean_rms(tmp_path_factory.getbasetemp(), "sine", "ekf", (), capsys)
     if (kept and inflation in (None, "2")) or (name == "sine" and run_method == "ekf"):
         # a true calibration, or any the filter refined on reference samples: the answer must hold
-        contradicted = not kept and "--stream" in option and "does not describe this log" in outcome.err
-        fuzz_examples.append(
-            "calibrations:"
-            + ("known bug calibration-contradicts-reference" if contradicted else "scored against truth")
-        )
-        if not contradicted:
-            check_accuracy(read_output(out), base(name).truth, Case(frame=base(name).frame), clean)
+        fuzz_examples.append("calibrations:scored against truth")
+        check_accuracy(read_output(out), base(name).truth, Case(frame=base(name).frame), clean)
     shutil.rmtree(folder)
 
 
