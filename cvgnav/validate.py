@@ -105,6 +105,42 @@ def no_reference(name: str, method: str) -> InputError:
     )
 
 
+def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
+    """Refuse a gyro angle that does not follow a turning table: a dead or disconnected sensor.
+
+    The indicated angle tracks the case angle to within its errors (scale
+    errors are parts per thousand at worst), so a gyro column that moves less
+    than 1e-3 of what the table turns is not a gyro reading (a sensor logging
+    zeros, a stuck value, a unit error of many orders): there is nothing to
+    correct, and a fit would put the whole table motion into its drift.
+
+    Parameters
+    ----------
+    name : str
+        The log's name, for the message.
+    gyro_deg, table_deg : ndarray, shape (N,)
+        Indicated and table angles, deg (the table NaN without reference).
+
+    Raises
+    ------
+    InputError
+        When the table turns by more than 1 deg and the gyro by less than 1e-3 of that.
+    """
+    table = np.asarray(table_deg, dtype=float)
+    table = table[np.isfinite(table)]
+    gyro = np.asarray(gyro_deg, dtype=float)
+    gyro = gyro[np.isfinite(gyro)]
+    if table.size < 2 or gyro.size < 2:
+        return
+    turned = float(np.ptp(table))
+    moved = float(np.ptp(gyro))
+    if turned > 1.0 and moved < 1e-3 * turned:
+        raise InputError(
+            f"{name}: gyro_angle_deg moves {moved:.3g} deg while table_angle_deg turns {turned:.6g} deg: "
+            "a dead or disconnected sensor (or a unit error); nothing to correct"
+        )
+
+
 def finite_columns(frame: pd.DataFrame, what: str, *, absent: Iterable[str] = ()) -> None:
     """Refuse a result table that holds NaN or inf, before it is written (issue 10: nothing non-finite is written).
 

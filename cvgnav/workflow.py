@@ -33,6 +33,7 @@ import numpy as np
 from cvgnav import validate
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO
+from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.calibration import Calibration
@@ -202,6 +203,46 @@ def _contradicted(choices: Choices) -> str:
     )
 
 
+def gated_warning(
+    name: str, time: np.ndarray, table_deg: np.ndarray, gated: np.ndarray, listed: int = 10
+) -> str | None:
+    """The warning that names the reference samples the innovation gate kept out, or None.
+
+    Parameters
+    ----------
+    name : str
+        The log's name.
+    time, table_deg : ndarray, shape (N,)
+        Sample times (s) and table angles (deg) of the filtered samples.
+    gated : ndarray of bool, shape (N,)
+        The filter's ``gated`` flags.
+    listed : int
+        How many are named; the rest are counted.
+
+    Returns
+    -------
+    str or None
+    """
+    rows = np.flatnonzero(gated)
+    if rows.size == 0:
+        return None
+    named = ", ".join(f"time_s {time[i]:.6g} (table {table_deg[i]:.6g} deg)" for i in rows[:listed])
+    more = f" and {rows.size - listed} more" if rows.size > listed else ""
+    return (
+        f"{name}: {rows.size} reference sample(s) failed the innovation gate and were not used (a table glitch "
+        f"or a wild gyro sample): {named}{more}"
+    )
+
+
+def _gated(log: TurntableLog, result: CorrectionResult) -> tuple[str, ...]:
+    run = getattr(result, "run", None)
+    flags = getattr(run, "gated", None)
+    if flags is None or len(flags) != len(log.frame):
+        return ()
+    line = gated_warning(log.name, log.time, log.table_angle / DEG, np.asarray(flags, dtype=bool))
+    return (line,) if line else ()
+
+
 def correct(log: TurntableLog, choices: Choices) -> Correction:
     """Correct a log read whole into memory, by the chosen method.
 
@@ -220,6 +261,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
     if choices.stream:
         raise InputError("a streamed correction reads its log from a path: use correct_path")
     k, k_source = resolve_bryan_factor(log, choices.bryan_factor)
+    validate.live_gyro(log.name, log.gyro_angle / DEG, log.table_angle / DEG)
     has_reference = bool(np.any(log.reference_mask))
     if choices.calibration is not None:
         from cvgnav.calibration import apply_calibration
@@ -252,7 +294,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
         calibration=calibration,
         bryan_factor=k,
         bryan_factor_source=k_source,
-        warnings=log.repairs + tuple(result.warnings),
+        warnings=log.repairs + tuple(result.warnings) + _gated(log, result),
     )
 
 
@@ -371,6 +413,7 @@ def run_methods(
         Method name to its result, or to the InputError that says why it could not run on this log.
     """
     k, _ = resolve_bryan_factor(log, bryan_factor)
+    validate.live_gyro(log.name, log.gyro_angle / DEG, log.table_angle / DEG)
     has_reference = bool(np.any(log.reference_mask))
     results: dict[str, CorrectionResult | InputError] = {}
     for method in methods:

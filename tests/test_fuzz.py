@@ -78,17 +78,8 @@ CONSTANT_BASES = ("constant", "fine")  # where the thesis's method (a constant r
 # Faults the fuzz found whose fix lies in files owned elsewhere. The fuzz steps around each (counted as
 # "known bug" in the summary line) and test_known_bugs runs its reproducer as a strict xfail: when the
 # fault is fixed the xfail passes, fails the suite, and the entry (and its step-around) must go.
-KNOWN_BUGS = {
-    "dead-gyro": dict(
-        reason="cvgnav/thesis.py: a gyro angle that does not move (a dead sensor logging zeros, or 1e-300 "
-        "times the angle) while the table turns: 'correct --method batch' exits 0 with no warning, "
-        "figure_of_merit null (a NaN, 0/0) and Delta(1/tau) 0 +- 0; it should refuse (nothing to fit). "
-        "lsq accepts it too, its drift taking the whole table rate (residual 6e-13 deg): also worth a refusal",
-        argv="correct LOG --method batch --out o.csv --summary s.json".split(),
-        ops=[("scale", "gyro_angle_deg", 0.0)],
-        base="constant",
-    ),
-}
+KNOWN_BUGS: dict[str, dict] = {}  # none open: dead-gyro (a constant gyro under a turning table) is refused since
+# validate.live_gyro
 
 
 def _float(text: str) -> float | None:
@@ -592,10 +583,7 @@ def test_corrupted_logs(tmp_path_factory, capsys, fuzz_examples, name, ops, meth
         fuzz_examples.append("logs:refused")
         return
     fuzz_examples.append("logs:exit 0")
-    if method == "batch" and any(op[:2] == ("scale", "gyro_angle_deg") and abs(op[2]) < 1e-100 for op in ops):
-        fuzz_examples.append("logs:known bug dead-gyro")
-    else:
-        check_summary(summary, method)
+    check_summary(summary, method)
     if case.truth_kept and k_true and (method != "batch" or name in CONSTANT_BASES):
         rows = np.unique(case.frame.index)  # the rows gaps and subsampling left: their information is lost
         clean = clean_rms(tmp_path_factory.getbasetemp(), name, method, extra, capsys, rows)

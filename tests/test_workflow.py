@@ -80,6 +80,27 @@ def test_no_reference_is_refused_with_one_message(log_without_reference, method)
     assert isinstance(result, InputError) and "no reference samples" in str(result)
 
 
+@pytest.mark.parametrize("method", workflow.METHODS)
+@pytest.mark.parametrize("scale", [0.0, 1e-300, 1e-4])
+def test_a_dead_gyro_under_a_turning_table_is_refused(log, method, scale):
+    """A gyro column that does not follow the table (a sensor logging zeros, a unit error) is refused."""
+    frame = log.frame.copy()
+    frame["gyro_angle_deg"] = frame["gyro_angle_deg"] * scale
+    dead = TurntableLog(frame, params=log.params)
+    with pytest.raises(InputError, match="dead or disconnected"):
+        workflow.correct(dead, workflow.Choices(method=method))
+    with pytest.raises(InputError, match="dead or disconnected"):
+        workflow.run_methods(dead, methods=(method,))
+
+
+def test_a_gyro_that_follows_the_table_at_any_sane_scale_is_not_refused(log):
+    """The rule is far from a real gyro: one at half its scale (a wrong k) is still a reading, fitted."""
+    frame = log.frame.copy()
+    frame["gyro_angle_deg"] = frame["gyro_angle_deg"] * 0.5
+    half = TurntableLog(frame, params=log.params)
+    assert workflow.correct(half, workflow.Choices(method="lsq")).summary["method"] == "lsq"
+
+
 def test_every_method_speaks_the_same_language(log):
     results = workflow.run_methods(log)
     assert list(results) == ["batch", "lsq", "ekf"]
@@ -146,3 +167,17 @@ def test_a_calibration_travels_through_the_workflow(log, log_without_reference):
     assert np.sqrt(np.mean(error**2)) < 2 * SEED_GYRO.readout_noise
     with pytest.raises(InputError, match="filter's job"):
         workflow.correct(log, workflow.Choices(method="lsq", calibration=first.calibration))
+
+
+def test_a_gated_reference_sample_is_named_in_a_warning(log):
+    """A table glitch the innovation gate keeps out is counted in the summary and named (time, value)."""
+    frame = log.frame.copy()
+    row = len(frame) * 3 // 4
+    frame.loc[row, "table_angle_deg"] += 5.0
+    glitched = TurntableLog(frame, params=log.params)
+    correction = workflow.correct(glitched, workflow.Choices(method="ekf"))
+    assert correction.summary["gated_samples"] == 1
+    lines = [w for w in correction.warnings if "innovation gate" in w]
+    assert len(lines) == 1 and f"time_s {frame['time_s'][row]:.6g}" in lines[0]
+    clean = workflow.correct(log, workflow.Choices(method="ekf"))
+    assert not any("innovation gate" in w for w in clean.warnings)
