@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.stats import chi2
 
 from cvgnav import validate
 from cvgnav.ekf_states import (
@@ -41,6 +40,7 @@ from cvgnav.units import DEG
 
 __all__ = [
     "EkfSettings",
+    "SETTING_RANGES",
     "EXCLUSIVE_OPTIONS",
     "StateSpec",
     "STATES",
@@ -58,6 +58,33 @@ __all__ = [
 
 
 # --- the knobs -------------------------------------------------------------------------------
+SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
+    # knob: (low, high, low excluded). The bounds keep every square, product and quantile the
+    # model forms finite and its covariance positive (R = sigma_r^2 + sigma_T^2 must not
+    # underflow; a prior sigma^2 over R must stay below ~1e30 for the Joseph form), and hold
+    # whatever a real gyro can have with margin (cvgnav.params.FIELDS ranges).
+    "readout_noise_deg": (1e-9, 90.0, False),
+    "table_noise_deg": (0.0, 90.0, False),
+    "angle_random_walk_deg_per_rt_h": (0.0, 1e4, False),
+    "damping_mismatch_walk_per_s_per_rt_h": (0.0, 1e2, False),
+    "drift_walk_deg_per_h_per_rt_h": (0.0, 1e7, False),
+    "angle_prior_sigma_deg": (0.0, 1e6, True),
+    "damping_mismatch_prior_sigma_per_s": (0.0, 1e3, True),
+    "drift_prior_sigma_deg_per_h": (0.0, 1e9, True),
+    "bryan_factor_error_prior_sigma": (0.0, 0.5, False),
+    "lock_in_window_s": (0.0, 1e6, True),
+    "lock_in_margin": (0.0, 1e3, False),
+    "gate_probability": (0.0, 1.0, False),
+    "gate_max_consecutive": (1.0, 1e9, False),
+    "scale_factor_error_prior_sigma": (0.0, 0.5, False),
+    "scale_factor_error_walk_per_rt_h": (0.0, 10.0, False),
+    "pickoff_error_prior_sigma": (0.0, 0.5, False),
+    "bridge_gap_s": (0.0, 1e6, False),
+    "bridge_uncertainty": (0.0, 10.0, False),
+}
+"""Accepted range of every numeric knob of :class:`EkfSettings`, user units: (low, high, low excluded)."""
+
+
 @dataclass(frozen=True)
 class EkfSettings:
     """Tuning knobs of the filter, in user units (deg, deg/h, 1/s, s).
@@ -164,26 +191,24 @@ class EkfSettings:
         if not (isinstance(self.model, str) and self.model.strip()):
             raise InputError(f"EKF setting model must be 'auto' or a list such as 'base+harmonic4', got {self.model!r}")
         for name, value in asdict(self).items():
-            if isinstance(value, bool) or value is None or name == "model":
+            if value is None or name == "model":
                 continue
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise InputError(f"EKF setting {name} must be a finite number >= 0, got {value!r}")
-        if self.readout_noise_deg is not None and not self.readout_noise_deg > 0:
-            raise InputError(f"EKF setting readout_noise_deg must be positive, got {self.readout_noise_deg}")
-        for name in (
-            "angle_prior_sigma_deg",
-            "damping_mismatch_prior_sigma_per_s",
-            "drift_prior_sigma_deg_per_h",
-            "lock_in_window_s",
-        ):
-            if not getattr(self, name) > 0:
-                raise InputError(f"EKF setting {name} must be positive, got {getattr(self, name)}")
-        if not self.gate_probability <= 1:
-            raise InputError(f"EKF setting gate_probability must lie in [0, 1], got {self.gate_probability}")
-        if not (self.gate_max_consecutive >= 1 and float(self.gate_max_consecutive).is_integer()):
-            raise InputError(
-                f"EKF setting gate_max_consecutive must be a whole number >= 1, got {self.gate_max_consecutive}"
-            )
+            if name in SETTING_RANGES and isinstance(value, bool):
+                raise InputError(f"EKF setting {name} must be a number, got {value!r}")
+            if name not in SETTING_RANGES:
+                if not isinstance(value, bool):
+                    raise InputError(f"EKF setting {name} must be true or false, got {value!r}")
+                continue
+            low, high, open_low = SETTING_RANGES[name]
+            span = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+            if name == "gate_max_consecutive" and not (
+                isinstance(value, (int, float)) and low <= value <= high and float(value).is_integer()
+            ):
+                raise InputError(f"EKF setting {name} must be a whole number in {span}, got {value!r}")
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"EKF setting {name} must be a finite number in {span}, got {value!r}")
+            if not low <= value <= high or (open_low and value == low):
+                raise InputError(f"EKF setting {name} must lie in {span}, got {value!r}")
         for first, second in EXCLUSIVE_OPTIONS:
             if getattr(self, first) and getattr(self, second):
                 raise InputError(
@@ -195,6 +220,8 @@ class EkfSettings:
     @property
     def gate_threshold(self) -> float:
         """The innovation gate on y^2/S: the chi2(1) quantile of :attr:`gate_probability`; inf when off."""
+        from scipy.stats import chi2  # deferred: scipy.stats costs ~0.9 s of start-up
+
         p = self.gate_probability
         return float(chi2.ppf(p, 1)) if 0 < p < 1 else math.inf
 

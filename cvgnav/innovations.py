@@ -37,9 +37,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import stats
 
-from cvgnav.consistency import chi2_bounds, window_count
 from cvgnav.results import finite_or_none
 from cvgnav.units import DEG
 
@@ -79,6 +77,8 @@ def ljung_box(autocorrelation: np.ndarray, samples: int) -> tuple[float, float]:
     p_value : float
         chi2.sf(Q, L).
     """
+    from scipy import stats  # deferred: scipy.stats costs ~0.9 s of start-up
+
     r = np.asarray(autocorrelation, float)
     lags = np.arange(1, r.size + 1)
     q = float(samples * (samples + 2) * np.sum(r * r / (samples - lags)))
@@ -360,6 +360,8 @@ class InnovationMonitor:
         )
 
     def _mean_nis_bounds(self, probability: float) -> tuple[float, float]:
+        from scipy import stats  # deferred (start-up)
+
         n = self._count
         variance = 2.0 / n
         if self.noise_samples:
@@ -387,6 +389,8 @@ class InnovationMonitor:
         -------
         ConsistencyTest
         """
+        from scipy import stats  # deferred (start-up)
+
         n = self._count
         part = self.level / PARTS
         reference = n + self._gated
@@ -398,6 +402,8 @@ class InnovationMonitor:
                                    self._gated, allowed, self.level)  # fmt: skip
         window = window_size(n)
         rows = np.vstack([*self._windows, _windows_of(self._pending, window)[0]])
+        from cvgnav.consistency import window_count  # deferred: it imports scipy.stats and pandas
+
         outside, windows_allowed = window_count(rows[:, 0], window, level=part)
         r = self._whiteness() if n >= 5 else np.empty(0)
         q, p = ljung_box(r, n) if r.size and np.all(np.isfinite(r)) else (math.nan, math.nan)
@@ -489,6 +495,8 @@ def likely_causes(test: ConsistencyTest, *, lock_in_rate: float) -> list[str]:
         ):
             if abs(ratio / factor - 1.0) < 0.05:
                 causes.append(f"a column in the wrong unit or sign: the gyro angle moves {ratio:.4g} times {words}")
+    from cvgnav.consistency import chi2_bounds  # deferred (start-up)
+
     high = test.window_nis > chi2_bounds(1, test.window)[1]
     if causes or not np.any(high):
         return causes  # a unit or sign error explains everything else

@@ -444,7 +444,7 @@ def test_bad_inputs_are_refused():
     res = sim(PROFILES["constant"], duration=2.0, rate=100.0, reference=ReferenceSegments(()))
     with pytest.raises(InputError, match="no reference samples.*the EKF needs turntable reference"):
         ekf.correct_log(TurntableLog.from_simulation(res))
-    with pytest.raises(InputError, match="readout_noise_deg must be positive"):
+    with pytest.raises(InputError, match=r"readout_noise_deg must lie in \[1e-09, 90\]"):
         ekf.EkfSettings(readout_noise_deg=0.0)
     with pytest.raises(InputError, match="must be a finite number"):
         ekf.EkfSettings(drift_walk_deg_per_h_per_rt_h=-1.0)

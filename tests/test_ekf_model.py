@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -135,3 +136,28 @@ def test_bad_model_inputs_are_refused():
     assert EkfSettings.from_pairs(["harmonic4=yes", "drift_prior_sigma_deg_per_h=5"]) == EkfSettings(
         harmonic4=True, drift_prior_sigma_deg_per_h=5.0
     )
+
+
+@pytest.mark.parametrize("name", sorted(ekf_model.SETTING_RANGES))
+def test_every_numeric_knob_is_range_checked_where_it_enters(name):
+    low, high, open_low = ekf_model.SETTING_RANGES[name]
+    # the bounds themselves are accepted (an open lower bound: just above it)
+    inside = low if not open_low else (low + high) * 1e-9
+    EkfSettings(**{name: float(math.floor(inside)) if name == "gate_max_consecutive" else inside})
+    EkfSettings(**{name: high})
+    for value in (1e300, -1e300, math.inf, -math.inf, math.nan, high * 1.5 + 1.0, low - 1.0):
+        with pytest.raises(InputError, match=f"EKF setting {name} must .*" + re.escape(f"{low:g}, {high:g}]")):
+            EkfSettings(**{name: value})
+    if open_low:
+        with pytest.raises(InputError, match=f"EKF setting {name} must lie in " + re.escape(f"({low:g}")):
+            EkfSettings(**{name: low})
+    with pytest.raises(InputError, match=f"EKF setting {name} must be a number"):
+        EkfSettings(**{name: True})
+
+
+def test_huge_settings_from_the_command_line_are_one_line_not_an_overflow():
+    for pair in ("readout_noise_deg=1e300", "gate_max_consecutive=1e300", "angle_prior_sigma_deg=1e200"):
+        with pytest.raises(InputError, match=pair.partition("=")[0] + " must (lie|be a whole number) in"):
+            EkfSettings.from_pairs([pair])
+    with pytest.raises(InputError, match="harmonic4 must be true or false"):
+        EkfSettings(harmonic4=1.0)
