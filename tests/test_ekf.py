@@ -446,8 +446,10 @@ def test_bad_inputs_are_refused():
         ekf.correct_log(TurntableLog.from_simulation(res))
     with pytest.raises(InputError, match=r"readout_noise_deg must lie in \[1e-09, 90\]"):
         ekf.EkfSettings(readout_noise_deg=0.0)
-    with pytest.raises(InputError, match="must be a finite number"):
+    with pytest.raises(InputError, match="drift_walk_deg_per_h_per_rt_h must lie in"):
         ekf.EkfSettings(drift_walk_deg_per_h_per_rt_h=-1.0)
+    with pytest.raises(InputError, match="drift_walk_deg_per_h_per_rt_h must be a finite number"):
+        ekf.EkfSettings(drift_walk_deg_per_h_per_rt_h=math.nan)
     model = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SIGMA)
     with pytest.raises(InputError, match="prior must have shapes"):
         ekf.initial_state(model, np.zeros(3))
