@@ -431,8 +431,17 @@ def check_targets(
         ``create_folders``), not a folder or not writable.
     """
     targets, folders = [], []
-    protected = _protected(protect)
-    for path in map(Path, paths):
+    paths, protect = [Path(p) for p in paths], [Path(p) for p in protect]
+    # the inputs as given first, their sidecars after: the message names the file the user gave
+    protected = protect + [p for p in _protected(protect) if p not in protect]
+    for path in paths:
+        for source in protect:
+            if os.path.lexists(source) and Target.of(path).same_file(source):
+                same = "" if str(source) == str(path) else f" ({source})"
+                raise InputError(
+                    f"{path}: is an input of this run{same}; an input is never overwritten, even with --force"
+                )
+    for path in paths:
         if os.path.isdir(path):
             raise InputError(f"{path}: is a folder; an output must be a file (not replaced, even with --force)")
         missing = _missing_folders(path)

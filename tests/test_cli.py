@@ -150,3 +150,17 @@ def test_ekf_knobs_from_the_command_line(tmp_path, monkeypatch, capsys):
         assert main(["correct", "run.csv", "--method", "ekf", *bad, "--out", "p.csv", "--summary", "p.json"]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_simulate_onto_its_own_profile_table_names_the_table(tmp_path, capsys):
+    """The refusal names the file the user gave (the profile table), not a sidecar derived from it."""
+    table = tmp_path / "p.csv"
+    table.write_text("time_s,rate_deg_s\n0,10\n5,20\n10,30\n")
+    before = table.read_bytes()
+    for force in ([], ["--force"]):
+        assert main(["simulate", "--profile", str(table), "--duration", "5", "--out", str(table), *force]) == 2
+        err = capsys.readouterr().err.strip()
+        assert (
+            err.startswith("cvgnav: error:") and f"{table}: is an input of this run" in err and ".sim.json" not in err
+        )
+    assert table.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["p.csv"]
