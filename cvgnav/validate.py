@@ -124,16 +124,25 @@ def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
     Raises
     ------
     InputError
-        When the table turns by more than 1 deg and the gyro by less than 1e-3 of that.
+        When the gyro angle is the same on every row (to 1e-12), or the table
+        turns by more than 1 deg and the gyro by less than 1e-3 of that.
     """
-    table = np.asarray(table_deg, dtype=float)
-    table = table[np.isfinite(table)]
     gyro = np.asarray(gyro_deg, dtype=float)
     gyro = gyro[np.isfinite(gyro)]
-    if table.size < 2 or gyro.size < 2:
+    if gyro.size < 2:
+        return
+    moved = float(np.ptp(gyro))
+    if moved <= 1e-12 * max(1.0, float(np.max(np.abs(gyro)))):
+        # a live readout is never exactly constant: its noise alone moves it
+        raise InputError(
+            f"{name}: gyro_angle_deg holds {gyro[0]:.9g} deg on every one of its {gyro.size} rows: "
+            "a dead or disconnected sensor; nothing to correct"
+        )
+    table = np.asarray(table_deg, dtype=float)
+    table = table[np.isfinite(table)]
+    if table.size < 2:
         return
     turned = float(np.ptp(table))
-    moved = float(np.ptp(gyro))
     if turned > 1.0 and moved < 1e-3 * turned:
         raise InputError(
             f"{name}: gyro_angle_deg moves {moved:.3g} deg while table_angle_deg turns {turned:.6g} deg: "

@@ -93,6 +93,15 @@ def test_a_dead_gyro_under_a_turning_table_is_refused(log, method, scale):
         workflow.run_methods(dead, methods=(method,))
 
 
+@pytest.mark.parametrize("method", workflow.METHODS)
+def test_a_constant_gyro_angle_is_refused_without_reference_too(log_without_reference, method):
+    frame = log_without_reference.frame.copy()
+    frame["gyro_angle_deg"] = 12.0
+    dead = TurntableLog(frame, params=log_without_reference.params)
+    with pytest.raises(InputError, match="on every one of its"):
+        workflow.correct(dead, workflow.Choices(method=method))
+
+
 def test_a_gyro_that_follows_the_table_at_any_sane_scale_is_not_refused(log):
     """The rule is far from a real gyro: one at half its scale (a wrong k) is still a reading, fitted."""
     frame = log.frame.copy()
