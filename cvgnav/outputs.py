@@ -420,6 +420,15 @@ class TableWriter:
                 raise
         return self
 
+    @property
+    def staging_folder(self) -> Path:
+        """The folder of the staging file, inside the ``with`` block: for a run's temporary files.
+
+        It is on the target's filesystem and removed with the staging file
+        (on error, on a signal, and by the next run after a SIGKILL).
+        """
+        return self._tmp.parent
+
     def _close(self) -> None:
         sink, self._sink = self._sink, None
         if sink is not None:
