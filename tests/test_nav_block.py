@@ -139,3 +139,36 @@ def test_reference_sigma_enters_R():
 def test_docstring_example_runs():
     failures, tried = doctest.testmod(nav_block, raise_on_error=False)
     assert tried > 0 and failures == 0
+
+
+def test_heading_notebook_tells_the_truth(tmp_path, monkeypatch):
+    """The heading notebook's story: the filter with the block is consistent over 50 drives, the other is not."""
+    import json
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.chdir(tmp_path)
+    path = Path(__file__).resolve().parents[1] / "notebooks" / "heading_navigation.ipynb"
+    namespace = {"__name__": "__notebook__"}
+    for cell in json.loads(path.read_text())["cells"]:
+        if cell["cell_type"] == "code":
+            exec("".join(cell["source"]), namespace)
+    figures = len(plt.get_fignums())
+    plt.close("all")
+    assert figures >= 1
+    table, low, high = namespace["table"], namespace["low"], namespace["high"]
+    assert namespace["args"].seeds >= 50
+    block, corrected, alone = table.loc["block"], table.loc["corrected"], table.loc["cvgnav alone"]
+    assert namespace["consistent"]
+    assert low <= block.mean_nees <= high and block.epochs_in_band >= 0.9
+    assert 0.6 < block.inside_1sigma < 0.76
+    # fed as a white heading measurement, the corrected angle makes the heading filter over-confident
+    assert corrected.mean_nees > 3 * high and corrected.epochs_in_band < 0.2 and corrected.inside_1sigma < 0.6
+    # the block uses the stops to learn the gyro: a smaller heading error than either
+    assert block.heading_rms_deg < 0.85 * min(corrected.heading_rms_deg, alone.heading_rms_deg)
+    # the corrected angle by itself is honest sample by sample
+    assert low <= alone.mean_nees <= high
