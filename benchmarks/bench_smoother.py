@@ -1,0 +1,144 @@
+"""The RTS smoother: the compiled pass against the former python loop, and `--smooth` whole or streamed (issue 13).
+
+Every figure is a ratio measured in this run (the machine is shared: absolute times move, ratios less).
+
+.venv/bin/python benchmarks/bench_smoother.py [--hours 1] [--rate 500] [--python-rows N] [--workdir DIR]
+    [--skip-processes]
+
+1. in this process, on one filter run kept in full (``keep_full=True``) of the simulated log:
+   cvgnav.smoother.rts (compiled) against cvgnav.smoother.rts_reference (the python loop it replaced), on the
+   first --python-rows samples (default: all), and the compiled pass on every sample; their largest
+   difference in the smoothed corrected angle.
+2. whole processes (wall time, peak RSS): `cvgnav correct --method ekf --smooth` (the whole-log path: the filter
+   kept in full, then the compiled pass) and cvgnav.smoother_stream.smooth_log (the two-pass streamed smoother,
+   200 000 rows a chunk) on the same Parquet log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_io import run_measured  # noqa: E402
+
+STREAMED = """
+import sys
+from cvgnav import ekf
+from cvgnav.logio import peek_log
+from cvgnav.smoother_stream import smooth_log
+log = peek_log(sys.argv[1], rows=200_000)
+k = log.bryan_factor()
+setup = ekf.assemble_filter(bryan_factor=k, theta_origin=float(log.pattern_angle(k)[0]),
+                            settings=ekf.EkfSettings(model="base"), gyro_angle=log.gyro_angle, time=log.time)
+done = smooth_log(sys.argv[1], sys.argv[2], model=setup.model, state=setup.state, force=True)
+print(done.samples)
+"""
+
+
+def simulated_log(folder: Path, hours: float, rate: float) -> Path:
+    from cvgnav.outputs import write_log
+    from cvgnav.params import SEED_GYRO
+    from cvgnav.profiles import ConstantRate
+    from cvgnav.simulate import simulate
+    from cvgnav.units import DEG
+
+    log = folder / f"log_{hours:g}h.parquet"
+    if not log.exists():
+        t0 = time.perf_counter()
+        result = simulate(
+            SEED_GYRO, ConstantRate(180 * DEG), duration=hours * 3600, sample_rate=rate, rng=np.random.default_rng(1)
+        )
+        write_log(result, log)
+        print(f"   (simulated {log.name}: {result.time.size} samples in {time.perf_counter() - t0:.1f} s)")
+    return log
+
+
+def bench_in_process(log: Path, python_rows: int | None) -> None:
+    from cvgnav import ekf
+    from cvgnav.ekf_run import corrected_output
+    from cvgnav.logio import read_log
+    from cvgnav.smoother import rts, rts_reference
+
+    whole = read_log(log)
+    k = whole.bryan_factor()
+    inputs = ekf.filter_inputs(whole, k)
+    setup = ekf.assemble_filter(
+        bryan_factor=k,
+        theta_origin=float(inputs["pattern_angle"][0]),
+        settings=ekf.EkfSettings(model="base"),
+        gyro_angle=inputs["gyro_angle"],
+        time=inputs["time"],
+    )
+    t0 = time.perf_counter()
+    run = ekf.run_filter(setup.model, **inputs, state=setup.state, keep_full=True)
+    filtered = time.perf_counter() - t0
+    kept = (run.x, run.P, run.x_prior, run.P_prior, run.F)
+    N = run.x.shape[0]
+    rts(*(a[:1000] for a in kept))  # compile (or load numba's cache) outside the timing
+    t0 = time.perf_counter()
+    compiled = rts(*kept)
+    all_rows = time.perf_counter() - t0
+    m = N if python_rows is None else min(python_rows, N)
+    part = tuple(a[:m] for a in kept)
+    t0 = time.perf_counter()
+    fast = rts(*part)
+    fast_time = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    slow = rts_reference(*part)
+    slow_time = time.perf_counter() - t0
+    print(f"1. in process, {N} samples (n = {run.x.shape[1]} states); filter kept in full: {filtered:.2f} s")
+    print(f"   on {m} samples: python loop {slow_time:7.2f} s   compiled {fast_time:6.3f} s", end="")
+    print(f"   python / compiled = {slow_time / fast_time:6.0f}x")
+    print(f"   compiled on all {N}: {all_rows:.3f} s ({N / all_rows / 1e6:.1f} M samples/s)")
+    sub = ekf.run_filter(setup.model, **{key: v[:m] for key, v in inputs.items()}, state=setup.state)
+    a, b = corrected_output(sub, fast), corrected_output(sub, slow)
+    print(f"   largest difference: angle {np.max(np.abs(a[0] - b[0])):.1e} rad, sigma", end="")
+    print(f" {np.max(np.abs(a[1] / b[1] - 1)):.1e} relative")
+    del compiled, run, kept
+
+
+def bench_processes(folder: Path, log: Path) -> None:
+    correct = [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", "--ekf", "model=base"]
+    warm = folder / "warm.parquet"
+    if not warm.exists():
+        from cvgnav.outputs import write_log
+        from cvgnav.params import SEED_GYRO
+        from cvgnav.simulate import simulate
+
+        write_log(simulate(SEED_GYRO, duration=5.0, sample_rate=500, rng=np.random.default_rng(2)), warm)
+    run_measured([*correct, str(warm), "--out", "w.parquet", "--summary", "w.json", "--smooth"], folder)
+    run_measured([sys.executable, "-c", textwrap.dedent(STREAMED), str(warm), "ws.parquet"], folder)
+    print(f"2. whole processes on {log.name}")
+    wall, rss, _ = run_measured([*correct, str(log), "--out", "s.parquet", "--summary", "s.json", "--smooth"], folder)
+    print(f"   cvgnav correct --smooth (whole log):  {wall:6.1f} s, {rss:6.0f} MB peak")
+    swall, srss, _ = run_measured([sys.executable, "-c", textwrap.dedent(STREAMED), str(log), "t.parquet"], folder)
+    print(f"   smooth_log (streamed, 200k rows):     {swall:6.1f} s, {srss:6.0f} MB peak")
+    print(f"   streamed / whole: time {swall / wall:4.2f}x, memory {srss / rss:4.2f}x")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", type=float, default=1.0, help="length of the log, h (default 1)")
+    parser.add_argument("--rate", type=float, default=500.0, help="sample rate, Hz (default 500)")
+    parser.add_argument("--python-rows", type=int, help="samples for the python loop (default: all)")
+    parser.add_argument("--workdir", type=Path, help="where the files go (default: a temporary folder)")
+    parser.add_argument("--skip-processes", action="store_true", help="the in-process comparison only")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench_smoother-") as tmp:
+        folder = args.workdir or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        log = simulated_log(folder, args.hours, args.rate)
+        bench_in_process(log, args.python_rows)
+        if not args.skip_processes:
+            bench_processes(folder, log)
+
+
+if __name__ == "__main__":
+    main()
