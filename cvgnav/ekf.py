@@ -21,9 +21,9 @@ its front: the filter is spread over modules in dependency order,
   and the log-level correction (:func:`correct_log`, :class:`EkfCorrection`,
   a :class:`cvgnav.results.CorrectionResult`).
 
-The names of the single-module filter (``EkfSettings``, ``run_filter``,
-``rts_smooth``, ``true_states``, ``ReferenceEkf``, ``DEG`` ...) stay
-importable from here (:data:`__all__`).
+The names of the single-module filter (``EkfSettings``, ``run_filter`` ...)
+stay importable from here (:data:`__all__`); the inputs from a log are
+:mod:`cvgnav.ekf_inputs`'s.
 
 References: DESIGN.md 2.4 and 4; Lynch, IEEE Std 1431 Annex B; Bar-Shalom,
 Li and Kirubarajan, *Estimation with Applications to Tracking and
@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 from cvgnav import model_selection, results, validate
+from cvgnav.ekf_inputs import effort_noise, filter_inputs, has_measurements, resolve_measurements
 from cvgnav.ekf_kernel import (
     measurement_function,
     measurement_jacobian,
@@ -57,6 +58,7 @@ from cvgnav.ekf_model import (
     StateSpec,
     active_states,
     damping_mismatch_estimate,
+    optional_state_summary,
     wrap_phasor,
 )
 from cvgnav.ekf_run import (
@@ -68,7 +70,6 @@ from cvgnav.ekf_run import (
     corrected_angle_sigma,
     corrected_output,
     initial_state,
-    measurement_side_summary,
     run_filter,
     step,
 )
@@ -84,12 +85,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.logio import TurntableLog
 
 __all__ = [
-    # this module
     "FilterSetup",
     "EkfCorrection",
     "estimate_readout_noise",
     "assemble_filter",
     "filter_inputs",
+    "effort_noise",
+    "resolve_measurements",
+    "has_measurements",
     "filter_warnings",
     "correct",
     "correct_log",
@@ -128,9 +131,7 @@ __all__ = [
     "PER_S_PER_RT_H",
 ]
 
-# names kept for the callers of the single-module filter, imported on first use: the truth
-# mapping lives with the consistency code (which builds on this module) and the filterpy
-# adapter imports filterpy (slow), which a compiled run does not need
+# imported on first use: the truth mapping builds on this module; filterpy is slow to import
 _DEFERRED = {
     "true_states": ("cvgnav.consistency", "true_states"),
     "ReferenceEkf": ("cvgnav.filterpy_ekf", "GyroErrorEkf"),
@@ -199,6 +200,7 @@ def assemble_filter(
     readout_noise: float | None = None,
     prior: tuple[np.ndarray, np.ndarray] | None = None,
     time: np.ndarray | None = None,
+    efforts: tuple[np.ndarray | None, np.ndarray | None] | None = None,
 ) -> FilterSetup:
     """The one assembly of a filter: readout noise, then model, then prior and initial state.
 
@@ -228,6 +230,10 @@ def assemble_filter(
     time : ndarray, shape (N,), optional
         The sample times of ``gyro_angle``, s: the readout-noise estimate then
         uses the actual spacing (jitter, gaps); without them it assumes uniform sampling.
+    efforts : (ndarray or None, ndarray or None), optional
+        The logged amplitude (1/s) and quadrature (rad/s) efforts, shape (N,):
+        their white noise is estimated from them (:func:`effort_noise`) unless
+        ``settings.effort_noise_per_s`` gives it.
 
     Returns
     -------
@@ -246,33 +252,12 @@ def assemble_filter(
             "the readout noise is unknown: give EkfSettings.readout_noise_deg or a gyro angle to estimate it"
         )
     settings = settings.replace(readout_noise_deg=sigma / DEG)
-    model = EkfModel.from_settings(settings, bryan_factor=bryan_factor, readout_noise=sigma, theta_origin=theta_origin)
+    noise = tuple(effort_noise(e, time) for e in (efforts or (None, None)))
+    model = EkfModel.from_settings(
+        settings, bryan_factor=bryan_factor, readout_noise=sigma, theta_origin=theta_origin, effort_noise=noise
+    )
     state = initial_state(model, *(prior if prior is not None else (None, None)))
     return FilterSetup(settings=settings, model=model, state=state, readout_noise_estimated=estimated)
-
-
-def filter_inputs(log: TurntableLog, bryan_factor: float) -> dict[str, np.ndarray]:
-    """The filter's inputs from a log (or a chunk of one), SI.
-
-    Parameters
-    ----------
-    log : TurntableLog
-        The log; its columns are converted by :class:`cvgnav.logio.TurntableLog`.
-    bryan_factor : float
-        k, for the pattern angle of a log without ``pattern_angle_deg`` (-k alpha_g).
-
-    Returns
-    -------
-    dict
-        ``time``, ``gyro_angle``, ``pattern_angle``, ``table_angle``: ndarrays
-        of shape (N,), the keyword arguments of :func:`run_filter`.
-    """
-    return {
-        "time": log.time,
-        "gyro_angle": log.gyro_angle,
-        "pattern_angle": log.pattern_angle(bryan_factor),
-        "table_angle": log.table_angle,
-    }
 
 
 # --- the log-level API -------------------------------------------------------------------
@@ -445,22 +430,19 @@ class EkfCorrection:
             "readout_noise_deg": model.readout_noise / DEG,
             "readout_noise_estimated": self.readout_noise_estimated,
         }
-        if model.harmonic4:
-            out["harmonic4_per_s"] = wrap_phasor(
-                float(x[model.index("harmonic4_cos")]), float(x[model.index("harmonic4_sin")])
-            )[0]
-        if model.bryan_factor_error:
-            i_eps = model.index("bryan_factor_error")
-            out["bryan_factor_error"] = float(x[i_eps])
-            out["bryan_factor_error_sigma"] = math.sqrt(P[i_eps, i_eps])
-        out.update(measurement_side_summary(model, x, P))
+        out.update(optional_state_summary(model, x, P))
         out["error_model"] = list(model.state_names)
         out["error_model_evidence"] = error_model_evidence(model, self.selection, self.model_selected)
         if self.consistency is not None:
             out.update(self.consistency.summary())
         for key, value in asdict(self.settings).items():
-            out[f"setting_{key}"] = value
+            if value is not None:  # an estimated effort noise is in the keys above
+                out[f"setting_{key}"] = value
         return out
+
+
+NO_REFERENCE_ANGLE_SIGMA = 1e-9
+"""Prior 1 sigma of the angle error of a log without any reference, rad: the angle is relative to the first sample."""
 
 
 def correct(
@@ -475,6 +457,10 @@ def correct(
     pattern_angle_logged: bool = True,
     prior: tuple[np.ndarray, np.ndarray] | None = None,
     name: str = "<memory>",
+    table_sigma: np.ndarray | None = None,
+    amplitude_effort: np.ndarray | None = None,
+    quadrature_effort: np.ndarray | None = None,
+    stationary: np.ndarray | None = None,
 ) -> EkfCorrection:
     """Correct arrays (SI) with the EKF; :func:`correct_log` for a :class:`TurntableLog`.
 
@@ -499,6 +485,11 @@ def correct(
         calibration); default the settings' diffuse prior.
     name : str
         The log's name, for messages.
+    table_sigma, amplitude_effort, quadrature_effort, stationary : ndarray, shape (N,), optional
+        The optional inputs of :func:`run_filter` (a fix's own sigma, rad; the
+        loops' efforts, 1/s and rad/s; the stationary flag). An effort or
+        stationary rows switch their states on unless the settings say otherwise
+        (:func:`resolve_measurements`).
 
     Returns
     -------
@@ -508,13 +499,25 @@ def correct(
     -----
     With ``settings.model = "auto"`` (the default), no option knob on and no
     prior, the model is chosen from the reference data first
-    (:func:`cvgnav.model_selection.select_model`); the chosen model then
-    filters the whole log. Every run ends with its consistency test
-    (:class:`cvgnav.innovations.InnovationMonitor`) and, when it fails, the
-    warnings of :func:`cvgnav.model_selection.review_run`.
+    (:func:`cvgnav.model_selection.select_model`). Every run ends with its
+    consistency test (:class:`cvgnav.innovations.InnovationMonitor`) and, when
+    it fails, the warnings of :func:`cvgnav.model_selection.review_run`. A log without any
+    reference is accepted when it carries an effort or stationary rows: its
+    angle is then relative to the first sample (:data:`NO_REFERENCE_ANGLE_SIGMA`),
+    and the drift D is known only as well as its prior.
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
-    if prior is None and not np.any(np.isfinite(table)):
+    inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
+    optional = {
+        "table_sigma": table_sigma,
+        "amplitude_effort": amplitude_effort,
+        "quadrature_effort": quadrature_effort,
+        "stationary": stationary,
+    }
+    inputs.update({key: np.asarray(value, float) for key, value in optional.items() if value is not None})
+    has_reference = bool(np.any(np.isfinite(table)))
+    settings = resolve_measurements(settings or EkfSettings(), inputs, prior_given=prior is not None)
+    if prior is None and not has_reference and not has_measurements(inputs):
         raise validate.no_reference(name, "the EKF")
     setup = assemble_filter(
         bryan_factor=bryan_factor,
@@ -523,10 +526,15 @@ def correct(
         gyro_angle=gyro,
         prior=prior,
         time=t,
+        efforts=(inputs.get("amplitude_effort"), inputs.get("quadrature_effort")),
     )
-    inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
+    if prior is None and not has_reference:
+        x0, P0 = setup.model.prior()
+        ia = setup.model.index("angle_error")
+        P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
+        setup = replace(setup, state=initial_state(setup.model, x0, P0))
     selection = None
-    if prior is None and model_selection.is_auto(setup.settings):
+    if prior is None and has_reference and model_selection.is_auto(setup.settings):
         selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
         setup = setup.with_settings(selection.settings)
     run = run_filter(setup.model, **inputs, state=setup.state, keep_full=smooth)

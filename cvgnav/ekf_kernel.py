@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition, is_dropout, rate_after_gap, rate_before_gap
+from cvgnav.ekf_efforts import effort_updates, reset_held_angle, scalar_update, stationary_row
 from cvgnav.ekf_measure import (
     innovation,
     innovation_gate,
@@ -54,8 +55,12 @@ from cvgnav.ekf_process import (
     transition,
     transition_noise,
 )
+from cvgnav.errors import InputError
 
 __all__ = [
+    "KernelInputs",
+    "kernel_inputs",
+    "INPUT_COLUMNS",
     "KernelCarry",
     "KernelOutputs",
     "FULL_RUN_FIELDS",
@@ -87,12 +92,95 @@ KernelCarry = namedtuple(
         "lock_in_block_angle",
         "lock_in_block_rate",
         "gate_run",
+        "amplitude_gate_run",
+        "quadrature_gate_run",
+        "stationary_gate_run",
+        "stationary_previous",
     ),
 )
 KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
 
-The fields of :class:`cvgnav.ekf.FilterState` of the same names.
+The fields of :class:`cvgnav.ekf.FilterState` of the same names: the gated runs of the
+extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`) and whether the last row
+was stationary (1.0; 0.0 or NaN: not), for the held angle's reset.
 """
+
+# --- the kernel's per-row inputs -------------------------------------------------------
+KernelInputs = namedtuple(
+    "KernelInputs",
+    ("t", "theta", "gyro", "table", "table_variance", "amplitude_effort", "quadrature_effort", "stationary"),
+)
+KernelInputs.__doc__ = """The per-row inputs of :func:`run_kernel`: equal-length float arrays (N,), SI, NaN = absent.
+
+t (s, increasing); theta, the measured pattern angle (rad); gyro, the indicated angle
+(rad); table, the table angle (rad; NaN: no reference); table_variance, the row's own
+reference variance sigma_T,i^2 (rad^2; NaN: the model's ``table_noise``^2); amplitude_effort
+(1/s) and quadrature_effort (rad/s), the loops' logged efforts (NaN: not logged);
+stationary, 1.0 where the case is known not to turn (0 or NaN: not known). Build it with
+:func:`kernel_inputs`; a numba-compatible named tuple, stable for compiled callers.
+"""
+
+INPUT_COLUMNS = {
+    "table_sigma": "table_sigma_deg",
+    "amplitude_effort": "amplitude_control_per_s",
+    "quadrature_effort": "quadrature_control_per_s",
+    "stationary": "stationary",
+}
+"""The optional filter inputs (keyword of :func:`kernel_inputs`) and the log column (DESIGN 5.1) of each."""
+
+
+def kernel_inputs(
+    time: np.ndarray,
+    gyro_angle: np.ndarray,
+    pattern_angle: np.ndarray,
+    table_angle: np.ndarray,
+    *,
+    table_sigma: np.ndarray | None = None,
+    amplitude_effort: np.ndarray | None = None,
+    quadrature_effort: np.ndarray | None = None,
+    stationary: np.ndarray | None = None,
+) -> KernelInputs:
+    """The kernel's inputs from arrays (SI); an absent column is a NaN array.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+        s.
+    gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
+        alpha_g, theta and alpha_T, rad (alpha_T NaN without reference).
+    table_sigma : ndarray, shape (N,), optional
+        The reference's own 1 sigma per row, rad (NaN: the model's ``table_noise``).
+    amplitude_effort, quadrature_effort : ndarray, shape (N,), optional
+        The loops' logged efforts, 1/s and rad/s (NaN where not logged).
+    stationary : ndarray, shape (N,), optional
+        1 where the case is known not to turn.
+
+    Returns
+    -------
+    KernelInputs
+        Contiguous float64 arrays (fresh where converted).
+    """
+    t = np.ascontiguousarray(time, dtype=float)
+    n = t.shape[0]
+
+    def column(values, square=False):
+        if values is None:
+            return np.full(n, np.nan)
+        a = np.ascontiguousarray(values, dtype=float)
+        if a.shape != (n,):
+            raise InputError(f"every filter input must have shape ({n},), got {a.shape}")
+        return a * a if square else a
+
+    return KernelInputs(
+        t=t,
+        theta=column(pattern_angle),
+        gyro=column(gyro_angle),
+        table=column(table_angle),
+        table_variance=column(table_sigma, square=True),
+        amplitude_effort=column(amplitude_effort),
+        quadrature_effort=column(quadrature_effort),
+        stationary=column(stationary),
+    )
 
 
 # --- the compiled whole-log kernel -----------------------------------------------
@@ -112,6 +200,11 @@ KernelOutputs = namedtuple(
         "P_prior",
         "F",
         "Q",
+        "extra_innovation",
+        "extra_innovation_variance",
+        "extra_gated",
+        "bias_rate",
+        "bias_rate_variance",
     ),
 )
 KernelOutputs.__doc__ = """The arrays the kernel writes, named as the fields of :class:`cvgnav.ekf.FilterRun`.
@@ -121,7 +214,11 @@ innovation_variance (N,): y and S, NaN where not updated; lock_in, updated,
 gated (N,) bool; corrected_angle_variance (N,): of the corrected output,
 rad^2; P, x_prior, P_prior, F, Q: posterior covariances, priors, transition
 and process-noise matrices (N, ...) when the full run is kept, else of length
-0 (:data:`FULL_RUN_FIELDS`).
+0 (:data:`FULL_RUN_FIELDS`); extra_innovation, extra_innovation_variance (N, 3) and
+extra_gated (N, 3) bool: y, S and the gate of the amplitude effort, the quadrature effort
+and the stationary update (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), NaN where not
+used; bias_rate, bias_rate_variance (N,): the estimated rate error of the indicated angle
+and its variance, rad/s and (rad/s)^2 (NaN where not computed).
 """
 FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
 """The fields of :class:`KernelOutputs` filled only when the full run is kept."""
@@ -158,6 +255,11 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         P_prior=np.empty((full, dim, dim)),
         F=np.empty((full, dim, dim)),
         Q=np.empty((full, dim, dim)),
+        extra_innovation=np.empty((samples, 3)),
+        extra_innovation_variance=np.empty((samples, 3)),
+        extra_gated=np.empty((samples, 3), dtype=np.bool_),
+        bias_rate=np.empty(samples),
+        bias_rate_variance=np.empty(samples),
     )
 
 
@@ -197,11 +299,14 @@ def _joseph_update(x, P, H, y, S, R, tmp, Pn, K, HP, u):
 
 
 @njit(cache=True)
+def _readout_cross_variance(P, a, b, H, R, readout):
+    """The output variance after an update that holds v_r: a P a^T + b^2 sigma_r^2 + 2 b a P H^T sigma_r^2 / R."""
+    return max(quadratic(P, a, a) + b * b * readout + 2.0 * b * quadratic(P, H, a) * readout / R, 0.0)
+
+
+@njit(cache=True)
 def run_kernel(
-    t: np.ndarray,
-    theta: np.ndarray,
-    gyro: np.ndarray,
-    table: np.ndarray,
+    inputs: KernelInputs,
     const: KernelConstants,
     ix: StateIndex,
     psd: np.ndarray,
@@ -217,9 +322,10 @@ def run_kernel(
 
     Parameters
     ----------
-    t, theta, gyro, table : ndarray, shape (N,)
-        Sample times (s), measured pattern angle, indicated angle and table
-        angle (rad, NaN without reference); the measurement is gyro - table.
+    inputs : KernelInputs
+        The rows (:func:`kernel_inputs`): times, pattern, indicated and table
+        angles, the row's reference variance, the efforts, the stationary
+        flag. The table measurement is gyro - table.
     const : KernelConstants
         :meth:`EkfModel.kernel_constants`.
     ix : StateIndex
@@ -242,7 +348,18 @@ def run_kernel(
     -------
     KernelCarry
         The scalars after the last sample.
+
+    Notes
+    -----
+    Per row: predict (or bridge; the held angle's reset at a stationary
+    segment's first row is part of the transition), the efforts
+    (:func:`cvgnav.ekf_efforts.effort_updates`), then the one update that
+    holds the row's readout noise (the table comparison with R = sigma_r^2 +
+    sigma_T,i^2, else a stationary row's), then the outputs.
     """
+    t, theta, gyro, table = inputs.t, inputs.theta, inputs.gyro, inputs.table
+    table_var, stationary = inputs.table_variance, inputs.stationary
+    amp_effort, quad_effort = inputs.amplitude_effort, inputs.quadrature_effort
     N = t.shape[0]
     n = x.shape[0]
     F = np.empty((n, n))
@@ -255,15 +372,18 @@ def run_kernel(
     K = np.empty(n)
     HP = np.empty(n)
     u = np.empty(n)
-    R = const.measurement_variance
+    runs = np.empty(3)
+    R_default = const.measurement_variance
     readout = const.readout_variance
     window = const.lock_in_window
     margin = const.lock_in_margin
     ia = ix.angle_error
     ic = ix.damping_mismatch_cos
     i_s = ix.damping_mismatch_sin
+    ih = ix.held_angle
     # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
+    efforts = ix.mean_decay >= 0 or ix.frequency_mismatch_cos >= 0
     t_prev = carry.time
     theta_prev = carry.pattern_angle
     anchor_t, anchor_a = carry.rate_anchor_time, carry.rate_anchor_angle
@@ -273,6 +393,8 @@ def run_kernel(
     block_angle = carry.lock_in_block_angle
     block_rate = carry.lock_in_block_rate
     gate_run = carry.gate_run
+    runs[0], runs[1], runs[2] = carry.amplitude_gate_run, carry.quadrature_gate_run, carry.stationary_gate_run
+    was_still = carry.stationary_previous == 1.0
     xs, Pd, innov, innov_var, lock, updated, gated, out_var = (
         out.x,
         out.variance,
@@ -284,7 +406,11 @@ def run_kernel(
         out.corrected_angle_variance,
     )
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
+    x_innov, x_innov_var, x_gated = out.extra_innovation, out.extra_innovation_variance, out.extra_gated
     for i in range(N):
+        still = ih >= 0 and stationary[i] == 1.0
+        reset = still and not was_still
+        was_still = stationary[i] == 1.0
         if not math.isnan(t_prev):
             dt = t[i] - t_prev
             dropout = is_dropout(dt, last_step, const.bridge_gap)
@@ -300,6 +426,8 @@ def run_kernel(
                 anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
                     t[i], theta[i], anchor_t, anchor_a, block_t, block_a
                 )
+            if reset:
+                reset_held_angle(xn, F, Q, ix, const.held_angle_variance)
             # P = F P F^T + Q, written out: as a call (ekf_process.sandwich) the kernel ran 30 % slower
             for a in range(n):
                 for b in range(n):
@@ -328,6 +456,12 @@ def run_kernel(
                 for b in range(n):
                     F[a, b] = 1.0 if a == b else 0.0
                     Q[a, b] = 0.0
+            if reset:  # the first row: the prior's held angle is forgotten in place
+                x[ih] = 0.0
+                for a in range(n):
+                    P[ih, a] = 0.0
+                    P[a, ih] = 0.0
+                P[ih, ih] = const.held_angle_variance
         if store_full:
             for a in range(n):
                 xs_prior[i, a] = x[a]
@@ -339,6 +473,20 @@ def run_kernel(
         gated[i] = False
         innov[i] = np.nan
         innov_var[i] = np.nan
+        x_innov[i, 2] = np.nan
+        x_innov_var[i, 2] = np.nan
+        x_gated[i, 2] = False
+        if efforts:
+            effort_updates(
+                x, P, theta[i], amp_effort[i], quad_effort[i], const, ix, runs,
+                x_innov[i], x_innov_var[i], x_gated[i], H, tmp, Pn, K, HP,
+            )  # fmt: skip
+        else:
+            for j in range(2):
+                x_innov[i, j] = np.nan
+                x_innov_var[i, j] = np.nan
+                x_gated[i, j] = False
+        R = R_default if math.isnan(table_var[i]) else readout + table_var[i]
         if not math.isnan(table[i]):
             z = gyro[i] - table[i]
             if simple:
@@ -365,6 +513,15 @@ def run_kernel(
                 innov[i] = y
                 innov_var[i] = S
                 updated[i] = True
+        still_updated = False
+        if still and math.isnan(table[i]):
+            y = gyro[i] - stationary_row(x, theta[i], const, ix, H)
+            S = quadratic(P, H, H) + readout
+            x_gated[i, 2], runs[2] = innovation_gate(y, S, const.gate_threshold, runs[2], const.gate_max_consecutive)
+            if not x_gated[i, 2]:
+                x_innov_var[i, 2] = scalar_update(x, P, H, y, readout, tmp, Pn, K, HP)
+                x_innov[i, 2] = y
+                still_updated = True
         # lock-in flag: block-averaged gyro rate against the estimated lock-in rate
         if t[i] - block_time >= window:
             block_rate = (gyro[i] - block_angle) / (t[i] - block_time)
@@ -376,14 +533,21 @@ def run_kernel(
             xs[i, a] = x[a]
             Pd[i, a] = P[a, a]
         # the corrected output's variance at the posterior (H there too, for the cross term)
-        if simple:
+        if simple and not still_updated:
             share = 2.0 * readout / R if updated[i] else 0.0
             out_var[i] = max(P[ia, ia] + readout - share * P[ia, ia], 0.0)
         else:
             _, b_out = output_row(x, gyro[i], theta[i], const, ix, a_out)
-            if updated[i]:
+            if still_updated:
+                stationary_row(x, theta[i], const, ix, H)
+                out_var[i] = _readout_cross_variance(P, a_out, b_out, H, readout, readout)
+            elif updated[i]:
                 measurement_row(x, theta[i], table[i], const, ix, H)
-            out_var[i] = output_row_variance(P, a_out, b_out, H, updated[i], const)
+                out_var[i] = _readout_cross_variance(P, a_out, b_out, H, R, readout)
+            else:
+                out_var[i] = output_row_variance(P, a_out, b_out, H, False, const)
+        out.bias_rate[i] = np.nan
+        out.bias_rate_variance[i] = np.nan
         if store_full:
             for a in range(n):
                 for b in range(n):
@@ -402,4 +566,8 @@ def run_kernel(
         lock_in_block_angle=block_angle,
         lock_in_block_rate=block_rate,
         gate_run=gate_run,
+        amplitude_gate_run=runs[0],
+        quadrature_gate_run=runs[1],
+        stationary_gate_run=runs[2],
+        stationary_previous=1.0 if was_still else 0.0,
     )

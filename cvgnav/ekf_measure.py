@@ -66,11 +66,9 @@ Corrected output and its sigma
         a P a^T + b^2 \sigma_r^2 + 2 b\, a P H^T \sigma_r^2 / R
 
     at an updated sample, without the last term at a predicted one
-    (:func:`output_moments`). For the four states (a = -H = [-1, 0, ...])
-    that is P_ee + sigma_r^2 (1 - 2 P_ee / R) and P_ee + sigma_r^2. Without
-    table noise R = sigma_r^2 and the first is sigma_r^2 - P_ee, the formula
-    used before; with sigma_T = 0.2 deg and sigma_r = 0.087 deg that formula
-    (R - P_ee, R + P_ee) gave 0.22 deg against an actual 0.088 deg. A
+    (:func:`output_moments`), with the row's own R (a fix's sigma_T,i). For the
+    four states (a = -H = [-1, 0, ...]) that is P_ee + sigma_r^2 (1 - 2 P_ee / R)
+    and P_ee + sigma_r^2 (the old R -/+ P_ee only without table noise). A
     smoothed estimate is orthogonal to every measurement, so cov(x_s - x,
     n_k) = P_s H^T, of which v_r holds the share sigma_r^2 / R: the same
     formula with the smoothed P.
@@ -212,6 +210,8 @@ def output_moments(
     pattern_angle: np.ndarray,
     table_angle: np.ndarray,
     updated: np.ndarray,
+    measurement_variance: np.ndarray | None = None,
+    stationary_updated: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The corrected angle and its variance over samples (module notes).
 
@@ -223,11 +223,16 @@ def output_moments(
         States (filtered or smoothed), SI.
     P : ndarray, shape (N, n, n) or (N, n)
         Their covariances; the diagonals suffice for a model without
-        :data:`MEASUREMENT_SIDE_STATES`.
+        :data:`MEASUREMENT_SIDE_STATES`, per-row reference variances or stationary updates.
     gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
         alpha_g, theta_in and alpha_T of the samples, rad (alpha_T NaN where not known).
     updated : ndarray of bool, shape (N,)
-        Where the sample's measurement was used.
+        Where the sample's table measurement was used.
+    measurement_variance : ndarray, shape (N,), optional
+        R of each row's table measurement, rad^2 (a fix's own sigma); default the model's R.
+    stationary_updated : ndarray of bool, shape (N,), optional
+        Where a stationary row's update was used (:mod:`cvgnav.ekf_efforts`;
+        its R is sigma_r^2 and its H the held angle's).
 
     Returns
     -------
@@ -238,15 +243,23 @@ def output_moments(
     """
     angle, a, b = output(model, x, gyro_angle=gyro_angle, pattern_angle=pattern_angle)
     P = np.asarray(P, float)
-    if not any(model.index(name) >= 0 for name in MEASUREMENT_SIDE_STATES):
+    still = np.zeros(np.shape(updated), bool) if stationary_updated is None else np.asarray(stationary_updated, bool)
+    plain = measurement_variance is None and not np.any(still)
+    if plain and not any(model.index(name) >= 0 for name in MEASUREMENT_SIDE_STATES):
         diagonal = P if P.ndim == 2 else np.einsum("nii->ni", P)
         return angle, corrected_angle_variance(model, diagonal[:, model.index("angle_error")], updated)
     if P.ndim != 3:
         raise InputError("the corrected angle's sigma of this model needs the full covariances (keep_full=True)")
-    _, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=np.nan_to_num(table_angle))
-    Pa = np.einsum("nij,nj->ni", P, a)
+    table = np.where(still, 0.0, np.nan_to_num(table_angle))
+    _, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=table)
+    if np.any(still):
+        H[still, model.index("held_angle")] = 1.0
     readout = model.readout_noise**2
-    cross = np.where(updated, 2.0 * b * np.einsum("ni,ni->n", Pa, H) * readout / model.measurement_variance, 0.0)
+    R = np.full(np.shape(updated), model.measurement_variance) if measurement_variance is None else measurement_variance
+    R = np.where(still, readout, R)
+    Pa = np.einsum("nij,nj->ni", P, a)
+    used = np.asarray(updated, bool) | still
+    cross = np.where(used, 2.0 * b * np.einsum("ni,ni->n", Pa, H) * readout / R, 0.0)
     return angle, np.maximum(np.einsum("ni,ni->n", a, Pa) + b * b * readout + cross, 0.0)
 
 
@@ -319,7 +332,14 @@ def measurement_function(
 
 
 def innovation(
-    x: np.ndarray, P: np.ndarray, z: float, model: EkfModel, *, pattern_angle: float = 0.0, table_angle: float = 0.0
+    x: np.ndarray,
+    P: np.ndarray,
+    z: float,
+    model: EkfModel,
+    *,
+    pattern_angle: float = 0.0,
+    table_angle: float = 0.0,
+    measurement_variance: float | None = None,
 ) -> tuple[float, float]:
     """The innovation of a measurement and its variance, pure numpy.
 
@@ -335,6 +355,8 @@ def innovation(
         The filter's model (R).
     pattern_angle, table_angle : float
         theta_in and alpha_T of the sample, rad (:func:`measurement`).
+    measurement_variance : float, optional
+        R of this sample (a fix's own sigma_r^2 + sigma_T,i^2), rad^2; default the model's.
 
     Returns
     -------
@@ -344,19 +366,27 @@ def innovation(
         H P H^T + R, rad^2.
     """
     h, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=table_angle)
-    return float(z - h), float(H @ P @ H + model.measurement_variance)
+    R = model.measurement_variance if measurement_variance is None else measurement_variance
+    return float(z - h), float(H @ P @ H + R)
 
 
 def update(
-    x: np.ndarray, P: np.ndarray, z: float, model: EkfModel, *, pattern_angle: float = 0.0, table_angle: float = 0.0
+    x: np.ndarray,
+    P: np.ndarray,
+    z: float,
+    model: EkfModel,
+    *,
+    pattern_angle: float = 0.0,
+    table_angle: float = 0.0,
+    measurement_variance: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     r"""One measurement update, Joseph form, pure numpy.
 
     Parameters
     ----------
-    x, P, z, model, pattern_angle, table_angle
+    x, P, z, model, pattern_angle, table_angle, measurement_variance
         As in :func:`innovation`: prior state (n,) and covariance (n, n), the
-        measurement, the model, the sample's theta_in and alpha_T.
+        measurement, the model, the sample's theta_in and alpha_T, its R.
 
     Returns
     -------
@@ -373,7 +403,7 @@ def update(
     between the prior angle variance and R at the first update.
     """
     h, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=table_angle)
-    R = model.measurement_variance
+    R = model.measurement_variance if measurement_variance is None else measurement_variance
     y, S = float(z - h), float(H @ P @ H + R)  # as innovation() gives them
     K = P @ H / S
     IKH = np.eye(x.shape[0]) - np.outer(K, H)

@@ -16,16 +16,16 @@ driver, the log-level correction and the corrected angle's sigma in
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import namedtuple
-from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from cvgnav import validate
+from cvgnav.ekf_settings import SETTING_RANGES, EkfSettings
 from cvgnav.ekf_states import (
     ANGLE_ERROR_INDEX,
     EXCLUSIVE_OPTIONS,
@@ -54,227 +54,9 @@ __all__ = [
     "phasor_estimate",
     "damping_mismatch_estimate",
     "pickoff_error_estimate",
+    "measurement_side_summary",
+    "optional_state_summary",
 ]
-
-
-# --- the knobs -------------------------------------------------------------------------------
-SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
-    # knob: (low, high, low excluded). The bounds keep every square, product and quantile the
-    # model forms finite and its covariance positive (R = sigma_r^2 + sigma_T^2 must not
-    # underflow; a prior sigma^2 over R must stay below ~1e30 for the Joseph form), and hold
-    # whatever a real gyro can have with margin (cvgnav.params.FIELDS ranges).
-    "readout_noise_deg": (1e-9, 90.0, False),
-    "table_noise_deg": (0.0, 90.0, False),
-    "angle_random_walk_deg_per_rt_h": (0.0, 1e4, False),
-    "damping_mismatch_walk_per_s_per_rt_h": (0.0, 1e2, False),
-    "drift_walk_deg_per_h_per_rt_h": (0.0, 1e7, False),
-    "angle_prior_sigma_deg": (0.0, 1e6, True),
-    "damping_mismatch_prior_sigma_per_s": (0.0, 1e3, True),
-    "drift_prior_sigma_deg_per_h": (0.0, 1e9, True),
-    "bryan_factor_error_prior_sigma": (0.0, 0.5, False),
-    "lock_in_window_s": (0.0, 1e6, True),
-    "lock_in_margin": (0.0, 1e3, False),
-    "gate_probability": (0.0, 1.0, False),
-    "gate_max_consecutive": (1.0, 1e9, False),
-    "scale_factor_error_prior_sigma": (0.0, 0.5, False),
-    "scale_factor_error_walk_per_rt_h": (0.0, 10.0, False),
-    "pickoff_error_prior_sigma": (0.0, 0.5, False),
-    "bridge_gap_s": (0.0, 1e6, False),
-    "bridge_uncertainty": (0.0, 10.0, False),
-}
-"""Accepted range of every numeric knob of :class:`EkfSettings`, user units: (low, high, low excluded)."""
-
-
-@dataclass(frozen=True)
-class EkfSettings:
-    """Tuning knobs of the filter, in user units (deg, deg/h, 1/s, s).
-
-    Parameters
-    ----------
-    readout_noise_deg : float or None
-        White noise of the indicated angle, deg (1 sigma per sample). None:
-        estimated from the log (robust second differences,
-        :func:`cvgnav.noise.estimate_readout_noise`).
-    table_noise_deg : float
-        White noise of the table reference angle, deg.
-    angle_random_walk_deg_per_rt_h : float
-        Angle random walk N of the indicated angle, deg/sqrt(h).
-    damping_mismatch_walk_per_s_per_rt_h : float
-        Random walk of c and s (and c4, s4), (1/s)/sqrt(h): how fast the
-        damping mismatch may wander (temperature).
-    drift_walk_deg_per_h_per_rt_h : float
-        Random walk of the drift D, deg/h/sqrt(h) (bias instability).
-    angle_prior_sigma_deg : float
-        Prior 1 sigma of the angle error at the first sample, deg (covers an
-        arbitrary table offset).
-    damping_mismatch_prior_sigma_per_s : float
-        Prior 1 sigma of each of c and s (and c4, s4), 1/s.
-    drift_prior_sigma_deg_per_h : float
-        Prior 1 sigma of D, deg/h.
-    harmonic4 : bool
-        Add a 4-theta harmonic (c4, s4) to the bias model.
-    estimate_bryan_factor_error : bool
-        Add epsilon, the relative error of k in the pattern angle (for logs
-        without ``pattern_angle_deg`` and an uncertain k). Nonlinear.
-    bryan_factor_error_prior_sigma : float
-        Prior 1 sigma of epsilon (dimensionless).
-    model : str
-        The error model: ``"auto"`` (default) chooses the optional states
-        from the reference data (:mod:`cvgnav.model_selection`) unless an
-        option knob above is switched on, which makes the model explicit;
-        or an explicit ``"+"``-separated list of ``"base"`` and optional
-        groups, such as ``"base+harmonic4"`` or ``"base+bryan_factor_error"``
-        (an option knob's name without ``estimate_``).
-    lock_in_window_s : float
-        Block length of the gyro-rate average of the lock-in flag, s.
-    lock_in_margin : float
-        A sample is flagged when |block gyro rate| < margin * Delta_hat / (2k).
-    gate_probability : float
-        Innovation gate on the reference: a table sample whose normalised
-        innovation squared y^2/S exceeds the chi2(1) quantile of this
-        probability is not used (prediction only) and is flagged ``gated``.
-        The default 1 - 1e-6 gates at y^2/S > 23.93 (4.9 sigma): one false
-        alarm in a million consistent samples. 0 or 1: no gate.
-    gate_max_consecutive : float
-        After this many consecutive gated reference samples (an integer >= 1)
-        the state, not the samples, is taken to be off: the gate opens, and
-        the measurements are used until one passes it again (a glitch on the
-        first reference sample would otherwise lock every later one out).
-    estimate_scale_factor_error : bool
-        Add s, the relative scale error of the indicated angle
-        (alpha_g = (1 + s) alpha + ...), measured against the table angle.
-    scale_factor_error_prior_sigma : float
-        Prior 1 sigma of s (dimensionless).
-    scale_factor_error_walk_per_rt_h : float
-        Random walk of s, 1/sqrt(h); 0: a constant.
-    estimate_pickoff_error : bool
-        Add (p_c, p_s) = (delta/2)(cos 2 theta_g, sin 2 theta_g), the readout's
-        angle error of a pickoff gain asymmetry delta along theta_g (not
-        integrated: the indicated angle carries (p_c sin 2 theta - p_s cos 2 theta)/k).
-    pickoff_error_prior_sigma : float
-        Prior 1 sigma of p_c and p_s (dimensionless, delta/2).
-    bridge_gap_s : float
-        A step longer than this (s) is a dropout: it is bridged along a path
-        through the rates at both edges, with process noise for what stays
-        unknown (:mod:`cvgnav.ekf_bridge`). 0: never.
-    bridge_uncertainty : float
-        The part of the periodic drift's amplitude times the gap that a
-        bridge leaves unknown, 1 sigma (plus the part of the rate change
-        across the gap, module notes); dimensionless.
-    """
-
-    readout_noise_deg: float | None = None
-    table_noise_deg: float = 0.0
-    angle_random_walk_deg_per_rt_h: float = 0.01
-    damping_mismatch_walk_per_s_per_rt_h: float = 1e-4
-    drift_walk_deg_per_h_per_rt_h: float = 0.1
-    angle_prior_sigma_deg: float = 360.0
-    damping_mismatch_prior_sigma_per_s: float = 0.1
-    drift_prior_sigma_deg_per_h: float = 360.0
-    harmonic4: bool = False
-    estimate_bryan_factor_error: bool = False
-    bryan_factor_error_prior_sigma: float = 0.01
-    model: str = "auto"
-    lock_in_window_s: float = 0.5
-    lock_in_margin: float = 1.0
-    gate_probability: float = 1.0 - 1e-6
-    gate_max_consecutive: float = 10.0
-    estimate_scale_factor_error: bool = False
-    scale_factor_error_prior_sigma: float = 0.01
-    scale_factor_error_walk_per_rt_h: float = 0.0
-    estimate_pickoff_error: bool = False
-    pickoff_error_prior_sigma: float = 0.01
-    bridge_gap_s: float = 0.25
-    bridge_uncertainty: float = 0.02
-
-    def __post_init__(self):
-        if not (isinstance(self.model, str) and self.model.strip()):
-            raise InputError(f"EKF setting model must be 'auto' or a list such as 'base+harmonic4', got {self.model!r}")
-        for name, value in asdict(self).items():
-            if value is None or name == "model":
-                continue
-            if name in SETTING_RANGES and isinstance(value, bool):
-                raise InputError(f"EKF setting {name} must be a number, got {value!r}")
-            if name not in SETTING_RANGES:
-                if not isinstance(value, bool):
-                    raise InputError(f"EKF setting {name} must be true or false, got {value!r}")
-                continue
-            low, high, open_low = SETTING_RANGES[name]
-            span = f"{'(' if open_low else '['}{low:g}, {high:g}]"
-            if name == "gate_max_consecutive" and not (
-                isinstance(value, (int, float)) and low <= value <= high and float(value).is_integer()
-            ):
-                raise InputError(f"EKF setting {name} must be a whole number in {span}, got {value!r}")
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise InputError(f"EKF setting {name} must be a finite number in {span}, got {value!r}")
-            if not low <= value <= high or (open_low and value == low):
-                raise InputError(f"EKF setting {name} must lie in {span}, got {value!r}")
-        for first, second in EXCLUSIVE_OPTIONS:
-            if getattr(self, first) and getattr(self, second):
-                raise InputError(
-                    f"EKF settings {first} and {second} cannot be used together: the damping drift and the "
-                    "readout's angle error are told apart only where the rate varies, and epsilon, nonlinear "
-                    "in the drift, then diverges (choose one; cvgnav.ekf_model.EXCLUSIVE_OPTIONS)"
-                )
-
-    @property
-    def gate_threshold(self) -> float:
-        """The innovation gate on y^2/S: the chi2(1) quantile of :attr:`gate_probability`; inf when off."""
-        from scipy.stats import chi2  # deferred: scipy.stats costs ~0.9 s of start-up
-
-        p = self.gate_probability
-        return float(chi2.ppf(p, 1)) if 0 < p < 1 else math.inf
-
-    @classmethod
-    def from_pairs(cls, pairs: Iterable[str]) -> EkfSettings:
-        """Settings from ``KEY=VALUE`` strings (the command line's ``--ekf``), user units.
-
-        Parameters
-        ----------
-        pairs : iterable of str
-            ``"KEY=VALUE"``; booleans take true/false (or 1/0, yes/no),
-            ``model`` takes ``auto`` or a list such as ``base+harmonic4``,
-            every other knob a number.
-
-        Returns
-        -------
-        EkfSettings
-            The defaults with those knobs changed.
-        """
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        changes = {}
-        for pair in pairs:
-            key, sep, text = str(pair).partition("=")
-            key, text = key.strip(), text.strip()
-            if not sep or key not in fields:
-                raise InputError(f"--ekf {pair!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
-            if isinstance(fields[key].default, bool):
-                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise InputError(f"--ekf {key}: expected true or false, got {text!r}")
-                changes[key] = text.lower() in ("true", "1", "yes")
-                continue
-            if key == "model":
-                changes[key] = "+".join(part.strip() for part in text.lower().split("+"))
-                continue
-            try:
-                changes[key] = float(text)
-            except ValueError:
-                raise InputError(f"--ekf {key}: {text!r} is not a number") from None
-        return cls(**changes)
-
-    def replace(self, **changes: float | bool | None) -> EkfSettings:
-        """A copy with some knobs changed.
-
-        Parameters
-        ----------
-        **changes : float, bool or None
-            Knob names and their new values (user units).
-
-        Returns
-        -------
-        EkfSettings
-        """
-        return dataclasses.replace(self, **changes)
 
 
 KernelConstants = namedtuple(
@@ -291,6 +73,10 @@ KernelConstants = namedtuple(
         "gate_max_consecutive",
         "bridge_gap",
         "bridge_uncertainty",
+        "table_variance",
+        "amplitude_effort_variance",
+        "quadrature_effort_variance",
+        "held_angle_variance",
     ),
 )
 KernelConstants.__doc__ = """The scalar model constants the compiled kernel reads, by name.
@@ -302,7 +88,11 @@ theta_noise sigma_theta = k sigma_r (rad);
 theta_origin (rad); lock_in_window (s); lock_in_margin (1); gate_threshold, the
 innovation gate on y^2/S (1; inf: no gate); gate_max_consecutive, the gated run
 after which the gate opens (samples); bridge_gap, the step beyond which a dropout is
-bridged (s; inf: never); bridge_uncertainty (1).
+bridged (s; inf: never); bridge_uncertainty (1); table_variance sigma_T^2, the reference's
+variance where a row gives none of its own (rad^2); amplitude_effort_variance and
+quadrature_effort_variance, the logged efforts' white-noise variances ((1/s)^2, (rad/s)^2;
+NaN without the measurement); held_angle_variance, the held angle's variance at the first
+row of a stationary segment (rad^2).
 """
 
 
@@ -340,6 +130,8 @@ class EkfModel:
         Steps longer than this are bridged dropouts, s (inf: never).
     bridge_uncertainty : float
         The bridge's unknown part (:class:`EkfSettings`).
+    amplitude_effort_noise, quadrature_effort_noise : float
+        1 sigma of the logged efforts' white noise (1/s, rad/s); NaN when not measured.
     """
 
     bryan_factor: float
@@ -355,10 +147,18 @@ class EkfModel:
     gate_max_consecutive: float = 10.0
     bridge_gap: float = 0.25
     bridge_uncertainty: float = 0.02
+    amplitude_effort_noise: float = math.nan
+    quadrature_effort_noise: float = math.nan
 
     @classmethod
     def from_settings(
-        cls, settings: EkfSettings, *, bryan_factor: float, readout_noise: float, theta_origin: float = 0.0
+        cls,
+        settings: EkfSettings,
+        *,
+        bryan_factor: float,
+        readout_noise: float,
+        theta_origin: float = 0.0,
+        effort_noise: tuple[float, float] | None = None,
     ) -> EkfModel:
         """The model for ``settings``, a Bryan factor and a readout noise.
 
@@ -372,6 +172,10 @@ class EkfModel:
             sigma_r, rad, > 0.
         theta_origin : float
             Pattern angle of the first sample, rad (the origin of epsilon).
+        effort_noise : (float, float), optional
+            1 sigma of the amplitude effort's (1/s) and the quadrature effort's
+            (rad/s) white noise, as estimated from the log; default
+            ``settings.effort_noise_per_s`` for both. Needed for a measured effort.
 
         Returns
         -------
@@ -381,6 +185,18 @@ class EkfModel:
         if not readout_noise > 0:
             raise InputError(f"readout noise must be positive, got {readout_noise}")
         states = active_states(settings)
+        names = [spec.name for spec in states]
+        given = settings.effort_noise_per_s
+        noise = list(effort_noise) if effort_noise is not None else [math.nan, math.nan]
+        for j, (name, state) in enumerate((("amplitude", "mean_decay"), ("quadrature", "frequency_mismatch_cos"))):
+            if given is not None:
+                noise[j] = float(given)
+            if state not in names:
+                noise[j] = math.nan
+            elif not (math.isfinite(noise[j]) and noise[j] >= 0):
+                raise InputError(
+                    f"the {name} effort's noise is unknown: give EkfSettings.effort_noise_per_s or the effort column"
+                )
         return cls(
             bryan_factor=k,
             readout_noise=float(readout_noise),
@@ -395,6 +211,8 @@ class EkfModel:
             gate_max_consecutive=float(settings.gate_max_consecutive),
             bridge_gap=settings.bridge_gap_s if settings.bridge_gap_s > 0 else math.inf,
             bridge_uncertainty=settings.bridge_uncertainty,
+            amplitude_effort_noise=noise[0],
+            quadrature_effort_noise=noise[1],
         )
 
     @property
@@ -455,6 +273,12 @@ class EkfModel:
             gate_max_consecutive=self.gate_max_consecutive,
             bridge_gap=self.bridge_gap,
             bridge_uncertainty=self.bridge_uncertainty,
+            table_variance=self.table_noise**2,
+            amplitude_effort_variance=self.amplitude_effort_noise**2,
+            quadrature_effort_variance=self.quadrature_effort_noise**2,
+            held_angle_variance=self.prior_sigma[self.index("held_angle")] ** 2
+            if self.index("held_angle") >= 0
+            else 0.0,
         )
         return StateIndex(**{name: self.index(name) for name in STATE_NAMES}), constants, psd
 
@@ -621,3 +445,92 @@ def pickoff_error_estimate(x: np.ndarray, P: np.ndarray, names: Sequence[str] | 
         "theta_pickoff": th,
         "theta_pickoff_sigma": sig_th,
     }
+
+
+def measurement_side_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dict:
+    """Summary keys of the scale-factor and pickoff errors, for the models that estimate them.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    x : ndarray, shape (n,)
+        State estimate (the last posterior), SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+
+    Returns
+    -------
+    dict
+        ``scale_factor_error`` and ``scale_factor_error_sigma`` (dimensionless);
+        ``pickoff_gain_asymmetry`` and its sigma (dimensionless),
+        ``theta_pickoff_deg`` and ``theta_pickoff_sigma_deg``; only the keys of
+        the states the model has.
+    """
+    out = {}
+    i = model.index("scale_factor_error")
+    if i >= 0:
+        out["scale_factor_error"] = float(x[i])
+        out["scale_factor_error_sigma"] = math.sqrt(max(float(P[i, i]), 0.0))
+    if model.index("pickoff_error_cos") >= 0:
+        pick = pickoff_error_estimate(x, P, model.state_names)
+        out["pickoff_gain_asymmetry"] = pick["pickoff_gain_asymmetry"]
+        out["pickoff_gain_asymmetry_sigma"] = pick["pickoff_gain_asymmetry_sigma"]
+        out["theta_pickoff_deg"] = pick["theta_pickoff"] / DEG
+        out["theta_pickoff_sigma_deg"] = pick["theta_pickoff_sigma"] / DEG
+    return out
+
+
+def optional_state_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dict:
+    """Summary keys of the optional states a model has (DESIGN 5.2 units).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    x : ndarray, shape (n,)
+        State estimate (the last posterior), SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+
+    Returns
+    -------
+    dict
+        ``harmonic4_per_s``; ``bryan_factor_error`` and its sigma;
+        :func:`measurement_side_summary`'s keys; with the quadrature effort
+        ``frequency_mismatch_hz`` (Delta f = |(c_w, s_w)| / 2 pi) and
+        ``theta_omega_deg`` with their sigma (:func:`phasor_estimate`); with the
+        amplitude effort ``mean_decay_per_s`` (2/tau) and its sigma and the
+        efforts' noise (``amplitude_effort_noise_per_s``,
+        ``quadrature_effort_noise_rad_s``); ``actuator_gain_error`` and its sigma.
+    """
+    out = {}
+
+    def scalar(name, key):
+        i = model.index(name)
+        if i >= 0:
+            out[key] = float(x[i])
+            out[key + "_sigma"] = math.sqrt(max(float(P[i, i]), 0.0))
+
+    if model.harmonic4:
+        out["harmonic4_per_s"] = wrap_phasor(
+            float(x[model.index("harmonic4_cos")]), float(x[model.index("harmonic4_sin")])
+        )[0]
+    scalar("bryan_factor_error", "bryan_factor_error")
+    out.update(measurement_side_summary(model, x, P))
+    if model.index("frequency_mismatch_cos") >= 0:
+        amp, sig_amp, axis, sig_axis = phasor_estimate(
+            x, P, model.state_names, "frequency_mismatch_cos", "frequency_mismatch_sin"
+        )
+        out["frequency_mismatch_hz"] = amp / (2.0 * math.pi)
+        out["frequency_mismatch_sigma_hz"] = sig_amp / (2.0 * math.pi)
+        out["theta_omega_deg"] = axis / DEG
+        out["theta_omega_sigma_deg"] = sig_axis / DEG
+        out["quadrature_effort_noise_rad_s"] = model.quadrature_effort_noise
+    if model.index("mean_decay") >= 0:
+        i = model.index("mean_decay")
+        out["mean_decay_per_s"] = float(x[i])
+        out["mean_decay_sigma_per_s"] = math.sqrt(max(float(P[i, i]), 0.0))
+        out["amplitude_effort_noise_per_s"] = model.amplitude_effort_noise
+    scalar("actuator_gain_error", "actuator_gain_error")
+    return out

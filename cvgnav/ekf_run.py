@@ -28,19 +28,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvgnav.ekf_bridge import advance_rate_anchors, is_dropout, rate_after_gap, rate_before_gap
-from cvgnav.ekf_kernel import FULL_RUN_FIELDS, KernelCarry, allocate_outputs, predict, run_kernel
+from cvgnav.ekf_kernel import (
+    FULL_RUN_FIELDS,
+    KernelCarry,
+    KernelInputs,
+    allocate_outputs,
+    kernel_inputs,
+    run_kernel,
+)
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import (
     MEASUREMENT_SIDE_STATES,
     corrected_angle_variance,
-    innovation,
-    innovation_gate,
     output,
     output_moments,
-    update,
 )
-from cvgnav.ekf_model import EkfModel, pickoff_error_estimate
+from cvgnav.ekf_model import EkfModel, measurement_side_summary
 from cvgnav.errors import InputError
 from cvgnav.smoother import SmoothedRun
 from cvgnav.units import DEG
@@ -57,6 +60,7 @@ __all__ = [
     "corrected_output",
     "measurement_side_summary",
     "check_inputs",
+    "check_optional_inputs",
 ]
 
 
@@ -90,6 +94,11 @@ class FilterState:
         Indicated rate over the last complete block, rad/s; NaN before one.
     gate_run : float
         Consecutive reference samples gated so far (:func:`cvgnav.ekf_measure.innovation_gate`).
+    amplitude_gate_run, quadrature_gate_run, stationary_gate_run : float
+        The same for the extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`).
+    stationary_previous : float
+        1.0 when the last row was stationary (0.0 or NaN: not): a stationary
+        row after one that was not resets the held angle.
     """
 
     x: np.ndarray
@@ -105,6 +114,10 @@ class FilterState:
     lock_in_block_angle: float = math.nan
     lock_in_block_rate: float = math.nan
     gate_run: float = 0.0
+    amplitude_gate_run: float = 0.0
+    quadrature_gate_run: float = 0.0
+    stationary_gate_run: float = 0.0
+    stationary_previous: float = math.nan
 
     @property
     def started(self) -> bool:
@@ -181,6 +194,17 @@ class FilterRun:
     P, x_prior, P_prior, F, Q : ndarray or None
         Full posterior covariances (N, n, n), priors and transition matrices,
         when kept for smoothing or checking.
+    table_variance, amplitude_effort, quadrature_effort, stationary : ndarray, shape (N,), or None
+        The optional inputs (:class:`cvgnav.ekf_kernel.KernelInputs`: the row's
+        own reference variance, rad^2, the efforts, the stationary flag; NaN = absent).
+    extra_innovation, extra_innovation_variance : ndarray, shape (N, 3), or None
+        y and S of the amplitude effort, the quadrature effort and the
+        stationary update (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), NaN where not used.
+    extra_gated : ndarray of bool, shape (N, 3), or None
+        Those measurements rejected by the innovation gate.
+    bias_rate, bias_rate_variance : ndarray, shape (N,), or None
+        The estimated rate error of the indicated angle (rad/s) and its
+        variance ((rad/s)^2), NaN where not computed.
     """
 
     time: np.ndarray
@@ -202,6 +226,31 @@ class FilterRun:
     P_prior: np.ndarray | None = None
     F: np.ndarray | None = None
     Q: np.ndarray | None = None
+    table_variance: np.ndarray | None = None
+    amplitude_effort: np.ndarray | None = None
+    quadrature_effort: np.ndarray | None = None
+    stationary: np.ndarray | None = None
+    extra_innovation: np.ndarray | None = None
+    extra_innovation_variance: np.ndarray | None = None
+    extra_gated: np.ndarray | None = None
+    bias_rate: np.ndarray | None = None
+    bias_rate_variance: np.ndarray | None = None
+
+    @property
+    def reference_variance(self) -> np.ndarray:
+        """R of each row's table measurement, rad^2, shape (N,): sigma_r^2 + the row's sigma_T^2 (or the model's)."""
+        R = np.full(self.time.shape, self.model.measurement_variance)
+        if self.table_variance is not None:
+            own = np.isfinite(self.table_variance)
+            R[own] = self.model.readout_noise**2 + self.table_variance[own]
+        return R
+
+    @property
+    def stationary_updated(self) -> np.ndarray:
+        """Where a stationary row's update was used, bool, shape (N,)."""
+        if self.extra_innovation is None:
+            return np.zeros(self.time.shape, bool)
+        return np.isfinite(self.extra_innovation[:, 2])
 
     @property
     def normalized_innovation(self) -> np.ndarray:
@@ -267,6 +316,7 @@ def corrected_output(run: FilterRun, smoothed: SmoothedRun | None = None) -> tup
         pattern_angle=run.pattern_angle,
         table_angle=run.table_angle,
         updated=run.updated,
+        **row_variances(run.model, run.table_variance, run.stationary_updated),
     )
     return angle, np.sqrt(variance)
 
@@ -302,6 +352,56 @@ def check_inputs(
     return arrays
 
 
+def row_variances(model: EkfModel, table_variance: np.ndarray | None, stationary_updated: np.ndarray | None) -> dict:
+    """The per-row keywords of :func:`cvgnav.ekf_measure.output_moments` (none when nothing is per row).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (sigma_r, R).
+    table_variance : ndarray, shape (N,), or None
+        Each row's own reference variance, rad^2 (NaN: the model's).
+    stationary_updated : ndarray of bool, shape (N,), or None
+        Where a stationary update was used.
+
+    Returns
+    -------
+    dict
+    """
+    out = {}
+    if table_variance is not None and np.any(np.isfinite(table_variance)):
+        own = model.readout_noise**2 + table_variance
+        out["measurement_variance"] = np.where(np.isnan(table_variance), model.measurement_variance, own)
+    if stationary_updated is not None and np.any(stationary_updated):
+        out["stationary_updated"] = stationary_updated
+    return out
+
+
+def check_optional_inputs(inputs: KernelInputs) -> None:
+    """Refuse optional filter inputs the model cannot take (one line naming the column and row).
+
+    Parameters
+    ----------
+    inputs : KernelInputs
+        :func:`cvgnav.ekf_kernel.kernel_inputs`: NaN = absent; a row's own
+        reference variance must be finite and >= 0, the efforts finite,
+        the stationary flag 0 or 1.
+    """
+    checks = (
+        ("table_sigma_deg", inputs.table_variance, lambda a: (a >= 0) & (a < (90 * DEG) ** 2)),
+        ("amplitude_control_per_s", inputs.amplitude_effort, lambda a: np.abs(a) < 1e6),
+        ("quadrature_control_per_s", inputs.quadrature_effort, lambda a: np.abs(a) < 1e6),
+        ("stationary", inputs.stationary, lambda a: (a == 0) | (a == 1)),
+    )
+    for name, values, ok in checks:
+        given = ~np.isnan(values)
+        bad = given & ~ok(np.where(given, values, 0.0))
+        if np.any(bad):
+            row = int(np.argmax(bad))
+            shown = math.sqrt(values[row]) / DEG if name == "table_sigma_deg" and values[row] >= 0 else values[row]
+            raise InputError(f"filter input {name} out of range at row {row + 1}: {shown!r}")
+
+
 def run_filter(
     model: EkfModel,
     *,
@@ -313,6 +413,10 @@ def run_filter(
     keep_full: bool = False,
     backend: str = "compiled",
     lookahead: tuple[np.ndarray, np.ndarray] | None = None,
+    table_sigma: np.ndarray | None = None,
+    amplitude_effort: np.ndarray | None = None,
+    quadrature_effort: np.ndarray | None = None,
+    stationary: np.ndarray | None = None,
 ) -> FilterRun:
     """Run the EKF over samples (a whole log or one chunk of a stream).
 
@@ -345,134 +449,79 @@ def run_filter(
         (:mod:`cvgnav.ekf_bridge`). Without them such a dropout is bridged on
         the rate before it alone (a larger sigma); with them chunks give the
         whole log's numbers there too.
+    table_sigma : ndarray, shape (N,), optional
+        Each reference sample's own 1 sigma, rad (NaN: the model's ``table_noise``).
+    amplitude_effort, quadrature_effort : ndarray, shape (N,), optional
+        The loops' logged efforts, 1/s and rad/s (NaN where not logged); used
+        when the model has their states (:mod:`cvgnav.ekf_efforts`).
+    stationary : ndarray, shape (N,), optional
+        1 on rows where the case does not turn (used with the ``held_angle`` state).
 
     Returns
     -------
     FilterRun
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
+    inputs = kernel_inputs(
+        t,
+        gyro,
+        theta,
+        table,
+        table_sigma=table_sigma,
+        amplitude_effort=amplitude_effort,
+        quadrature_effort=quadrature_effort,
+        stationary=stationary,
+    )
+    check_optional_inputs(inputs)
     state = state or initial_state(model)
     ahead = (np.empty(0), np.empty(0)) if lookahead is None else tuple(np.asarray(a, float) for a in lookahead)
     if backend == "compiled":
-        return _run_compiled(model, t, gyro, theta, table, state, keep_full, ahead)
+        return _run_compiled(model, inputs, state, keep_full, ahead)
     if backend in ("filterpy", "numpy"):
-        return _run_python(model, t, gyro, theta, table, state, backend, ahead)
+        from cvgnav.ekf_python import run_python  # the reference loops build on this module
+
+        return run_python(model, inputs, state, backend, ahead)
     raise InputError(f"backend must be 'compiled', 'filterpy' or 'numpy', got {backend!r}")
 
 
-def _run_compiled(model, t, gyro, theta, table, state, keep_full, ahead):
+def input_fields(inputs: KernelInputs) -> dict:
+    """The :class:`FilterRun` fields of the inputs.
+
+    Parameters
+    ----------
+    inputs : KernelInputs
+        The rows (:func:`cvgnav.ekf_kernel.kernel_inputs`).
+
+    Returns
+    -------
+    dict
+    """
+    return {
+        "time": inputs.t,
+        "gyro_angle": inputs.gyro,
+        "pattern_angle": inputs.theta,
+        "table_angle": inputs.table,
+        "table_variance": inputs.table_variance,
+        "amplitude_effort": inputs.amplitude_effort,
+        "quadrature_effort": inputs.quadrature_effort,
+        "stationary": inputs.stationary,
+    }
+
+
+def _run_compiled(model, inputs, state, keep_full, ahead):
     x = state.x.copy()
     P = state.P.copy()
-    out = allocate_outputs(t.shape[0], model.dim, keep_full=keep_full)
+    out = allocate_outputs(inputs.t.shape[0], model.dim, keep_full=keep_full)
     constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
-    carry = run_kernel(t, theta, gyro, table, constants, index, psd, x, P, state.kernel_carry(), keep_full, out, *ahead)
+    carry = run_kernel(inputs, constants, index, psd, x, P, state.kernel_carry(), keep_full, out, *ahead)
     arrays = out._asdict()
     if not keep_full:
         arrays.update(dict.fromkeys(FULL_RUN_FIELDS))
     return FilterRun(
-        time=t,
-        gyro_angle=gyro,
-        pattern_angle=theta,
-        table_angle=table,
+        **input_fields(inputs),
         model=model,
         final_state=FilterState.from_kernel(x, P, carry),
         **arrays,
-    )
-
-
-def _run_python(model, t, gyro, theta, table, state, backend, ahead):
-    """The reference loop: filterpy or pure numpy steps, and the python lock-in flag."""
-    N = t.shape[0]
-    n = model.dim
-    xs = np.empty((N, n))
-    Ps = np.empty((N, n, n))
-    innov = np.full(N, np.nan)
-    innov_var = np.full(N, np.nan)
-    updated = np.zeros(N, dtype=bool)
-    gated = np.zeros(N, dtype=bool)
-    lock = np.zeros(N, dtype=bool)
-    x, P = state.x.copy(), state.P.copy()
-    kf = None
-    if backend == "filterpy":
-        from cvgnav.filterpy_ekf import GyroErrorEkf
-
-        kf = GyroErrorEkf(model, x, P, gate_run=state.gate_run)
-    monitor = LockInMonitor(
-        model,
-        block_time=state.lock_in_block_time,
-        block_angle=state.lock_in_block_angle,
-        block_rate=state.lock_in_block_rate,
-    )
-    t_prev, theta_prev, gate_run = state.time, state.pattern_angle, state.gate_run
-    anchors = (state.rate_anchor_time, state.rate_anchor_angle, state.rate_block_time, state.rate_block_angle)
-    last_step = state.last_step
-    for i in range(N):
-        if math.isnan(t_prev):
-            anchors = advance_rate_anchors(t[i], theta[i], *anchors)
-        else:
-            u = (t[i] - t_prev, theta_prev, theta[i])
-            dropout, last_step = is_dropout(u[0], last_step, model.bridge_gap), u[0]
-            if dropout:  # bridged on the rates beside it
-                u += rate_before_gap(t_prev, theta_prev, *anchors)
-                u += rate_after_gap(i, t, theta, model.bridge_gap, *ahead)
-                anchors = (math.nan, math.nan, t[i], theta[i])
-            else:
-                anchors = advance_rate_anchors(t[i], theta[i], *anchors)
-            if kf is not None:
-                kf.predict(u)
-            else:
-                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model, edges=u[3:] or None)
-        z = gyro[i] - table[i]
-        sample = {"pattern_angle": theta[i], "table_angle": table[i]}
-        if kf is not None and np.isfinite(z):
-            kf.pattern_angle = theta[i]
-            kf.update(z, table_angle=table[i])
-            gated[i], updated[i] = kf.gated, not kf.gated
-            if updated[i]:
-                innov[i], innov_var[i] = float(kf.y[0]), float(kf.S[0, 0])
-        elif np.isfinite(z):
-            y, S = innovation(x, P, z, model, **sample)
-            gated[i], gate_run = innovation_gate(y, S, model.gate_threshold, gate_run, model.gate_max_consecutive)
-            if not gated[i]:
-                x, P, innov[i], innov_var[i] = update(x, P, z, model, **sample)
-                updated[i] = True
-        if kf is not None:
-            x, P = kf.x.copy(), kf.P.copy()
-        lock[i] = monitor.flag(t[i], gyro[i], x)
-        xs[i] = x
-        Ps[i] = P
-        t_prev, theta_prev = t[i], theta[i]
-    final = FilterState(
-        x=x,
-        P=P,
-        time=float(t_prev),
-        pattern_angle=float(theta_prev),
-        **dict(zip(ANCHOR_FIELDS, map(float, anchors), strict=True)),
-        last_step=float(last_step),
-        lock_in_block_time=float(monitor.block_time),
-        lock_in_block_angle=float(monitor.block_angle),
-        lock_in_block_rate=float(monitor.block_rate),
-        gate_run=float(kf.gate_run if kf is not None else gate_run),
-    )
-    _, output_variance = output_moments(
-        model, xs, Ps, gyro_angle=gyro, pattern_angle=theta, table_angle=table, updated=updated
-    )
-    return FilterRun(
-        time=t,
-        gyro_angle=gyro,
-        pattern_angle=theta,
-        table_angle=table,
-        x=xs,
-        variance=np.einsum("nii->ni", Ps).copy(),
-        corrected_angle_variance=output_variance,
-        innovation=innov,
-        innovation_variance=innov_var,
-        updated=updated,
-        lock_in=lock,
-        gated=gated,
-        model=model,
-        final_state=final,
-        P=Ps,
     )
 
 
@@ -556,37 +605,3 @@ def step(
         lock_in=bool(run.lock_in[0]),
     )
     return run.final_state, out
-
-
-def measurement_side_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dict:
-    """Summary keys of the scale-factor and pickoff errors, for the models that estimate them.
-
-    Parameters
-    ----------
-    model : EkfModel
-        The filter's model.
-    x : ndarray, shape (n,)
-        State estimate (the last posterior), SI.
-    P : ndarray, shape (n, n)
-        Its covariance.
-
-    Returns
-    -------
-    dict
-        ``scale_factor_error`` and ``scale_factor_error_sigma`` (dimensionless);
-        ``pickoff_gain_asymmetry`` and its sigma (dimensionless),
-        ``theta_pickoff_deg`` and ``theta_pickoff_sigma_deg``; only the keys of
-        the states the model has.
-    """
-    out = {}
-    i = model.index("scale_factor_error")
-    if i >= 0:
-        out["scale_factor_error"] = float(x[i])
-        out["scale_factor_error_sigma"] = math.sqrt(max(float(P[i, i]), 0.0))
-    if model.index("pickoff_error_cos") >= 0:
-        pick = pickoff_error_estimate(x, P, model.state_names)
-        out["pickoff_gain_asymmetry"] = pick["pickoff_gain_asymmetry"]
-        out["pickoff_gain_asymmetry_sigma"] = pick["pickoff_gain_asymmetry_sigma"]
-        out["theta_pickoff_deg"] = pick["theta_pickoff"] / DEG
-        out["theta_pickoff_sigma_deg"] = pick["theta_pickoff_sigma"] / DEG
-    return out

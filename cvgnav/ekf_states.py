@@ -33,7 +33,22 @@ name                       unit   meaning
                                   error, (p_c sin 2 theta - p_s cos 2 theta)/k
                                   of indicated angle (a pickoff gain
                                   asymmetry delta along theta_g)
+``mean_decay``             1/s    d = 2/tau, the mean energy-decay rate the
+                                  amplitude loop cancels (with the log's
+                                  amplitude effort, :mod:`cvgnav.ekf_efforts`)
+``actuator_gain_error``    1      optional g: the efforts are logged as
+                                  (1 + g) times the rates they cancel
+``frequency_mismatch_cos`` rad/s  c_w = Delta omega cos 2 theta_omega (with
+``frequency_mismatch_sin`` rad/s  the quadrature effort); s_w likewise
+``held_angle``             rad    the case angle of the current stationary
+                                  segment, in indicated units (with the
+                                  ``stationary`` column): reset at each
+                                  segment's first row
 =========================  =====  ===========================================
+
+The rows whose :attr:`StateSpec.automatic` is set are switched on by the
+log's columns (their knob None, the default: on when the log carries the
+column), not by the model selection (:mod:`cvgnav.model_selection`).
 
 (c, s) are the Cartesian components of the damping-mismatch phasor: unlike an
 amplitude and a phase they are linear in the model and well defined at zero
@@ -44,6 +59,7 @@ NaN. Delta(1/tau) = |(c, s)| and theta_tau = atan2(s, c) / 2 are reported
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -60,6 +76,8 @@ __all__ = [
     "ANGLE_ERROR_INDEX",
     "StateIndex",
     "active_states",
+    "AUTOMATIC_OPTIONS",
+    "MEASUREMENT_OPTIONS",
     "EXCLUSIVE_OPTIONS",
 ]
 
@@ -94,6 +112,12 @@ class StateSpec:
         A gyro parameter (carried by a calibration), unlike the per-log angle error.
     prior_floor : float
         Prior 1 sigma used when the knob is 0, SI (keeps P positive definite).
+    automatic : bool
+        Not a candidate of the model selection: its :attr:`option` knob is
+        the user's, or (None, its default) follows the log's columns.
+    requires : str or None
+        A second knob that must be on too (the actuator gain error needs the
+        amplitude effort).
     """
 
     name: str
@@ -107,6 +131,8 @@ class StateSpec:
     option: str | None
     parameter: bool
     prior_floor: float = 0.0
+    automatic: bool = False
+    requires: str | None = None
 
     @property
     def column(self) -> str:
@@ -130,6 +156,8 @@ class StateSpec:
         -------
         bool
         """
+        if self.requires is not None and not getattr(settings, self.requires):
+            return False
         return self.option is None or bool(getattr(settings, self.option))
 
     def prior_sigma(self, settings: EkfSettings) -> float:
@@ -167,6 +195,9 @@ class StateSpec:
 _CS_PRIOR = "damping_mismatch_prior_sigma_per_s"
 _CS_WALK = "damping_mismatch_walk_per_s_per_rt_h"
 _PICKOFF_PRIOR = "pickoff_error_prior_sigma"
+_DW_PRIOR = "frequency_mismatch_prior_sigma_hz"
+_DW_WALK = "frequency_mismatch_walk_hz_per_rt_h"
+_HZ = 2.0 * math.pi  # rad/s in one Hz
 
 STATES: tuple[StateSpec, ...] = (
     StateSpec("angle_error", "rad", "_deg", DEG, "angle_prior_sigma_deg", DEG,
@@ -186,6 +217,16 @@ STATES: tuple[StateSpec, ...] = (
               prior_floor=1e-12),
     StateSpec("pickoff_error_sin", "1", "", 1.0, _PICKOFF_PRIOR, 1.0, None, 1.0, "estimate_pickoff_error", True,
               prior_floor=1e-12),
+    StateSpec("mean_decay", "1/s", "_per_s", 1.0, "mean_decay_prior_sigma_per_s", 1.0,
+              "mean_decay_walk_per_s_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
+    StateSpec("actuator_gain_error", "1", "", 1.0, "actuator_gain_error_prior_sigma", 1.0, None, 1.0,
+              "estimate_actuator_gain_error", True, prior_floor=1e-12, automatic=True, requires="amplitude_effort"),
+    StateSpec("frequency_mismatch_cos", "rad/s", "_hz", _HZ, _DW_PRIOR, _HZ, _DW_WALK, _HZ * PER_S_PER_RT_H,
+              "quadrature_effort", True, automatic=True),
+    StateSpec("frequency_mismatch_sin", "rad/s", "_hz", _HZ, _DW_PRIOR, _HZ, _DW_WALK, _HZ * PER_S_PER_RT_H,
+              "quadrature_effort", True, automatic=True),
+    StateSpec("held_angle", "rad", "_deg", DEG, "held_angle_prior_sigma_deg", DEG, None, 1.0,
+              "stationary_updates", False, automatic=True),
 )  # fmt: skip
 """The filter's states, in order: the one place the layout is written (module table)."""
 
@@ -219,6 +260,16 @@ def active_states(settings: EkfSettings) -> tuple[StateSpec, ...]:
     """
     return tuple(spec for spec in STATES if spec.enabled(settings))
 
+
+AUTOMATIC_OPTIONS = tuple(dict.fromkeys(spec.option for spec in STATES if spec.automatic))
+"""The option knobs that the model selection leaves alone (the user's, or set by the log's columns)."""
+
+MEASUREMENT_OPTIONS = {
+    "amplitude_effort": "amplitude_effort",
+    "quadrature_effort": "quadrature_effort",
+    "stationary_updates": "stationary",
+}
+"""The knobs that the log's columns switch on when left at None: knob -> filter input (:mod:`cvgnav.ekf_efforts`)."""
 
 EXCLUSIVE_OPTIONS = (("estimate_pickoff_error", "estimate_bryan_factor_error"),)
 """Option knobs that cannot be on together (the filter diverges: docs/ekf.md).

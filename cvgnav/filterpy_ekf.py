@@ -64,6 +64,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         Consecutive reference samples gated before the first (to continue a run).
     pattern_angle : float, optional
         Measured pattern angle of the first sample, rad; default the model's theta_origin.
+    extra_runs : sequence of 3 floats, optional
+        Gated runs of the extra measurements before the first (:meth:`update_extra`).
 
     Attributes
     ----------
@@ -81,6 +83,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     pattern_angle, table_angle : float
         The current sample's measured pattern angle (set by :meth:`predict`)
         and table angle (set by :meth:`update`; NaN before one), rad.
+    extra_runs : list of float
+        Consecutive gated samples of each of :data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`.
 
     Examples
     --------
@@ -121,6 +125,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         *,
         gate_run: float = 0.0,
         pattern_angle: float | None = None,
+        extra_runs: Sequence[float] | None = None,
     ):
         n = model.dim
         super().__init__(dim_x=n, dim_z=1)
@@ -135,6 +140,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.gate_run = float(gate_run)
         self.pattern_angle = model.theta_origin if pattern_angle is None else float(pattern_angle)
         self.table_angle = float("nan")
+        self.extra_runs = [0.0, 0.0, 0.0] if extra_runs is None else [float(r) for r in extra_runs]
+        self._extras = None
 
     # --- the model in filterpy's terms -------------------------------------------------------
     def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
@@ -270,6 +277,51 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             residual=residual,
         )
         self.updated = z is not None and not self.gated
+
+    def update_extra(self, kind: str, z: float) -> tuple[float, float, bool]:
+        """Filterpy's ``update()`` with an effort or a stationary row's measurement, gated (:mod:`cvgnav.ekf_efforts`).
+
+        Call it after :meth:`predict` and before the table's :meth:`update`
+        (the order of the compiled kernel); a stationary row's (``kind`` =
+        ``"stationary"``, z = the indicated angle) only on a row without a
+        table angle. The held angle's reset at a segment's first row is the
+        caller's (:meth:`cvgnav.ekf_efforts.ExtraMeasurements.forget_held_angle`).
+
+        Parameters
+        ----------
+        kind : {"amplitude_effort", "quadrature_effort", "stationary"}
+            The measurement.
+        z : float
+            The logged effort (1/s or rad/s), or the indicated angle (rad).
+
+        Returns
+        -------
+        y, S : float
+            Innovation and its variance (NaN when gated).
+        gated : bool
+            Whether the innovation gate rejected it (filterpy then keeps the prior).
+        """
+        from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, ExtraMeasurements
+
+        which = EXTRA_MEASUREMENTS.index(kind)
+        if self._extras is None:
+            self._extras = ExtraMeasurements(self.model, self._fresh_state())
+        h, H, R = self._extras.measure(which, self.x, self.pattern_angle)
+        y, S = float(z - h), float(H @ self.P @ H + R)
+        gated, self.extra_runs[which] = innovation_gate(
+            y, S, self.model.gate_threshold, self.extra_runs[which], self.model.gate_max_consecutive
+        )
+        if gated:
+            return float("nan"), float("nan"), True
+        ExtendedKalmanFilter.update(
+            self, np.array([z]), lambda x: H[None, :], lambda x: np.array([h]), R=np.array([[R]])
+        )
+        return y, S, False
+
+    def _fresh_state(self):
+        from cvgnav.ekf_run import FilterState
+
+        return FilterState(x=self.x, P=self.P)
 
     # --- what the engineer wants out -----------------------------------------------------------
     def corrected_angle(self, gyro_angle: float) -> float:

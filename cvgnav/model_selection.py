@@ -104,7 +104,7 @@ def option_groups() -> dict[str, str]:
     """
     groups: dict[str, str] = {}
     for spec in STATES:
-        if spec.option is not None:
+        if spec.option is not None and not spec.automatic:  # the log's measurements are not chosen by BIC
             groups.setdefault(spec.option.removeprefix("estimate_"), spec.option)
     return groups
 

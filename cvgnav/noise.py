@@ -46,7 +46,7 @@ import numpy as np
 
 from cvgnav.errors import InputError
 
-__all__ = ["estimate_readout_noise", "normalized_second_differences"]
+__all__ = ["estimate_white_noise", "estimate_readout_noise", "normalized_second_differences"]
 
 MAD_TO_SIGMA = 1.4826
 """sigma of a normal distribution per unit median absolute deviation."""
@@ -109,6 +109,34 @@ def estimate_readout_noise(gyro_angle: np.ndarray, time: np.ndarray | None = Non
     a = np.asarray(gyro_angle, float)
     if a.size < 10:
         raise InputError("need at least 10 samples to estimate the readout noise")
+    sigma = estimate_white_noise(a, time)
+    if not sigma > 0:
+        raise InputError(
+            "the gyro angle has no measurable noise: give the readout noise "
+            "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)"
+        )
+    return sigma
+
+
+def estimate_white_noise(values: np.ndarray, time: np.ndarray | None = None) -> float:
+    """1 sigma of the white noise on a slowly varying signal: :func:`estimate_readout_noise`'s estimator, any unit.
+
+    Parameters
+    ----------
+    values : ndarray, shape (N,), N >= 3
+        The signal (the indicated angle, or a loop's logged effort).
+    time : ndarray, shape (N,), optional
+        Its sample times, s (None: uniform spacing).
+
+    Returns
+    -------
+    float
+        The clipped RMS of the normalised second differences (module notes),
+        in the unit of ``values``; 0 for a noise-free signal linear in time.
+    """
+    a = np.asarray(values, float)
+    if a.size < 3:
+        raise InputError("need at least 3 samples to estimate a white noise")
     u = normalized_second_differences(a, time)
     if time is not None:
         h = np.diff(np.asarray(time, float))
@@ -116,10 +144,4 @@ def estimate_readout_noise(gyro_angle: np.ndarray, time: np.ndarray | None = Non
         u = u[local] if np.count_nonzero(local) >= 8 else u
     sigma0 = MAD_TO_SIGMA * np.median(np.abs(u - np.median(u)))
     keep = np.abs(u) <= CLIP_SIGMAS * sigma0 if sigma0 > 0 else np.ones(u.shape, bool)
-    sigma = float(np.sqrt(np.mean(u[keep] ** 2)))
-    if not sigma > 0:
-        raise InputError(
-            "the gyro angle has no measurable noise: give the readout noise "
-            "(EkfSettings.readout_noise_deg; on the command line --ekf readout_noise_deg=SIGMA)"
-        )
-    return sigma
+    return float(np.sqrt(np.mean(u[keep] ** 2)))

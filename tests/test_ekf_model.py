@@ -34,12 +34,14 @@ def test_the_table_is_consistent_with_the_settings():
     for spec in STATES:
         assert spec.prior_setting in fields, spec.name
         assert spec.walk_setting is None or spec.walk_setting in fields, spec.name
-        assert spec.option is None or isinstance(fields[spec.option].default, bool), spec.name
+        default = fields[spec.option].default if spec.option is not None else False
+        assert isinstance(default, bool) or (spec.automatic and default is None), spec.name
     # the always-present states come first, so their index is the same in every layout
     present = [spec.option is None for spec in STATES]
     assert present == sorted(present, reverse=True)
     assert names.index("angle_error") == ekf_model.ANGLE_ERROR_INDEX
-    assert [spec.name for spec in STATES if not spec.parameter] == ["angle_error"]
+    # per-log states: the angle error, and the held angle of a stationary segment (reset at its first row)
+    assert [spec.name for spec in STATES if not spec.parameter] == ["angle_error", "held_angle"]
 
 
 @pytest.mark.parametrize("options", OPTIONS)

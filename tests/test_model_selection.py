@@ -39,13 +39,14 @@ def _floor_ratio(corr, res):
 
 def test_the_candidates_come_from_the_state_table():
     groups = model_selection.option_groups()
-    options = [spec.option for spec in STATES if spec.option is not None]
+    options = [spec.option for spec in STATES if spec.option is not None and not spec.automatic]
     assert list(groups.values()) == list(dict.fromkeys(options))
     assert {"harmonic4", "bryan_factor_error"} <= set(groups)
-    # every optional row of the table is in exactly one group
+    # every optional row of the table is in exactly one group, but the log-driven ones in none
     for spec in STATES:
         if spec.option is not None:
-            assert sum(spec.option == knob for knob in groups.values()) == 1
+            assert sum(spec.option == knob for knob in groups.values()) == (0 if spec.automatic else 1)
+    assert not {"amplitude_effort", "quadrature_effort", "stationary_updates"} & set(groups.values())
     everything = model_selection.model_name(tuple(groups))
     assert model_selection.parse_model(everything) == tuple(groups)
     assert model_selection.parse_model("base") == ()

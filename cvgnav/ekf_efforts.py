@@ -1,0 +1,579 @@
+r"""The loops' efforts and stationary rows as measurements: h, H and the per-row updates.
+
+Besides the table comparison (:mod:`cvgnav.ekf_measure`) a row may carry three
+more measurements, each a sequential scalar update (Joseph form) of the
+same state, applied in this order: the amplitude effort, the quadrature
+effort, then the one measurement that holds the row's readout noise (the
+table comparison, else the stationary one). The efforts' noise is
+independent of the readout noise, so their updates leave the corrected
+angle's cross term with v_r to the last update alone, and the output
+variance of :mod:`cvgnav.ekf_measure` holds exactly (with that update's H and R).
+
+Amplitude effort (``amplitude_control_per_s``, 1/s; docs/error_model.md 8)
+    The loop holding the energy cancels the decay rate 2/tau + Delta(1/tau)
+    cos 2(theta - theta_tau) (+ D4 cos 4(theta - theta_tau4)) and logs (1 + g)
+    times it, g the actuator gain error:
+
+    .. math::
+
+        z_a = (1 + g)\,(d + c \cos 2\theta + s \sin 2\theta
+              + c_4 \cos 4\theta + s_4 \sin 4\theta) + n_a
+
+    with d = 2/tau (state ``mean_decay``), (c, s) the drift's damping phasor
+    (the drift is 1/2 (c sin 2 theta - s cos 2 theta): the effort sees the
+    same phasor in quadrature) and theta the measured pattern angle.
+Quadrature effort (``quadrature_control_per_s``, rad/s)
+    .. math::
+
+        z_q = (1 + g)\,(c_\omega \sin 2\theta - s_\omega \cos 2\theta) + n_q,
+        \qquad (c_\omega, s_\omega) = \Delta\omega\,(\cos 2\theta_\omega, \sin 2\theta_\omega)
+
+    (Delta omega = 2 pi Delta f, rad/s; the states ``frequency_mismatch_cos/sin``).
+Their variance
+    R = sigma_n^2 + (dh/dtheta)^2 sigma_theta^2 (+ 1e-24): the white noise of
+    the logged effort (``EkfSettings.effort_noise_per_s``, else estimated from
+    the column) and the measured pattern angle's noise sigma_theta = k sigma_r
+    through the slope of h (the effort is a function of the true angle). The
+    latter is correlated with the readout noise of the same row; that
+    correlation is neglected (it is below 3 % of R for sigma_n >= 1e-4 1/s on
+    the seed gyro).
+Stationary rows (``stationary`` = 1)
+    The case does not turn: its angle alpha is a constant alpha_s of the
+    segment, unknown. With the held angle h_s = (1 + s) alpha_s (indicated
+    units, state ``held_angle``) the indicated angle is
+
+    .. math:: z_s = \alpha_g = h_s + e + (1 + s)\,\pi(\theta) + v_r,\qquad R = \sigma_r^2
+
+    (the table comparison's h with alpha_T = 0, plus h_s). At the first row of
+    each segment the held angle is reset to a diffuse prior: x_h = 0, its
+    row and column of P zero, P_hh = ``held_angle_prior_sigma_deg``^2; the
+    reset is part of that row's transition (F_h = 0, Q_hh = P_hh), so the
+    smoother sees it too. The first stationary row then fixes h_s, the next
+    ones measure the change of e: the drift D and the periodic bias.
+    A row with a table reference uses the table (the two would share v_r).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+
+from cvgnav.ekf_measure import innovation_gate, measurement_row, quadratic
+from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.ekf_run import FilterState
+
+__all__ = [
+    "EXTRA_MEASUREMENTS",
+    "THETA_VARIANCE_FLOOR",
+    "amplitude_effort_row",
+    "quadrature_effort_row",
+    "stationary_row",
+    "reset_held_angle",
+    "scalar_update",
+    "effort_updates",
+    "effort_measurement",
+    "stationary_measurement",
+    "ExtraMeasurements",
+]
+
+EXTRA_MEASUREMENTS = ("amplitude_effort", "quadrature_effort", "stationary")
+"""The columns of the kernel's extra innovations (``FilterRun.extra_innovation``), in order."""
+
+THETA_VARIANCE_FLOOR = 1e-24
+"""Added to every effort variance so that an ideal (noise-free) loop still has R > 0."""
+
+
+# --- one row, compiled --------------------------------------------------------------------------
+@njit(cache=True)
+def amplitude_effort_row(x: np.ndarray, theta: float, ix: StateIndex, H: np.ndarray) -> tuple[float, float]:
+    """h(x) of the amplitude effort and dh/dtheta, with H (n,) written in place (module notes).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State, SI.
+    theta : float
+        Measured pattern angle, rad.
+    ix : StateIndex
+        :meth:`EkfModel.state_index` (needs ``mean_decay``).
+    H : ndarray, shape (n,)
+        Overwritten with dh/dx.
+
+    Returns
+    -------
+    h : float
+        Predicted effort, 1/s.
+    slope : float
+        dh/dtheta, 1/s/rad.
+    """
+    for j in range(H.shape[0]):
+        H[j] = 0.0
+    c2, s2 = math.cos(2.0 * theta), math.sin(2.0 * theta)
+    cc, ss = x[ix.damping_mismatch_cos], x[ix.damping_mismatch_sin]
+    rate = x[ix.mean_decay] + cc * c2 + ss * s2
+    slope = 2.0 * (ss * c2 - cc * s2)
+    H[ix.mean_decay] = 1.0
+    H[ix.damping_mismatch_cos] = c2
+    H[ix.damping_mismatch_sin] = s2
+    if ix.harmonic4_cos >= 0:
+        c4, s4 = math.cos(4.0 * theta), math.sin(4.0 * theta)
+        a4, b4 = x[ix.harmonic4_cos], x[ix.harmonic4_sin]
+        rate += a4 * c4 + b4 * s4
+        slope += 4.0 * (b4 * c4 - a4 * s4)
+        H[ix.harmonic4_cos] = c4
+        H[ix.harmonic4_sin] = s4
+    if ix.actuator_gain_error < 0:
+        return rate, slope
+    gain = 1.0 + x[ix.actuator_gain_error]
+    for j in range(H.shape[0]):
+        H[j] *= gain
+    H[ix.actuator_gain_error] = rate
+    return gain * rate, gain * slope
+
+
+@njit(cache=True)
+def quadrature_effort_row(x: np.ndarray, theta: float, ix: StateIndex, H: np.ndarray) -> tuple[float, float]:
+    """h(x) of the quadrature effort and dh/dtheta, with H (n,) written in place (module notes).
+
+    Parameters
+    ----------
+    x, theta, ix, H
+        As in :func:`amplitude_effort_row` (needs ``frequency_mismatch_cos/sin``).
+
+    Returns
+    -------
+    h : float
+        Predicted effort, rad/s.
+    slope : float
+        dh/dtheta, rad/s/rad.
+    """
+    for j in range(H.shape[0]):
+        H[j] = 0.0
+    c2, s2 = math.cos(2.0 * theta), math.sin(2.0 * theta)
+    cw, sw = x[ix.frequency_mismatch_cos], x[ix.frequency_mismatch_sin]
+    rate = cw * s2 - sw * c2
+    slope = 2.0 * (cw * c2 + sw * s2)
+    gain = 1.0
+    if ix.actuator_gain_error >= 0:
+        gain = 1.0 + x[ix.actuator_gain_error]
+        H[ix.actuator_gain_error] = rate
+    H[ix.frequency_mismatch_cos] = gain * s2
+    H[ix.frequency_mismatch_sin] = -gain * c2
+    return gain * rate, gain * slope
+
+
+@njit(cache=True)
+def stationary_row(x: np.ndarray, theta: float, const: KernelConstants, ix: StateIndex, H: np.ndarray) -> float:
+    """h(x) = h_s + e + (1 + s) pi(theta) of a stationary row's indicated angle, H written in place.
+
+    Parameters
+    ----------
+    x, theta, ix, H
+        As in :func:`amplitude_effort_row` (needs ``held_angle``).
+    const : KernelConstants
+        :meth:`EkfModel.kernel_constants`.
+
+    Returns
+    -------
+    float
+        Predicted indicated angle, rad.
+    """
+    h = measurement_row(x, theta, 0.0, const, ix, H)
+    H[ix.held_angle] = 1.0
+    return h + x[ix.held_angle]
+
+
+@njit(cache=True)
+def reset_held_angle(x: np.ndarray, F: np.ndarray, Q: np.ndarray, ix: StateIndex, variance: float) -> None:
+    """Make this step's transition forget the held angle: x_h = 0, F_h = 0, Q_hh = ``variance`` (in place).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The predicted state (its held angle is set to 0).
+    F, Q : ndarray, shape (n, n)
+        The step's transition and process noise (their held-angle row and
+        column are replaced).
+    ix : StateIndex
+        The indices (needs ``held_angle``).
+    variance : float
+        The diffuse prior variance, rad^2.
+    """
+    h = ix.held_angle
+    x[h] = 0.0
+    for j in range(x.shape[0]):
+        F[h, j] = 0.0
+        Q[h, j] = 0.0
+        Q[j, h] = 0.0
+    Q[h, h] = variance
+
+
+@njit(cache=True)
+def scalar_update(
+    x: np.ndarray,
+    P: np.ndarray,
+    H: np.ndarray,
+    y: float,
+    R: float,
+    tmp: np.ndarray,
+    Pn: np.ndarray,
+    K: np.ndarray,
+    HP: np.ndarray,
+) -> float:
+    """One scalar Joseph-form update in place; returns S = H P H^T + R.
+
+    x += K y, P = (I - K H) P (I - K H)^T + K R K^T with K = P H^T / S (the
+    Joseph form keeps P symmetric and positive through the sequence of
+    updates of a row). ``tmp``, ``Pn`` (n, n) and ``K``, ``HP`` (n,) are scratch.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        State, updated.
+    P : ndarray, shape (n, n)
+        Covariance, updated.
+    H : ndarray, shape (n,)
+        dh/dx.
+    y : float
+        Innovation.
+    R : float
+        Measurement variance.
+    tmp, Pn, K, HP : ndarray
+        Scratch.
+
+    Returns
+    -------
+    float
+        S, the innovation variance before the update.
+    """
+    n = x.shape[0]
+    S = quadratic(P, H, H) + R
+    for a in range(n):
+        acc = 0.0
+        row = 0.0
+        for c in range(n):
+            acc += P[a, c] * H[c]
+            row += H[c] * P[c, a]
+        K[a] = acc / S
+        HP[a] = row
+    for a in range(n):
+        x[a] += K[a] * y
+    for a in range(n):
+        for b in range(n):
+            tmp[a, b] = P[a, b] - K[a] * HP[b]
+    for a in range(n):
+        acc = 0.0
+        for c in range(n):
+            acc += tmp[a, c] * H[c]
+        HP[a] = acc
+    for a in range(n):
+        for b in range(n):
+            Pn[a, b] = tmp[a, b] - HP[a] * K[b] + K[a] * R * K[b]
+    for a in range(n):
+        for b in range(n):
+            P[a, b] = Pn[a, b]
+    return S
+
+
+@njit(cache=True)
+def effort_updates(
+    x: np.ndarray,
+    P: np.ndarray,
+    theta: float,
+    amplitude: float,
+    quadrature: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    runs: np.ndarray,
+    innov: np.ndarray,
+    innov_var: np.ndarray,
+    gated: np.ndarray,
+    H: np.ndarray,
+    tmp: np.ndarray,
+    Pn: np.ndarray,
+    K: np.ndarray,
+    HP: np.ndarray,
+) -> None:
+    """The amplitude and the quadrature effort of one row, gated, each a scalar update (in place).
+
+    Parameters
+    ----------
+    x, P : ndarray, shapes (n,) and (n, n)
+        The state before the row's measurements; updated.
+    theta : float
+        Measured pattern angle, rad.
+    amplitude, quadrature : float
+        The logged efforts (1/s, rad/s); NaN where not logged, or without the states.
+    const, ix
+        :meth:`EkfModel.kernel_constants` and :meth:`EkfModel.state_index`.
+    runs : ndarray, shape (3,)
+        Gated runs of the three extra measurements (:data:`EXTRA_MEASUREMENTS`), updated.
+    innov, innov_var : ndarray, shape (3,)
+        Overwritten for the two efforts: y and S, NaN where not used.
+    gated : ndarray of bool, shape (3,)
+        Overwritten for the two efforts.
+    H, tmp, Pn, K, HP : ndarray
+        Scratch of shapes (n,), (n, n), (n, n), (n,), (n,).
+    """
+    theta_var = const.theta_noise * const.theta_noise
+    for j in range(2):
+        innov[j] = np.nan
+        innov_var[j] = np.nan
+        gated[j] = False
+        if j == 0:
+            z = amplitude
+            if math.isnan(z) or ix.mean_decay < 0:
+                continue
+            h, slope = amplitude_effort_row(x, theta, ix, H)
+            R = const.amplitude_effort_variance + slope * slope * theta_var + THETA_VARIANCE_FLOOR
+        else:
+            z = quadrature
+            if math.isnan(z) or ix.frequency_mismatch_cos < 0:
+                continue
+            h, slope = quadrature_effort_row(x, theta, ix, H)
+            R = const.quadrature_effort_variance + slope * slope * theta_var + THETA_VARIANCE_FLOOR
+        y = z - h
+        S = quadratic(P, H, H) + R
+        gated[j], runs[j] = innovation_gate(y, S, const.gate_threshold, runs[j], const.gate_max_consecutive)
+        if not gated[j]:
+            innov_var[j] = scalar_update(x, P, H, y, R, tmp, Pn, K, HP)
+            innov[j] = y
+
+
+# --- the same over samples, numpy (the python reference paths) ------------------------------------
+def effort_measurement(
+    model: EkfModel, x: np.ndarray, pattern_angle: np.ndarray | float, which: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """h, H, dh/dtheta and R of an effort, vectorised over samples (module notes).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (with the effort's states).
+    x : ndarray, shape (n,) or (N, n)
+        State(s), SI.
+    pattern_angle : float or ndarray, shape (N,)
+        Measured pattern angle(s), rad.
+    which : {"amplitude_effort", "quadrature_effort"}
+        The effort.
+
+    Returns
+    -------
+    h : ndarray, shape () or (N,)
+        1/s or rad/s.
+    H : ndarray, shape (n,) or (N, n)
+    slope : ndarray, shape () or (N,)
+        dh/dtheta.
+    R : ndarray, shape () or (N,)
+        The measurement variance.
+    """
+    x = np.asarray(x, float)
+    ix = model.state_index()
+    theta = np.asarray(pattern_angle, float)
+    c2, s2 = np.cos(2.0 * theta), np.sin(2.0 * theta)
+    H = np.zeros(x.shape)
+    if which == "amplitude_effort":
+        cc, ss = x[..., ix.damping_mismatch_cos], x[..., ix.damping_mismatch_sin]
+        rate = x[..., ix.mean_decay] + cc * c2 + ss * s2
+        slope = 2.0 * (ss * c2 - cc * s2)
+        H[..., ix.mean_decay] = 1.0
+        H[..., ix.damping_mismatch_cos] = c2
+        H[..., ix.damping_mismatch_sin] = s2
+        if ix.harmonic4_cos >= 0:
+            c4, s4 = np.cos(4.0 * theta), np.sin(4.0 * theta)
+            a4, b4 = x[..., ix.harmonic4_cos], x[..., ix.harmonic4_sin]
+            rate = rate + a4 * c4 + b4 * s4
+            slope = slope + 4.0 * (b4 * c4 - a4 * s4)
+            H[..., ix.harmonic4_cos] = c4
+            H[..., ix.harmonic4_sin] = s4
+        noise = model.amplitude_effort_noise
+    elif which == "quadrature_effort":
+        cw, sw = x[..., ix.frequency_mismatch_cos], x[..., ix.frequency_mismatch_sin]
+        rate = cw * s2 - sw * c2
+        slope = 2.0 * (cw * c2 + sw * s2)
+        H[..., ix.frequency_mismatch_cos] = s2
+        H[..., ix.frequency_mismatch_sin] = -c2
+        noise = model.quadrature_effort_noise
+    else:
+        raise ValueError(f"unknown effort {which!r}")
+    if ix.actuator_gain_error >= 0:
+        gain = 1.0 + x[..., ix.actuator_gain_error]
+        H = H * gain[..., None] if np.ndim(gain) else H * gain
+        H[..., ix.actuator_gain_error] = rate
+        rate, slope = gain * rate, gain * slope
+    theta_var = (model.bryan_factor * model.readout_noise) ** 2
+    return rate, H, slope, noise**2 + slope * slope * theta_var + THETA_VARIANCE_FLOOR
+
+
+def stationary_measurement(
+    model: EkfModel, x: np.ndarray, pattern_angle: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The prediction h and Jacobian H of a stationary row's indicated angle, vectorised (module notes).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (with ``held_angle``).
+    x : ndarray, shape (n,) or (N, n)
+        State(s), SI.
+    pattern_angle : float or ndarray, shape (N,)
+        Measured pattern angle(s), rad.
+
+    Returns
+    -------
+    h : ndarray, shape () or (N,)
+        rad.
+    H : ndarray, shape (n,) or (N, n)
+    """
+    from cvgnav.ekf_measure import measurement
+
+    h, H = measurement(model, x, pattern_angle=pattern_angle, table_angle=0.0)
+    ih = model.index("held_angle")
+    H[..., ih] = 1.0
+    return h + np.asarray(x, float)[..., ih], H
+
+
+class ExtraMeasurements:
+    """The extra measurements of the python reference paths: gate runs, the held angle's reset, updates.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    state : FilterState
+        Where the run starts (its gated runs and ``stationary_previous``).
+
+    Attributes
+    ----------
+    runs : list of float
+        Gated runs of :data:`EXTRA_MEASUREMENTS`.
+    previous : float
+        1.0 when the last row was stationary.
+    """
+
+    def __init__(self, model: EkfModel, state: FilterState) -> None:
+        self.model = model
+        self.runs = [state.amplitude_gate_run, state.quadrature_gate_run, state.stationary_gate_run]
+        self.previous = float(state.stationary_previous)
+        self._held = model.index("held_angle")
+        self._present = (model.index("mean_decay") >= 0, model.index("frequency_mismatch_cos") >= 0, self._held >= 0)
+
+    def starts_segment(self, flag: float) -> bool:
+        """Whether this row starts a stationary segment the model tracks (and remember the row).
+
+        Parameters
+        ----------
+        flag : float
+            The row's ``stationary`` value (1: stationary).
+
+        Returns
+        -------
+        bool
+        """
+        still = flag == 1.0
+        reset = still and self._held >= 0 and self.previous != 1.0
+        self.previous = 1.0 if still else 0.0
+        return bool(reset)
+
+    def forget_held_angle(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """X and P with the held angle reset to its diffuse prior (fresh arrays).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            State.
+        P : ndarray, shape (n, n)
+            Covariance.
+
+        Returns
+        -------
+        x, P : ndarray
+        """
+        x, P, h = x.copy(), P.copy(), self._held
+        x[h] = 0.0
+        P[h, :] = 0.0
+        P[:, h] = 0.0
+        P[h, h] = self.model.kernel_constants().held_angle_variance
+        return x, P
+
+    def uses(self, which: int, value: float) -> bool:
+        """Whether the model takes measurement ``which`` with this row's value.
+
+        Parameters
+        ----------
+        which : int
+            Index in :data:`EXTRA_MEASUREMENTS`.
+        value : float
+            The row's effort (NaN: not logged) or stationary flag.
+
+        Returns
+        -------
+        bool
+        """
+        if not self._present[which]:
+            return False
+        return bool(value == 1.0) if which == 2 else bool(np.isfinite(value))
+
+    def measure(self, which: int, x: np.ndarray, theta: float) -> tuple[float, np.ndarray, float]:
+        """h(x), H (n,) and R of measurement ``which`` at state ``x`` and pattern angle ``theta``.
+
+        Parameters
+        ----------
+        which : int
+            Index in :data:`EXTRA_MEASUREMENTS`.
+        x : ndarray, shape (n,)
+            State.
+        theta : float
+            Measured pattern angle, rad.
+
+        Returns
+        -------
+        h : float
+        H : ndarray, shape (n,)
+        R : float
+        """
+        if which == 2:
+            h, H = stationary_measurement(self.model, x, theta)
+            return float(h), H, self.model.readout_noise**2
+        h, H, _, R = effort_measurement(self.model, x, theta, EXTRA_MEASUREMENTS[which])
+        return float(h), H, float(R)
+
+    def update(
+        self, which: int, x: np.ndarray, P: np.ndarray, z: float, theta: float
+    ) -> tuple[np.ndarray, np.ndarray, float, float, bool]:
+        """The gated Joseph-form update of measurement ``which``, pure numpy.
+
+        Parameters
+        ----------
+        which : int
+            Index in :data:`EXTRA_MEASUREMENTS`.
+        x, P : ndarray, shapes (n,) and (n, n)
+            Prior.
+        z : float
+            The effort (1/s, rad/s), or the indicated angle of a stationary row (rad).
+        theta : float
+            Measured pattern angle, rad.
+
+        Returns
+        -------
+        x, P : ndarray
+            Posterior (the prior when gated).
+        y, S : float
+            Innovation and its variance; NaN when gated.
+        gated : bool
+        """
+        h, H, R = self.measure(which, x, theta)
+        y, S = float(z - h), float(H @ P @ H + R)
+        gated, self.runs[which] = innovation_gate(
+            y, S, self.model.gate_threshold, self.runs[which], self.model.gate_max_consecutive
+        )
+        if gated:
+            return x, P, math.nan, math.nan, True
+        K = P @ H / S
+        IKH = np.eye(x.shape[0]) - np.outer(K, H)
+        return x + K * y, IKH @ P @ IKH.T + R * np.outer(K, K), y, S, False
