@@ -58,9 +58,19 @@ import math
 import numpy as np
 from numba import njit
 
+from cvgnav.ekf_measure import measurement_row, output_row
 from cvgnav.ekf_model import KernelConstants, StateIndex
 
-__all__ = ["bias_rate_gradient", "bias_rate_row", "bias_rate_row_into", "bias_rate_readout_cross", "bias_rates"]
+__all__ = [
+    "bias_rate_gradient",
+    "bias_rate_row",
+    "bias_rate_row_into",
+    "bias_rate_readout_cross",
+    "bias_rates",
+    "gain_row",
+    "error_rows",
+    "transition_products",
+]
 
 
 @njit(cache=True)
@@ -248,3 +258,215 @@ def bias_rates(
     g = np.empty(x.shape[1])
     for i in range(x.shape[0]):
         rate[i], variance[i] = bias_rate_row_into(x[i], P[i], theta[i], theta_variance, const, ix, g)
+
+
+# --- the error propagation of the filter's run (cvgnav.navigation) ----------------------------------
+@njit(cache=True)
+def gain_row(
+    x_prior: np.ndarray,
+    P_prior: np.ndarray,
+    theta: float,
+    table: float,
+    S: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    H: np.ndarray,
+    K: np.ndarray,
+) -> None:
+    """H (at the prior, as in the update) and the gain K = P^- H^T / S of one updated sample, written in place.
+
+    Parameters
+    ----------
+    x_prior, P_prior : ndarray, shapes (n,) and (n, n)
+        The sample's prior state and covariance, SI.
+    theta, table : float
+        Its measured pattern angle and table angle, rad.
+    S : float
+        Its innovation variance, rad^2.
+    const, ix
+        As in :func:`bias_rate_row`.
+    H, K : ndarray, shape (n,)
+        Overwritten.
+    """
+    measurement_row(x_prior, theta, table, const, ix, H)
+    n = H.shape[0]
+    for a in range(n):
+        acc = 0.0
+        for b in range(n):
+            acc += P_prior[a, b] * H[b]
+        K[a] = acc / S
+
+
+@njit(cache=True)
+def transition_products(
+    F: np.ndarray,
+    x_prior: np.ndarray,
+    P_prior: np.ndarray,
+    theta: np.ndarray,
+    table: np.ndarray,
+    S: np.ndarray,
+    updated: np.ndarray,
+    const: KernelConstants,
+    ix: StateIndex,
+    indices: np.ndarray,
+    Phi: np.ndarray,
+) -> None:
+    """Phi[l] = prod over m in (indices[l], indices[l + 1]] of (I - K_m H_m) F_m, later factors left; in place.
+
+    The filter's posterior error x - x_hat^+ obeys
+    x_m - x_hat_m = (I - K_m H_m) F_m (x_{m-1} - x_hat_{m-1}) + noise
+    independent of the past (K = 0 where not updated), so
+    cov(x_j - x_hat_j, x_i - x_hat_i) = Phi_{j,i} P_i.
+
+    Parameters
+    ----------
+    F : ndarray, shape (N, n, n)
+        The run's transition Jacobians (F[m]: from sample m - 1 to m).
+    x_prior, P_prior : ndarray, shapes (N, n) and (N, n, n)
+        Priors.
+    theta, table, S : ndarray, shape (N,)
+        Measured pattern angles, table angles (rad) and innovation variances (rad^2).
+    updated : ndarray of bool, shape (N,)
+        Where the measurement was used.
+    const, ix
+        As in :func:`bias_rate_row`.
+    indices : ndarray of int, shape (m,)
+        Strictly increasing sample indices.
+    Phi : ndarray, shape (m - 1, n, n)
+        Overwritten.
+    """
+    n = F.shape[1]
+    H = np.empty(n)
+    K = np.empty(n)
+    A = np.empty((n, n))
+    acc = np.empty((n, n))
+    nxt = np.empty((n, n))
+    for seg in range(indices.shape[0] - 1):
+        for a in range(n):
+            for b in range(n):
+                acc[a, b] = 1.0 if a == b else 0.0
+        for m in range(indices[seg] + 1, indices[seg + 1] + 1):
+            for a in range(n):
+                for b in range(n):
+                    A[a, b] = F[m, a, b]
+            if updated[m]:
+                gain_row(x_prior[m], P_prior[m], theta[m], table[m], S[m], const, ix, H, K)
+                for b in range(n):
+                    hf = 0.0
+                    for c in range(n):
+                        hf += H[c] * F[m, c, b]
+                    for a in range(n):
+                        A[a, b] -= K[a] * hf
+            for a in range(n):
+                for b in range(n):
+                    v = 0.0
+                    for c in range(n):
+                        v += A[a, c] * acc[c, b]
+                    nxt[a, b] = v
+            for a in range(n):
+                for b in range(n):
+                    acc[a, b] = nxt[a, b]
+        for a in range(n):
+            for b in range(n):
+                Phi[seg, a, b] = acc[a, b]
+
+
+@njit(cache=True)
+def error_rows(
+    x: np.ndarray,
+    P: np.ndarray,
+    x_prior: np.ndarray,
+    P_prior: np.ndarray,
+    gyro: np.ndarray,
+    theta: np.ndarray,
+    table: np.ndarray,
+    S: np.ndarray,
+    updated: np.ndarray,
+    const: KernelConstants,
+    ix: StateIndex,
+    indices: np.ndarray,
+    angle: np.ndarray,
+    rate: np.ndarray,
+    U: np.ndarray,
+    beta: np.ndarray,
+    M: np.ndarray,
+    C: np.ndarray,
+) -> None:
+    """How the output's and the bias rate's errors load on the state error and the readout noise, per index.
+
+    With x_tilde = x - x_hat and the sample's readout noise v_r, the errors
+    of the corrected angle and of the bias rate are w = U x_tilde + beta v_r:
+    U = -(a; g), beta = (b; -k r_theta) (theta_m - theta = -k v_r).
+    cov(x_tilde, v_r) = -K sigma_r^2 at an updated sample, else 0, so
+    M = cov(x_tilde, w) = P U^T + cov(x_tilde, v_r) beta^T and
+    C = cov(w) = U M + beta (U cov(x_tilde, v_r))^T + sigma_r^2 beta beta^T.
+
+    Parameters
+    ----------
+    x, P : ndarray, shapes (N, n) and (N, n, n)
+        Posterior states and covariances.
+    x_prior, P_prior : ndarray, shapes (N, n) and (N, n, n)
+        Priors.
+    gyro, theta, table, S : ndarray, shape (N,)
+        Indicated angles, measured pattern angles, table angles (rad) and
+        innovation variances (rad^2).
+    updated : ndarray of bool, shape (N,)
+        Where the measurement was used.
+    const, ix
+        As in :func:`bias_rate_row`.
+    indices : ndarray of int, shape (m,)
+        Sample indices.
+    angle, rate : ndarray, shape (m,)
+        Overwritten: the corrected angle (rad) and the bias rate (rad/s).
+    U : ndarray, shape (m, 2, n)
+        Overwritten.
+    beta : ndarray, shape (m, 2)
+        Overwritten.
+    M : ndarray, shape (m, n, 2)
+        Overwritten: cov(x_tilde, w).
+    C : ndarray, shape (m, 2, 2)
+        Overwritten: cov(w), rad^2, rad^2/s, (rad/s)^2.
+    """
+    n = x.shape[1]
+    a_out = np.empty(n)
+    g = np.empty(n)
+    H = np.empty(n)
+    K = np.empty(n)
+    cv = np.empty(n)
+    readout = const.readout_variance
+    for l in range(indices.shape[0]):
+        i = indices[l]
+        angle[l], b = output_row(x[i], gyro[i], theta[i], const, ix, a_out)
+        rate[l], rate_theta = bias_rate_gradient(x[i], theta[i], const, ix, g)
+        for a in range(n):
+            U[l, 0, a] = -a_out[a]
+            U[l, 1, a] = -g[a]
+        beta[l, 0] = b
+        beta[l, 1] = -const.bryan_factor * rate_theta
+        if updated[i]:
+            gain_row(x_prior[i], P_prior[i], theta[i], table[i], S[i], const, ix, H, K)
+            for a in range(n):
+                cv[a] = -K[a] * readout
+        else:
+            for a in range(n):
+                cv[a] = 0.0
+        for a in range(n):
+            for p in range(2):
+                acc = 0.0
+                for c in range(n):
+                    acc += P[i, a, c] * U[l, p, c]
+                M[l, a, p] = acc + cv[a] * beta[l, p]
+        for p in range(2):
+            ucv = 0.0
+            for c in range(n):
+                ucv += U[l, p, c] * cv[c]
+            for q in range(2):
+                acc = 0.0
+                for c in range(n):
+                    acc += U[l, q, c] * M[l, c, p]
+                C[l, q, p] = acc
+            for q in range(2):
+                C[l, q, p] += beta[l, q] * ucv
+        for p in range(2):
+            for q in range(2):
+                C[l, p, q] += readout * beta[l, p] * beta[l, q]
