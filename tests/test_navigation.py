@@ -160,22 +160,18 @@ PROFILES = {
 }
 
 
-@pytest.mark.parametrize("profile", sorted(PROFILES))
-def test_bias_rate_against_the_simulators_truth(profile):
-    """Issue 14: within 5 % RMS of the true bias rate on every log; 55-85 % of samples inside 1 sigma, pooled.
+def bias_rate_statistics(profile: str, seeds: int = 12, sample_rate: float = 200.0) -> dict:
+    """Bias rate against the simulator's truth after 15 s, per log and pooled (the figures of docs/navigation.md).
 
-    Reference 0-15 s, then single-sample fixes every 10 s; after 15 s. Within
-    one log the error is mostly the (c, s) estimate's, one draw that lasts the
-    whole log, so one log's share inside 1 sigma is one draw too (32-99 % over
-    these seeds): the share pooled over 12 logs is the filter's consistency.
+    Reference 0-15 s, then single-sample fixes at 25, 35, 45 and 55 s; 60 s logs of the seed gyro.
     """
-    inside, samples = 0, 0
-    for seed in range(12):
+    relative_rms, inside, z2, samples = [], [], 0.0, 0
+    for seed in range(seeds):
         res = simulate(
             SEED_GYRO,
             PROFILES[profile],
             duration=60.0,
-            sample_rate=200.0,
+            sample_rate=sample_rate,
             reference=ReferenceSegments(((0.0, 60.0),)),
             rng=np.random.default_rng(100 + seed),
         )
@@ -185,10 +181,30 @@ def test_bias_rate_against_the_simulators_truth(profile):
         truth = _true_bias_rate(res, run)
         late = (res.time > FIRST_REFERENCE_END) & (res.time < res.time[-1])
         error = (rates.rate - truth)[late]
-        assert np.sqrt(np.mean(error**2) / np.mean(truth[late] ** 2)) < 0.05
-        inside += int(np.sum(np.abs(error) < rates.sigma[late]))
+        relative_rms.append(float(np.sqrt(np.mean(error**2) / np.mean(truth[late] ** 2))))
+        inside.append(int(np.sum(np.abs(error) < rates.sigma[late])))
+        z2 += float(np.sum((error / rates.sigma[late]) ** 2))
         samples += error.size
-    assert 0.55 <= inside / samples <= 0.85
+    return {
+        "relative_rms": relative_rms,
+        "inside_per_log": [count * seeds / samples for count in inside],
+        "inside": sum(inside) / samples,
+        "rms_normalised": float(np.sqrt(z2 / samples)),
+    }
+
+
+@pytest.mark.parametrize("profile", sorted(PROFILES))
+def test_bias_rate_against_the_simulators_truth(profile):
+    """Issue 14: within 5 % RMS of the true bias rate on every log; 55-85 % of samples inside 1 sigma, pooled.
+
+    Within one log the error is mostly the (c, s) estimate's, one draw that
+    lasts the whole log, so one log's share inside 1 sigma is one draw too
+    (32-99 % over these seeds): the share pooled over 12 logs is the
+    filter's consistency.
+    """
+    figures = bias_rate_statistics(profile)
+    assert max(figures["relative_rms"]) < 0.05
+    assert 0.55 <= figures["inside"] <= 0.85
 
 
 def _chi2_band(dof, runs, probability=0.99):
@@ -197,11 +213,10 @@ def _chi2_band(dof, runs, probability=0.99):
     return low / runs, high / runs
 
 
-@pytest.fixture(scope="module")
-def increment_runs():
-    """60 seeded logs (sine, 40 s at 100 Hz, reference 0-4 s), filtered; increments every 6 s from 4 s."""
+def simulated_increment_runs(seeds: int = 60) -> list:
+    """Seeded logs (sine, 40 s at 100 Hz, reference 0-4 s), filtered, with the samples every 6 s from 4 s."""
     out = []
-    for seed in range(60):
+    for seed in range(seeds):
         res = simulate(
             SEED_GYRO,
             PROFILES["sine"],
@@ -217,38 +232,58 @@ def increment_runs():
     return out
 
 
-def test_increments_against_monte_carlo(increment_runs):
-    """The increments' joint NEES over 60 seeds inside chi2 bounds; their end sigmas alone are not."""
-    nees, naive, pairs, pair_dof = [], [], [], 0
-    for res, run, idx in increment_runs:
+def increment_statistics(runs: list) -> dict:
+    """Per run: the increments' joint NEES, the same with the two ends' variances summed, and per increment
+    the NEES of (increment error, bias-rate error at its start) (the figures of docs/navigation.md)."""
+    nees, naive, pairs = [], [], []
+    for res, run, idx in runs:
         joint = error_covariance(run, idx)
         increment, covariance = joint.increments()
         error = increment - np.diff(res.case_angle[idx])
-        nees.append(error @ np.linalg.solve(covariance, error))
+        nees.append(float(error @ np.linalg.solve(covariance, error)))
         ends = run.corrected_angle_variance[idx]
-        naive.append(np.sum(error**2 / (ends[1:] + ends[:-1])))
+        naive.append(float(np.sum(error**2 / (ends[1:] + ends[:-1]))))
+        rate_error = joint.bias_rate - _true_bias_rate(res, run, idx)
+        cross = np.diff(np.eye(idx.size), axis=0) @ joint.angle_rate_covariance
+        for j in range(idx.size - 1):
+            pair = np.array([error[j], rate_error[j]])
+            C = np.array([[covariance[j, j], cross[j, j]], [cross[j, j], joint.rate_covariance[j, j]]])
+            pairs.append(float(pair @ np.linalg.solve(C, pair)))
+    return {"dof": runs[0][2].size - 1, "nees": nees, "naive": naive, "pairs": pairs}
+
+
+@pytest.fixture(scope="module")
+def increment_runs():
+    """60 seeded logs of :func:`simulated_increment_runs`."""
+    return simulated_increment_runs(60)
+
+
+def test_increments_against_monte_carlo(increment_runs):
+    """The increments' joint NEES over 60 seeds inside chi2 bounds; their ends' sigmas alone are not."""
+    figures = increment_statistics(increment_runs)
+    low, high = _chi2_band(figures["dof"], len(figures["nees"]))
+    assert low < np.mean(figures["nees"]) < high
+    # the sum of the two ends' variances misses the shared state error: far outside the band
+    assert np.mean(figures["naive"]) < low
+    low2, high2 = _chi2_band(2, len(figures["pairs"]))
+    assert low2 < np.mean(figures["pairs"]) < high2
+
+
+def test_increments_are_the_joint_covariances(increment_runs):
+    """angle_increments (lag-one and lag-two blocks) against the joint covariance (every pair)."""
+    for _, run, idx in increment_runs[:5]:
+        joint = error_covariance(run, idx)
+        increment, covariance = joint.increments()
         steps = angle_increments(run, idx)
         assert np.allclose(steps.increment, increment, rtol=0, atol=1e-15)
         assert np.allclose(steps.variance, np.diag(covariance), rtol=1e-9, atol=0)
         assert np.allclose(steps.successive_covariance, np.diag(covariance, 1), rtol=1e-9, atol=1e-30)
-        # each increment with the bias rate at its start: cov(increment error, rate error)
-        rate_error = joint.bias_rate - _true_bias_rate(res, run, idx)
-        L = np.diff(np.eye(idx.size), axis=0)
-        cross = L @ joint.angle_rate_covariance
+        cross = np.diff(np.eye(idx.size), axis=0) @ joint.angle_rate_covariance
         assert np.allclose(steps.rate_covariance_start, np.diag(cross), rtol=1e-9, atol=1e-30)
         assert np.allclose(steps.rate_covariance_end, np.diag(cross, 1), rtol=1e-9, atol=1e-30)
-        for j in range(idx.size - 1):
-            pair = np.array([error[j], rate_error[j]])
-            C = np.array([[covariance[j, j], cross[j, j]], [cross[j, j], joint.rate_covariance[j, j]]])
-            pairs.append(pair @ np.linalg.solve(C, pair))
-            pair_dof += 2
-    runs, dof = len(nees), increment_runs[0][2].size - 1
-    low, high = _chi2_band(dof, runs)
-    assert low < np.mean(nees) < high
-    # the sum of the two ends' variances misses the shared state error: far outside the band
-    assert np.mean(naive) < low
-    low2, high2 = _chi2_band(2, len(pairs))
-    assert low2 < np.mean(pairs) < high2
+        assert np.allclose(steps.start_bias_rate_sigma**2, np.diag(joint.rate_covariance)[:-1], rtol=1e-12)
+        frame = steps.to_frame()
+        assert len(frame) == idx.size - 1 and np.isnan(frame["next_increment_covariance_rad2"].iloc[-1])
 
 
 @pytest.mark.parametrize("options", [{}, {"estimate_scale_factor_error": True, "estimate_pickoff_error": True}])
