@@ -208,69 +208,85 @@ def _lu_solve(A, B, lu, piv, X):
 
 
 @njit(cache=True)
+def _workspace(n):
+    """The temporaries of :func:`_rts_step` for n states, allocated once per pass."""
+    return (
+        np.empty((n, n)),  # A = F_{k+1} P_k^T
+        np.empty((n, n)),  # (P_{k+1}^-)^T
+        np.empty((n, n)),  # C_k^T = (P_{k+1}^-)^-T A
+        np.empty((n, n)),  # LU factors
+        np.empty(n, np.int64),  # pivots
+        np.empty((n, n)),  # P_{k+1}^s - P_{k+1}^-
+        np.empty((n, n)),  # C_k D
+        np.empty(n),  # x_{k+1}^s - x_{k+1}^-
+    )
+
+
+@njit(cache=True, inline="always")
+def _rts_step(xs, Ps, k, xn, Pn, xpn, Ppn, Fn, A, PpT, Ct, lu, piv, D, CD, dx):
+    """One RTS step: (xn, Pn), the smoothed sample k + 1, become sample k's, in place (module notes).
+
+    ``xs[k]``, ``Ps[k]`` are sample k's posterior; ``xpn``, ``Ppn`` and ``Fn``
+    sample k + 1's prior and transition; the rest is :func:`_workspace`.
+    """
+    n = xs.shape[1]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for m in range(n):
+                s += Fn[i, m] * Ps[k, j, m]
+            A[i, j] = s
+            PpT[i, j] = Ppn[j, i]
+    _lu_solve(PpT, A, lu, piv, Ct)
+    for i in range(n):
+        dx[i] = xn[i] - xpn[i]
+        for j in range(n):
+            D[i, j] = Pn[i, j] - Ppn[i, j]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Ct[j, i] * dx[j]
+        xn[i] = xs[k, i] + s
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for m in range(n):
+                s += Ct[m, i] * D[m, j]
+            CD[i, j] = s
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for m in range(n):
+                s += CD[i, m] * Ct[m, j]
+            Pn[i, j] = Ps[k, i, j] + s
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            Pn[i, j] = v
+            Pn[j, i] = v
+
+
+@njit(cache=True)
 def _rts_loop(xs, Ps, xp, Pp, Fs, x, P, start, x_next, P_next, xp_next, Pp_next, F_next):
     """Smooth samples start, start - 1, ..., 0; sample start + 1's quantities given (x_next ... F_next).
 
     x[k], P[k] may alias xs[k], Ps[k]: both are read before they are written.
     """
     n = xs.shape[1]
-    A = np.empty((n, n))  # F_{k+1} P_k^T, then C_k^T = (P_{k+1}^-)^-T A
-    PpT = np.empty((n, n))
-    Ct = np.empty((n, n))
-    lu = np.empty((n, n))
-    piv = np.empty(n, np.int64)
-    D = np.empty((n, n))
-    CD = np.empty((n, n))
-    dx = np.empty(n)
+    A, PpT, Ct, lu, piv, D, CD, dx = _workspace(n)
     xn = x_next.copy()
     Pn = P_next.copy()
     xpn = xp_next.copy()
     Ppn = Pp_next.copy()
     Fn = F_next.copy()
     for k in range(start, -1, -1):
-        for i in range(n):
-            for j in range(n):
-                s = 0.0
-                for m in range(n):
-                    s += Fn[i, m] * Ps[k, j, m]
-                A[i, j] = s
-                PpT[i, j] = Ppn[j, i]
-        _lu_solve(PpT, A, lu, piv, Ct)
-        for i in range(n):
-            dx[i] = xn[i] - xpn[i]
-            for j in range(n):
-                D[i, j] = Pn[i, j] - Ppn[i, j]
-        # read sample k's prior and transition before x[k], P[k] may overwrite xs[k], Ps[k]
+        _rts_step(xs, Ps, k, xn, Pn, xpn, Ppn, Fn, A, PpT, Ct, lu, piv, D, CD, dx)
         for i in range(n):
             xpn[i] = xp[k, i]
+            x[k, i] = xn[i]
             for j in range(n):
                 Ppn[i, j] = Pp[k, i, j]
                 Fn[i, j] = Fs[k, i, j]
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += Ct[j, i] * dx[j]
-            xn[i] = xs[k, i] + s
-        for i in range(n):
-            for j in range(n):
-                s = 0.0
-                for m in range(n):
-                    s += Ct[m, i] * D[m, j]
-                CD[i, j] = s
-        for i in range(n):
-            for j in range(n):
-                s = 0.0
-                for m in range(n):
-                    s += CD[i, m] * Ct[m, j]
-                Pn[i, j] = Ps[k, i, j] + s
-        for i in range(n):
-            for j in range(i, n):
-                v = 0.5 * (Pn[i, j] + Pn[j, i])
-                Pn[i, j] = v
-                Pn[j, i] = v
-        for i in range(n):
-            x[k, i] = xn[i]
-            for j in range(n):
                 P[k, i, j] = Pn[i, j]
 
 
