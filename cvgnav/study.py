@@ -1,7 +1,8 @@
 """``cvgnav montecarlo``: a filter-consistency study from a TOML spec, on one core, a pool or a dask cluster.
 
-The study itself is :func:`cvgnav.consistency.run_monte_carlo` (each run
-simulated, filtered and scored against the simulator's truth); this module
+The study itself is :func:`cvgnav.monte_carlo.run_monte_carlo` (each run
+simulated on the averaged or the fast model, filtered and scored against the
+simulator's truth); this module
 reads its spec, picks the engine, and writes one row per run. Run ``i``
 draws all its randomness from child ``i`` of
 ``numpy.random.SeedSequence(seed)`` and the results are taken in run order,
@@ -10,7 +11,7 @@ workers (``tests/test_study.py`` checks serial, 1 and 2 processes and
 a two-worker ``dask.distributed.LocalCluster``).
 
 The spec (every key optional; the defaults are
-:class:`~cvgnav.consistency.MonteCarloSpec`'s; an unknown key is refused)::
+:class:`~cvgnav.monte_carlo.MonteCarloSpec`'s; an unknown key is refused)::
 
     gyro = "gyro.toml"        # the truth's base gyro: a file as `cvgnav params --write` makes
                               # (relative to the spec), or the same tables inline ([gyro.resonator] ...)
@@ -22,7 +23,7 @@ The spec (every key optional; the defaults are
     truth_from_prior = true   # draw each run's c, s, drift and table offset from the filter's prior
                               # (false: the gyro's own, theta_tau drawn uniformly)
     epoch_stride = 10         # score the NEES and NIS every N samples
-    model = "averaged"        # the simulator; "fast" needs a MonteCarloSpec that carries a model
+    model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast)
     [ekf]                     # the filter's knobs (cvgnav.ekf.EkfSettings), user units
     readout_noise_deg = 0.087
 
@@ -52,7 +53,8 @@ from cvgnav.errors import InputError
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
-    from cvgnav.consistency import MonteCarloResult, MonteCarloSpec
+    from cvgnav.consistency import MonteCarloResult
+    from cvgnav.monte_carlo import MonteCarloSpec
 
 SPEC_KEYS = (
     "gyro",
@@ -67,6 +69,7 @@ SPEC_KEYS = (
 )
 """The keys a spec may hold (module notes)."""
 MODELS = ("averaged", "fast")
+"""The simulators a spec's ``model`` may name (:data:`cvgnav.monte_carlo.MODELS`)."""
 CONNECT_TIMEOUT_S = 10
 """How long ``--scheduler`` waits for the dask scheduler, s."""
 PROBABILITY = 0.95
@@ -77,7 +80,7 @@ PROBABILITY = 0.95
 
 
 def read_spec(path: str | Path) -> MonteCarloSpec:
-    """Read a TOML study spec (module notes) into a :class:`~cvgnav.consistency.MonteCarloSpec`.
+    """Read a TOML study spec (module notes) into a :class:`~cvgnav.monte_carlo.MonteCarloSpec`.
 
     Parameters
     ----------
@@ -140,7 +143,7 @@ def _positive(source: str, key: str, value: object) -> float:
 
 
 def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = ".") -> MonteCarloSpec:
-    """Build a :class:`~cvgnav.consistency.MonteCarloSpec` from a parsed spec (module notes for the keys).
+    """Build a :class:`~cvgnav.monte_carlo.MonteCarloSpec` from a parsed spec (module notes for the keys).
 
     Parameters
     ----------
@@ -160,8 +163,8 @@ def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = "."
     InputError
         One line: an unknown key, a value of the wrong type or range.
     """
-    from cvgnav.consistency import MonteCarloSpec
     from cvgnav.ekf_model import EkfSettings
+    from cvgnav.monte_carlo import MonteCarloSpec
     from cvgnav.params import GyroParameters
     from cvgnav.profiles import ReferenceSegments, parse_profile
     from cvgnav.simulate import MAX_SAMPLES
@@ -200,11 +203,7 @@ def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = "."
     model = _typed(source, "model", data.get("model", "averaged"), str, f"one of {', '.join(MODELS)}")
     if model not in MODELS:
         raise InputError(f"{source}: model must be one of {', '.join(MODELS)}, got {model!r}")
-    fields = {f.name for f in dataclasses.fields(MonteCarloSpec)}
-    if "model" in fields:
-        changes["model"] = model
-    elif model != "averaged":
-        raise InputError(f"{source}: model {model!r}: the Monte Carlo runs simulate the averaged model only (for now)")
+    changes["model"] = model
     if "ekf" in data:
         changes["settings"] = _ekf_settings(source, _typed(source, "ekf", data["ekf"], dict, "a table"), EkfSettings)
     spec = MonteCarloSpec(**changes)
@@ -316,7 +315,7 @@ def run_study(
     -------
     MonteCarloResult
     """
-    from cvgnav.consistency import run_monte_carlo
+    from cvgnav.monte_carlo import run_monte_carlo
 
     with engine(workers=workers, scheduler=scheduler) as executor:
         return run_monte_carlo(spec, runs=runs, seed=seed, executor=executor, progress=progress)
@@ -400,7 +399,8 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
     lines = []
     if spec is not None:
         lines.append(
-            f"Monte Carlo: {m} runs of {spec.duration:g} s at {spec.sample_rate:g} Hz, profile "
+            f"Monte Carlo: {m} runs of {spec.duration:g} s at {spec.sample_rate:g} Hz "
+            f"({getattr(spec, 'model', 'averaged')} model), profile "
             f"{spec.profile.describe()}, reference {spec.reference.describe()}, seed {result.seed}, "
             f"{result.dim} states"
         )

@@ -1,6 +1,5 @@
 """cvgnav montecarlo: the spec, the engines (serial, process pool, a real dask cluster), the same bytes from each."""
 
-import dataclasses
 import importlib.util
 import math
 import subprocess
@@ -14,16 +13,15 @@ from scipy import stats
 
 import cvgnav.study as montecarlo
 from cvgnav.cli import main
-from cvgnav.consistency import MonteCarloSpec, run_monte_carlo
 from cvgnav.ekf_model import EkfSettings
 from cvgnav.errors import InputError
+from cvgnav.monte_carlo import MonteCarloSpec, run_monte_carlo
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
 from cvgnav.units import DEG
 
 SMALL = 'duration = 2.0\nsample_rate = 50.0\nepoch_stride = 5\nprofile = "sine:120,60,2"\n'
 HAS_DASK = importlib.util.find_spec("dask") is not None and importlib.util.find_spec("distributed") is not None
-HAS_MODEL = "model" in {f.name for f in dataclasses.fields(MonteCarloSpec)}
 
 
 def write(folder: Path, text: str, name: str = "spec.toml") -> Path:
@@ -81,7 +79,10 @@ def test_every_key_of_a_spec_reaches_the_experiment(tmp_path):
         ('reference = "5-1"\n', "bad reference segment '5-1'"),
         ('profile = "constant:fast"\n', "bad profile 'constant:fast'"),
         ("[ekf]\nharmonic4 = 1\n", "ekf.harmonic4 must be true or false, got 1"),
-        ("[ekf]\nangle_prior_sigma_deg = -3\n", "angle_prior_sigma_deg must be a finite number >= 0"),
+        (
+            "[ekf]\nangle_prior_sigma_deg = -3\n",
+            r"angle_prior_sigma_deg must (be a finite number >= 0|lie in \(0, .*\], got -3)",
+        ),
         ("duration = 0.01\nsample_rate = 100\n", r"= 1 samples per run; need at least 2 x epoch_stride"),
         ("duration = 1e9\n", "samples per run; need at least"),
         ('gyro = "missing.toml"\n', "missing.toml: cannot read gyro parameters"),
@@ -98,13 +99,9 @@ def test_a_bad_spec_is_one_line_naming_the_file(tmp_path, capsys, text, message)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted({"spec.toml"})
 
 
-def test_the_fast_model_is_taken_if_the_spec_can_carry_it(tmp_path):
-    path = write(tmp_path, SMALL + 'model = "fast"\n')
-    if HAS_MODEL:
-        assert montecarlo.read_spec(path).model == "fast"
-    else:
-        with pytest.raises(InputError, match="the Monte Carlo runs simulate the averaged model only"):
-            montecarlo.read_spec(path)
+def test_the_spec_names_the_simulator(tmp_path):
+    assert montecarlo.read_spec(write(tmp_path, SMALL + 'model = "fast"\n')).model == "fast"
+    assert montecarlo.read_spec(write(tmp_path, SMALL)).model == "averaged"
 
 
 # --- the table and the summary ------------------------------------------------------------------
@@ -139,7 +136,9 @@ def test_the_table_has_one_row_per_run_computed_as_the_result_says(small_result)
 def test_the_summary_gives_each_statistic_with_its_chi2_band(small_result):
     spec, result = small_result
     lines = montecarlo.summary_table(result, spec).splitlines()
-    assert lines[0] == ("Monte Carlo: 12 runs of 2 s at 50 Hz, profile constant:180, reference 0-1, seed 4, 4 states")
+    assert lines[0] == (
+        "Monte Carlo: 12 runs of 2 s at 50 Hz (averaged model), profile constant:180, reference 0-1, seed 4, 4 states"
+    )
     rows = {line.split("  ")[0]: line for line in lines[2:]}
     lo, hi = (stats.chi2.ppf(p, 12 * 4) / 12 for p in (0.025, 0.975))
     assert f"{result.average_nees.mean():.4f}" in rows["average NEES (n = 4)"]
@@ -259,8 +258,8 @@ def test_the_command_is_listed_and_the_help_imports_no_science():
     code = (
         "import sys, cvgnav.cli as c\n"
         "c.build_parser()\n"
-        "print(sorted(m for m in ('scipy', 'pandas', 'numba', 'matplotlib', 'dask', 'cvgnav.consistency')"
-        " if m in sys.modules))"
+        "science = ('scipy', 'pandas', 'numba', 'matplotlib', 'dask', 'cvgnav.consistency', 'cvgnav.monte_carlo')\n"
+        "print(sorted(m for m in science if m in sys.modules))"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "[]", proc.stdout

@@ -1,0 +1,173 @@
+"""Monte Carlo runs on either simulator: the averaged model or the fast-variable pendulum (issue 13, item 5).
+
+:class:`MonteCarloSpec` extends :class:`cvgnav.consistency.MonteCarloSpec`
+(every field kept, DESIGN 5: extend, never rename) with ``model``, the
+simulator each run uses: ``"averaged"`` (the slow-variable model, the
+default, the numbers of :func:`cvgnav.consistency.run_monte_carlo`
+unchanged) or ``"fast"`` (:mod:`cvgnav.fast`: the pendulum at the carrier
+frequency with its demodulating readout, ideal loops). :func:`run_once`
+simulates, filters and scores one run exactly as
+:func:`cvgnav.consistency.run_once` does, on the spec's simulator; the truth
+for the NEES is the simulator's own (the fast model's pattern angle is
+demodulated from the displacement itself, :mod:`cvgnav.fast` notes), mapped
+onto the filter's states by :func:`cvgnav.consistency.true_states`.
+
+Determinism: run ``i`` draws all its randomness from child ``i`` of
+``numpy.random.SeedSequence(seed)`` and the results are collected in run
+order (``Executor.map``), so :func:`run_monte_carlo` returns the same
+numbers whatever the engine or the number of workers, for either model
+(``tests/test_monte_carlo.py``, ``tests/test_study.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numpy as np
+
+from cvgnav import consistency
+from cvgnav.ekf_model import active_states, damping_mismatch_estimate
+from cvgnav.errors import InputError
+
+MODELS = ("averaged", "fast")
+"""The simulators a Monte Carlo run can use."""
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec(consistency.MonteCarloSpec):
+    """One Monte Carlo experiment, on the simulator ``model``.
+
+    Parameters
+    ----------
+    params, profile, duration, sample_rate, reference, settings, truth_from_prior, epoch_stride
+        As :class:`cvgnav.consistency.MonteCarloSpec` (gyro, table rate,
+        s, Hz, where the table angle is logged, the filter's knobs, the
+        truth's draw, the NEES epochs).
+    model : {"averaged", "fast"}
+        The simulator of every run (:func:`cvgnav.simulate.simulate`'s ``model``).
+    """
+
+    model: str = "averaged"
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise InputError(f"Monte Carlo model must be one of {', '.join(MODELS)}, got {self.model!r}")
+
+
+def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> consistency.RunStatistics:
+    """Simulate one seeded run on the spec's model, filter it, return its NEES and NIS at the epochs.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec or cvgnav.consistency.MonteCarloSpec
+        The experiment (a spec without ``model`` runs the averaged model).
+    seed : numpy.random.SeedSequence
+        The run's seed (all its randomness).
+
+    Returns
+    -------
+    cvgnav.consistency.RunStatistics
+
+    Notes
+    -----
+    The same steps as :func:`cvgnav.consistency.run_once`: the truth drawn
+    (:func:`cvgnav.consistency.draw_truth`), the run simulated, the filter
+    assembled from the log alone and run over it, then
+    NEES_k = (x_k - x_hat_k)^T P_k^-1 (x_k - x_hat_k) and NIS_k = y_k^2 / S_k at
+    every ``epoch_stride``-th sample.
+    """
+    from cvgnav import ekf  # the filter builds on the consistency module, as in its run_once
+    from cvgnav.simulate import simulate
+
+    rng = np.random.default_rng(seed)
+    params, offset = consistency.draw_truth(spec, rng)
+    result = simulate(
+        params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference,
+        rng=rng, model=getattr(spec, "model", "averaged"),
+    )  # fmt: skip
+    setup = ekf.assemble_filter(
+        bryan_factor=params.bryan_factor,
+        theta_origin=float(result.measured_pattern_angle[0]),
+        settings=spec.settings,
+        gyro_angle=result.gyro_angle,
+        time=result.time,
+    )
+    run = ekf.run_filter(
+        setup.model,
+        time=result.time,
+        gyro_angle=result.gyro_angle,
+        pattern_angle=result.measured_pattern_angle,
+        table_angle=result.table_angle + offset,
+        state=setup.state,
+        keep_full=True,
+    )
+    truth = consistency.true_states(result, setup.model, table_offset=offset)
+    idx = np.arange(0, result.time.size, spec.epoch_stride)
+    eps = consistency.nees(truth[idx] - run.x[idx], run.P[idx])
+    nu = consistency.nis(run.innovation[idx], run.innovation_variance[idx])
+    est = damping_mismatch_estimate(run.final_state.x, run.final_state.P, setup.model.state_names)
+    dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    return consistency.RunStatistics(
+        time=result.time[idx],
+        nees=eps,
+        nis=nu,
+        damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch) / est["damping_mismatch_sigma"],
+        theta_tau_error=dth / est["theta_tau_sigma"],
+    )
+
+
+def _run_star(args: tuple) -> consistency.RunStatistics:
+    return run_once(*args)
+
+
+def run_monte_carlo(
+    spec: consistency.MonteCarloSpec,
+    *,
+    runs: int = 50,
+    seed: int = 0,
+    executor: Executor | None = None,
+    progress: bool = True,
+) -> consistency.MonteCarloResult:
+    """Run ``runs`` seeded Monte Carlo runs of ``spec`` on its model, serially or over an Executor.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec or cvgnav.consistency.MonteCarloSpec
+        The experiment (without ``model``: the averaged model).
+    runs : int
+        M, >= 1.
+    seed : int
+        Root of ``numpy.random.SeedSequence(seed).spawn(runs)``; run i always gets child i.
+    executor : concurrent.futures.Executor, optional
+        Where the runs go (a process pool, a dask client's executor); the
+        results are taken in run order, so they do not depend on it. None: this process.
+    progress : bool
+        A progress bar over the runs (on a terminal).
+
+    Returns
+    -------
+    cvgnav.consistency.MonteCarloResult
+        NEES and NIS per run and epoch, the normalised final errors.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1:
+        raise InputError(f"runs must be an integer >= 1, got {runs!r}")
+    children = np.random.SeedSequence(seed).spawn(int(runs))
+    jobs = [(spec, child) for child in children]
+    results = map(_run_star, jobs) if executor is None else executor.map(_run_star, jobs)
+    if progress:
+        from tqdm import tqdm
+
+        # executor.map yields in run order, so the bar never reorders the results
+        results = tqdm(results, total=runs, unit="run", desc="Monte Carlo", leave=False, disable=None)
+    stats = list(results)
+    return consistency.MonteCarloResult(
+        time=stats[0].time,
+        nees=np.vstack([s.nees for s in stats]),
+        nis=np.vstack([s.nis for s in stats]),
+        damping_mismatch_error=np.array([s.damping_mismatch_error for s in stats]),
+        theta_tau_error=np.array([s.theta_tau_error for s in stats]),
+        dim=len(active_states(spec.settings)),
+        seed=seed,
+    )
