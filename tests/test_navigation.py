@@ -199,7 +199,7 @@ def test_bias_rate_against_the_simulators_truth(profile):
 
     Within one log the error is mostly the (c, s) estimate's, one draw that
     lasts the whole log, so one log's share inside 1 sigma is one draw too
-    (32-99 % over these seeds): the share pooled over 12 logs is the
+    (29-99 % over these seeds): the share pooled over 12 logs is the
     filter's consistency.
     """
     figures = bias_rate_statistics(profile)
