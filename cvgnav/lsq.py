@@ -336,6 +336,103 @@ def _solve(design: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.nda
     return coef, inverse, rank
 
 
+SCALE_WARNING = (
+    "scale-factor error not fitted: the reference rate is too nearly constant to tell "
+    "it from a drift (the drift holds both)"
+)
+"""The warning of a fit that leaves the scale-factor error out (:func:`lsq_fit`, ``fit_scale=None``)."""
+
+
+def too_few_reference(n_ref: int, p: int) -> str:
+    """The refusal of a log with fewer than p + 2 reference samples.
+
+    Parameters
+    ----------
+    n_ref : int
+        Reference samples.
+    p : int
+        Coefficients.
+
+    Returns
+    -------
+    str
+    """
+    return f"lsq needs at least {p + 2} reference samples (table_angle_deg), got {n_ref}"
+
+
+def rank_warning(rank: int, names: tuple[str, ...]) -> str:
+    """The warning of a design the reference samples determine only in part.
+
+    Parameters
+    ----------
+    rank : int
+        Numerical rank of the design.
+    names : tuple of str
+        The coefficients.
+
+    Returns
+    -------
+    str
+    """
+    return (
+        f"the reference samples determine only {rank} of the {len(names)} lsq coefficients ({', '.join(names)}); "
+        "the undetermined combinations are set to zero and the sigmas hold only the determined ones"
+    )
+
+
+def error_columns(elapsed: np.ndarray, i_s: np.ndarray, i_c: np.ndarray, bryan_factor: float) -> np.ndarray:
+    """The error model's columns on every sample: -I_s/2k, I_c/2k, t - t_0, 1 (module notes).
+
+    Parameters
+    ----------
+    elapsed : ndarray, shape (N,)
+        t - t_0, s.
+    i_s, i_c : ndarray, shape (N,)
+        The drift integrals (:func:`drift_integrals`), s.
+    bryan_factor : float
+        k.
+
+    Returns
+    -------
+    ndarray, shape (N, 4)
+    """
+    return np.column_stack([-i_s / (2 * bryan_factor), i_c / (2 * bryan_factor), elapsed, np.ones(elapsed.size)])
+
+
+def corrected_moments(
+    error_basis: np.ndarray, gyro_angle: np.ndarray, coef: np.ndarray, cov: np.ndarray, residual_std: float
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""The corrected angle and its variance on samples (:class:`LsqResult` notes).
+
+    Parameters
+    ----------
+    error_basis : ndarray, shape (N, 4)
+        :func:`error_columns` of the samples.
+    gyro_angle : ndarray, shape (N,)
+        alpha_g, rad.
+    coef : ndarray, shape (P,)
+        The coefficients (P = 5 with the scale-factor error).
+    cov : ndarray, shape (P, P)
+        Their covariance.
+    residual_std : float
+        sigma_r, rad.
+
+    Returns
+    -------
+    corrected : ndarray, shape (N,)
+        :math:`(\alpha_g - e)/(1 + s)`, rad.
+    variance : ndarray, shape (N,)
+        :math:`J_i P J_i^T + \sigma_r^2/(1+s)^2`, rad^2.
+    """
+    fit_scale = coef.size == 5
+    # corrected = (alpha_g - e)/(1 + s); its gradient in the coefficients is -[basis, corrected]/(1 + s)
+    gain = 1.0 + (coef[4] if fit_scale else 0.0)
+    corrected = (gyro_angle - error_basis @ coef[:4]) / gain
+    gradient = np.column_stack([error_basis] + ([corrected] if fit_scale else [])) / gain
+    variance = np.einsum("ij,jk,ik->i", gradient, cov, gradient) + (residual_std / gain) ** 2
+    return corrected, variance
+
+
 def lsq_fit(
     time: np.ndarray,
     gyro_angle: np.ndarray,
@@ -402,32 +499,22 @@ def lsq_fit(
     if fit_scale is None:
         fit_scale = bool(n_ref > 10 and _scale_identifiable(t[ref], table[ref]))
         if not fit_scale:
-            warnings.append(
-                "scale-factor error not fitted: the reference rate is too nearly constant to tell "
-                "it from a drift (the drift holds both)"
-            )
+            warnings.append(SCALE_WARNING)
     names = COEFFICIENT_NAMES[: 5 if fit_scale else 4]
     p = len(names)
     if n_ref < p + 2:
-        raise InputError(f"lsq needs at least {p + 2} reference samples (table_angle_deg), got {n_ref}")
+        raise InputError(too_few_reference(n_ref, p))
     i_s, i_c = drift_integrals(t, theta)
-    error_basis = np.column_stack([-i_s / (2 * k), i_c / (2 * k), t - t[0], np.ones(n)])
+    error_basis = error_columns(t - t[0], i_s, i_c, k)
     design = np.column_stack([error_basis[ref]] + ([table[ref]] if fit_scale else []))
     observed = gyro[ref] - table[ref]
     coef, inverse, rank = _solve(design, observed)
     residual = design @ coef - observed
     cov = float(residual @ residual) / max(n_ref - p, 1) * inverse
     if rank < p:
-        warnings.append(
-            f"the reference samples determine only {rank} of the {p} lsq coefficients ({', '.join(names)}); "
-            "the undetermined combinations are set to zero and the sigmas hold only the determined ones"
-        )
-    # corrected = (alpha_g - e)/(1 + s); its gradient in the coefficients is -[basis, corrected]/(1 + s)
-    gain = 1.0 + (coef[4] if fit_scale else 0.0)
-    corrected = (gyro - error_basis @ coef[:4]) / gain
-    gradient = np.column_stack([error_basis] + ([corrected] if fit_scale else [])) / gain
+        warnings.append(rank_warning(rank, names))
     residual_std = float(np.std(residual, ddof=p))
-    variance = np.einsum("ij,jk,ik->i", gradient, cov, gradient) + (residual_std / gain) ** 2
+    corrected, variance = corrected_moments(error_basis, gyro, coef, cov, residual_std)
     return LsqResult(
         time=t,
         gyro_angle=gyro,
