@@ -23,7 +23,8 @@ The spec (every key optional; the defaults are
     truth_from_prior = true   # draw each run's c, s, drift and table offset from the filter's prior
                               # (false: the gyro's own, theta_tau drawn uniformly)
     epoch_stride = 10         # score the NEES and NIS every N samples
-    model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast)
+    model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast;
+                              # it has no constant drift yet: needs truth_from_prior = false and a gyro without drift)
     [ekf]                     # the filter's knobs (cvgnav.ekf.EkfSettings), user units
     readout_noise_deg = 0.087
 
@@ -206,7 +207,10 @@ def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = "."
     changes["model"] = model
     if "ekf" in data:
         changes["settings"] = _ekf_settings(source, _typed(source, "ekf", data["ekf"], dict, "a table"), EkfSettings)
-    spec = MonteCarloSpec(**changes)
+    try:
+        spec = MonteCarloSpec(**changes)
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") from None
     samples = spec.duration * spec.sample_rate
     if samples < 2 * spec.epoch_stride or samples > MAX_SAMPLES:
         raise InputError(

@@ -88,6 +88,10 @@ def test_every_key_of_a_spec_reaches_the_experiment(tmp_path):
         ('gyro = "missing.toml"\n', "missing.toml: cannot read gyro parameters"),
         ("[gyro.resonator]\nq = 5\n", r"spec.toml \[gyro\]"),
         ("duration = \n", "not valid TOML"),
+        (
+            'model = "fast"\n',
+            r"spec.toml: Monte Carlo model 'fast': the fast model does not simulate the gyro's constant",
+        ),
     ],
 )
 def test_a_bad_spec_is_one_line_naming_the_file(tmp_path, capsys, text, message):
@@ -100,7 +104,8 @@ def test_a_bad_spec_is_one_line_naming_the_file(tmp_path, capsys, text, message)
 
 
 def test_the_spec_names_the_simulator(tmp_path):
-    assert montecarlo.read_spec(write(tmp_path, SMALL + 'model = "fast"\n')).model == "fast"
+    fast = montecarlo.read_spec(write(tmp_path, SMALL + 'model = "fast"\ntruth_from_prior = false\n'))
+    assert fast.model == "fast" and not fast.truth_from_prior
     assert montecarlo.read_spec(write(tmp_path, SMALL)).model == "averaged"
 
 
