@@ -16,24 +16,27 @@ sample's readout noise; theta_m - theta = -k v_r, DESIGN 2.4)
     corrected angle:  y_hat - alpha = -a x_tilde + b v_r
     bias rate:        r_hat - r     = -g x_tilde - k r_theta v_r
     (a, b: :func:`cvgnav.ekf_measure.output`; g, r_theta:
-    :func:`cvgnav.navigation_kernel.bias_rate_gradient`), so w = U x_tilde +
-    beta v_r with U = -(a; g), beta = (b; -k r_theta).
+    :func:`cvgnav.navigation_kernel.bias_rate_gradient`), so w = W x_tilde +
+    beta v_r with W = -(a; g), beta = (b; -k r_theta).
 
 Covariances
-    Same sample: cov(w) = U P U^T + U c beta^T + beta c^T U^T + sigma_r^2
-    beta beta^T, with c = cov(x_tilde, v_r) = -K sigma_r^2 at an updated
-    sample (the estimate has taken the noise in), 0 otherwise. Two samples
-    i < j: the error recursion x_tilde_m = (I - K_m H_m) F_m x_tilde_{m-1}
-    + (terms independent of everything before m) gives
+    Same sample: cov(w) = W P W^T + W c beta^T + beta c^T W^T + sigma_r^2
+    beta beta^T, with c = cov(x_tilde, v_r) = -K sigma_r^2 where the row's
+    table or stationary update took the noise in (K its gain), 0 otherwise.
+    Two samples i < j: the error recursion x_tilde_m = U_m F_m
+    x_tilde_{m-1} + (terms independent of everything before m), U_m the
+    row's update factor (I - K H for one update, the product over a row's
+    sequential updates: :func:`cvgnav.navigation_kernel.update_row`), gives
     cov(x_tilde_j, x_tilde_i) = Phi_{j,i} P_i and cov(x_tilde_j, v_r,i) =
-    Phi_{j,i} c_i with Phi_{j,i} the product of (I - K_m H_m) F_m over m in
-    (i, j], while the readout noise of j is independent of x_tilde_i and of
-    v_r,i; so cov(w_j, w_i) = U_j Phi_{j,i} (P_i U_i^T + c_i beta_i^T).
+    Phi_{j,i} c_i with Phi_{j,i} the product of U_m F_m over m in (i, j],
+    while the readout noise of j is independent of x_tilde_i and of v_r,i;
+    so cov(w_j, w_i) = W_j Phi_{j,i} (P_i W_i^T + c_i beta_i^T).
 
 What the filter neglects, this neglects too: the one-step correlation of
 the pattern-angle noise through the prediction (a term G dtheta of
 relative size ~1e-4 here) and the linearisation of the nonlinear states.
-The smoother's output has other error correlations and is not covered.
+The smoother's output has other error correlations and is not covered;
+nor are increments across the chunks of a stream (one run per call).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from numpy.typing import ArrayLike
 
 from cvgnav.ekf_run import FilterRun
 from cvgnav.errors import InputError
-from cvgnav.navigation_kernel import error_rows, transition_products
+from cvgnav.navigation_kernel import RunArrays, error_rows, transition_products
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.ekf import EkfCorrection
@@ -254,37 +257,47 @@ def _checked_indices(run: FilterRun, indices, *, minimum: int) -> np.ndarray:
     return np.ascontiguousarray(idx)
 
 
-def _kernel_inputs(run: FilterRun) -> tuple:
-    model = run.model
-    return (
-        run.x,
-        run.P,
-        run.x_prior,
-        run.P_prior,
-        run.gyro_angle,
-        run.pattern_angle,
-        np.nan_to_num(run.table_angle),
-        np.where(run.updated, run.innovation_variance, 1.0),
-        run.updated,
-        model.kernel_constants(),
-        model.state_index(),
+def _arrays(run: FilterRun) -> RunArrays:
+    """The kept run's arrays for the compiled rows (:class:`cvgnav.navigation_kernel.RunArrays`)."""
+    extra = run.extra_innovation
+    extra_variance = run.extra_innovation_variance
+    effort = np.zeros(run.time.shape, bool) if extra is None else np.any(np.isfinite(extra[:, :2]), axis=1)
+    still = run.stationary_updated
+    return RunArrays(
+        x=run.x,
+        P=run.P,
+        x_prior=run.x_prior,
+        P_prior=run.P_prior,
+        F=run.F,
+        gyro=run.gyro_angle,
+        theta=run.pattern_angle,
+        table=np.nan_to_num(run.table_angle),
+        table_updated=run.updated,
+        reference_variance=run.reference_variance,
+        innovation_variance=np.where(run.updated, run.innovation_variance, 1.0),
+        effort_updated=effort,
+        stationary_updated=still,
+        stationary_variance=np.ones(run.time.shape)
+        if extra_variance is None
+        else np.where(still, extra_variance[:, 2], 1.0),
     )
 
 
 def _rows(run: FilterRun, idx: np.ndarray):
-    """(angle, rate, U, M, C) at the indices (:func:`cvgnav.navigation_kernel.error_rows`)."""
+    """(angle, rate, W, M, C) at the indices (:func:`cvgnav.navigation_kernel.error_rows`)."""
     m, n = idx.size, run.model.dim
     angle, rate = np.empty(m), np.empty(m)
-    U, beta, M, C = np.empty((m, 2, n)), np.empty((m, 2)), np.empty((m, n, 2)), np.empty((m, 2, 2))
-    error_rows(*_kernel_inputs(run), idx, angle, rate, U, beta, M, C)
-    return angle, rate, U, M, C
+    W, beta, M, C = np.empty((m, 2, n)), np.empty((m, 2)), np.empty((m, n, 2)), np.empty((m, 2, 2))
+    model = run.model
+    error_rows(_arrays(run), model.kernel_constants(), model.state_index(), idx, angle, rate, W, beta, M, C)
+    return angle, rate, W, M, C
 
 
 def _products(run: FilterRun, idx: np.ndarray) -> np.ndarray:
     """Phi between successive indices, shape (m - 1, n, n)."""
-    x, _, x_prior, P_prior, _, theta, table, S, updated, const, ix = _kernel_inputs(run)
-    Phi = np.empty((max(idx.size - 1, 0), run.model.dim, run.model.dim))
-    transition_products(run.F, x_prior, P_prior, theta, table, S, updated, const, ix, idx, Phi)
+    model = run.model
+    Phi = np.empty((max(idx.size - 1, 0), model.dim, model.dim))
+    transition_products(_arrays(run), model.kernel_constants(), model.state_index(), idx, Phi)
     return Phi
 
 

@@ -54,10 +54,12 @@ sigma_r^2) to the variance; :func:`bias_rate_readout_cross` gives that term
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
+from cvgnav.ekf_efforts import stationary_row
 from cvgnav.ekf_measure import measurement_row, output_row
 from cvgnav.ekf_model import KernelConstants, StateIndex
 
@@ -67,7 +69,8 @@ __all__ = [
     "bias_rate_row_into",
     "bias_rate_readout_cross",
     "bias_rates",
-    "gain_row",
+    "RunArrays",
+    "update_row",
     "error_rows",
     "transition_products",
 ]
@@ -261,73 +264,146 @@ def bias_rates(
 
 
 # --- the error propagation of the filter's run (cvgnav.navigation) ----------------------------------
-@njit(cache=True)
-def gain_row(
-    x_prior: np.ndarray,
-    P_prior: np.ndarray,
-    theta: float,
-    table: float,
-    S: float,
-    const: KernelConstants,
-    ix: StateIndex,
-    H: np.ndarray,
-    K: np.ndarray,
-) -> None:
-    """H (at the prior, as in the update) and the gain K = P^- H^T / S of one updated sample, written in place.
+RunArrays = namedtuple(
+    "RunArrays",
+    (
+        "x",
+        "P",
+        "x_prior",
+        "P_prior",
+        "F",
+        "gyro",
+        "theta",
+        "table",
+        "table_updated",
+        "reference_variance",
+        "innovation_variance",
+        "effort_updated",
+        "stationary_updated",
+        "stationary_variance",
+    ),
+)
+RunArrays.__doc__ = """A kept filter run's arrays, as :func:`update_row` reads them (SI; N samples, n states).
 
-    Parameters
-    ----------
-    x_prior, P_prior : ndarray, shapes (n,) and (n, n)
-        The sample's prior state and covariance, SI.
-    theta, table : float
-        Its measured pattern angle and table angle, rad.
-    S : float
-        Its innovation variance, rad^2.
-    const, ix
-        As in :func:`bias_rate_row`.
-    H, K : ndarray, shape (n,)
-        Overwritten.
-    """
-    measurement_row(x_prior, theta, table, const, ix, H)
+x, P, x_prior, P_prior, F: posterior and prior states and covariances, transition
+Jacobians (N, n) or (N, n, n); gyro, theta, table (N,): indicated, measured pattern and table
+angles (table 0 where absent); table_updated (N,) bool; reference_variance (N,): R of the
+row's table measurement; innovation_variance (N,): its S (1 where not updated);
+effort_updated (N,) bool: an effort measurement was used on the row; stationary_updated (N,)
+bool; stationary_variance (N,): the stationary update's S (1 where not used).
+"""
+
+
+@njit(cache=True)
+def _gain(P, H, S, K):
     n = H.shape[0]
     for a in range(n):
         acc = 0.0
         for b in range(n):
-            acc += P_prior[a, b] * H[b]
+            acc += P[a, b] * H[b]
         K[a] = acc / S
 
 
 @njit(cache=True)
-def transition_products(
-    F: np.ndarray,
-    x_prior: np.ndarray,
-    P_prior: np.ndarray,
-    theta: np.ndarray,
-    table: np.ndarray,
-    S: np.ndarray,
-    updated: np.ndarray,
-    const: KernelConstants,
-    ix: StateIndex,
-    indices: np.ndarray,
-    Phi: np.ndarray,
-) -> None:
-    """Phi[l] = prod over m in (indices[l], indices[l + 1]] of (I - K_m H_m) F_m, later factors left; in place.
+def update_row(
+    m: int, run: RunArrays, const: KernelConstants, ix: StateIndex, U: np.ndarray, cv: np.ndarray, H: np.ndarray
+) -> bool:
+    """The update of sample m as x_tilde^+ = U x_tilde^- + ..., and cov(x_tilde^+, v_r) of its readout noise.
 
-    The filter's posterior error x - x_hat^+ obeys
-    x_m - x_hat_m = (I - K_m H_m) F_m (x_{m-1} - x_hat_{m-1}) + noise
-    independent of the past (K = 0 where not updated), so
-    cov(x_j - x_hat_j, x_i - x_hat_i) = Phi_{j,i} P_i.
+    A row's updates (the efforts, then the table or a stationary row,
+    sequential Joseph updates with the optimal gain) give x - x_hat^+ =
+    U (x - x_hat^-) + (noise of this row), U = prod (I - K_s H_s). With only
+    the table (or only a stationary row) U = I - K H with the update's own
+    gain K = P^- H^T / S (H at the prior); with an effort update too, U =
+    P^+ (P^-)^-1 (the product of optimal updates, solved on the correlation
+    scale). The readout noise v_r of the row enters through its last update
+    (table or stationary, measured z = alpha_g - ...): cov(x_tilde^+, v_r) =
+    -K_last sigma_r^2, K_last = P^+ H^T / R (the optimal gain after the
+    fact), 0 without such an update.
 
     Parameters
     ----------
-    F : ndarray, shape (N, n, n)
-        The run's transition Jacobians (F[m]: from sample m - 1 to m).
-    x_prior, P_prior : ndarray, shapes (N, n) and (N, n, n)
-        Priors.
-    theta, table, S : ndarray, shape (N,)
-        Measured pattern angles, table angles (rad) and innovation variances (rad^2).
-    updated : ndarray of bool, shape (N,)
-        Where the measurement was used.
+    m : int
+        The sample.
+    run : RunArrays
+        The kept run.
+    const, ix
+        As in :func:`bias_rate_row`.
+    U : ndarray, shape (n, n)
+        Overwritten with the update's factor (the identity without an update).
+    cv : ndarray, shape (n,)
+        Overwritten with cov(x - x_hat^+, v_r), rad^2 times state units.
+    H : ndarray, shape (n,)
+        Scratch.
+
+    Returns
+    -------
+    bool
+        Whether the row had any update.
+    """
+    n = H.shape[0]
+    readout = const.readout_variance
+    K = np.empty(n)
+    for a in range(n):
+        cv[a] = 0.0
+        for b in range(n):
+            U[a, b] = 1.0 if a == b else 0.0
+    table, still, effort = run.table_updated[m], run.stationary_updated[m], run.effort_updated[m]
+    if not (table or still or effort):
+        return False
+    if effort:
+        Pm = run.P_prior[m]
+        d = np.empty(n)
+        for a in range(n):
+            d[a] = math.sqrt(Pm[a, a]) if Pm[a, a] > 0.0 else 1.0
+        C = np.empty((n, n))
+        B = np.empty((n, n))
+        for a in range(n):
+            for b in range(n):
+                C[a, b] = Pm[a, b] / (d[a] * d[b])
+                B[a, b] = run.P[m, a, b] / d[a]
+        Y = np.linalg.solve(C, B)  # U^T = (P^-)^-1 P^+ = D^-1 C^-1 D^-1 P^+
+        for a in range(n):
+            for b in range(n):
+                U[b, a] = Y[a, b] / d[a]
+        if table or still:
+            if table:
+                measurement_row(run.x[m], run.theta[m], run.table[m], const, ix, H)
+                _gain(run.P[m], H, run.reference_variance[m], K)
+            else:
+                stationary_row(run.x[m], run.theta[m], const, ix, H)
+                _gain(run.P[m], H, readout, K)
+            for a in range(n):
+                cv[a] = -K[a] * readout
+        return True
+    if table:
+        measurement_row(run.x_prior[m], run.theta[m], run.table[m], const, ix, H)
+        _gain(run.P_prior[m], H, run.innovation_variance[m], K)
+    else:
+        stationary_row(run.x_prior[m], run.theta[m], const, ix, H)
+        _gain(run.P_prior[m], H, run.stationary_variance[m], K)
+    for a in range(n):
+        cv[a] = -K[a] * readout
+        for b in range(n):
+            U[a, b] -= K[a] * H[b]
+    return True
+
+
+@njit(cache=True)
+def transition_products(
+    run: RunArrays, const: KernelConstants, ix: StateIndex, indices: np.ndarray, Phi: np.ndarray
+) -> None:
+    """Phi[l] = prod over m in (indices[l], indices[l + 1]] of U_m F_m, later factors left; in place.
+
+    The filter's posterior error obeys x_m - x_hat_m = U_m F_m (x_{m-1} -
+    x_hat_{m-1}) + (noise of step and row m, independent of the past), U_m
+    the row's update factor (:func:`update_row`, the identity without an
+    update), so cov(x_j - x_hat_j, x_i - x_hat_i) = Phi_{j,i} P_i.
+
+    Parameters
+    ----------
+    run : RunArrays
+        The kept run.
     const, ix
         As in :func:`bias_rate_row`.
     indices : ndarray of int, shape (m,)
@@ -335,9 +411,10 @@ def transition_products(
     Phi : ndarray, shape (m - 1, n, n)
         Overwritten.
     """
-    n = F.shape[1]
+    n = run.F.shape[1]
     H = np.empty(n)
-    K = np.empty(n)
+    cv = np.empty(n)
+    U = np.empty((n, n))
     A = np.empty((n, n))
     acc = np.empty((n, n))
     nxt = np.empty((n, n))
@@ -346,17 +423,17 @@ def transition_products(
             for b in range(n):
                 acc[a, b] = 1.0 if a == b else 0.0
         for m in range(indices[seg] + 1, indices[seg + 1] + 1):
-            for a in range(n):
-                for b in range(n):
-                    A[a, b] = F[m, a, b]
-            if updated[m]:
-                gain_row(x_prior[m], P_prior[m], theta[m], table[m], S[m], const, ix, H, K)
-                for b in range(n):
-                    hf = 0.0
-                    for c in range(n):
-                        hf += H[c] * F[m, c, b]
-                    for a in range(n):
-                        A[a, b] -= K[a] * hf
+            if update_row(m, run, const, ix, U, cv, H):
+                for a in range(n):
+                    for b in range(n):
+                        v = 0.0
+                        for c in range(n):
+                            v += U[a, c] * run.F[m, c, b]
+                        A[a, b] = v
+            else:
+                for a in range(n):
+                    for b in range(n):
+                        A[a, b] = run.F[m, a, b]
             for a in range(n):
                 for b in range(n):
                     v = 0.0
@@ -373,21 +450,13 @@ def transition_products(
 
 @njit(cache=True)
 def error_rows(
-    x: np.ndarray,
-    P: np.ndarray,
-    x_prior: np.ndarray,
-    P_prior: np.ndarray,
-    gyro: np.ndarray,
-    theta: np.ndarray,
-    table: np.ndarray,
-    S: np.ndarray,
-    updated: np.ndarray,
+    run: RunArrays,
     const: KernelConstants,
     ix: StateIndex,
     indices: np.ndarray,
     angle: np.ndarray,
     rate: np.ndarray,
-    U: np.ndarray,
+    W: np.ndarray,
     beta: np.ndarray,
     M: np.ndarray,
     C: np.ndarray,
@@ -395,30 +464,22 @@ def error_rows(
     """How the output's and the bias rate's errors load on the state error and the readout noise, per index.
 
     With x_tilde = x - x_hat and the sample's readout noise v_r, the errors
-    of the corrected angle and of the bias rate are w = U x_tilde + beta v_r:
-    U = -(a; g), beta = (b; -k r_theta) (theta_m - theta = -k v_r).
-    cov(x_tilde, v_r) = -K sigma_r^2 at an updated sample, else 0, so
-    M = cov(x_tilde, w) = P U^T + cov(x_tilde, v_r) beta^T and
-    C = cov(w) = U M + beta (U cov(x_tilde, v_r))^T + sigma_r^2 beta beta^T.
+    of the corrected angle and of the bias rate are w = W x_tilde + beta v_r:
+    W = -(a; g), beta = (b; -k r_theta) (theta_m - theta = -k v_r). With c =
+    cov(x_tilde, v_r) (:func:`update_row`), M = cov(x_tilde, w) = P W^T + c
+    beta^T and C = cov(w) = W M + beta (W c)^T + sigma_r^2 beta beta^T.
 
     Parameters
     ----------
-    x, P : ndarray, shapes (N, n) and (N, n, n)
-        Posterior states and covariances.
-    x_prior, P_prior : ndarray, shapes (N, n) and (N, n, n)
-        Priors.
-    gyro, theta, table, S : ndarray, shape (N,)
-        Indicated angles, measured pattern angles, table angles (rad) and
-        innovation variances (rad^2).
-    updated : ndarray of bool, shape (N,)
-        Where the measurement was used.
+    run : RunArrays
+        The kept run.
     const, ix
         As in :func:`bias_rate_row`.
     indices : ndarray of int, shape (m,)
         Sample indices.
     angle, rate : ndarray, shape (m,)
         Overwritten: the corrected angle (rad) and the bias rate (rad/s).
-    U : ndarray, shape (m, 2, n)
+    W : ndarray, shape (m, 2, n)
         Overwritten.
     beta : ndarray, shape (m, 2)
         Overwritten.
@@ -427,46 +488,38 @@ def error_rows(
     C : ndarray, shape (m, 2, 2)
         Overwritten: cov(w), rad^2, rad^2/s, (rad/s)^2.
     """
-    n = x.shape[1]
+    n = run.x.shape[1]
     a_out = np.empty(n)
     g = np.empty(n)
     H = np.empty(n)
-    K = np.empty(n)
     cv = np.empty(n)
+    U = np.empty((n, n))
     readout = const.readout_variance
     for l in range(indices.shape[0]):
         i = indices[l]
-        angle[l], b = output_row(x[i], gyro[i], theta[i], const, ix, a_out)
-        rate[l], rate_theta = bias_rate_gradient(x[i], theta[i], const, ix, g)
+        angle[l], b = output_row(run.x[i], run.gyro[i], run.theta[i], const, ix, a_out)
+        rate[l], rate_theta = bias_rate_gradient(run.x[i], run.theta[i], const, ix, g)
         for a in range(n):
-            U[l, 0, a] = -a_out[a]
-            U[l, 1, a] = -g[a]
+            W[l, 0, a] = -a_out[a]
+            W[l, 1, a] = -g[a]
         beta[l, 0] = b
         beta[l, 1] = -const.bryan_factor * rate_theta
-        if updated[i]:
-            gain_row(x_prior[i], P_prior[i], theta[i], table[i], S[i], const, ix, H, K)
-            for a in range(n):
-                cv[a] = -K[a] * readout
-        else:
-            for a in range(n):
-                cv[a] = 0.0
+        update_row(i, run, const, ix, U, cv, H)
         for a in range(n):
             for p in range(2):
                 acc = 0.0
                 for c in range(n):
-                    acc += P[i, a, c] * U[l, p, c]
+                    acc += run.P[i, a, c] * W[l, p, c]
                 M[l, a, p] = acc + cv[a] * beta[l, p]
         for p in range(2):
-            ucv = 0.0
+            wcv = 0.0
             for c in range(n):
-                ucv += U[l, p, c] * cv[c]
+                wcv += W[l, p, c] * cv[c]
             for q in range(2):
                 acc = 0.0
                 for c in range(n):
-                    acc += U[l, q, c] * M[l, c, p]
-                C[l, q, p] = acc
-            for q in range(2):
-                C[l, q, p] += beta[l, q] * ucv
+                    acc += W[l, q, c] * M[l, c, p]
+                C[l, q, p] = acc + beta[l, q] * wcv
         for p in range(2):
             for q in range(2):
                 C[l, p, q] += readout * beta[l, p] * beta[l, q]

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cvgnav import ekf
+from cvgnav import ekf, navigation
 from cvgnav.consistency import true_states
 from cvgnav.ekf_process import transition
 from cvgnav.errors import InputError
 from cvgnav.navigation import angle_increment, angle_increments, bias_rate, error_covariance, sample_indices
-from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_row
+from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_row, update_row
 from cvgnav.noise import estimate_readout_noise
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import RateSteps, ReferenceSegments, SineRate
@@ -346,3 +346,71 @@ def test_bad_requests_are_one_clear_error():
     increment, variance = angle_increment(run, 10, 60)
     assert increment == pytest.approx(run.corrected_angle[60] - run.corrected_angle[10], abs=1e-15)
     assert variance == angle_increments(run, [10, 60]).variance[0]
+
+
+def test_update_factor_of_any_update_is_the_gain_form():
+    """U = P^+ (P^-)^-1 (the branch for rows with effort updates) against I - K H with the update's own gain."""
+    res = simulate(
+        SEED_GYRO,
+        PROFILES["steps"],
+        duration=10.0,
+        sample_rate=100.0,
+        reference=ReferenceSegments(((0.0, 6.0),)),
+        rng=np.random.default_rng(3),
+    )
+    run = _filtered(res)
+    exact = navigation._arrays(run)
+    generic = exact._replace(effort_updated=exact.table_updated.copy())
+    const, ix, n = run.model.kernel_constants(), run.model.state_index(), run.model.dim
+    U1, U2, cv1, cv2, H = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n)
+    for m in range(50, res.time.size, 37):  # settled rows, updated (to 6 s) and not
+        assert update_row(m, exact, const, ix, U1, cv1, H) == bool(run.updated[m])
+        update_row(m, generic, const, ix, U2, cv2, H)
+        assert np.allclose(U2, U1, rtol=0, atol=1e-7 * np.max(np.abs(U1)))
+        assert np.allclose(cv2, cv1, rtol=1e-9, atol=1e-30)
+
+
+def test_increments_with_efforts_and_stationary_rows_against_monte_carlo():
+    """Effort and stationary updates (the sequential updates of a row) in the error recursion: NEES in chi2 bounds."""
+    profile = RateSteps((90.0 * DEG, 0.0, 150.0 * DEG, 0.0, -100.0 * DEG), 6.0)
+    settings = ekf.EkfSettings(amplitude_effort=True, quadrature_effort=True, stationary_updates=True)
+    times = np.array([3.0, 8.0, 13.0, 17.0, 22.0, 28.0])  # across both stationary segments (6-12 s, 18-24 s)
+    nees = []
+    for seed in range(60):
+        res = simulate(
+            SEED_GYRO,
+            profile,
+            duration=30.0,
+            sample_rate=100.0,
+            reference=ReferenceSegments(((0.0, 3.0),)),
+            rng=np.random.default_rng(500 + seed),
+            efforts=True,
+        )
+        model = ekf.EkfModel.from_settings(
+            settings,
+            bryan_factor=K,
+            readout_noise=estimate_readout_noise(res.gyro_angle, res.time),
+            theta_origin=float(res.measured_pattern_angle[0]),
+            effort_noise=(1e-4, 1e-4),
+        )
+        run = ekf.run_filter(
+            model,
+            time=res.time,
+            gyro_angle=res.gyro_angle,
+            pattern_angle=res.measured_pattern_angle,
+            table_angle=res.table_angle,
+            keep_full=True,
+            amplitude_effort=res.efforts[:, 0],
+            quadrature_effort=res.efforts[:, 1],
+            stationary=res.stationary.astype(float),
+        )
+        assert run.stationary_updated.sum() > 1000 and np.all(np.isfinite(run.extra_innovation[:, :2]))
+        idx = sample_indices(run, times)
+        joint = error_covariance(run, idx)
+        # the row's sequential updates in the same-sample terms: the kernel's corrected-angle variance
+        assert np.allclose(np.diag(joint.angle_covariance), run.corrected_angle_variance[idx], rtol=1e-9)
+        increment, covariance = joint.increments()
+        error = increment - np.diff(res.case_angle[idx])
+        nees.append(error @ np.linalg.solve(covariance, error))
+    low, high = _chi2_band(times.size - 1, len(nees))
+    assert low < np.mean(nees) < high
