@@ -378,8 +378,8 @@ class LogChunks:
             else:
                 import pyarrow.parquet as pq
 
-                # page checksums, when the writer kept them, catch a damaged data page
-                parquet = pq.ParquetFile(path, page_checksum_verification=True)
+                # checksums catch a damaged page; pre-buffered row groups stay in the pool (memory grows)
+                parquet = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)
                 source = (batch.to_pandas() for batch in parquet.iter_batches(batch_size=rows))
             yield from source
         except InputError:
@@ -497,7 +497,7 @@ def has_reference_samples(
             return any(pd.to_numeric(c[name], errors="coerce").notna().any() for c in chunks)
         import pyarrow.parquet as pq
 
-        pf = pq.ParquetFile(path, page_checksum_verification=True)
+        pf = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)
         if name not in pf.schema_arrow.names:
             return False
         return any(

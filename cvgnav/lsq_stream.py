@@ -446,6 +446,7 @@ def correct_path(
     force: bool = False,
     columns: ColumnMap | None = None,
     fit_scale: bool | None = None,
+    states: bool = False,
     into: OutputSet | None = None,
 ) -> LsqStreamResult:
     """``cvgnav correct --method lsq`` on a log file in bounded memory: two reads, the table written whole or not.
@@ -455,7 +456,7 @@ def correct_path(
     path : str or Path
         The log (CSV or Parquet), read by :class:`cvgnav.logio.LogChunks` on each pass.
     out : str or Path
-        The corrected table (CSV or Parquet), the columns of :meth:`cvgnav.lsq.LsqResult.to_frame`.
+        The corrected table (CSV or Parquet): columns of :meth:`cvgnav.lsq.LsqResult.to_frame` (``states``).
     bryan_factor : float
         k, resolved by the caller (DESIGN 5.2).
     chunk_rows : int
@@ -466,6 +467,9 @@ def correct_path(
         The log's names and units (:mod:`cvgnav.columns`).
     fit_scale : bool, optional
         As for :func:`cvgnav.lsq.lsq_fit`.
+    states : bool
+        Write every column (the modelled error and the residual too); default
+        the lean ones (:func:`cvgnav.tables.lean_columns`: time, angle, sigma).
     into : OutputSet, optional
         The output set ``out`` belongs to.
 
@@ -475,6 +479,7 @@ def correct_path(
     """
     from cvgnav.logio import LogChunks, TurntableLog, read_sidecar
     from cvgnav.outputs import TableWriter
+    from cvgnav.tables import lean_columns
 
     path = Path(path)
     params, _ = read_sidecar(path)
@@ -503,7 +508,7 @@ def correct_path(
     integrals = DriftIntegrals()
     with TableWriter(out, force=force, into=into) as writer:
         for chunk in chunks():
-            writer.write(corrected_rows(fit, chunk, integrals))
+            writer.write(lean_columns(corrected_rows(fit, chunk, integrals), states=states))
     reader = seen["reader"]
     return LsqStreamResult(
         fit=fit,

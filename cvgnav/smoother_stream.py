@@ -414,7 +414,8 @@ def smooth_log(
     chunk_rows: int = 200_000,
     force: bool = False,
     columns: ColumnMap | None = None,
-    frame: Callable[[SmoothedChunk], object] = correction_frame,
+    states: bool = False,
+    frame: Callable[[SmoothedChunk], object] | None = None,
     on_forward: Callable[[FilterRun], None] | None = None,
     into: OutputSet | None = None,
 ) -> StreamedSmoothing:
@@ -436,8 +437,11 @@ def smooth_log(
         Replace an existing ``out``.
     columns : ColumnMap, optional
         The log's names and units (:mod:`cvgnav.columns`).
-    frame : callable
-        A :class:`SmoothedChunk` to its rows; default :func:`correction_frame`.
+    states : bool
+        Write every column of :func:`correction_frame` (the states, their sigmas,
+        the innovations: ``--states``); default the lean ones (:func:`cvgnav.tables.lean_columns`).
+    frame : callable, optional
+        A :class:`SmoothedChunk` to its rows, instead (``states`` then unused).
     on_forward : callable, optional
         Called with each chunk's forward pass.
     into : OutputSet, optional
@@ -450,11 +454,16 @@ def smooth_log(
     from cvgnav.ekf import filter_inputs
     from cvgnav.logio import LogChunks, TurntableLog, read_sidecar
     from cvgnav.outputs import TableWriter
+    from cvgnav.tables import lean_columns
 
     path = Path(path)
     params, _ = read_sidecar(path)
     k = model.bryan_factor
     chunks = LogChunks(path, chunk_rows, columns=columns)
+    if frame is None:
+
+        def frame(chunk: SmoothedChunk):
+            return lean_columns(correction_frame(chunk), states=states)
 
     def inputs():
         for piece in chunks:

@@ -31,7 +31,7 @@ import csv
 import io
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -39,8 +39,48 @@ if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
     import pyarrow as pa
 
+T = TypeVar("T")
+
 CSV_BATCH_ROWS = 8192
 """Rows that pyarrow's CSV writer formats at a time (its default, 1024, is slower)."""
+LEAN_COLUMNS = (
+    "time_s",
+    "corrected_angle_deg",
+    "corrected_angle_sigma_deg",
+    "lock_in",
+    "gated",
+    "bias_rate_deg_s",
+    "bias_rate_sigma_deg_s",
+)
+"""The default output table's columns (issue 13), each when the method gives it; the states on request."""
+
+
+def lean_columns(rows: T, *, states: bool = False) -> T:
+    """The columns of an output table to write: the lean ones (:data:`LEAN_COLUMNS`), or all with the states.
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame, pyarrow.Table or mapping of str to ndarray
+        A method's output rows (``to_frame()``, or a chunk of them).
+    states : bool
+        Keep every column (the filter's states and their sigmas, innovations,
+        modelled error, residual): ``--states``.
+
+    Returns
+    -------
+    same type as ``rows``
+        The columns of :data:`LEAN_COLUMNS` that ``rows`` has, in that order
+        (pyarrow and mappings: the same buffers, no copy); ``rows`` itself with ``states``.
+    """
+    if states:
+        return rows
+    names = list(rows.column_names) if hasattr(rows, "column_names") else list(rows.keys())
+    keep = [name for name in LEAN_COLUMNS if name in names]
+    if hasattr(rows, "column_names"):  # pyarrow
+        return rows.select(keep)
+    if hasattr(rows, "iloc"):  # pandas
+        return rows[keep]
+    return {name: rows[name] for name in keep}
 
 
 def arrow_table(

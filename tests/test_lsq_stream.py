@@ -122,7 +122,7 @@ def test_correct_path_writes_the_whole_log_table(tmp_path, suffix):
     write_log(sim, path)
     log = read_log(path)
     whole = lsq.correct_lsq(log, bryan_factor=log.bryan_factor())
-    result = correct_path(path, out, bryan_factor=log.bryan_factor(), chunk_rows=999)
+    result = correct_path(path, out, bryan_factor=log.bryan_factor(), chunk_rows=999, states=True)
     got = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     expected = whole.to_frame()
     rounding = 8 * np.finfo(float).eps * np.max(np.abs(expected["corrected_angle_deg"]))
@@ -132,6 +132,10 @@ def test_correct_path_writes_the_whole_log_table(tmp_path, suffix):
     assert result.calibration().to_dict()["estimate"] == pytest.approx(whole.calibration().to_dict()["estimate"])
     with pytest.raises(InputError, match="keeps no samples in memory"):
         result.to_frame()
+    lean = tmp_path / f"lean{suffix}"
+    correct_path(path, lean, bryan_factor=log.bryan_factor(), chunk_rows=5000)
+    got = pd.read_csv(lean) if suffix == ".csv" else pd.read_parquet(lean)
+    assert list(got.columns) == ["time_s", "corrected_angle_deg", "corrected_angle_sigma_deg"]
 
 
 def test_refusals_leave_nothing(tmp_path):

@@ -665,3 +665,57 @@ def test_a_full_disk_under_pyarrow_is_one_line_and_leaves_nothing(tmp_path, suff
                 writer.write(frame)
     assert str(caught.value) == f"{target}: cannot write: No space left on device; nothing was written"
     assert names(tmp_path) == []
+
+
+# --- the lean default table (issue 13) ---------------------------------------------------------
+
+
+def test_the_lean_columns_of_each_kind_of_table():
+    import pyarrow as pa
+
+    from cvgnav.tables import LEAN_COLUMNS, lean_columns
+
+    n = 4
+    full = {
+        "time_s": np.arange(n, dtype=float),
+        "corrected_angle_deg": np.ones(n),
+        "corrected_angle_sigma_deg": np.ones(n),
+        "angle_error_deg": np.zeros(n),
+        "angle_error_sigma_deg": np.zeros(n),
+        "normalized_innovation": np.zeros(n),
+        "bias_rate_sigma_deg_s": np.ones(n),
+        "gated": np.zeros(n, bool),
+        "lock_in": np.zeros(n, bool),
+        "bias_rate_deg_s": np.ones(n),
+    }
+    lean = [c for c in LEAN_COLUMNS if c in full]
+    assert lean == list(LEAN_COLUMNS)  # every lean column, in the lean order, not the table's
+    frame, table = pd.DataFrame(full), pa.table(full)
+    assert list(lean_columns(frame).columns) == lean
+    assert lean_columns(table).column_names == lean
+    assert list(lean_columns(full)) == lean
+    assert lean_columns(table).column("time_s").chunks[0] is not None
+    assert lean_columns(frame, states=True) is frame and lean_columns(table, states=True) is table
+    # a method without flags (lsq): what it has
+    lsq = {"time_s": full["time_s"], "corrected_angle_deg": full["time_s"], "residual_deg": full["time_s"]}
+    assert list(lean_columns(pd.DataFrame(lsq)).columns) == ["time_s", "corrected_angle_deg"]
+
+
+def test_parquet_logs_are_read_without_pre_buffering(tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    from cvgnav import logio
+
+    sim = simulate(SEED_GYRO, duration=1, sample_rate=100, rng=np.random.default_rng(0))
+    path = tmp_path / "log.parquet"
+    write_log(sim, path)
+    opened = []
+    real = pq.ParquetFile
+
+    def spy(*args, **kwargs):
+        opened.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pq, "ParquetFile", spy)
+    assert len(logio.read_log(path).frame) == 101 and logio.has_reference_samples(path)
+    assert len(opened) == 2 and all(k.get("pre_buffer") is False for k in opened)

@@ -102,6 +102,7 @@ def test_smooth_log_writes_the_table_and_leaves_no_temporary_files(tmp_path, sim
     assert set(tmp_path.iterdir()) - before == {out}
     got = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     expected = whole.to_frame()
+    assert list(got.columns) == ["time_s", "corrected_angle_deg", "corrected_angle_sigma_deg", "lock_in", "gated"]
     np.testing.assert_allclose(got["corrected_angle_deg"], expected["corrected_angle_deg"], rtol=1e-10)
     np.testing.assert_allclose(got["corrected_angle_sigma_deg"], expected["corrected_angle_sigma_deg"], rtol=1e-10)
 
