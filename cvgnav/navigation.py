@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 from cvgnav.ekf_run import FilterRun
 from cvgnav.errors import InputError
 from cvgnav.navigation_kernel import RunArrays, error_rows, transition_products
+from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.ekf import EkfCorrection
@@ -98,9 +99,8 @@ class BiasRate:
         -------
         pandas.DataFrame
         """
-        deg = np.pi / 180.0
         return pd.DataFrame(
-            {"time_s": self.time, "bias_rate_deg_s": self.rate / deg, "bias_rate_sigma_deg_s": self.sigma / deg}
+            {"time_s": self.time, "bias_rate_deg_s": self.rate / DEG, "bias_rate_sigma_deg_s": self.sigma / DEG}
         )
 
 
@@ -317,8 +317,9 @@ def bias_rate(run: RunLike) -> BiasRate:
     Notes
     -----
     sigma^2 = g P g^T + (dr/dtheta)^2 (k sigma_r)^2 - 2 k sigma_r^2 (dr/dtheta)
-    g K at an updated sample (:mod:`cvgnav.navigation_kernel`), the last term
-    without K elsewhere: the diagonal of :func:`error_covariance`.
+    g K, the last term only where the row's table or stationary update took
+    the readout noise in (K its gain; :mod:`cvgnav.navigation_kernel`): the
+    diagonal of :func:`error_covariance`.
     """
     run = _full_run(run)
     idx = np.arange(run.time.size, dtype=np.int64)

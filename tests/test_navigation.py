@@ -160,10 +160,11 @@ PROFILES = {
 }
 
 
-def bias_rate_statistics(profile: str, seeds: int = 12, sample_rate: float = 200.0) -> dict:
+def bias_rate_statistics(profile: str, seeds: int = 12, sample_rate: float = 200.0, model: str = "averaged") -> dict:
     """Bias rate against the simulator's truth after 15 s, per log and pooled (the figures of docs/navigation.md).
 
-    Reference 0-15 s, then single-sample fixes at 25, 35, 45 and 55 s; 60 s logs of the seed gyro.
+    Reference 0-15 s, then single-sample fixes at 25, 35, 45 and 55 s; 60 s logs of the seed gyro
+    (``model``: the simulator's averaged or fast-variable model).
     """
     relative_rms, inside, z2, samples = [], [], 0.0, 0
     for seed in range(seeds):
@@ -174,6 +175,7 @@ def bias_rate_statistics(profile: str, seeds: int = 12, sample_rate: float = 200
             sample_rate=sample_rate,
             reference=ReferenceSegments(((0.0, 60.0),)),
             rng=np.random.default_rng(100 + seed),
+            model=model,
         )
         res = _sparse_fixes(res, [25.0, 35.0, 45.0, 55.0])
         run = _filtered(res)
@@ -203,6 +205,19 @@ def test_bias_rate_against_the_simulators_truth(profile):
     filter's consistency.
     """
     figures = bias_rate_statistics(profile)
+    assert max(figures["relative_rms"]) < 0.05
+    assert 0.55 <= figures["inside"] <= 0.85
+
+
+@pytest.mark.slow
+def test_bias_rate_on_the_fast_variable_model():
+    """The issue's held-out log of an independent model: the fast-variable pendulum, sine rate, 48 logs.
+
+    Pooled over 12 logs the share inside 1 sigma still spreads with the logs' (c, s) draws (averaged
+    model: 70.5 % over the first 12, 67.2 % over 48; fast model: 86.7 % over the first 12, 71.9 %
+    over 48), so 48.
+    """
+    figures = bias_rate_statistics("sine", seeds=48, model="fast")
     assert max(figures["relative_rms"]) < 0.05
     assert 0.55 <= figures["inside"] <= 0.85
 
@@ -319,6 +334,9 @@ def test_same_sample_terms_are_the_kernels(options):
         else:
             assert rates.sigma[i] ** 2 == pytest.approx(variance, rel=1e-12)
     assert np.allclose(np.diag(joint.rate_covariance), rates.sigma[idx] ** 2, rtol=1e-12, atol=0)
+    frame = rates.to_frame()  # DESIGN 5.2's columns, deg/s
+    assert list(frame) == ["time_s", "bias_rate_deg_s", "bias_rate_sigma_deg_s"]
+    assert np.array_equal(frame["bias_rate_deg_s"].to_numpy(), rates.rate / DEG)
 
 
 def test_bad_requests_are_one_clear_error():
