@@ -41,7 +41,14 @@ import numpy as np
 import pandas as pd
 
 from cvgnav import model_selection, results, validate
-from cvgnav.ekf_inputs import effort_noise, filter_inputs, has_measurements, resolve_measurements
+from cvgnav.ekf_inputs import (
+    NO_REFERENCE_ANGLE_SIGMA,
+    filter_inputs,
+    has_measurements,
+    resolve_measurements,
+    walks_from_efforts,
+)
+from cvgnav.ekf_inputs import effort_noise as estimate_effort_noise
 from cvgnav.ekf_kernel import (
     measurement_function,
     measurement_jacobian,
@@ -73,7 +80,7 @@ from cvgnav.ekf_run import (
     run_filter,
     step,
 )
-from cvgnav.errors import InputError
+from cvgnav.ekf_setup import FilterSetup, assemble_filter
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.model_selection import ModelSelection, error_model_evidence, filter_warnings, review_run
 from cvgnav.noise import estimate_readout_noise
@@ -87,10 +94,11 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "FilterSetup",
     "EkfCorrection",
+    "NO_REFERENCE_ANGLE_SIGMA",
     "estimate_readout_noise",
     "assemble_filter",
     "filter_inputs",
-    "effort_noise",
+    "estimate_effort_noise",
     "resolve_measurements",
     "has_measurements",
     "filter_warnings",
@@ -145,119 +153,6 @@ def __getattr__(name: str):
         module, attribute = _DEFERRED[name]
         return getattr(importlib.import_module(module), attribute)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-# --- assembling a filter ---------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class FilterSetup:
-    """A filter ready to run: what :func:`assemble_filter` returns.
-
-    Attributes
-    ----------
-    settings : EkfSettings
-        The knobs, with the readout noise filled in (deg).
-    model : EkfModel
-        The model.
-    state : FilterState
-        The prior: the start of the first sample.
-    readout_noise_estimated : bool
-        Whether the readout noise was estimated from the gyro angle.
-    """
-
-    settings: EkfSettings
-    model: EkfModel
-    state: FilterState
-    readout_noise_estimated: bool
-
-    def with_settings(self, settings: EkfSettings) -> FilterSetup:
-        """The same filter (k, theta origin, readout noise) with other knobs and their default prior.
-
-        Parameters
-        ----------
-        settings : EkfSettings
-            The knobs (a candidate model of :func:`cvgnav.model_selection.select_model`).
-
-        Returns
-        -------
-        FilterSetup
-        """
-        model = self.model
-        other = assemble_filter(
-            bryan_factor=model.bryan_factor,
-            theta_origin=model.theta_origin,
-            settings=settings,
-            readout_noise=model.readout_noise,
-        )
-        return replace(other, readout_noise_estimated=self.readout_noise_estimated)
-
-
-def assemble_filter(
-    *,
-    bryan_factor: float,
-    theta_origin: float,
-    settings: EkfSettings | None = None,
-    gyro_angle: np.ndarray | None = None,
-    readout_noise: float | None = None,
-    prior: tuple[np.ndarray, np.ndarray] | None = None,
-    time: np.ndarray | None = None,
-    efforts: tuple[np.ndarray | None, np.ndarray | None] | None = None,
-) -> FilterSetup:
-    """The one assembly of a filter: readout noise, then model, then prior and initial state.
-
-    Every entry point (whole log, stream, calibration, online use, Monte
-    Carlo) builds its filter here.
-
-    Parameters
-    ----------
-    bryan_factor : float
-        k, dimensionless.
-    theta_origin : float
-        Pattern angle of the first sample, rad (the Bryan-factor-error state's origin).
-    settings : EkfSettings, optional
-        Knobs; default :class:`EkfSettings`. An explicit ``model`` switches
-        its option knobs (:func:`cvgnav.model_selection.resolve_settings`);
-        ``"auto"`` leaves them as they are (the choice from data is
-        :func:`correct`'s).
-    gyro_angle : ndarray, shape (N,), optional
-        Indicated angle (rad) to estimate the readout noise from
-        (:func:`estimate_readout_noise`) when neither ``readout_noise`` nor
-        ``settings.readout_noise_deg`` gives it.
-    readout_noise : float, optional
-        sigma_r, rad; takes precedence over ``settings.readout_noise_deg``.
-    prior : (x0, P0), optional
-        Prior state (n,) and full covariance (n, n), SI, e.g. a calibration's
-        (:func:`cvgnav.calibration.filter_prior`); default the settings' diffuse prior.
-    time : ndarray, shape (N,), optional
-        The sample times of ``gyro_angle``, s: the readout-noise estimate then
-        uses the actual spacing (jitter, gaps); without them it assumes uniform sampling.
-    efforts : (ndarray or None, ndarray or None), optional
-        The logged amplitude (1/s) and quadrature (rad/s) efforts, shape (N,):
-        their white noise is estimated from them (:func:`effort_noise`) unless
-        ``settings.effort_noise_per_s`` gives it.
-
-    Returns
-    -------
-    FilterSetup
-    """
-    settings = model_selection.resolve_settings(settings or EkfSettings())
-    estimated = readout_noise is None and settings.readout_noise_deg is None
-    if readout_noise is not None:
-        sigma = float(readout_noise)
-    elif settings.readout_noise_deg is not None:
-        sigma = settings.readout_noise_deg * DEG
-    elif gyro_angle is not None:
-        sigma = estimate_readout_noise(gyro_angle, time)
-    else:
-        raise InputError(
-            "the readout noise is unknown: give EkfSettings.readout_noise_deg or a gyro angle to estimate it"
-        )
-    settings = settings.replace(readout_noise_deg=sigma / DEG)
-    noise = tuple(effort_noise(e, time) for e in (efforts or (None, None)))
-    model = EkfModel.from_settings(
-        settings, bryan_factor=bryan_factor, readout_noise=sigma, theta_origin=theta_origin, effort_noise=noise
-    )
-    state = initial_state(model, *(prior if prior is not None else (None, None)))
-    return FilterSetup(settings=settings, model=model, state=state, readout_noise_estimated=estimated)
 
 
 # --- the log-level API -------------------------------------------------------------------
@@ -441,10 +336,6 @@ class EkfCorrection:
         return out
 
 
-NO_REFERENCE_ANGLE_SIGMA = 1e-9
-"""Prior 1 sigma of the angle error of a log without any reference, rad: the angle is relative to the first sample."""
-
-
 def correct(
     *,
     time: np.ndarray,
@@ -517,6 +408,7 @@ def correct(
     inputs.update({key: np.asarray(value, float) for key, value in optional.items() if value is not None})
     has_reference = bool(np.any(np.isfinite(table)))
     settings = resolve_measurements(settings or EkfSettings(), inputs, prior_given=prior is not None)
+    settings = walks_from_efforts(settings, inputs)
     if prior is None and not has_reference and not has_measurements(inputs):
         raise validate.no_reference(name, "the EKF")
     setup = assemble_filter(

@@ -16,19 +16,28 @@ Amplitude effort (``amplitude_control_per_s``, 1/s; docs/error_model.md 8)
 
     .. math::
 
-        z_a = (1 + g)\,(d + c \cos 2\theta + s \sin 2\theta
+        z_a = (1 + g)\,(2/\tau + c \cos 2\theta + s \sin 2\theta
               + c_4 \cos 4\theta + s_4 \sin 4\theta) + n_a
+            = d + (c + \delta_c) \cos 2\theta + (s + \delta_s) \sin 2\theta + \dots
 
-    with d = 2/tau (state ``mean_decay``), (c, s) the drift's damping phasor
-    (the drift is 1/2 (c sin 2 theta - s cos 2 theta): the effort sees the
-    same phasor in quadrature) and theta the measured pattern angle.
+    with d = (1 + g) 2/tau (state ``mean_decay``), (c, s) the drift's damping
+    phasor (the drift is 1/2 (c sin 2 theta - s cos 2 theta): the effort sees
+    the same phasor in quadrature), (delta_c, delta_s) = g (c, s) (states
+    ``effort_offset_cos/sin``, optional; without them g = 0 is assumed, and
+    g (c4, s4) is neglected) and theta the measured pattern angle. Linear in
+    the state: with g as a state the product g c made the EKF spuriously sure
+    of g (its Jacobian's null space turns with the estimate: after one sample
+    1.6 % of g's prior sigma was left, g came out 0.020 for a true 0.05);
+    g = (delta . (c, s)) / |(c, s)|^2 is reported, and the reported d and Delta
+    omega are divided by 1 + g.
 Quadrature effort (``quadrature_control_per_s``, rad/s)
     .. math::
 
         z_q = (1 + g)\,(c_\omega \sin 2\theta - s_\omega \cos 2\theta) + n_q,
         \qquad (c_\omega, s_\omega) = \Delta\omega\,(\cos 2\theta_\omega, \sin 2\theta_\omega)
 
-    (Delta omega = 2 pi Delta f, rad/s; the states ``frequency_mismatch_cos/sin``).
+    (Delta omega = 2 pi Delta f, rad/s; the states ``frequency_mismatch_cos/sin``
+    hold (1 + g)(c_w, s_w): nothing else sees them).
 Their variance
     R = sigma_n^2 + (dh/dtheta)^2 sigma_theta^2 (+ 1e-24): the white noise of
     the logged effort (``EkfSettings.effort_noise_per_s``, else estimated from
@@ -127,13 +136,13 @@ def amplitude_effort_row(x: np.ndarray, theta: float, ix: StateIndex, H: np.ndar
         slope += 4.0 * (b4 * c4 - a4 * s4)
         H[ix.harmonic4_cos] = c4
         H[ix.harmonic4_sin] = s4
-    if ix.actuator_gain_error < 0:
-        return rate, slope
-    gain = 1.0 + x[ix.actuator_gain_error]
-    for j in range(H.shape[0]):
-        H[j] *= gain
-    H[ix.actuator_gain_error] = rate
-    return gain * rate, gain * slope
+    if ix.effort_offset_cos >= 0:
+        dc, ds = x[ix.effort_offset_cos], x[ix.effort_offset_sin]
+        rate += dc * c2 + ds * s2
+        slope += 2.0 * (ds * c2 - dc * s2)
+        H[ix.effort_offset_cos] = c2
+        H[ix.effort_offset_sin] = s2
+    return rate, slope
 
 
 @njit(cache=True)
@@ -156,15 +165,9 @@ def quadrature_effort_row(x: np.ndarray, theta: float, ix: StateIndex, H: np.nda
         H[j] = 0.0
     c2, s2 = math.cos(2.0 * theta), math.sin(2.0 * theta)
     cw, sw = x[ix.frequency_mismatch_cos], x[ix.frequency_mismatch_sin]
-    rate = cw * s2 - sw * c2
-    slope = 2.0 * (cw * c2 + sw * s2)
-    gain = 1.0
-    if ix.actuator_gain_error >= 0:
-        gain = 1.0 + x[ix.actuator_gain_error]
-        H[ix.actuator_gain_error] = rate
-    H[ix.frequency_mismatch_cos] = gain * s2
-    H[ix.frequency_mismatch_sin] = -gain * c2
-    return gain * rate, gain * slope
+    H[ix.frequency_mismatch_cos] = s2
+    H[ix.frequency_mismatch_sin] = -c2
+    return cw * s2 - sw * c2, 2.0 * (cw * c2 + sw * s2)
 
 
 @njit(cache=True)
@@ -372,9 +375,11 @@ def effort_measurement(
     R : ndarray, shape () or (N,)
         The measurement variance.
     """
-    x = np.asarray(x, float)
-    ix = model.state_index()
     theta = np.asarray(pattern_angle, float)
+    x = np.asarray(x, float)
+    if theta.ndim and x.ndim == 1:  # one state at many angles
+        x = np.broadcast_to(x, theta.shape + x.shape)
+    ix = model.state_index()
     c2, s2 = np.cos(2.0 * theta), np.sin(2.0 * theta)
     H = np.zeros(x.shape)
     if which == "amplitude_effort":
@@ -391,6 +396,12 @@ def effort_measurement(
             slope = slope + 4.0 * (b4 * c4 - a4 * s4)
             H[..., ix.harmonic4_cos] = c4
             H[..., ix.harmonic4_sin] = s4
+        if ix.effort_offset_cos >= 0:
+            dc, ds = x[..., ix.effort_offset_cos], x[..., ix.effort_offset_sin]
+            rate = rate + dc * c2 + ds * s2
+            slope = slope + 2.0 * (ds * c2 - dc * s2)
+            H[..., ix.effort_offset_cos] = c2
+            H[..., ix.effort_offset_sin] = s2
         noise = model.amplitude_effort_noise
     elif which == "quadrature_effort":
         cw, sw = x[..., ix.frequency_mismatch_cos], x[..., ix.frequency_mismatch_sin]
@@ -401,11 +412,6 @@ def effort_measurement(
         noise = model.quadrature_effort_noise
     else:
         raise ValueError(f"unknown effort {which!r}")
-    if ix.actuator_gain_error >= 0:
-        gain = 1.0 + x[..., ix.actuator_gain_error]
-        H = H * gain[..., None] if np.ndim(gain) else H * gain
-        H[..., ix.actuator_gain_error] = rate
-        rate, slope = gain * rate, gain * slope
     theta_var = (model.bryan_factor * model.readout_noise) ** 2
     return rate, H, slope, noise**2 + slope * slope * theta_var + THETA_VARIANCE_FLOOR
 

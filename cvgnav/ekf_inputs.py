@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from cvgnav.ekf_kernel import INPUT_COLUMNS
+from cvgnav.ekf_kernel import INPUT_COLUMNS, KernelInputs
 from cvgnav.ekf_settings import EkfSettings
 from cvgnav.ekf_states import MEASUREMENT_OPTIONS
 from cvgnav.errors import InputError
@@ -26,7 +26,18 @@ from cvgnav.units import DEG
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.logio import TurntableLog
 
-__all__ = ["filter_inputs", "resolve_measurements", "has_measurements", "effort_noise"]
+NO_REFERENCE_ANGLE_SIGMA = 1e-9
+"""Prior 1 sigma of the angle error of a log without any reference, rad: the angle is relative to the first sample."""
+
+__all__ = [
+    "NO_REFERENCE_ANGLE_SIGMA",
+    "check_optional_inputs",
+    "filter_inputs",
+    "resolve_measurements",
+    "has_measurements",
+    "effort_noise",
+    "walks_from_efforts",
+]
 
 
 def effort_noise(effort: np.ndarray | None, time: np.ndarray | None = None) -> float:
@@ -142,3 +153,121 @@ def has_measurements(inputs: dict) -> bool:
         if inputs.get(key) is not None and np.any(np.isfinite(inputs[key])):
             return True
     return inputs.get("stationary") is not None and bool(np.any(inputs["stationary"] == 1.0))
+
+
+WALK_BLOCK_S = 10.0
+"""Length of the blocks over which :func:`walks_from_efforts` fits the efforts' phasors, s."""
+
+
+def _block_phasors(t, theta, z, block, sine_first):
+    """Least-squares (offset, cos, sin) of z against 2 theta per block, with each block's noise variance."""
+    edges = np.arange(t[0], t[-1] + block, block)
+    fits = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        keep = (t >= lo) & (t < hi) & np.isfinite(z)
+        if np.count_nonzero(keep) < 20:
+            fits.append(None)
+            continue
+        c2, s2 = np.cos(2.0 * theta[keep]), np.sin(2.0 * theta[keep])
+        X = np.column_stack([np.ones(c2.size), s2, -c2] if sine_first else [np.ones(c2.size), c2, s2])
+        coef, *_ = np.linalg.lstsq(X, z[keep], rcond=None)
+        resid = z[keep] - X @ coef
+        dof = max(c2.size - 3, 1)
+        cov = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
+        fits.append((coef, np.diag(cov)))
+    return fits
+
+
+def _walk_psd(fits, columns, block):
+    """PSD of a random walk that explains the block-to-block changes of ``columns``, beyond their noise."""
+    excess = []
+    for a, b in zip(fits[:-1], fits[1:], strict=True):
+        if a is None or b is None:
+            continue
+        for j in columns:
+            excess.append((b[0][j] - a[0][j]) ** 2 - a[1][j] - b[1][j])
+    if len(excess) < 2:
+        return 0.0
+    mean, sem = float(np.mean(excess)), float(np.std(excess, ddof=1)) / math.sqrt(len(excess))
+    return mean / block if mean > 3.0 * sem else 0.0  # a change beyond the noise, at 3 standard errors
+
+
+def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WALK_BLOCK_S) -> EkfSettings:
+    """The settings with the walks of (c, s), d and (c_w, s_w) raised to what the logged efforts show.
+
+    Parameters
+    ----------
+    settings : EkfSettings
+        The knobs, with the log-driven ones decided (:func:`resolve_measurements`).
+        Only with ``walks_from_efforts``; a walk is never lowered below its knob.
+    inputs : dict
+        The filter's inputs (:func:`filter_inputs`).
+    block : float
+        Block length, s.
+
+    Returns
+    -------
+    EkfSettings
+
+    Notes
+    -----
+    In blocks of ``block`` seconds, fit z = m + a cos 2 theta + b sin 2 theta
+    (the quadrature effort: a sin 2 theta - b cos 2 theta) by least squares;
+    the mean square change of (a, b) from block to block, less the two
+    blocks' estimation variances, over ``block`` is the PSD of a random walk
+    that moves the phasor as much (likewise for m, the mean decay d), when
+    that mean exceeds 3 of its standard errors (else the knob stays). A
+    temperature that changes Delta(1/tau) by 0.01 1/s in 2 minutes needs a
+    walk ~100 times the default; a steady resonator keeps the default.
+    """
+    if not settings.walks_from_efforts:
+        return settings
+    t = np.asarray(inputs["time"], float)
+    theta = np.asarray(inputs["pattern_angle"], float)
+    if t.size < 2 or t[-1] - t[0] < 2.0 * block:
+        return settings
+    changes = {}
+    plan = (
+        (
+            "amplitude_effort",
+            False,
+            {"damping_mismatch_walk_per_s_per_rt_h": (1, 2), "mean_decay_walk_per_s_per_rt_h": (0,)},
+        ),
+        ("quadrature_effort", True, {"frequency_mismatch_walk_hz_per_rt_h": (1, 2)}),
+    )
+    for key, sine_first, knobs in plan:
+        knob_on = settings.amplitude_effort if key == "amplitude_effort" else settings.quadrature_effort
+        if not knob_on or inputs.get(key) is None:
+            continue
+        fits = _block_phasors(t, theta, np.asarray(inputs[key], float), block, sine_first)
+        for knob, columns in knobs.items():
+            unit = 2.0 * math.pi if knob.startswith("frequency") else 1.0  # the knob is in Hz
+            walk = math.sqrt(_walk_psd(fits, columns, block)) * 60.0 / unit  # per sqrt(h)
+            if walk > getattr(settings, knob):
+                changes[knob] = min(walk, 1e2)
+    return settings.replace(**changes) if changes else settings
+
+
+def check_optional_inputs(inputs: KernelInputs) -> None:
+    """Refuse optional filter inputs the model cannot take (one line naming the column and row).
+
+    Parameters
+    ----------
+    inputs : KernelInputs
+        :func:`cvgnav.ekf_kernel.kernel_inputs`: NaN = absent; a row's own
+        reference variance must be finite and >= 0, the efforts finite,
+        the stationary flag 0 or 1.
+    """
+    checks = (
+        ("table_sigma_deg", inputs.table_variance, lambda a: (a >= 0) & (a < (90 * DEG) ** 2)),
+        ("amplitude_control_per_s", inputs.amplitude_effort, lambda a: np.abs(a) < 1e6),
+        ("quadrature_control_per_s", inputs.quadrature_effort, lambda a: np.abs(a) < 1e6),
+        ("stationary", inputs.stationary, lambda a: (a == 0) | (a == 1)),
+    )
+    for name, values, ok in checks:
+        given = ~np.isnan(values)
+        bad = given & ~ok(np.where(given, values, 0.0))
+        if np.any(bad):
+            row = int(np.argmax(bad))
+            shown = math.sqrt(values[row]) / DEG if name == "table_sigma_deg" and values[row] >= 0 else values[row]
+            raise InputError(f"filter input {name} out of range at row {row + 1}: {shown!r}")

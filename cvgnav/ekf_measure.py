@@ -66,9 +66,8 @@ Corrected output and its sigma
         a P a^T + b^2 \sigma_r^2 + 2 b\, a P H^T \sigma_r^2 / R
 
     at an updated sample, without the last term at a predicted one
-    (:func:`output_moments`), with the row's own R (a fix's sigma_T,i). For the
-    four states (a = -H = [-1, 0, ...]) that is P_ee + sigma_r^2 (1 - 2 P_ee / R)
-    and P_ee + sigma_r^2 (the old R -/+ P_ee only without table noise). A
+    (:func:`output_moments`), with the row's own R (a fix's sigma_T,i): for the
+    four states P_ee + sigma_r^2 (1 - 2 P_ee / R) and P_ee + sigma_r^2. A
     smoothed estimate is orthogonal to every measurement, so cov(x_s - x,
     n_k) = P_s H^T, of which v_r holds the share sigma_r^2 / R: the same
     formula with the smoothed P.

@@ -56,6 +56,7 @@ __all__ = [
     "pickoff_error_estimate",
     "measurement_side_summary",
     "optional_state_summary",
+    "actuator_gain_estimate",
 ]
 
 
@@ -502,7 +503,8 @@ def optional_state_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dic
         ``theta_omega_deg`` with their sigma (:func:`phasor_estimate`); with the
         amplitude effort ``mean_decay_per_s`` (2/tau) and its sigma and the
         efforts' noise (``amplitude_effort_noise_per_s``,
-        ``quadrature_effort_noise_rad_s``); ``actuator_gain_error`` and its sigma.
+        ``quadrature_effort_noise_rad_s``); ``actuator_gain_error`` and its sigma
+        (:func:`actuator_gain_estimate`; d and Delta f are then divided by 1 + g).
     """
     out = {}
 
@@ -518,19 +520,54 @@ def optional_state_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dic
         )[0]
     scalar("bryan_factor_error", "bryan_factor_error")
     out.update(measurement_side_summary(model, x, P))
+    gain, gain_sigma = actuator_gain_estimate(model, x, P)
+    if model.index("effort_offset_cos") >= 0:
+        out["actuator_gain_error"], out["actuator_gain_error_sigma"] = gain, gain_sigma
     if model.index("frequency_mismatch_cos") >= 0:
         amp, sig_amp, axis, sig_axis = phasor_estimate(
             x, P, model.state_names, "frequency_mismatch_cos", "frequency_mismatch_sin"
         )
-        out["frequency_mismatch_hz"] = amp / (2.0 * math.pi)
-        out["frequency_mismatch_sigma_hz"] = sig_amp / (2.0 * math.pi)
+        out["frequency_mismatch_hz"] = amp / (2.0 * math.pi) / (1.0 + gain)
+        out["frequency_mismatch_sigma_hz"] = sig_amp / (2.0 * math.pi) / (1.0 + gain)
         out["theta_omega_deg"] = axis / DEG
         out["theta_omega_sigma_deg"] = sig_axis / DEG
         out["quadrature_effort_noise_rad_s"] = model.quadrature_effort_noise
     if model.index("mean_decay") >= 0:
         i = model.index("mean_decay")
-        out["mean_decay_per_s"] = float(x[i])
-        out["mean_decay_sigma_per_s"] = math.sqrt(max(float(P[i, i]), 0.0))
+        out["mean_decay_per_s"] = float(x[i]) / (1.0 + gain)
+        out["mean_decay_sigma_per_s"] = math.sqrt(max(float(P[i, i]), 0.0)) / (1.0 + gain)
         out["amplitude_effort_noise_per_s"] = model.amplitude_effort_noise
-    scalar("actuator_gain_error", "actuator_gain_error")
     return out
+
+
+def actuator_gain_estimate(model: EkfModel, x: np.ndarray, P: np.ndarray) -> tuple[float, float]:
+    """The actuator gain error g = (delta . (c, s)) / |(c, s)|^2 and its 1 sigma; (0, 0) without the offset states.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    x : ndarray, shape (n,)
+        State estimate, SI.
+    P : ndarray, shape (n, n)
+        Its covariance.
+
+    Returns
+    -------
+    g, sigma : float
+        First-order propagation through J = [(delta - 2 g (c, s)) / A^2, (c, s) / A^2]
+        over (c, s, delta_c, delta_s), A = |(c, s)| (:mod:`cvgnav.ekf_efforts`).
+    """
+    if model.index("effort_offset_cos") < 0:
+        return 0.0, 0.0
+    idx = [
+        model.index(n)
+        for n in ("damping_mismatch_cos", "damping_mismatch_sin", "effort_offset_cos", "effort_offset_sin")
+    ]
+    c, s, dc, ds = (float(x[i]) for i in idx)
+    a2 = c * c + s * s
+    if not a2 > 0:
+        return 0.0, math.inf
+    g = (dc * c + ds * s) / a2
+    J = np.array([dc - 2.0 * g * c, ds - 2.0 * g * s, c, s]) / a2
+    return g, math.sqrt(max(float(J @ np.asarray(P)[np.ix_(idx, idx)] @ J), 0.0))

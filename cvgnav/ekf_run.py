@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cvgnav.ekf_inputs import check_optional_inputs
 from cvgnav.ekf_kernel import (
     FULL_RUN_FIELDS,
     KernelCarry,
@@ -46,7 +47,6 @@ from cvgnav.ekf_measure import (
 from cvgnav.ekf_model import EkfModel, measurement_side_summary
 from cvgnav.errors import InputError
 from cvgnav.smoother import SmoothedRun
-from cvgnav.units import DEG
 
 __all__ = [
     "FilterState",
@@ -60,7 +60,6 @@ __all__ = [
     "corrected_output",
     "measurement_side_summary",
     "check_inputs",
-    "check_optional_inputs",
 ]
 
 
@@ -377,31 +376,6 @@ def row_variances(model: EkfModel, table_variance: np.ndarray | None, stationary
     return out
 
 
-def check_optional_inputs(inputs: KernelInputs) -> None:
-    """Refuse optional filter inputs the model cannot take (one line naming the column and row).
-
-    Parameters
-    ----------
-    inputs : KernelInputs
-        :func:`cvgnav.ekf_kernel.kernel_inputs`: NaN = absent; a row's own
-        reference variance must be finite and >= 0, the efforts finite,
-        the stationary flag 0 or 1.
-    """
-    checks = (
-        ("table_sigma_deg", inputs.table_variance, lambda a: (a >= 0) & (a < (90 * DEG) ** 2)),
-        ("amplitude_control_per_s", inputs.amplitude_effort, lambda a: np.abs(a) < 1e6),
-        ("quadrature_control_per_s", inputs.quadrature_effort, lambda a: np.abs(a) < 1e6),
-        ("stationary", inputs.stationary, lambda a: (a == 0) | (a == 1)),
-    )
-    for name, values, ok in checks:
-        given = ~np.isnan(values)
-        bad = given & ~ok(np.where(given, values, 0.0))
-        if np.any(bad):
-            row = int(np.argmax(bad))
-            shown = math.sqrt(values[row]) / DEG if name == "table_sigma_deg" and values[row] >= 0 else values[row]
-            raise InputError(f"filter input {name} out of range at row {row + 1}: {shown!r}")
-
-
 def run_filter(
     model: EkfModel,
     *,
@@ -559,6 +533,10 @@ def step(
     pattern_angle: float,
     table_angle: float = float("nan"),
     lookahead: tuple[np.ndarray, np.ndarray] | None = None,
+    table_sigma: float = float("nan"),
+    amplitude_effort: float = float("nan"),
+    quadrature_effort: float = float("nan"),
+    stationary: float = float("nan"),
 ) -> tuple[FilterState, StepOutput]:
     """One online sample: predict to ``time``, update if ``table_angle`` is finite.
 
@@ -579,6 +557,8 @@ def step(
         alpha_T, rad; NaN for no reference.
     lookahead : (ndarray, ndarray), optional
         The next samples' times and pattern angles, when known (:func:`run_filter`).
+    table_sigma, amplitude_effort, quadrature_effort, stationary : float
+        The sample's optional inputs (:func:`run_filter`; rad, 1/s, rad/s, 1 or 0), NaN when absent.
 
     Returns
     -------
@@ -594,6 +574,10 @@ def step(
         table_angle=np.array([table_angle]),
         state=state,
         lookahead=lookahead,
+        table_sigma=np.array([table_sigma]),
+        amplitude_effort=np.array([amplitude_effort]),
+        quadrature_effort=np.array([quadrature_effort]),
+        stationary=np.array([stationary]),
     )
     out = StepOutput(
         corrected_angle=float(run.corrected_angle[0]),

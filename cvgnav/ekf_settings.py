@@ -46,7 +46,7 @@ SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
     "effort_noise_per_s": (0.0, 1e3, False),
     "mean_decay_prior_sigma_per_s": (0.0, 1e4, True),
     "mean_decay_walk_per_s_per_rt_h": (0.0, 1e2, False),
-    "actuator_gain_error_prior_sigma": (0.0, 0.5, False),
+    "effort_offset_prior_sigma_per_s": (0.0, 1e3, True),
     "frequency_mismatch_prior_sigma_hz": (0.0, 1e4, True),
     "frequency_mismatch_walk_hz_per_rt_h": (0.0, 1e2, False),
     "held_angle_prior_sigma_deg": (0.0, 1e6, True),
@@ -141,8 +141,10 @@ class EkfSettings:
         Use the rows marked ``stationary`` as relative angle references (state
         ``held_angle``). None: when the log marks any row stationary.
     estimate_actuator_gain_error : bool
-        Add g, the actuator gain error the efforts are scaled by (1 + g); it
-        is identifiable only where a reference shows (c, s) through the drift.
+        Let the amplitude effort's phasor differ from the drift's by (delta_c,
+        delta_s) = g (c, s) (states ``effort_offset_cos/sin``; g, the actuator
+        gain error the efforts are scaled by, is reported): linear, so the
+        EKF keeps the scale that only a reference shows unknown without one.
     effort_noise_per_s : float or None
         White noise of each logged effort, 1 sigma per sample (1/s for the
         amplitude effort, rad/s for the quadrature one). None: estimated from
@@ -151,14 +153,18 @@ class EkfSettings:
         Prior 1 sigma of the mean decay d = 2/tau about 0, 1/s (diffuse).
     mean_decay_walk_per_s_per_rt_h : float
         Random walk of d, (1/s)/sqrt(h) (temperature).
-    actuator_gain_error_prior_sigma : float
-        Prior 1 sigma of g (dimensionless).
+    effort_offset_prior_sigma_per_s : float
+        Prior 1 sigma of each of (delta_c, delta_s), 1/s (g times a damping
+        mismatch: 0.005 covers g = 0.05 on Delta(1/tau) = 0.1 1/s).
     frequency_mismatch_prior_sigma_hz : float
         Prior 1 sigma of each of (c_w, s_w) / 2 pi, Hz.
     frequency_mismatch_walk_hz_per_rt_h : float
         Random walk of (c_w, s_w) / 2 pi, Hz/sqrt(h).
     held_angle_prior_sigma_deg : float
         The held angle's 1 sigma at the first row of each stationary segment, deg (diffuse).
+    walks_from_efforts : bool
+        Raise the walks of (c, s), d and (c_w, s_w) to what the logged efforts
+        show (:func:`cvgnav.ekf_inputs.walks_from_efforts`: a temperature drift).
     """
 
     readout_noise_deg: float | None = None
@@ -191,10 +197,11 @@ class EkfSettings:
     effort_noise_per_s: float | None = None
     mean_decay_prior_sigma_per_s: float = 10.0
     mean_decay_walk_per_s_per_rt_h: float = 1e-4
-    actuator_gain_error_prior_sigma: float = 0.05
+    effort_offset_prior_sigma_per_s: float = 0.005
     frequency_mismatch_prior_sigma_hz: float = 1.0
     frequency_mismatch_walk_hz_per_rt_h: float = 1e-4
     held_angle_prior_sigma_deg: float = 360.0
+    walks_from_efforts: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.model, str) and self.model.strip()):

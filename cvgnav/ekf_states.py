@@ -36,8 +36,10 @@ name                       unit   meaning
 ``mean_decay``             1/s    d = 2/tau, the mean energy-decay rate the
                                   amplitude loop cancels (with the log's
                                   amplitude effort, :mod:`cvgnav.ekf_efforts`)
-``actuator_gain_error``    1      optional g: the efforts are logged as
-                                  (1 + g) times the rates they cancel
+``effort_offset_cos/sin``  1/s    optional (delta_c, delta_s): the amplitude
+                                  effort's phasor less the drift's, g (c, s)
+                                  for an actuator gain error g (the efforts
+                                  are logged as (1 + g) times what they cancel)
 ``frequency_mismatch_cos`` rad/s  c_w = Delta omega cos 2 theta_omega (with
 ``frequency_mismatch_sin`` rad/s  the quadrature effort); s_w likewise
 ``held_angle``             rad    the case angle of the current stationary
@@ -219,8 +221,10 @@ STATES: tuple[StateSpec, ...] = (
               prior_floor=1e-12),
     StateSpec("mean_decay", "1/s", "_per_s", 1.0, "mean_decay_prior_sigma_per_s", 1.0,
               "mean_decay_walk_per_s_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
-    StateSpec("actuator_gain_error", "1", "", 1.0, "actuator_gain_error_prior_sigma", 1.0, None, 1.0,
-              "estimate_actuator_gain_error", True, prior_floor=1e-12, automatic=True, requires="amplitude_effort"),
+    StateSpec("effort_offset_cos", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,
+              "estimate_actuator_gain_error", True, automatic=True, requires="amplitude_effort"),
+    StateSpec("effort_offset_sin", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,
+              "estimate_actuator_gain_error", True, automatic=True, requires="amplitude_effort"),
     StateSpec("frequency_mismatch_cos", "rad/s", "_hz", _HZ, _DW_PRIOR, _HZ, _DW_WALK, _HZ * PER_S_PER_RT_H,
               "quadrature_effort", True, automatic=True),
     StateSpec("frequency_mismatch_sin", "rad/s", "_hz", _HZ, _DW_PRIOR, _HZ, _DW_WALK, _HZ * PER_S_PER_RT_H,

@@ -47,6 +47,7 @@ import pandas as pd
 from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
+from cvgnav.ekf_inputs import walks_from_efforts
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
@@ -275,7 +276,7 @@ def correct_stream(
                 bar.update(len(chunk))
         for frame in run.take(None):
             writer.write(frame)
-        if run.reference == 0 and run.prior is None:
+        if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")
     if bar is not None:
         bar.close()
@@ -301,6 +302,7 @@ class _Stream:
         self.buffered_rows = self.buffered_reference = 0
         self.nis_sum = 0.0
         self.monitor = None
+        self.measurements = self.no_reference = False
 
     def start(self, log: TurntableLog, path: Path) -> None:
         """Assemble the filter on the first chunk (Bryan factor, calibration, readout noise)."""
@@ -313,14 +315,27 @@ class _Stream:
                 self.calibration, self.settings, has_reference=has_reference, inflation=self.inflation
             )
         self.k = k
+        inputs = ekf.filter_inputs(log, k)
+        settings = ekf.resolve_measurements(self.settings or EkfSettings(), inputs, prior_given=self.prior is not None)
+        settings = walks_from_efforts(settings, inputs)
         self.setup = ekf.assemble_filter(
             bryan_factor=k,
             theta_origin=float(log.pattern_angle(k)[0]),
-            settings=self.settings,
+            settings=settings,
             gyro_angle=log.gyro_angle,
             prior=self.prior,
             time=log.time,
+            efforts=(inputs.get("amplitude_effort"), inputs.get("quadrature_effort")),
         )
+        self.measurements = ekf.has_measurements(inputs)
+        if self.prior is None and self.measurements and not np.any(log.reference_mask):
+            if not has_reference_samples(path, columns=self.columns):
+                # no reference anywhere: the angle is relative to the first sample, as in the whole-log path
+                x0, P0 = self.setup.model.prior()
+                ia = self.setup.model.index("angle_error")
+                P0[ia, ia] = ekf.NO_REFERENCE_ANGLE_SIGMA**2
+                self.setup = dataclasses.replace(self.setup, state=ekf.initial_state(self.setup.model, x0, P0))
+                self.no_reference = True
         self.monitor = InnovationMonitor(
             noise_samples=len(log.frame) if self.setup.readout_noise_estimated else None,
             gate_probability=self.setup.settings.gate_probability,
@@ -346,7 +361,7 @@ class _Stream:
             return
         self.prefix = {key: np.concatenate([chunk[key] for chunk in self.buffer]) for key in self.buffer[0]}
         self.complete = log is None
-        if self.prior is None and model_selection.is_auto(self.setup.settings):
+        if self.prior is None and not self.no_reference and model_selection.is_auto(self.setup.settings):
             self.selection = model_selection.select_model(
                 self.prefix, self.setup.settings, self.setup.with_settings, complete=self.complete
             )
