@@ -240,7 +240,10 @@ def _full_run(run) -> FilterRun:
     if not isinstance(run, FilterRun):
         raise InputError(f"navigation outputs need a filter run (FilterRun or EkfCorrection), got {type(run).__name__}")
     if run.P is None or run.F is None or run.P_prior is None or run.x_prior is None:
-        raise InputError("navigation outputs need the filter's full run: run_filter(..., keep_full=True)")
+        raise InputError(
+            "navigation outputs need the filter's full run (priors and transitions): "
+            "run_filter(..., keep_full=True) with the compiled backend"
+        )
     return run
 
 

@@ -351,6 +351,16 @@ def test_bad_requests_are_one_clear_error():
     )
     with pytest.raises(InputError, match="keep_full=True"):
         angle_increments(lean, [0, 5])
+    python_run = ekf.run_filter(
+        run.model,
+        time=res.time,
+        gyro_angle=res.gyro_angle,
+        pattern_angle=res.measured_pattern_angle,
+        table_angle=res.table_angle,
+        backend="numpy",
+    )
+    with pytest.raises(InputError, match="compiled backend"):
+        bias_rate(python_run)  # its posterior covariances alone do not give the update factors
     with pytest.raises(InputError, match="strictly increasing"):
         error_covariance(run, [3, 3])
     with pytest.raises(InputError, match="lie in 0"):
