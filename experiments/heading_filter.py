@@ -287,7 +287,15 @@ def draw(sc: Scenario, one: dict, errors: dict, variances: dict, epochs: np.ndar
     colors = {"block": "C0", "corrected": "C3", "cvgnav alone": "0.5"}
     for name in reversed(METHODS):  # the block's on top
         e, v = one[name]
-        ax.plot(sc.time, e / DEG, color=colors[name], lw=0.8, label=f"{name}: error")
+        thin = name == "cvgnav alone"  # carries each sample's readout noise: drawn under the others
+        ax.plot(
+            sc.time,
+            e / DEG,
+            color=colors[name],
+            lw=0.5 if thin else 1.1,
+            alpha=0.6 if thin else 1.0,
+            label=f"{name}: error",
+        )
         ax.fill_between(sc.time, -np.sqrt(v) / DEG, np.sqrt(v) / DEG, color=colors[name], alpha=0.18, lw=0)
     for a, b in _runs(sc.stationary):
         ax.axvspan(sc.time[a], sc.time[b], color="g", alpha=0.08, lw=0)

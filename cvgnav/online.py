@@ -1,0 +1,374 @@
+"""The compiled online step: one sample through the whole-log kernel, in about a microsecond.
+
+:class:`OnlineFilter` keeps the filter's state (x, P and the kernel's carried
+scalars) and one-row input and output buffers, allocated once, and runs each
+sample through :func:`cvgnav.ekf_kernel.run_kernel` on length-1 views of
+them: the same compiled code as a whole-log :func:`cvgnav.ekf_run.run_filter`,
+so a sample-by-sample run gives the whole log's numbers (``tests/test_online.py``:
+to 1e-12; at a dropout, :func:`cvgnav.ekf_run.step`'s, the rate after the gap
+being unknown online).
+
+Why it is fast
+    :func:`cvgnav.ekf_run.step` builds arrays, a :class:`~cvgnav.ekf_run.FilterRun`
+    and a new :class:`~cvgnav.ekf_run.FilterState` per sample (31 us).
+    Here one small compiled function (:func:`_online_step`, generated from the
+    fields of the kernel's named tuples, so its packing is never written by
+    hand) takes the sample's scalars and the preallocated buffers, builds the
+    kernel's named tuples from views inside numba, calls the kernel natively
+    and writes the carried scalars back. Python calls it through the
+    compiled entry point of its one signature (numba's dispatcher would type
+    every argument at every call, several microseconds), so a sample costs the
+    call, one kernel row and the corrected angle.
+
+The first :class:`OnlineFilter` of a process compiles the step (a few
+seconds; numba cannot cache generated code); the kernel it calls is cached.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+
+import numpy as np
+from numba import njit
+
+from cvgnav import ekf_kernel
+from cvgnav.ekf_kernel import KernelCarry, KernelOutputs, allocate_outputs, run_kernel
+from cvgnav.ekf_measure import output_row
+from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+from cvgnav.ekf_run import FilterState, initial_state
+from cvgnav.errors import InputError
+
+__all__ = ["OnlineFilter"]
+
+SAMPLE_FIELDS = ("t", "theta", "gyro", "table", "table_variance", "amplitude_effort", "quadrature_effort", "stationary")
+"""The per-row inputs :meth:`OnlineFilter.step` knows, in the kernel's names (``ekf_kernel.KernelInputs``)."""
+
+_INPUTS = getattr(ekf_kernel, "KernelInputs", None)
+_PACKED = "inputs" in inspect.signature(run_kernel.py_func).parameters
+_ROW_FIELDS = _INPUTS._fields if _PACKED else ("t", "theta", "gyro", "table")
+if not set(_ROW_FIELDS) <= set(SAMPLE_FIELDS):  # pragma: no cover - a new kernel input: teach step() about it
+    raise ImportError(f"cvgnav.online does not know the kernel inputs {set(_ROW_FIELDS) - set(SAMPLE_FIELDS)}")
+
+
+_TIME = KernelCarry._fields.index("time")
+
+
+class _Layout:
+    """Where everything of one model's online step lives in its buffers (module notes).
+
+    ``work`` (float64, 1-D): the row's inputs, the scalar outputs, the carried
+    scalars and the kernel constants; ``rows`` (float64, (m, n)): the (1, n)
+    outputs, x, the process PSD and the output Jacobian's scratch, one row
+    each; ``cube`` (float64, (1, n, n)): P; ``flags`` (bool): the boolean
+    outputs; ``index`` (int64): the state index. The kernel's empty full-run
+    fields are zero-length slices of ``rows`` and ``cube``; any other shape
+    is a reshaped slice of ``work`` or ``flags``. Generated from the kernel's
+    named tuples for a model of dim n: slices are cheap in numba, reshapes
+    and arguments are not.
+    """
+
+    def __init__(self, model: EkfModel):
+        n = model.dim
+        self.dim = n
+        self.outputs = {}  # name -> (buffer, position, per-row shape, expression)
+        work_at, row_at, flag_at = len(_ROW_FIELDS), 0, 0
+        template = allocate_outputs(1, n, keep_full=False)
+        for name in KernelOutputs._fields:
+            value = getattr(template, name)
+            shape, size = value.shape, int(value.size)
+            if value.dtype.kind != "b" and shape in ((0, n), (0, n, n)):
+                expr = "rows[0:0]" if len(shape) == 2 else "cube[0:0]"
+                self.outputs[name] = (None, 0, shape, expr)
+            elif value.dtype.kind != "b" and shape == (1, n):
+                self.outputs[name] = ("rows", row_at, shape, f"rows[{row_at}:{row_at + 1}]")
+                row_at += 1
+            else:
+                buffer, at = ("flags", flag_at) if value.dtype.kind == "b" else ("work", work_at)
+                expr = f"{buffer}[{at}:{at + size}]" + ("" if len(shape) == 1 else f".reshape({shape!r})")
+                self.outputs[name] = (buffer, at, shape, expr)
+                if buffer == "flags":
+                    flag_at += size
+                else:
+                    work_at += size
+        self.carried = work_at
+        self.const = self.carried + len(KernelCarry._fields)
+        self.const_kinds = [_kind(v) for v in model.kernel_constants()]
+        self.work_size = self.const + len(self.const_kinds)
+        self.x, self.psd, self.a = row_at, row_at + 1, row_at + 2
+        self.row_count = row_at + 3
+        self.flag_size = max(flag_at, 1)
+        self.index_kinds = [_kind(v) for v in model.state_index()]
+
+    @property
+    def key(self) -> tuple:
+        """What the generated code depends on."""
+        return (self.dim, tuple(self.const_kinds), tuple(self.index_kinds))
+
+
+def _kind(value) -> str:
+    return "b" if isinstance(value, bool | np.bool_) else "i" if isinstance(value, int | np.integer) else "f"
+
+
+def _cast(kind: str, expr: str) -> str:
+    return {"b": f"({expr} != 0.0)", "i": f"int({expr})", "f": expr}[kind]
+
+
+def _generate_step(layout: _Layout):
+    """The compiled one-sample step of a layout, generated from the kernel's named tuples (module notes)."""
+    L = layout
+    time_at = L.carried + _TIME
+    lines = [
+        "def _online_step(" + ", ".join(SAMPLE_FIELDS) + ", work, rows, cube, flags, index):",
+        "    if not (math.isfinite(t) and math.isfinite(theta) and math.isfinite(gyro)):",
+        "        return math.nan",
+        f"    if not math.isnan(work[{time_at}]) and not t > work[{time_at}]:",
+        "        return math.nan",
+    ]
+    lines += [f"    work[{k}] = {name}" for k, name in enumerate(_ROW_FIELDS)]
+    row = ", ".join(f"work[{k}:{k + 1}]" for k in range(len(_ROW_FIELDS)))
+    if _PACKED:
+        lines.append(f"    row = KernelInputs({row})")
+        row = "row"
+    const = ", ".join(_cast(kind, f"work[{L.const + k}]") for k, kind in enumerate(L.const_kinds))
+    index = ", ".join(_cast(kind, f"index[{k}]") for k, kind in enumerate(L.index_kinds))
+    outputs = ", ".join(expr for *_, expr in L.outputs.values())
+    carry = ", ".join(f"work[{L.carried + k}]" for k in range(len(KernelCarry._fields)))
+    lines += [
+        f"    const = KernelConstants({const})",
+        f"    ix = StateIndex({index})",
+        f"    x = rows[{L.x}]",
+        f"    out = KernelOutputs({outputs})",
+        f"    carry = KernelCarry({carry})",
+        f"    new = run_kernel({row}, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
+    ]
+    lines += [f"    work[{L.carried + k}] = new.{name}" for k, name in enumerate(KernelCarry._fields)]
+    lines += [f"    angle, b = output_row(x, gyro, theta, const, ix, rows[{L.a}])", "    return angle"]
+    namespace = {
+        "math": math,
+        "KernelCarry": KernelCarry,
+        "KernelOutputs": KernelOutputs,
+        "KernelInputs": _INPUTS,
+        "KernelConstants": KernelConstants,
+        "StateIndex": StateIndex,
+        "run_kernel": run_kernel,
+        "output_row": output_row,
+    }
+    exec(compile("\n".join(lines), "<cvgnav.online._online_step>", "exec"), namespace)  # noqa: S102
+    return njit(namespace["_online_step"])
+
+
+_COMPILED: dict[tuple, object] = {}  # layout key -> the compiled step
+
+
+class OnlineFilter:
+    """The filter one sample at a time, compiled, with the whole-log kernel's numbers (module notes).
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model (:meth:`cvgnav.ekf_model.EkfModel.from_settings`).
+    x0, P0 : ndarray, optional
+        Prior state (n,) and covariance (n, n), SI (:meth:`EkfModel.prior`); a
+        saved calibration enters here (:func:`cvgnav.calibration.filter_prior`).
+    state : FilterState, optional
+        Continue from here instead (the end of a :func:`cvgnav.ekf_run.run_filter` pass);
+        not with ``x0``/``P0``.
+
+    Attributes
+    ----------
+    model : EkfModel
+        The model.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cvgnav.ekf_model import EkfModel, EkfSettings
+    >>> from cvgnav.online import OnlineFilter
+    >>> model = EkfModel.from_settings(EkfSettings(), bryan_factor=0.38, readout_noise=1e-3)
+    >>> kf = OnlineFilter(model)
+    >>> angle = kf.step(0.0, 0.1, -0.038, table_angle=0.1)
+    >>> round(angle, 9), bool(kf.updated)
+    (0.1, True)
+    """
+
+    def __init__(
+        self,
+        model: EkfModel,
+        x0: np.ndarray | None = None,
+        P0: np.ndarray | None = None,
+        *,
+        state: FilterState | None = None,
+    ):
+        if not isinstance(model, EkfModel):
+            raise InputError(f"OnlineFilter needs an EkfModel, got {type(model).__name__}")
+        if state is not None and (x0 is not None or P0 is not None):
+            raise InputError("give either a prior (x0, P0) or a state to continue from, not both")
+        state = state if state is not None else initial_state(model, x0, P0)
+        n = model.dim
+        if state.x.shape != (n,) or state.P.shape != (n, n):
+            raise InputError(f"the state has shapes {state.x.shape} and {state.P.shape}, the model ({n},)")
+        layout = _Layout(model)
+        if layout.key not in _COMPILED:
+            _COMPILED[layout.key] = _generate_step(layout)
+        self.model = model
+        self._layout = layout
+        work = np.zeros(layout.work_size)
+        work[layout.carried : layout.const] = [float(getattr(state, name)) for name in KernelCarry._fields]
+        work[layout.const :] = [float(v) for v in model.kernel_constants()]
+        rows = np.zeros((layout.row_count, n))
+        rows[layout.x] = state.x
+        rows[layout.psd] = model.process_psd()
+        cube = np.array(state.P, dtype=float).reshape(1, n, n)
+        self._work, self._rows, self._cube = work, rows, cube
+        self._flags = np.zeros(layout.flag_size, np.bool_)
+        index = np.array([int(v) for v in model.state_index()], np.int64)
+        self._buffers = (work, rows, cube, self._flags, index)
+        step = _COMPILED[layout.key]
+        if not step.signatures:  # compile on copies: the warm-up sample must leave this filter untouched
+            step(*(0.0,) * len(SAMPLE_FIELDS), *(np.copy(b) for b in self._buffers))
+        self._entry = step.overloads[step.signatures[0]].entry_point  # the hot path skips the dispatcher's typing
+        self._extras = _PACKED
+
+    # --- the hot path ------------------------------------------------------------------------
+    def step(
+        self,
+        time: float,
+        gyro_angle: float,
+        pattern_angle: float,
+        table_angle: float = math.nan,
+        *,
+        table_sigma: float = math.nan,
+        amplitude_effort: float = math.nan,
+        quadrature_effort: float = math.nan,
+        stationary: float = math.nan,
+    ) -> float:
+        """Filter one sample: predict to ``time``, update where a reference is given; the corrected angle.
+
+        Parameters
+        ----------
+        time : float
+            s, later than the previous sample's.
+        gyro_angle, pattern_angle : float
+            alpha_g and the measured pattern angle theta, rad, finite.
+        table_angle : float
+            alpha_T, rad; NaN: no reference.
+        table_sigma : float
+            This reference's own 1 sigma, rad (an external fix's); NaN: the model's table noise.
+        amplitude_effort, quadrature_effort : float
+            The loops' logged efforts, 1/s and rad/s; NaN: not logged.
+        stationary : float
+            1 where the case is known not to turn; NaN or 0: not known.
+
+        Returns
+        -------
+        float
+            The corrected angle, rad (:attr:`corrected_angle_sigma` its 1 sigma).
+        """
+        if self._extras:
+            variance = table_sigma * table_sigma
+            angle = self._entry(
+                time,
+                pattern_angle,
+                gyro_angle,
+                table_angle,
+                variance,
+                amplitude_effort,
+                quadrature_effort,
+                stationary,
+                *self._buffers,
+            )
+        else:
+            if not (math.isnan(table_sigma) and math.isnan(amplitude_effort) and math.isnan(quadrature_effort)) or (
+                not math.isnan(stationary)
+            ):
+                raise InputError("this kernel takes no per-row sigma, efforts or stationary flag")
+            angle = self._entry(time, pattern_angle, gyro_angle, table_angle, 0.0, 0.0, 0.0, 0.0, *self._buffers)
+        if angle != angle:  # NaN: a refused sample (state untouched) or a numerical failure
+            self._refuse(time, gyro_angle, pattern_angle)
+        return angle
+
+    def _refuse(self, time, gyro_angle, pattern_angle):
+        for name, value in (("time", time), ("gyro angle", gyro_angle), ("pattern angle", pattern_angle)):
+            if not math.isfinite(value):
+                raise InputError(f"{name} must be finite, got {value}")
+        last = float(self._work[self._layout.carried + _TIME])
+        if math.isnan(last) or time > last:
+            raise InputError("the corrected angle is not finite (a numerical failure of the filter)")
+        raise InputError(f"time must increase: {time} after {last}")
+
+    # --- what the last sample left ----------------------------------------------------------------
+    def _field(self, name: str) -> np.ndarray:
+        buffer, at, shape, _ = self._layout.outputs[name]
+        if buffer == "rows":
+            return self._rows[at]
+        array = self._work if buffer == "work" else self._flags
+        return array[at : at + int(np.prod(shape))].reshape(shape[1:])
+
+    @property
+    def x(self) -> np.ndarray:
+        """Posterior state after the last sample, SI, shape (n,) (a copy)."""
+        return self._rows[self._layout.x].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Its covariance, shape (n, n) (a copy)."""
+        return self._cube[0].copy()
+
+    @property
+    def corrected_angle_sigma(self) -> float:
+        """1 sigma of the last corrected angle, rad."""
+        return math.sqrt(float(self._field("corrected_angle_variance")))
+
+    @property
+    def innovation(self) -> float:
+        """The last sample's table innovation y, rad; NaN where not updated."""
+        return float(self._field("innovation"))
+
+    @property
+    def innovation_variance(self) -> float:
+        """Its variance S, rad^2; NaN where not updated."""
+        return float(self._field("innovation_variance"))
+
+    @property
+    def updated(self) -> bool:
+        """Whether the last sample's reference was used."""
+        return bool(self._field("updated"))
+
+    @property
+    def gated(self) -> bool:
+        """Whether the last sample's reference was rejected by the innovation gate."""
+        return bool(self._field("gated"))
+
+    @property
+    def lock_in(self) -> bool:
+        """The last sample's lock-in flag."""
+        return bool(self._field("lock_in"))
+
+    def output(self, name: str) -> np.ndarray:
+        """Any of the kernel's outputs of the last sample, by its name (:class:`cvgnav.ekf_kernel.KernelOutputs`).
+
+        Parameters
+        ----------
+        name : str
+            A field of ``KernelOutputs`` filled per row (not the full-run fields).
+
+        Returns
+        -------
+        ndarray
+            Its row (a copy), shape () or the field's per-row shape.
+        """
+        if name not in self._per_row():
+            raise InputError(f"no per-row kernel output {name!r}; there are {', '.join(self._per_row())}")
+        return self._field(name).copy()
+
+    def _per_row(self):
+        return [name for name, (_, _, shape, _) in self._layout.outputs.items() if shape[0]]
+
+    def state(self) -> FilterState:
+        """The filter's state after the last sample (to continue with :func:`cvgnav.ekf_run.run_filter`)."""
+        L = self._layout
+        carried = self._work[L.carried : L.const]
+        return FilterState(
+            x=self.x, P=self.P, **{name: float(v) for name, v in zip(KernelCarry._fields, carried, strict=True)}
+        )
