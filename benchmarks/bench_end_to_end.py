@@ -1,0 +1,167 @@
+"""End to end on 1-hour and 24-hour logs: `cvgnav correct` against the pyarrow floor and filterpy (issue 13).
+
+Every figure is a ratio measured in this run (the machine is shared: absolute times move, ratios less).
+
+.venv/bin/python benchmarks/bench_end_to_end.py [--hours 1,24] [--rate 500] [--workdir DIR]
+    [--plain-max-hours 2] [--skip-smooth] [--skip-lsq] [--chunk-rows 200000]
+
+For each log length (a Parquet log simulated chunk by chunk by `cvgnav simulate` when missing):
+
+- the floor: pyarrow alone reading the three input columns and writing time, corrected angle and sigma,
+  batch by batch (``bench_io.FLOOR``);
+- `cvgnav correct --method ekf` (plain, up to --plain-max-hours) and with `--stream`;
+- the streamed smoother (``cvgnav.smoother_stream.smooth_log``, lean columns) and the streamed lsq
+  (``cvgnav.lsq_stream.correct_path``);
+- each as a whole process: wall time and peak RSS (``ru_maxrss`` of the child, from ``wait4``), and a check that
+  every value written is finite (NaN only where the method leaves it: innovations, residuals off reference);
+- filterpy's EKF in this process on a 20 000-sample slice of the log: samples/s, and correct's ratio to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_io import FLOOR, run_measured  # noqa: E402
+
+ABSENT = ("normalized_innovation", "residual_deg")
+
+SMOOTH = """
+import sys
+from cvgnav import ekf
+from cvgnav.logio import peek_log
+from cvgnav.smoother_stream import smooth_log
+log = peek_log(sys.argv[1], rows=int(sys.argv[3]))
+k = log.bryan_factor()
+setup = ekf.assemble_filter(bryan_factor=k, theta_origin=float(log.pattern_angle(k)[0]),
+                            settings=ekf.EkfSettings(model="base"), gyro_angle=log.gyro_angle, time=log.time)
+done = smooth_log(sys.argv[1], sys.argv[2], model=setup.model, state=setup.state, chunk_rows=int(sys.argv[3]),
+                  force=True)
+print(done.samples)
+"""
+
+LSQ = """
+import sys
+from cvgnav.logio import peek_log
+from cvgnav.lsq_stream import correct_path
+k = peek_log(sys.argv[1], rows=1).bryan_factor()
+result = correct_path(sys.argv[1], sys.argv[2], bryan_factor=k, chunk_rows=int(sys.argv[3]), force=True)
+print(result.samples)
+"""
+
+
+def finite_check(path: Path) -> str:
+    """'all finite' or the first column with a non-finite value (columns that may be NaN by design aside)."""
+    parquet = pq.ParquetFile(path, pre_buffer=False)
+    for name in parquet.schema_arrow.names:
+        if name in ABSENT:
+            continue
+        for batch in parquet.iter_batches(batch_size=1_000_000, columns=[name]):
+            values = batch.column(0).to_numpy(zero_copy_only=False)
+            if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+                return f"NOT FINITE: {name}"
+    return "all finite"
+
+
+def log_for(folder: Path, hours: float, rate: float) -> Path:
+    log = folder / f"log_{hours:g}h.parquet"
+    if not log.exists():
+        t0 = time.perf_counter()
+        argv = [sys.executable, "-m", "cvgnav.cli", "simulate", "--duration", f"{hours * 3600:g}"]
+        argv += ["--sample-rate", f"{rate:g}", "--seed", "3", "--out", str(log), "--force"]
+        subprocess.run(argv, check=True, capture_output=True)
+        print(f"   (simulated {log.name} in {time.perf_counter() - t0:.0f} s)")
+    return log
+
+
+def filterpy_rate(log: Path) -> float:
+    from cvgnav import ekf
+    from cvgnav.params import SEED_GYRO
+    from cvgnav.units import DEG
+
+    frame = next(pq.ParquetFile(log, pre_buffer=False).iter_batches(batch_size=20_000)).to_pandas()
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
+    )
+    inputs = dict(
+        time=frame["time_s"].to_numpy(),
+        gyro_angle=frame["gyro_angle_deg"].to_numpy() * DEG,
+        pattern_angle=frame["pattern_angle_deg"].to_numpy() * DEG,
+        table_angle=frame["table_angle_deg"].to_numpy() * DEG,
+    )
+    ekf.run_filter(model, backend="filterpy", **{key: v[:100] for key, v in inputs.items()})  # imports, untimed
+    t0 = time.perf_counter()
+    ekf.run_filter(model, backend="filterpy", **inputs)
+    return len(frame) / (time.perf_counter() - t0)
+
+
+def report(label: str, wall: float, rss: float, samples: int, floor: float, filterpy: float, out: Path) -> None:
+    print(f"   {label:34s} {wall:7.1f} s {rss:7.0f} MB peak  {samples / wall / 1e6:5.2f} M samples/s", end="")
+    print(f"  x{wall / floor:5.1f} floor  x{samples / wall / filterpy:6.1f} filterpy  {finite_check(out)}")
+
+
+def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, filterpy: float) -> None:
+    log = log_for(folder, hours, rate)
+    samples = pq.ParquetFile(log).metadata.num_rows
+    rows = str(args.chunk_rows)
+    print(f"{log.name}: {samples} samples")
+    floor, floor_rss, inner = run_measured(
+        [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), "floor.parquet"], folder
+    )
+    label = "pyarrow floor (3 columns in, 3 out)"
+    print(f"   {label:34s} {floor:7.1f} s {floor_rss:7.0f} MB peak  ({float(inner):.1f} s inside)")
+    correct = [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(log)]
+    runs = [("correct --method ekf --stream", ["--stream", "--chunk-rows", rows], "stream")]
+    if hours <= args.plain_max_hours:
+        runs.insert(0, ("correct --method ekf", [], "plain"))
+    for label, extra, name in runs:
+        out = folder / f"ekf_{name}_{hours:g}h.parquet"
+        wall, rss, _ = run_measured([*correct, "--out", str(out), "--summary", f"{name}.json", *extra], folder)
+        report(label, wall, rss, samples, floor, filterpy, out)
+    if not args.skip_smooth:
+        out = folder / f"smooth_{hours:g}h.parquet"
+        wall, rss, _ = run_measured([sys.executable, "-c", textwrap.dedent(SMOOTH), str(log), str(out), rows], folder)
+        report("smoother_stream.smooth_log", wall, rss, samples, floor, filterpy, out)
+    if not args.skip_lsq:
+        out = folder / f"lsq_{hours:g}h.parquet"
+        wall, rss, _ = run_measured([sys.executable, "-c", textwrap.dedent(LSQ), str(log), str(out), rows], folder)
+        report("lsq_stream.correct_path", wall, rss, samples, floor, filterpy, out)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", default="1,24", help="log lengths, h, comma-separated (default 1,24)")
+    parser.add_argument("--rate", type=float, default=500.0, help="sample rate, Hz (default 500)")
+    parser.add_argument("--workdir", type=Path, help="where the files go (default: a temporary folder)")
+    parser.add_argument("--plain-max-hours", type=float, default=2.0, help="plain correct up to this length")
+    parser.add_argument("--chunk-rows", type=int, default=200_000, help="rows per chunk of the streamed runs")
+    parser.add_argument("--skip-smooth", action="store_true", help="no streamed smoother")
+    parser.add_argument("--skip-lsq", action="store_true", help="no streamed lsq")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench_end_to_end-") as tmp:
+        folder = args.workdir or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        warm = log_for(folder, 10 / 3600, args.rate)
+        for argv in (
+            [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(warm)],
+            [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(warm), "--stream"],
+        ):  # untimed: fills numba's cache, so the timed runs load it as a user's do
+            run_measured([*argv, "--out", "w.parquet", "--summary", "w.json"], folder)
+        run_measured([sys.executable, "-c", textwrap.dedent(SMOOTH), str(warm), "ws.parquet", "2000"], folder)
+        filterpy = filterpy_rate(warm)
+        print(f"filterpy EKF in this process: {filterpy / 1e3:.1f} k samples/s")
+        for hours in (float(h) for h in args.hours.split(",")):
+            bench(folder, hours, args.rate, args, filterpy)
+
+
+if __name__ == "__main__":
+    main()
