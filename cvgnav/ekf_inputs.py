@@ -254,12 +254,11 @@ def check_optional_inputs(inputs: KernelInputs) -> None:
     Parameters
     ----------
     inputs : KernelInputs
-        :func:`cvgnav.ekf_kernel.kernel_inputs`: NaN = absent; a row's own
-        reference variance must be finite and >= 0, the efforts finite,
-        the stationary flag 0 or 1.
+        :func:`cvgnav.ekf_kernel.kernel_inputs` (which checks the rows' own
+        reference sigma): NaN = absent; the efforts finite and below 1e6, the
+        stationary flag 0 or 1.
     """
     checks = (
-        ("table_sigma_deg", inputs.table_variance, lambda a: (a >= 0) & (a < (90 * DEG) ** 2)),
         ("amplitude_control_per_s", inputs.amplitude_effort, lambda a: np.abs(a) < 1e6),
         ("quadrature_control_per_s", inputs.quadrature_effort, lambda a: np.abs(a) < 1e6),
         ("stationary", inputs.stationary, lambda a: (a == 0) | (a == 1)),
@@ -269,5 +268,4 @@ def check_optional_inputs(inputs: KernelInputs) -> None:
         bad = given & ~ok(np.where(given, values, 0.0))
         if np.any(bad):
             row = int(np.argmax(bad))
-            shown = math.sqrt(values[row]) / DEG if name == "table_sigma_deg" and values[row] >= 0 else values[row]
-            raise InputError(f"filter input {name} out of range at row {row + 1}: {shown!r}")
+            raise InputError(f"filter input {name} out of range at row {row + 1}: {values[row]!r}")

@@ -149,7 +149,7 @@ def kernel_inputs(
     gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
         alpha_g, theta and alpha_T, rad (alpha_T NaN without reference).
     table_sigma : ndarray, shape (N,), optional
-        The reference's own 1 sigma per row, rad (NaN: the model's ``table_noise``).
+        The reference's own 1 sigma per row, rad, in [0, 90 deg] (NaN: the model's ``table_noise``).
     amplitude_effort, quadrature_effort : ndarray, shape (N,), optional
         The loops' logged efforts, 1/s and rad/s (NaN where not logged).
     stationary : ndarray, shape (N,), optional
@@ -169,7 +169,13 @@ def kernel_inputs(
         a = np.ascontiguousarray(values, dtype=float)
         if a.shape != (n,):
             raise InputError(f"every filter input must have shape ({n},), got {a.shape}")
-        return a * a if square else a
+        if not square:
+            return a
+        bad = ~np.isnan(a) & ~((a >= 0) & (a <= 90 * math.pi / 180))  # a sigma in [0, 90 deg]
+        if np.any(bad):
+            row = int(np.argmax(bad))
+            raise InputError(f"filter input table_sigma_deg out of range at row {row + 1}: {np.degrees(a[row])!r}")
+        return a * a
 
     return KernelInputs(
         t=t,
