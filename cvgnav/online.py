@@ -26,14 +26,12 @@ seconds; numba cannot cache generated code); the kernel it calls is cached.
 
 from __future__ import annotations
 
-import inspect
 import math
 
 import numpy as np
 from numba import njit
 
-from cvgnav import ekf_kernel
-from cvgnav.ekf_kernel import KernelCarry, KernelOutputs, allocate_outputs, run_kernel
+from cvgnav.ekf_kernel import KernelCarry, KernelInputs, KernelOutputs, allocate_outputs, run_kernel
 from cvgnav.ekf_measure import output_row
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
 from cvgnav.ekf_run import FilterState, initial_state
@@ -44,11 +42,9 @@ __all__ = ["OnlineFilter"]
 SAMPLE_FIELDS = ("t", "theta", "gyro", "table", "table_variance", "amplitude_effort", "quadrature_effort", "stationary")
 """The per-row inputs :meth:`OnlineFilter.step` knows, in the kernel's names (``ekf_kernel.KernelInputs``)."""
 
-_INPUTS = getattr(ekf_kernel, "KernelInputs", None)
-_PACKED = "inputs" in inspect.signature(run_kernel.py_func).parameters
-_ROW_FIELDS = _INPUTS._fields if _PACKED else ("t", "theta", "gyro", "table")
-if not set(_ROW_FIELDS) <= set(SAMPLE_FIELDS):  # pragma: no cover - a new kernel input: teach step() about it
-    raise ImportError(f"cvgnav.online does not know the kernel inputs {set(_ROW_FIELDS) - set(SAMPLE_FIELDS)}")
+_ROW_FIELDS = KernelInputs._fields
+if set(_ROW_FIELDS) != set(SAMPLE_FIELDS):  # pragma: no cover - a new kernel input: teach step() about it
+    raise ImportError(f"cvgnav.online does not know the kernel inputs {set(_ROW_FIELDS) ^ set(SAMPLE_FIELDS)}")
 
 
 _TIME = KernelCarry._fields.index("time")
@@ -127,9 +123,7 @@ def _generate_step(layout: _Layout):
     ]
     lines += [f"    work[{k}] = {name}" for k, name in enumerate(_ROW_FIELDS)]
     row = ", ".join(f"work[{k}:{k + 1}]" for k in range(len(_ROW_FIELDS)))
-    if _PACKED:
-        lines.append(f"    row = KernelInputs({row})")
-        row = "row"
+    lines.append(f"    row = KernelInputs({row})")
     const = ", ".join(_cast(kind, f"work[{L.const + k}]") for k, kind in enumerate(L.const_kinds))
     index = ", ".join(_cast(kind, f"index[{k}]") for k, kind in enumerate(L.index_kinds))
     outputs = ", ".join(expr for *_, expr in L.outputs.values())
@@ -140,7 +134,7 @@ def _generate_step(layout: _Layout):
         f"    x = rows[{L.x}]",
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
-        f"    new = run_kernel({row}, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
+        f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
     ]
     lines += [f"    work[{L.carried + k}] = new.{name}" for k, name in enumerate(KernelCarry._fields)]
     lines += [f"    angle, b = output_row(x, gyro, theta, const, ix, rows[{L.a}])", "    return angle"]
@@ -148,7 +142,7 @@ def _generate_step(layout: _Layout):
         "math": math,
         "KernelCarry": KernelCarry,
         "KernelOutputs": KernelOutputs,
-        "KernelInputs": _INPUTS,
+        "KernelInputs": KernelInputs,
         "KernelConstants": KernelConstants,
         "StateIndex": StateIndex,
         "run_kernel": run_kernel,
@@ -228,7 +222,6 @@ class OnlineFilter:
         if not step.signatures:  # compile on copies: the warm-up sample must leave this filter untouched
             step(*(0.0,) * len(SAMPLE_FIELDS), *(np.copy(b) for b in self._buffers))
         self._entry = step.overloads[step.signatures[0]].entry_point  # the hot path skips the dispatcher's typing
-        self._extras = _PACKED
 
     # --- the hot path ------------------------------------------------------------------------
     def step(
@@ -265,25 +258,17 @@ class OnlineFilter:
         float
             The corrected angle, rad (:attr:`corrected_angle_sigma` its 1 sigma).
         """
-        if self._extras:
-            variance = table_sigma * table_sigma
-            angle = self._entry(
-                time,
-                pattern_angle,
-                gyro_angle,
-                table_angle,
-                variance,
-                amplitude_effort,
-                quadrature_effort,
-                stationary,
-                *self._buffers,
-            )
-        else:
-            if not (math.isnan(table_sigma) and math.isnan(amplitude_effort) and math.isnan(quadrature_effort)) or (
-                not math.isnan(stationary)
-            ):
-                raise InputError("this kernel takes no per-row sigma, efforts or stationary flag")
-            angle = self._entry(time, pattern_angle, gyro_angle, table_angle, 0.0, 0.0, 0.0, 0.0, *self._buffers)
+        angle = self._entry(
+            time,
+            pattern_angle,
+            gyro_angle,
+            table_angle,
+            table_sigma * table_sigma,
+            amplitude_effort,
+            quadrature_effort,
+            stationary,
+            *self._buffers,
+        )
         if angle != angle:  # NaN: a refused sample (state untouched) or a numerical failure
             self._refuse(time, gyro_angle, pattern_angle)
         return angle

@@ -51,6 +51,8 @@ from cvgnav.units import DEG, DEG_PER_H
 ZERO_RATE_SIGMA = 1e-5
 """1 sigma of a zero-rate update, rad/s (the vehicle is stopped: omega = 0, exactly in the truth)."""
 METHODS = ("block", "corrected", "cvgnav alone")
+PARAMETERS = ("damping_mismatch_cos", "damping_mismatch_sin", "drift")
+"""The gyro's states a turntable calibration gives before the drive."""
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,8 @@ def make_scenario(seed: int, *, duration: float, sample_rate: float, fix_interva
     stationary = np.zeros(t.size, bool)
     for a, b in stops:
         stationary |= (t >= a) & (t <= b)
-    truth = true_states(sim, gyro_model(fix_sigma))[0, 1:4]
+    model = gyro_model(fix_sigma)
+    truth = true_states(sim, model)[0, [model.index(name) for name in PARAMETERS]]
     return Scenario(t, sim.gyro_angle, sim.measured_pattern_angle, heading, fix, fix_sigma, stationary, truth)
 
 
@@ -125,16 +128,21 @@ def calibration_prior(
     """
     x0, P0 = model.prior()
     if sigma_cs > 0:
+        at = [model.index(name) for name in PARAMETERS]
         sig = np.array([sigma_cs, sigma_cs, sigma_drift])
-        x0[1:4] = sc.parameters + rng.normal(0.0, sig)
-        P0[1:4, 1:4] = np.diag(sig**2)
+        x0[at] = sc.parameters + rng.normal(0.0, sig)
+        P0[np.ix_(at, at)] = np.diag(sig**2)
     return x0, P0
 
 
-def gyro_model(fix_sigma: float) -> EkfModel:
-    """The filter's model of the gyro: the seed gyro's k and readout noise, the fixes' sigma as table noise."""
+def gyro_model(fix_sigma: float, *, stops: bool = False) -> EkfModel:
+    """The filter's model of the gyro: the seed gyro's k and readout noise, the fixes' sigma as table noise.
+
+    ``stops``: cvgnav's own stationary updates (state ``held_angle``); the block leaves the stops to the
+    heading filter.
+    """
     return EkfModel.from_settings(
-        EkfSettings(table_noise_deg=fix_sigma / DEG),
+        EkfSettings(table_noise_deg=fix_sigma / DEG, stationary_updates=stops),
         bryan_factor=SEED_GYRO.bryan_factor,
         readout_noise=SEED_GYRO.readout_noise,
     )
@@ -188,7 +196,11 @@ def block_heading_filter(
 def cvgnav_corrected(
     sc: Scenario, model: EkfModel, prior: tuple[np.ndarray, np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The cvgnav filter with the fixes as its table reference: the corrected angle and its variance."""
+    """The cvgnav filter with the fixes as its table reference: the corrected angle and its variance.
+
+    With a model that has the held angle (:func:`gyro_model` with ``stops``) the stops are its stationary rows.
+    """
+    stops = sc.stationary.astype(float) if model.index("held_angle") >= 0 else None
     run = run_filter(
         model,
         time=sc.time,
@@ -196,6 +208,7 @@ def cvgnav_corrected(
         pattern_angle=sc.pattern_angle,
         table_angle=sc.fix,
         state=initial_state(model, *prior),
+        stationary=stops,
     )
     return run.corrected_angle, run.corrected_angle_variance
 
@@ -230,17 +243,15 @@ def run_seed(seed: int, args: argparse.Namespace) -> tuple[Scenario, dict[str, t
         fix_interval=args.fix_interval,
         fix_sigma=args.fix_sigma_deg * DEG,
     )
-    model = gyro_model(sc.fix_sigma)
-    prior = calibration_prior(
-        sc,
-        model,
-        sigma_cs=args.calibration_sigma_per_s,
-        sigma_drift=args.calibration_drift_sigma_deg_h * DEG_PER_H,
-        rng=np.random.default_rng([seed, 1]),
-    )
-    corrected, cvar = cvgnav_corrected(sc, model, prior)
+    model, cvgnav = gyro_model(sc.fix_sigma), gyro_model(sc.fix_sigma, stops=not args.cvgnav_without_stops)
+    priors = []
+    for m in (model, cvgnav):  # the same calibration for both
+        calibration = dict(sigma_cs=args.calibration_sigma_per_s, sigma_drift=args.calibration_drift_sigma_deg_h)
+        calibration["sigma_drift"] *= DEG_PER_H
+        priors.append(calibration_prior(sc, m, **calibration, rng=np.random.default_rng([seed, 1])))
+    corrected, cvar = cvgnav_corrected(sc, cvgnav, priors[1])
     out = {
-        "block": block_heading_filter(sc, model, prior, args.accel_psd),
+        "block": block_heading_filter(sc, model, priors[0], args.accel_psd),
         "corrected": corrected_heading_filter(sc, corrected, cvar, args.accel_psd),
         "cvgnav alone": (corrected, cvar),
     }
@@ -363,6 +374,7 @@ def parser() -> argparse.ArgumentParser:
         help="1 sigma of the turntable calibration of (c, s) before the drive, 1/s; 0: no calibration",
     )
     p.add_argument("--calibration-drift-sigma-deg-h", type=float, default=5.0, help="its drift's 1 sigma, deg/h")
+    p.add_argument("--cvgnav-without-stops", action="store_true", help="cvgnav's own filter does not see the stops")
     p.add_argument("--epoch-spacing", type=float, default=0.5, help="s between evaluated epochs")
     p.add_argument("--out", type=Path, default=Path("out/heading"))
     return p

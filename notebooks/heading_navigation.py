@@ -26,12 +26,15 @@
 #
 # * **block**: the state is [ψ, ω] plus `cvgnav.nav_block.GyroBlock`; the indicated angle is a
 #   measurement of ψ + the gyro's error, with the readout noise (white) as R; the fixes measure ψ.
-# * **corrected**: cvgnav corrects the gyro (the fixes as its reference) and the heading filter takes
-#   the corrected angle as a heading measurement with its marginal σ, every sample.
+# * **corrected**: cvgnav corrects the gyro (the fixes as its reference, with their σ; the stops as its
+#   stationary rows) and the heading filter takes the corrected angle as a heading measurement with its
+#   marginal σ, every sample.
 #
-# The corrected angle's error is mostly the filter's slowly varying estimation error: it is not
-# white, and a filter that treats it as white becomes over-confident. The experiment behind this
-# notebook, with the long drives, is `experiments/heading_filter.py` (docs/heading_filter.md).
+# Both see the same information, and their heading errors come out alike. Their σ do not: the
+# corrected angle's error is mostly the gyro filter's slowly varying estimation error, not white,
+# and a filter that treats it as white becomes over-confident. (cvgnav's corrected angle with its σ,
+# taken as the heading sample by sample, is honest: the row "cvgnav alone".) The experiment behind
+# this notebook, with the long drives, is `experiments/heading_filter.py` (docs/heading_filter.md).
 
 # %%
 import inspect

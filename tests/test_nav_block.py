@@ -168,7 +168,7 @@ def test_heading_notebook_tells_the_truth(tmp_path, monkeypatch):
     assert 0.6 < block.inside_1sigma < 0.76
     # fed as a white heading measurement, the corrected angle makes the heading filter over-confident
     assert corrected.mean_nees > 3 * high and corrected.epochs_in_band < 0.2 and corrected.inside_1sigma < 0.6
-    # the block uses the stops to learn the gyro: a smaller heading error than either
-    assert block.heading_rms_deg < 0.85 * min(corrected.heading_rms_deg, alone.heading_rms_deg)
+    # the same information (fixes and stops) in both: the block's heading is as accurate
+    assert block.heading_rms_deg <= 1.02 * min(corrected.heading_rms_deg, alone.heading_rms_deg)
     # the corrected angle by itself is honest sample by sample
     assert low <= alone.mean_nees <= high
