@@ -234,7 +234,7 @@ class EkfCorrection:
         return corrected_output(self.run, self.smoothed)[1]
 
     def to_frame(self) -> pd.DataFrame:
-        """Output table: time_s, corrected angle and sigma (deg), states and 1 sigma, innovations, lock-in.
+        """Output table: time_s, corrected angle and sigma (deg), states and 1 sigma, innovations, bias rate, lock-in.
 
         Returns
         -------
@@ -253,6 +253,9 @@ class EkfCorrection:
             data[spec.column] = x[:, j] / spec.scale
             data[spec.sigma_column] = sd[:, j] / spec.scale
         data["normalized_innovation"] = self.run.normalized_innovation
+        # DESIGN 5.2: the filter pass's bias rate (causal, also with the smoother; cvgnav.navigation for more)
+        data["bias_rate_deg_s"] = self.run.bias_rate / DEG
+        data["bias_rate_sigma_deg_s"] = np.sqrt(self.run.bias_rate_variance) / DEG
         data["lock_in"] = self.run.lock_in
         data["gated"] = self.run.gated
         return pd.DataFrame(data)

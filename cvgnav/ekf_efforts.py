@@ -460,12 +460,15 @@ class ExtraMeasurements:
         Gated runs of :data:`EXTRA_MEASUREMENTS`.
     previous : float
         1.0 when the last row was stationary.
+    gain : ndarray or None
+        The Kalman gain of the last update (n,).
     """
 
     def __init__(self, model: EkfModel, state: FilterState) -> None:
         self.model = model
         self.runs = [state.amplitude_gate_run, state.quadrature_gate_run, state.stationary_gate_run]
         self.previous = float(state.stationary_previous)
+        self.gain = None
         self._held = model.index("held_angle")
         self._present = (model.index("mean_decay") >= 0, model.index("frequency_mismatch_cos") >= 0, self._held >= 0)
 
@@ -581,5 +584,6 @@ class ExtraMeasurements:
         if gated:
             return x, P, math.nan, math.nan, True
         K = P @ H / S
+        self.gain = K
         IKH = np.eye(x.shape[0]) - np.outer(K, H)
         return x + K * y, IKH @ P @ IKH.T + R * np.outer(K, K), y, S, False

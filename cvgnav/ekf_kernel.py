@@ -56,6 +56,7 @@ from cvgnav.ekf_process import (
     transition_noise,
 )
 from cvgnav.errors import InputError
+from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
 
 __all__ = [
     "KernelInputs",
@@ -361,7 +362,10 @@ def run_kernel(
     segment's first row is part of the transition), the efforts
     (:func:`cvgnav.ekf_efforts.effort_updates`), then the one update that
     holds the row's readout noise (the table comparison with R = sigma_r^2 +
-    sigma_T,i^2, else a stationary row's), then the outputs.
+    sigma_T,i^2, else a stationary row's), then the outputs: the corrected
+    angle's variance and the bias rate with its variance
+    (:func:`cvgnav.navigation_kernel.bias_rate_row`, plus the readout noise
+    that row's update shares with theta, :func:`~cvgnav.navigation_kernel.bias_rate_readout_cross`).
     """
     t, theta, gyro, table = inputs.t, inputs.theta, inputs.gyro, inputs.table
     table_var, stationary = inputs.table_variance, inputs.stationary
@@ -379,6 +383,8 @@ def run_kernel(
     HP = np.empty(n)
     u = np.empty(n)
     runs = np.empty(3)
+    g_rate = np.empty(n)
+    theta_var = const.theta_noise * const.theta_noise
     R_default = const.measurement_variance
     readout = const.readout_variance
     window = const.lock_in_window
@@ -552,8 +558,13 @@ def run_kernel(
                 out_var[i] = _readout_cross_variance(P, a_out, b_out, H, R, readout)
             else:
                 out_var[i] = output_row_variance(P, a_out, b_out, H, False, const)
-        out.bias_rate[i] = np.nan
-        out.bias_rate_variance[i] = np.nan
+        # the bias rate (cvgnav.navigation_kernel), with the readout noise the row's v_r update shares with theta
+        rate, rate_var = bias_rate_row_into(x, P, theta[i], theta_var, const, ix, g_rate)
+        if updated[i] or still_updated:  # K is that update's gain (the efforts' came before it)
+            _, rate_theta = bias_rate_gradient(x, theta[i], const, ix, g_rate)
+            rate_var = max(rate_var + bias_rate_readout_cross(g_rate, rate_theta, K, const), 0.0)
+        out.bias_rate[i] = rate
+        out.bias_rate_variance[i] = rate_var
         if store_full:
             for a in range(n):
                 for b in range(n):

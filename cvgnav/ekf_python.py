@@ -19,9 +19,10 @@ from cvgnav.ekf_bridge import advance_rate_anchors, is_dropout, rate_after_gap, 
 from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, ExtraMeasurements
 from cvgnav.ekf_kernel import KernelInputs, predict
 from cvgnav.ekf_lock_in import LockInMonitor
-from cvgnav.ekf_measure import innovation, innovation_gate, output_moments, update
+from cvgnav.ekf_measure import innovation, innovation_gate, measurement, output_moments, update
 from cvgnav.ekf_model import EkfModel
 from cvgnav.ekf_run import ANCHOR_FIELDS, FilterRun, FilterState, input_fields, row_variances
+from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
 
 __all__ = ["run_python", "extras_runs"]
 
@@ -39,6 +40,17 @@ def extras_runs(state: FilterState) -> list[float]:
     list of float
     """
     return [state.amplitude_gate_run, state.quadrature_gate_run, state.stationary_gate_run]
+
+
+def _bias_rate(model: EkfModel, x: np.ndarray, P: np.ndarray, theta: float, gain: np.ndarray | None):
+    """The row's bias rate and its variance (:mod:`cvgnav.navigation_kernel`), the v_r update's share with theta."""
+    const, ix = model.kernel_constants(), model.state_index()
+    g = np.empty(model.dim)
+    rate, var = bias_rate_row_into(x, P, theta, const.theta_noise**2, const, ix, g)
+    if gain is not None:
+        _, rate_theta = bias_rate_gradient(x, theta, const, ix, g)
+        var = max(var + bias_rate_readout_cross(g, rate_theta, np.ascontiguousarray(gain, float), const), 0.0)
+    return rate, var
 
 
 def run_python(
@@ -76,6 +88,8 @@ def run_python(
     updated = np.zeros(N, dtype=bool)
     gated = np.zeros(N, dtype=bool)
     lock = np.zeros(N, dtype=bool)
+    rate = np.empty(N)
+    rate_var = np.empty(N)
     x, P = state.x.copy(), state.P.copy()
     R_rows = np.where(
         np.isnan(inputs.table_variance), model.measurement_variance, model.readout_noise**2 + inputs.table_variance
@@ -140,6 +154,7 @@ def run_python(
             y, S = innovation(x, P, z, model, **sample, measurement_variance=R_rows[i])
             gated[i], gate_run = innovation_gate(y, S, model.gate_threshold, gate_run, model.gate_max_consecutive)
             if not gated[i]:
+                gain = P @ measurement(model, x, **sample)[1] / S  # K, for the bias rate's readout share
                 x, P, innov[i], innov_var[i] = update(x, P, z, model, **sample, measurement_variance=R_rows[i])
                 updated[i] = True
         if extras.uses(2, inputs.stationary[i]) and not np.isfinite(table[i]):
@@ -147,8 +162,12 @@ def run_python(
                 extra[i, 2], extra_var[i, 2], extra_gated[i, 2] = kf.update_extra("stationary", gyro[i])
             else:
                 x, P, extra[i, 2], extra_var[i, 2], extra_gated[i, 2] = extras.update(2, x, P, gyro[i], theta[i])
+                gain = extras.gain
         if kf is not None:
             x, P = kf.x.copy(), kf.P.copy()
+            gain = kf.K[:, 0].copy()
+        used = updated[i] or np.isfinite(extra[i, 2])
+        rate[i], rate_var[i] = _bias_rate(model, x, P, theta[i], gain if used else None)
         lock[i] = monitor.flag(t[i], gyro[i], x)
         xs[i] = x
         Ps[i] = P
@@ -197,6 +216,6 @@ def run_python(
         extra_innovation=extra,
         extra_innovation_variance=extra_var,
         extra_gated=extra_gated,
-        bias_rate=np.full(N, np.nan),
-        bias_rate_variance=np.full(N, np.nan),
+        bias_rate=rate,
+        bias_rate_variance=rate_var,
     )

@@ -513,6 +513,9 @@ class StepOutput:
         NaN when the sample had no reference.
     lock_in : bool
         The lock-in flag.
+    bias_rate, bias_rate_sigma : float
+        The estimated rate error of the indicated angle and its 1 sigma, rad/s
+        (the true rate is the indicated rate minus it; :mod:`cvgnav.navigation_kernel`).
     """
 
     corrected_angle: float
@@ -522,6 +525,8 @@ class StepOutput:
     innovation: float
     innovation_variance: float
     lock_in: bool
+    bias_rate: float = math.nan
+    bias_rate_sigma: float = math.nan
 
 
 def step(
@@ -587,5 +592,7 @@ def step(
         innovation=float(run.innovation[0]),
         innovation_variance=float(run.innovation_variance[0]),
         lock_in=bool(run.lock_in[0]),
+        bias_rate=float(run.bias_rate[0]),
+        bias_rate_sigma=math.sqrt(float(run.bias_rate_variance[0])),
     )
     return run.final_state, out
