@@ -267,3 +267,22 @@ def test_switches_and_refusals():
         ekf.correct_log(TurntableLog(frame=frame))
     with pytest.raises(InputError, match="effort's noise is unknown"):
         ekf.EkfModel.from_settings(ekf.EkfSettings(amplitude_effort=True), bryan_factor=0.38, readout_noise=1e-3)
+
+
+def test_a_streamed_log_with_efforts_and_no_reference(tmp_path):
+    import pandas as pd
+
+    from cvgnav.stream import correct_stream
+
+    r = simulate(GYRO, SINE, duration=12.0, rng=np.random.default_rng(6), efforts=True, reference=NO_REFERENCE)
+    log = TurntableLog.from_simulation(r)
+    path, out = tmp_path / "run.csv", tmp_path / "out.csv"
+    log.frame.to_csv(path, index=False)
+    # the stream estimates the noises and the walks on its first chunk: give them to compare numbers
+    settings = ekf.EkfSettings(readout_noise_deg=GYRO.readout_noise / DEG, effort_noise_per_s=NOISE)
+    result = correct_stream(path, out, chunk_rows=2500, progress=False, settings=settings)
+    whole = ekf.correct_log(log, settings=settings)
+    streamed = pd.read_csv(out)
+    np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-9)
+    assert result.summary()["reference_samples"] == 0 and "mean_decay" in result.model.state_names
+    assert _rms_ratio(whole.corrected_angle, r) < 1.1
