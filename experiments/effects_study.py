@@ -32,7 +32,9 @@ Writes under ``--out``: ``cases.csv`` (one row per effect, magnitude and seed),
 ``effects.csv`` and ``effects.md`` (the aggregated table), ``thresholds.csv`` and
 ``thresholds.md`` (one row per effect) and ``effects.png`` (a panel per effect).
 Seeded: the same numbers on every run. ``--quick`` sweeps three magnitudes on
-one seed (about a minute); the full study, seven magnitudes on three seeds.
+one seed (about 20 s); the full study, seven magnitudes on three seeds.
+``--sensitivity`` adds the thresholds against the readout noise (x0.5, 1, 2)
+and the first reference window (10, 30, 90 s): ``sensitivity.csv``/``.md``/``.png``.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ class Scenario:
     duration: float = 120.0
     sample_rate: float = 200.0
     reference: ReferenceSegments = ReferenceSegments(((0.0, 30.0), (60.0, 70.0)))
+    noise_factor: float = 1.0  # the readout noise is the seed gyro's times this
 
     @property
     def scored_from(self) -> float:
@@ -163,7 +166,9 @@ def _groups(model: str | None) -> frozenset[str]:
     return frozenset(parse_model(model)) if model else frozenset()
 
 
-def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = SCENARIO) -> dict:
+def run_case(
+    effect: Effect, magnitude: float, seed: int, scenario: Scenario = SCENARIO, *, default_only: bool = False
+) -> dict:
     """Simulate one seeded log of ``effect`` at ``magnitude``, correct it by default and with the right model.
 
     Parameters
@@ -176,6 +181,8 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
         The log's seed.
     scenario : Scenario
         The run.
+    default_only : bool
+        Only the default correction (the four-state and explicit columns NaN).
 
     Returns
     -------
@@ -183,8 +190,9 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
         One row of ``cases.csv``.
     """
     case = effect.build(magnitude)
+    params = case.params.replace(readout_noise=case.params.readout_noise * scenario.noise_factor)
     res = simulate(
-        case.params, scenario.profile, duration=scenario.duration, sample_rate=scenario.sample_rate,
+        params, scenario.profile, duration=scenario.duration, sample_rate=scenario.sample_rate,
         reference=scenario.reference, controls=case.controls, temperature=case.temperature,
         rng=np.random.default_rng(seed),
     )  # fmt: skip
@@ -192,14 +200,14 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
     if case.drop_pattern_angle:
         log = TurntableLog(frame=log.frame.drop(columns="pattern_angle_deg"), params=log.params, settings=log.settings)
     scored = res.time > scenario.scored_from
-    floor = case.params.readout_noise
+    floor = params.readout_noise
 
     def score(settings: ekf.EkfSettings | None) -> tuple[float, dict]:
         corr = ekf.correct_log(log, bryan_factor=case.bryan_factor_given, settings=settings)
         err = corr.corrected_angle - res.case_angle
         return float(np.sqrt(np.mean(err[scored] ** 2)) / floor), corr.summary()
 
-    base_rms, base_summary = score(ekf.EkfSettings(model="base"))
+    base_rms, base_summary = (math.nan, {}) if default_only else score(ekf.EkfSettings(model="base"))
     rms, summary = score(None)
     chosen = summary["error_model_evidence"]["model"]
     row = {
@@ -208,7 +216,7 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
         "unit": effect.unit,
         "seed": seed,
         "base_rms_over_floor": base_rms,
-        "base_flagged": base_summary.get("consistent") is False,
+        "base_flagged": base_summary.get("consistent") is False if base_summary else math.nan,
         "default_rms_over_floor": rms,
         "auto_model": chosen,
         "auto_right": _groups(chosen) == _groups(effect.right_model) if effect.right_model else math.nan,
@@ -218,7 +226,7 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
         "explicit_rms_over_floor": math.nan,
         "explicit_flagged": math.nan,
     }
-    if effect.right_model is not None:
+    if effect.right_model is not None and not default_only:
         rms, summary = score(ekf.EkfSettings(model=effect.right_model))
         row["explicit_rms_over_floor"] = rms
         row["explicit_flagged"] = summary.get("consistent") is False
@@ -226,7 +234,12 @@ def run_case(effect: Effect, magnitude: float, seed: int, scenario: Scenario = S
 
 
 def run_study(
-    effects: tuple[Effect, ...] = EFFECTS, *, quick: bool = False, seeds: tuple[int, ...] | None = None
+    effects: tuple[Effect, ...] = EFFECTS,
+    *,
+    quick: bool = False,
+    seeds: tuple[int, ...] | None = None,
+    scenario: Scenario = SCENARIO,
+    default_only: bool = False,
 ) -> pd.DataFrame:
     """Every case of the study (``cases.csv``), zero magnitude first (the effect-free baseline).
 
@@ -238,6 +251,10 @@ def run_study(
         Three magnitudes, one seed (unless ``seeds`` says otherwise).
     seeds : tuple of int, optional
         The logs' seeds; default (0,) quick, else (0, 1, 2).
+    scenario : Scenario
+        The run.
+    default_only : bool
+        Only the default correction (:func:`run_case`).
 
     Returns
     -------
@@ -248,7 +265,7 @@ def run_study(
     rows = []
     for effect in effects:
         for magnitude in (0.0, *effect.sweep(quick)):
-            rows += [run_case(effect, magnitude, seed) for seed in seeds]
+            rows += [run_case(effect, magnitude, seed, scenario, default_only=default_only) for seed in seeds]
     return pd.DataFrame(rows)
 
 
@@ -335,6 +352,97 @@ def thresholds(table: pd.DataFrame) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
+
+
+NOISE_FACTORS = (0.5, 1.0, 2.0)
+"""Readout noise of the sensitivity study, times the seed gyro's (0.087 deg)."""
+FIRST_REFERENCES = (10.0, 30.0, 90.0)
+"""Lengths of the first reference window of the sensitivity study, s (then 100-110 s again)."""
+
+
+def sensitivity(
+    effects: tuple[Effect, ...] | None = None,
+    *,
+    seeds: tuple[int, ...] = (0, 1, 2),
+    noise_factors: tuple[float, ...] = NOISE_FACTORS,
+    first_references: tuple[float, ...] = FIRST_REFERENCES,
+) -> pd.DataFrame:
+    """The detection thresholds against the readout noise and the length of the first reference.
+
+    Parameters
+    ----------
+    effects : tuple of Effect, optional
+        Default: every effect that has a threshold (a state to choose, or none at all).
+    seeds : tuple of int
+        The logs' seeds.
+    noise_factors : tuple of float
+        Readout noise, times the seed gyro's.
+    first_references : tuple of float
+        First reference window, s; the table angle is logged again 100-110 s.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``effect, unit, noise_factor, first_reference_s, select_at, flag_at,
+        detected_at`` (:func:`thresholds`, from the default runs only).
+    """
+    effects = effects or tuple(e for e in EFFECTS if e.right_model != "base")
+    rows = []
+    for factor in noise_factors:
+        for first in first_references:
+            reference = ReferenceSegments(((0.0, first), (100.0, 110.0)))
+            scenario = Scenario(reference=reference, noise_factor=factor)
+            limits = thresholds(aggregate(run_study(effects, seeds=seeds, scenario=scenario, default_only=True)))
+            limits = limits[["effect", "unit", "select_at", "flag_at", "detected_at"]]
+            rows.append(limits.assign(noise_factor=factor, first_reference_s=first))
+    out = pd.concat(rows, ignore_index=True)
+    return out[["effect", "unit", "noise_factor", "first_reference_s", "select_at", "flag_at", "detected_at"]]
+
+
+def plot_sensitivity(table: pd.DataFrame, path: Path) -> None:
+    """One panel per effect: the detection threshold against the first reference's length, a line per noise.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        What :func:`sensitivity` returned.
+    path : Path
+        The PNG written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+
+    effects = [e for e in EFFECTS if (table["effect"] == e.name).any()]
+    cols = min(4, len(effects))
+    nrows = math.ceil(len(effects) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.0 * cols, 3.2 * nrows), squeeze=False)
+    for ax, effect in zip(axes.flat, effects, strict=False):
+        g = table[table["effect"] == effect.name]
+        top = max(effect.magnitudes)
+        for i, (factor, h) in enumerate(g.groupby("noise_factor")):
+            y = h["detected_at"].to_numpy(dtype=float)
+            x = h["first_reference_s"].to_numpy() * 1.06 ** (i - 1)  # apart, where thresholds coincide
+            ax.plot(x, y, "osD"[i % 3] + "-", color=f"C{i}", label=f"noise x{factor:g}")
+            never = ~np.isfinite(y)
+            ax.plot(x[never], np.full(never.sum(), top), "^", mfc="none", color=f"C{i}", ms=8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylim(min(effect.magnitudes) / 1.5, top * 1.5)
+        ax.set_title(f"{effect.name} (on the sweep's grid; hollow: none up to {top:g})", fontsize=8)
+        ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("first reference, s", fontsize=8)
+        ax.set_ylabel(f"detection threshold ({effect.unit})", fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(effects) :]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def format_table(frame: pd.DataFrame, *, markdown: bool = False) -> str:
@@ -438,6 +546,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="out/effects_study")
     parser.add_argument("--quick", action="store_true", help="three magnitudes, one seed")
     parser.add_argument(
+        "--sensitivity", action="store_true", help="also the thresholds against the noise and the first reference"
+    )
+    parser.add_argument(
         "--effects", help="comma-separated effect names (default all): " + ",".join(e.name for e in EFFECTS)
     )
     args = parser.parse_args(argv)
@@ -468,6 +579,16 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(format_table(limits))
     print(f"wrote {', '.join(str(out / n) for n in ('cases.csv', 'effects.csv', 'thresholds.csv', 'effects.png'))}")
+    if args.sensitivity:
+        table = sensitivity(
+            tuple(e for e in effects if e.right_model != "base"), seeds=(0,) if args.quick else (0, 1, 2)
+        )
+        table.to_csv(out / "sensitivity.csv", index=False)
+        (out / "sensitivity.md").write_text(format_table(table, markdown=True) + "\n", encoding="utf-8")
+        plot_sensitivity(table, out / "sensitivity.png")
+        print()
+        print(format_table(table))
+        print(f"wrote {out / 'sensitivity.csv'}, {out / 'sensitivity.png'}")
     return 0
 
 

@@ -1,5 +1,6 @@
 """The per-effect study (experiments/effects_study.py): its story holds on seeded cases, its table and figure."""
 
+import dataclasses
 import importlib.util
 import math
 import sys
@@ -78,3 +79,14 @@ def test_quick_run_writes_the_tables_and_the_figure(study, tmp_path, capsys):
     assert largest["default_rms_over_floor"] <= 1.1 < 2.0 < largest["base_rms_over_floor"]
     assert (tmp_path / "effects.png").stat().st_size > 10_000
     assert (tmp_path / "thresholds.md").read_text().startswith("| effect")
+
+
+def test_more_readout_noise_raises_the_detection_threshold(study, tmp_path):
+    harmonic4 = dataclasses.replace(effect(study, "harmonic4"), magnitudes=(6.69e-05, 1.73e-4, 4.48e-4, 1.16e-3))
+    table = study.sensitivity((harmonic4,), seeds=(0,), noise_factors=(0.5, 2.0), first_references=(30.0,))
+    table = table.set_index("noise_factor")
+    quiet, noisy = table.loc[0.5, "detected_at"], table.loc[2.0, "detected_at"]
+    assert math.isfinite(quiet) and math.isfinite(noisy)
+    assert quiet < noisy  # the 4-theta term must stand out of the noise to be chosen
+    study.plot_sensitivity(table.reset_index(), tmp_path / "sensitivity.png")
+    assert (tmp_path / "sensitivity.png").stat().st_size > 10_000
