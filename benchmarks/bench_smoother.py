@@ -82,19 +82,22 @@ def bench_in_process(log: Path, python_rows: int | None) -> None:
     kept = (run.x, run.P, run.x_prior, run.P_prior, run.F)
     N = run.x.shape[0]
     rts(*(a[:1000] for a in kept))  # compile (or load numba's cache) outside the timing
-    t0 = time.perf_counter()
-    compiled = rts(*kept)
-    all_rows = time.perf_counter() - t0
     m = N if python_rows is None else min(python_rows, N)
     part = tuple(a[:m] for a in kept)
-    t0 = time.perf_counter()
-    fast = rts(*part)
-    fast_time = time.perf_counter() - t0
+    fast_times = []
+    for _ in range(3):  # best of three: the machine is shared
+        t0 = time.perf_counter()
+        fast = rts(*part)
+        fast_times.append(time.perf_counter() - t0)
+    fast_time = min(fast_times)
     t0 = time.perf_counter()
     slow = rts_reference(*part)
     slow_time = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    compiled = rts(*kept)
+    all_rows = time.perf_counter() - t0
     print(f"1. in process, {N} samples (n = {run.x.shape[1]} states); filter kept in full: {filtered:.2f} s")
-    print(f"   on {m} samples: python loop {slow_time:7.2f} s   compiled {fast_time:6.3f} s", end="")
+    print(f"   on {m} samples: python loop {slow_time:7.2f} s   compiled (best of 3) {fast_time:6.3f} s", end="")
     print(f"   python / compiled = {slow_time / fast_time:6.0f}x")
     print(f"   compiled on all {N}: {all_rows:.3f} s ({N / all_rows / 1e6:.1f} M samples/s)")
     sub = ekf.run_filter(setup.model, **{key: v[:m] for key, v in inputs.items()}, state=setup.state)
