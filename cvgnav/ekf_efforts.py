@@ -317,17 +317,15 @@ def effort_updates(
     runs : ndarray, shape (3,)
         Gated runs of the three extra measurements (:data:`EXTRA_MEASUREMENTS`), updated.
     innov, innov_var : ndarray, shape (3,)
-        Overwritten for the two efforts: y and S, NaN where not used.
+        y and S of the two efforts, written where used (left as they are, NaN
+        from :func:`cvgnav.ekf_kernel.allocate_outputs`, elsewhere).
     gated : ndarray of bool, shape (3,)
-        Overwritten for the two efforts.
+        Written where an effort was gated.
     H, tmp, Pn, K, HP : ndarray
         Scratch of shapes (n,), (n, n), (n, n), (n,), (n,).
     """
     theta_var = const.theta_noise * const.theta_noise
     for j in range(2):
-        innov[j] = np.nan
-        innov_var[j] = np.nan
-        gated[j] = False
         if j == 0:
             z = amplitude
             if math.isnan(z) or ix.mean_decay < 0:
@@ -342,8 +340,10 @@ def effort_updates(
             R = const.quadrature_effort_variance + slope * slope * theta_var + THETA_VARIANCE_FLOOR
         y = z - h
         S = quadratic(P, H, H) + R
-        gated[j], runs[j] = innovation_gate(y, S, const.gate_threshold, runs[j], const.gate_max_consecutive)
-        if not gated[j]:
+        rejected, runs[j] = innovation_gate(y, S, const.gate_threshold, runs[j], const.gate_max_consecutive)
+        if rejected:
+            gated[j] = True
+        else:
             innov_var[j] = scalar_update(x, P, H, y, R, tmp, Pn, K, HP)
             innov[j] = y
 

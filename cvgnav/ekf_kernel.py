@@ -262,9 +262,9 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         P_prior=np.empty((full, dim, dim)),
         F=np.empty((full, dim, dim)),
         Q=np.empty((full, dim, dim)),
-        extra_innovation=np.empty((samples, 3)),
-        extra_innovation_variance=np.empty((samples, 3)),
-        extra_gated=np.empty((samples, 3), dtype=np.bool_),
+        extra_innovation=np.full((samples, 3), np.nan),  # the kernel writes only the rows it uses
+        extra_innovation_variance=np.full((samples, 3), np.nan),
+        extra_gated=np.zeros((samples, 3), dtype=np.bool_),
         bias_rate=np.empty(samples),
         bias_rate_variance=np.empty(samples),
     )
@@ -346,7 +346,8 @@ def run_kernel(
     store_full : bool
         Fill the :data:`FULL_RUN_FIELDS` of ``out``.
     out : KernelOutputs
-        The output arrays (:func:`allocate_outputs`).
+        The output arrays (:func:`allocate_outputs`; its extra innovations
+        NaN and extra gates False where the kernel writes nothing).
     next_t, next_theta : ndarray, shape (M,)
         Samples after the chunk, s and rad (possibly none), for the rate
         after a dropout that ends near the chunk's end (:mod:`cvgnav.ekf_bridge`).
@@ -485,19 +486,11 @@ def run_kernel(
         gated[i] = False
         innov[i] = np.nan
         innov_var[i] = np.nan
-        x_innov[i, 2] = np.nan
-        x_innov_var[i, 2] = np.nan
-        x_gated[i, 2] = False
         if efforts:
             effort_updates(
                 x, P, theta[i], amp_effort[i], quad_effort[i], const, ix, runs,
                 x_innov[i], x_innov_var[i], x_gated[i], H, tmp, Pn, K, HP,
             )  # fmt: skip
-        else:
-            for j in range(2):
-                x_innov[i, j] = np.nan
-                x_innov_var[i, j] = np.nan
-                x_gated[i, j] = False
         R = R_default if math.isnan(table_var[i]) else readout + table_var[i]
         if not math.isnan(table[i]):
             z = gyro[i] - table[i]
