@@ -3,8 +3,8 @@
 .venv/bin/python benchmarks/online_step.py [--samples 100000] [--step-samples 5000] [--repeat 5]
 
 Both filter the same simulated log (sine rate, reference for the first half) sample by sample from Python;
-the whole-log kernel's cost per sample is printed beside them. Best of --repeat; the machine is shared, so
-quote the ratios (absolute times move with the load, ratios much less).
+the whole-log kernel's cost per sample is printed beside them. CPU time of this process, best of --repeat;
+the machine is shared, so quote the ratios (absolute times still move with the load, ratios much less).
 """
 
 import argparse
@@ -24,9 +24,9 @@ from cvgnav.units import DEG
 def best(fn, repeat):
     out = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: the machine is shared, wall time counts the others' turns
         fn()
-        out = min(out, time.perf_counter() - t0)
+        out = min(out, time.process_time() - t0)
     return out
 
 

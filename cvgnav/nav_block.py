@@ -47,7 +47,11 @@ Linearity
     with (c, s)): evaluate ``F`` and ``Q`` at the estimate before the step.
 
 What the block leaves to the user
-    The innovation gate (:func:`cvgnav.ekf_measure.innovation_gate` with
+    The states measured by other log columns (the efforts' and the
+    stationary rows' :attr:`cvgnav.ekf_states.StateSpec.automatic` states)
+    are refused: the block measures the gyro against a reference angle, and a
+    vehicle filter knows its stops itself (a zero-rate update of its own
+    state, ``experiments/heading_filter.py``). The innovation gate (:func:`cvgnav.ekf_measure.innovation_gate` with
     ``model.gate_threshold``), the lock-in flag and the dropout bridge's
     edge rates (``edges`` of :meth:`GyroBlock.linearize`) are the compiled
     filter's; a filter built from the block does what its author writes.
@@ -133,6 +137,12 @@ class GyroBlock:
             raise InputError(f"GyroBlock needs an EkfModel, got {type(model).__name__}")
         if int(offset) != offset or offset < 0:
             raise InputError(f"the block's offset must be a non-negative integer, got {offset!r}")
+        logged = [spec.name for spec in model.states if getattr(spec, "automatic", False)]
+        if logged:
+            raise InputError(
+                f"GyroBlock models the reference comparison only; {', '.join(logged)} are measured by log columns"
+                " (efforts, stationary rows) in the compiled filter: build the model with those switched off"
+            )
         self.model = model
         self.offset = int(offset)
 

@@ -127,6 +127,8 @@ def test_bad_input_is_one_clear_line():
         block.R(-1.0)
     with pytest.raises(InputError, match="square"):
         block_diag(np.zeros((2, 3)))
+    with pytest.raises(InputError, match="held_angle"):
+        GyroBlock(_model(stationary_updates=True))
 
 
 def test_reference_sigma_enters_R():
