@@ -1,4 +1,4 @@
-"""The compiled online step: one sample through the whole-log kernel, in about a microsecond.
+"""The compiled online step: one sample through the whole-log kernel, in a few microseconds.
 
 :class:`OnlineFilter` keeps the filter's state (x, P and the kernel's carried
 scalars) and one-row input and output buffers, allocated once, and runs each
@@ -10,7 +10,8 @@ being unknown online).
 
 Why it is fast
     :func:`cvgnav.ekf_run.step` builds arrays, a :class:`~cvgnav.ekf_run.FilterRun`
-    and a new :class:`~cvgnav.ekf_run.FilterState` per sample (31 us).
+    and a new :class:`~cvgnav.ekf_run.FilterState` per sample (170-220 us of
+    CPU on the shared test machine; 3.4-3.7 us here, ``benchmarks/online_step.py``).
     Here one small compiled function (:func:`_online_step`, generated from the
     fields of the kernel's named tuples, so its packing is never written by
     hand) takes the sample's scalars and the preallocated buffers, builds the
@@ -18,7 +19,11 @@ Why it is fast
     and writes the carried scalars back. Python calls it through the
     compiled entry point of its one signature (numba's dispatcher would type
     every argument at every call, several microseconds), so a sample costs the
-    call, one kernel row and the corrected angle.
+    call, one kernel row and the corrected angle. One row of ``run_kernel``
+    alone costs 1.6-1.75 us (its per-call setup, about 1.2 us, against
+    0.45-0.54 us a row in a whole log): the 2 us goal needs the kernel's
+    scratch preallocated or its loop body as a one-row function
+    (docs/heading_filter.md).
 
 The first :class:`OnlineFilter` of a process compiles the step (a few
 seconds; numba cannot cache generated code); the kernel it calls is cached.
