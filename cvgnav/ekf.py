@@ -45,6 +45,7 @@ from cvgnav.ekf_inputs import (
     NO_REFERENCE_ANGLE_SIGMA,
     filter_inputs,
     has_measurements,
+    monitored_run,
     resolve_measurements,
     walks_from_efforts,
 )
@@ -433,11 +434,14 @@ def correct(
         selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
         setup = setup.with_settings(selection.settings)
     run = run_filter(setup.model, **inputs, state=setup.state, keep_full=smooth)
-    monitor = InnovationMonitor(
-        noise_samples=gyro.size if setup.readout_noise_estimated else None,
-        gate_probability=setup.settings.gate_probability,
-    )
-    monitor.add_run(run, table)
+    watched = monitored_run(run, no_reference=prior is None and not has_reference)
+    if watched is run:
+        estimated = gyro.size if setup.readout_noise_estimated else None
+    else:  # without reference the amplitude effort's innovations are tested (cvgnav.ekf_inputs.monitored_run)
+        logged = int(np.count_nonzero(np.isfinite(inputs["amplitude_effort"])))
+        estimated = logged if setup.settings.effort_noise_per_s is None else None
+    monitor = InnovationMonitor(noise_samples=estimated, gate_probability=setup.settings.gate_probability)
+    monitor.add_run(watched, table)
     test = monitor.result()
     warnings, checked = review_run(setup, test, run.final_state, run.lock_in, selection=selection, inputs=inputs)
     return EkfCorrection(

@@ -10,6 +10,7 @@ effort's white noise.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
@@ -32,6 +33,7 @@ NO_REFERENCE_ANGLE_SIGMA = 1e-9
 __all__ = [
     "NO_REFERENCE_ANGLE_SIGMA",
     "check_optional_inputs",
+    "monitored_run",
     "filter_inputs",
     "resolve_measurements",
     "has_measurements",
@@ -269,3 +271,31 @@ def check_optional_inputs(inputs: KernelInputs) -> None:
         if np.any(bad):
             row = int(np.argmax(bad))
             raise InputError(f"filter input {name} out of range at row {row + 1}: {values[row]!r}")
+
+
+def monitored_run(run, *, no_reference: bool):
+    """The run as the consistency test sees it: the table's innovations, or the amplitude effort's without reference.
+
+    Parameters
+    ----------
+    run : FilterRun
+        A filter pass.
+    no_reference : bool
+        The log has no table reference at all.
+
+    Returns
+    -------
+    FilterRun
+        ``run`` itself; without reference and with the amplitude effort used, a copy whose
+        ``innovation``, ``innovation_variance`` and ``gated`` are the amplitude effort's
+        (its noise is estimated from its column by the readout-noise estimator, so the test's
+        allowance for an estimated R applies as it does to the readout noise).
+    """
+    if not no_reference or run.extra_innovation is None or run.model.index("mean_decay") < 0:
+        return run
+    return dataclasses.replace(
+        run,
+        innovation=run.extra_innovation[:, 0].copy(),
+        innovation_variance=run.extra_innovation_variance[:, 0].copy(),
+        gated=run.extra_gated[:, 0].copy(),
+    )

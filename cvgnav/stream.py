@@ -47,7 +47,7 @@ import pandas as pd
 from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
-from cvgnav.ekf_inputs import walks_from_efforts
+from cvgnav.ekf_inputs import monitored_run, walks_from_efforts
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
@@ -336,10 +336,10 @@ class _Stream:
                 P0[ia, ia] = ekf.NO_REFERENCE_ANGLE_SIGMA**2
                 self.setup = dataclasses.replace(self.setup, state=ekf.initial_state(self.setup.model, x0, P0))
                 self.no_reference = True
-        self.monitor = InnovationMonitor(
-            noise_samples=len(log.frame) if self.setup.readout_noise_estimated else None,
-            gate_probability=self.setup.settings.gate_probability,
-        )
+        estimated = len(log.frame) if self.setup.readout_noise_estimated else None
+        if self.no_reference and self.setup.model.index("mean_decay") >= 0:  # the effort's innovations are tested
+            estimated = len(log.frame) if self.setup.settings.effort_noise_per_s is None else None
+        self.monitor = InnovationMonitor(noise_samples=estimated, gate_probability=self.setup.settings.gate_probability)
 
     def take(self, log: TurntableLog | None):
         """Yield the output frames this chunk completes (None: the log has ended)."""
@@ -381,7 +381,7 @@ class _Stream:
             readout_noise_estimated=self.setup.readout_noise_estimated,
             pattern_angle_logged=self.pattern_angle_logged,
         )
-        self.monitor.add_run(run, inputs["table_angle"])
+        self.monitor.add_run(monitored_run(run, no_reference=self.no_reference), inputs["table_angle"])
         self.samples += run.time.size
         self.reference += int(np.count_nonzero(run.updated))
         self.lock += int(np.count_nonzero(run.lock_in))

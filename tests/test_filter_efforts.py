@@ -196,6 +196,8 @@ def test_the_amplitude_effort_corrects_a_log_without_any_reference(seed, profile
     assert abs(s["theta_tau_deg"] - GYRO.theta_tau / DEG) < 4 * s["theta_tau_sigma_deg"]
     assert abs(s["mean_decay_per_s"] - 2 * GYRO.mean_decay_rate) < 4 * s["mean_decay_sigma_per_s"]
     assert abs(s["amplitude_effort_noise_per_s"] / NOISE - 1) < 0.03  # estimated from the column
+    # without reference the consistency test runs on the amplitude effort's innovations
+    assert s["consistent"] is True and abs(s["mean_nis"] - 1) < 0.03 and s["nis_windows"] >= 50
 
 
 def test_the_quadrature_effort_gives_the_frequency_mismatch():
@@ -285,4 +287,5 @@ def test_a_streamed_log_with_efforts_and_no_reference(tmp_path):
     streamed = pd.read_csv(out)
     np.testing.assert_allclose(streamed["corrected_angle_deg"], whole.corrected_angle / DEG, rtol=0, atol=1e-9)
     assert result.summary()["reference_samples"] == 0 and "mean_decay" in result.model.state_names
+    assert result.summary()["consistent"] == whole.summary()["consistent"] is True
     assert _rms_ratio(whole.corrected_angle, r) < 1.1
