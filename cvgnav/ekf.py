@@ -9,7 +9,8 @@ its front: the filter is spread over modules in dependency order,
   states (:data:`~cvgnav.ekf_model.STATES`) and the model built from them
   (:class:`EkfModel`);
 - :mod:`cvgnav.ekf_kernel`: process, noise and measurement, the pure numpy
-  :func:`predict` / :func:`update` and the compiled whole-log kernel;
+  :func:`predict` / :func:`update` and the compiled whole-log kernel
+  (:mod:`cvgnav.ekf_efforts`: the loops' efforts and stationary rows);
 - :mod:`cvgnav.smoother`: the RTS smoother (:func:`rts_smooth`);
 - :mod:`cvgnav.filterpy_ekf`: the model as a filterpy ``ExtendedKalmanFilter``
   (:class:`~cvgnav.filterpy_ekf.GyroErrorEkf`), the reference implementation;

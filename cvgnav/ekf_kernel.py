@@ -1,11 +1,13 @@
 r"""The compiled whole-log loop of the filter: predict, gate, update and the outputs, sample by sample.
 
-:func:`run_kernel` runs the EKF over a chunk of samples in one compiled call:
+:func:`run_kernel` runs the EKF over a chunk of samples (one
+:class:`KernelInputs`, the stable interface of compiled callers) in one compiled call:
 the prediction of :mod:`cvgnav.ekf_process` (across a dropout the bridge of
-:mod:`cvgnav.ekf_bridge`), the measurement, innovation gate and Joseph-form
+:mod:`cvgnav.ekf_bridge`), the efforts and stationary rows of
+:mod:`cvgnav.ekf_efforts`, the measurement, innovation gate and Joseph-form
 update of :mod:`cvgnav.ekf_measure` (with short forms for the four-state
-measurement H = e_ia, the same numbers to the bit and the old speed), the
-corrected angle's variance and the lock-in flag. Its per-step functions are the ones the pure
+measurement H = e_ia, the same numbers to the bit), the row's own reference
+variance, the corrected angle's variance, the bias rate and the lock-in flag. Its per-step functions are the ones the pure
 numpy :func:`~cvgnav.ekf_process.predict` and :func:`~cvgnav.ekf_measure.update`
 use or reproduce; the names of both modules are re-exported here.
 
