@@ -7,9 +7,10 @@ the prediction of :mod:`cvgnav.ekf_process` (across a dropout the bridge of
 :mod:`cvgnav.ekf_efforts`, the measurement, innovation gate and Joseph-form
 update of :mod:`cvgnav.ekf_measure` (with short forms for the four-state
 measurement H = e_ia, the same numbers to the bit), the row's own reference
-variance, the corrected angle's variance, the bias rate and the lock-in flag. Its per-step functions are the ones the pure
-numpy :func:`~cvgnav.ekf_process.predict` and :func:`~cvgnav.ekf_measure.update`
-use or reproduce; the names of both modules are re-exported here.
+variance, the corrected angle's variance, the bias rate and the lock-in flag.
+Its per-step functions are the ones the pure numpy
+:func:`~cvgnav.ekf_process.predict` and :func:`~cvgnav.ekf_measure.update` use or
+reproduce; the names of both modules are re-exported here.
 
 Lock-in
     A pattern locked to a damping axis (|Omega| < Delta(1/tau)/(2k)) makes the
