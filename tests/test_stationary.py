@@ -7,7 +7,7 @@ import numpy as np
 from cvgnav import ekf
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
-from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments
+from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.units import DEG, DEG_PER_H
 
@@ -93,3 +93,27 @@ def test_the_held_angle_is_forgotten_at_each_segments_first_row():
     keep = r.time > 1.0
     filtered = ekf.correct_log(log, settings=ekf.EkfSettings(**NO_EFFORTS))
     assert _rms(out, r, keep) <= _rms(filtered, r, keep) * 1.01
+
+
+def test_a_bench_self_calibration_corrects_a_turntable_run_without_reference():
+    """Issue 12: still case, virtual precession, no turntable: the calibration, applied to a turntable run of the
+    same resonator with no reference, corrects it to <= 1.1x the floor.
+
+    Measured (bench 120 s, seed 1; runs of 60 s, seeds 11-13, sine and steps): 0.994-1.001 sigma_r,
+    67.8-68.8 % inside 1 sigma.
+    """
+    from cvgnav.calibration import Calibration, apply_calibration
+
+    gyro = SEED_GYRO.replace(drift=5 * DEG_PER_H)
+    bench = simulate(gyro, ConstantRate(0.0), duration=120.0, rng=np.random.default_rng(1),
+                     virtual_rate=ConstantRate(30 * DEG), reference=ReferenceSegments(()))  # fmt: skip
+    log = TurntableLog.from_simulation(bench)
+    calibration = Calibration.from_ekf(ekf.correct_log(log), log)
+    for profile in (SineRate(120 * DEG, 80 * DEG, 7.0), RateSteps((60 * DEG, -90 * DEG, 150 * DEG), 20.0)):
+        run = simulate(gyro, profile, duration=60.0, rng=np.random.default_rng(11), reference=ReferenceSegments(()))
+        out = apply_calibration(TurntableLog.from_simulation(run), calibration)
+        everything = np.ones(run.time.size, bool)
+        assert _rms(out, run, everything) <= 1.1
+        err = out.corrected_angle - run.case_angle
+        assert 0.62 < np.mean(np.abs(err) <= out.corrected_angle_sigma) < 0.74
+        assert math.sqrt(np.mean((run.gyro_angle - run.case_angle) ** 2)) / gyro.readout_noise > 5
