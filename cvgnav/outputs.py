@@ -1,13 +1,11 @@
 """Writing cvgnav's outputs: output sets that are whole or absent (DESIGN 5, issue 10).
 
-A run declares every file it will write (log, sidecars, table, summary,
-calibration, figures) up front as one :class:`OutputSet`. In the ``with``
-block each is written into a staging folder ``.cvgnav-tmp-<pid>-XXXXXXXX/``
-in the target's own folder (same filesystem). Only when the block ends
-without an exception are they moved in: the results in the order declared
-(table, summary, calibration; a log after its sidecars, so that it never
-exists without them), then the figures. On any exception, Ctrl-C, SIGTERM
-or SIGHUP the staging folder is removed and nothing is written.
+A run declares every file it will write (log, sidecars, table, summary, calibration, figures) up front as
+one :class:`OutputSet`. In the ``with`` block each is written into a staging folder
+``.cvgnav-tmp-<pid>-XXXXXXXX/`` in the target's own folder (same filesystem). Only when the block ends
+without an exception are they moved in: the results in the order declared (table, summary, calibration; a
+log after its sidecars, so that it never exists without them), then the figures. On any exception, Ctrl-C,
+SIGTERM or SIGHUP the staging folder is removed and nothing is written.
 
 - **Without force** a target is created, never replaced. It is checked up
   front (one line naming every existing target, before any work) and again
@@ -27,10 +25,9 @@ or SIGHUP the staging folder is removed and nothing is written.
 - **A failed write** (disk full, no permission, read-only filesystem, out of
   memory) is one :class:`OutputError` line naming the target.
 
-SIGKILL (``kill -9``, the out-of-memory killer) and power loss cannot be
-caught: they leave a hidden ``.cvgnav-tmp-<pid>-*`` folder, which the next
-set writing into that folder removes (:mod:`cvgnav.staging`). Staged files
-are not synced to disk before they move in.
+SIGKILL (``kill -9``, the out-of-memory killer) and power loss cannot be caught: they leave a hidden
+``.cvgnav-tmp-<pid>-*`` folder, which the next set writing into that folder removes (:mod:`cvgnav.staging`).
+Staged files are not synced to disk before they move in.
 """
 
 from __future__ import annotations
@@ -422,11 +419,7 @@ class TableWriter:
 
     @property
     def staging_folder(self) -> Path:
-        """The folder of the staging file, inside the ``with`` block: for a run's temporary files.
-
-        It is on the target's filesystem and removed with the staging file
-        (on error, on a signal, and by the next run after a SIGKILL).
-        """
+        """The staging file's folder (in the ``with`` block): for temporary files, removed with it."""
         return self._tmp.parent
 
     def _close(self) -> None:
