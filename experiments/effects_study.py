@@ -29,7 +29,7 @@ that need a state beyond the four) or the consistency
 test fires in at least half the seeds (``flag_at``), whichever is smaller.
 
 Writes under ``--out``: ``cases.csv`` (one row per effect, magnitude and seed),
-``effects.csv`` and ``effects.md`` (the aggregated table), ``thresholds.csv`` and
+``effects.csv`` and ``effects.md`` (the aggregated table, one per effect), ``thresholds.csv`` and
 ``thresholds.md`` (one row per effect) and ``effects.png`` (a panel per effect).
 Seeded: the same numbers on every run. ``--quick`` sweeps three magnitudes on
 one seed (about 20 s); the full study, seven magnitudes on three seeds.
@@ -42,7 +42,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,8 +58,7 @@ from cvgnav.simulate import simulate
 from cvgnav.temperature import TemperatureProfile
 from cvgnav.units import DEG
 
-PPM = 1e-6
-"""One part per million."""
+PPM = 1e-6  # one part per million
 
 
 @dataclass(frozen=True)
@@ -103,13 +102,10 @@ class Effect:
     build: Callable[[float], Case]
     right_model: str | None  # the explicit model that describes it, None when no state does
     note: str = ""
-    quick: tuple[float, ...] = field(default=())  # the --quick magnitudes (default: the 1st, 4th, 7th)
 
     def sweep(self, quick: bool) -> tuple[float, ...]:
-        """The magnitudes to run."""
-        if not quick:
-            return self.magnitudes
-        return self.quick or self.magnitudes[::3]
+        """The magnitudes to run (--quick: the 1st, 4th and 7th)."""
+        return self.magnitudes[::3] if quick else self.magnitudes
 
 
 def _loglist(low: float, high: float, n: int = 7) -> tuple[float, ...]:
@@ -567,7 +563,12 @@ def main(argv: list[str] | None = None) -> int:
     cases.to_csv(out / "cases.csv", index=False)
     table.to_csv(out / "effects.csv", index=False)
     limits.to_csv(out / "thresholds.csv", index=False)
-    (out / "effects.md").write_text(format_table(table, markdown=True) + "\n", encoding="utf-8")
+    sections = [  # one table per effect
+        f"## {e.name}: {e.label}\n\nright model: {e.right_model or 'none (no state)'}\n\n"
+        + format_table(table[table["effect"] == e.name].drop(columns=["effect"]), markdown=True)
+        for e in effects
+    ]
+    (out / "effects.md").write_text("\n\n".join(sections) + "\n", encoding="utf-8")
     (out / "thresholds.md").write_text(format_table(limits, markdown=True) + "\n", encoding="utf-8")
     plot(table, out / "effects.png")
     s = SCENARIO

@@ -79,6 +79,7 @@ def test_quick_run_writes_the_tables_and_the_figure(study, tmp_path, capsys):
     assert largest["default_rms_over_floor"] <= 1.1 < 2.0 < largest["base_rms_over_floor"]
     assert (tmp_path / "effects.png").stat().st_size > 10_000
     assert (tmp_path / "thresholds.md").read_text().startswith("| effect")
+    assert (tmp_path / "effects.md").read_text().startswith("## pickoff_gain: pickoff gain asymmetry")
 
 
 def test_more_readout_noise_raises_the_detection_threshold(study, tmp_path):
