@@ -282,7 +282,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
             if fresh.summary().get("consistent") is not False:
                 result = dataclasses.replace(fresh, warnings=(_contradicted(choices), *fresh.warnings))
     else:
-        if choices.method in ("lsq", "ekf") and not has_reference:
+        if choices.method == "lsq" and not has_reference:  # the filter has more to go on: efforts, stationary rows
             raise validate.no_reference(log.name, f"--method {choices.method}")
         result = _run_method(log, choices.method, k, settings=choices.settings, smooth=choices.smooth)
     calibration = result.calibration(log) if choices.save_calibration else None
@@ -420,7 +420,7 @@ def run_methods(
         if method not in METHODS:
             raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
         try:
-            if method in ("lsq", "ekf") and not has_reference:
+            if method == "lsq" and not has_reference:
                 raise validate.no_reference(log.name, f"--method {method}")
             results[method] = _run_method(log, method, k, settings=settings)
         except InputError as exc:

@@ -190,3 +190,28 @@ def test_a_gated_reference_sample_is_named_in_a_warning(log):
     assert len(lines) == 1 and f"time_s {frame['time_s'][row]:.6g}" in lines[0]
     clean = workflow.correct(log, workflow.Choices(method="ekf"))
     assert not any("innovation gate" in w for w in clean.warnings)
+
+
+def test_a_log_with_efforts_and_no_reference_is_corrected_by_the_filter_not_by_lsq():
+    """The amplitude effort measures the bias phasor without a turntable (issue 12): the filter takes the
+    log, lsq (which needs the table angle) refuses it with the one no-reference message."""
+    run = simulate(
+        SEED_GYRO.replace(effort_noise=1e-4),
+        ConstantRate(90 * DEG),
+        duration=10.0,
+        sample_rate=200.0,
+        reference=ReferenceSegments.parse("none"),
+        efforts=True,
+        rng=np.random.default_rng(6),
+        seed=6,
+    )
+    log = TurntableLog.from_simulation(run)
+    correction = workflow.correct(log, workflow.Choices(method="ekf"))
+    truth = run.case_angle / DEG
+    error = correction.result.corrected_angle / DEG - truth
+    assert np.std(error) < 1.1 * SEED_GYRO.readout_noise / DEG
+    assert "ekf" in workflow.run_methods(log, methods=("ekf",)) and not isinstance(
+        workflow.run_methods(log, methods=("ekf",))["ekf"], InputError
+    )
+    with pytest.raises(InputError, match="no reference samples"):
+        workflow.correct(log, workflow.Choices(method="lsq"))
