@@ -92,14 +92,37 @@ class _Layout:
                     flag_at += size
                 else:
                     work_at += size
+        self.template = template
         self.carried = work_at
         self.const = self.carried + len(KernelCarry._fields)
         self.const_kinds = [_kind(v) for v in model.kernel_constants()]
-        self.work_size = self.const + len(self.const_kinds)
+        # the outputs as allocate_outputs gives them, copied over the outputs before every row: the
+        # kernel may write a field only where it is used (the extra innovations: NaN elsewhere)
+        self.scalar_outputs = (len(_ROW_FIELDS), work_at)
+        self.fresh = self.const + len(self.const_kinds)
+        self.work_size = self.fresh + work_at - len(_ROW_FIELDS)
+        self.row_outputs = row_at
         self.x, self.psd, self.a = row_at, row_at + 1, row_at + 2
-        self.row_count = row_at + 3
-        self.flag_size = max(flag_at, 1)
+        self.fresh_rows = row_at + 3
+        self.row_count = self.fresh_rows + row_at
+        self.flag_outputs = flag_at
+        self.flag_size = max(2 * flag_at, 1)
         self.index_kinds = [_kind(v) for v in model.state_index()]
+
+    def fill_fresh(self, work: np.ndarray, rows: np.ndarray, flags: np.ndarray) -> None:
+        """Write the template outputs into the buffers' fresh copies (and the outputs themselves)."""
+        for name, (buffer, at, _shape, _) in self.outputs.items():
+            value = getattr(self.template, name)
+            if buffer == "rows":
+                rows[at] = rows[self.fresh_rows + at] = value[0]
+            elif buffer == "work":
+                size = value.size
+                work[at : at + size] = value.ravel()
+                fresh = self.fresh + at - self.scalar_outputs[0]
+                work[fresh : fresh + size] = value.ravel()
+            elif buffer == "flags":
+                size = value.size
+                flags[at : at + size] = flags[self.flag_outputs + at : self.flag_outputs + at + size] = value.ravel()
 
     @property
     def key(self) -> tuple:
@@ -127,6 +150,11 @@ def _generate_step(layout: _Layout):
         "        return math.nan",
     ]
     lines += [f"    work[{k}] = {name}" for k, name in enumerate(_ROW_FIELDS)]
+    first, last = L.scalar_outputs
+    lines += [
+        f"    work[{first}:{last}] = work[{L.fresh}:{L.fresh + last - first}]",
+        f"    flags[0:{L.flag_outputs}] = flags[{L.flag_outputs}:{2 * L.flag_outputs}]",
+    ]
     row = ", ".join(f"work[{k}:{k + 1}]" for k in range(len(_ROW_FIELDS)))
     lines.append(f"    row = KernelInputs({row})")
     const = ", ".join(_cast(kind, f"work[{L.const + k}]") for k, kind in enumerate(L.const_kinds))
@@ -137,6 +165,7 @@ def _generate_step(layout: _Layout):
         f"    const = KernelConstants({const})",
         f"    ix = StateIndex({index})",
         f"    x = rows[{L.x}]",
+        f"    rows[0:{L.row_outputs}] = rows[{L.fresh_rows}:{L.fresh_rows + L.row_outputs}]",
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
         f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
@@ -214,13 +243,14 @@ class OnlineFilter:
         self._layout = layout
         work = np.zeros(layout.work_size)
         work[layout.carried : layout.const] = [float(getattr(state, name)) for name in KernelCarry._fields]
-        work[layout.const :] = [float(v) for v in model.kernel_constants()]
+        work[layout.const : layout.fresh] = [float(v) for v in model.kernel_constants()]
         rows = np.zeros((layout.row_count, n))
         rows[layout.x] = state.x
         rows[layout.psd] = model.process_psd()
         cube = np.array(state.P, dtype=float).reshape(1, n, n)
         self._work, self._rows, self._cube = work, rows, cube
         self._flags = np.zeros(layout.flag_size, np.bool_)
+        layout.fill_fresh(work, rows, self._flags)
         index = np.array([int(v) for v in model.state_index()], np.int64)
         self._buffers = (work, rows, cube, self._flags, index)
         step = _COMPILED[layout.key]
