@@ -9,21 +9,22 @@ runs it chunk by chunk instead:
    carrying the :class:`~cvgnav.ekf_run.FilterState`, with the next samples
    as its ``lookahead`` so that a dropout at a chunk's end is bridged as in
    the whole log). What is written to the temporary folder is a lean
-   sufficient set: the chunk's four input columns (32 bytes a row) and, in
-   memory, the filter state it started from (n + n^2 floats a chunk).
-2. **Backward.** From the last chunk to the first, the chunk is read back
+   sufficient set: the four input columns (32 bytes a row) and, in memory,
+   the filter state at the start of each block of ``block_rows`` rows or
+   more (whole chunks; n + n^2 floats a block).
+2. **Backward.** From the last block to the first, the block is read back
    and filtered again from its saved state with ``keep_full=True`` (the same
    kernel on the same inputs from the same state: the same numbers), then
    smoothed by :func:`cvgnav.smoother.rts_backward` given the smoothed
-   estimate and the prior of the sample after it (carried from the chunk
-   after). Each chunk's output rows (``frame``, by default those of
+   estimate and the prior of the sample after it (carried from the block
+   after). Each block's output rows (``frame``, by default those of
    :meth:`cvgnav.ekf.EkfCorrection.to_frame`) are spooled to an Arrow file.
-3. **Out.** The spooled chunks go to ``sink`` in time order, each file
+3. **Out.** The spooled blocks go to ``sink`` in time order, each file
    removed as it is read.
 
-Memory is set by the chunk (its full run, about 600 bytes a row), not by the
-log; the temporary folder holds 32 bytes a row of inputs plus the output rows.
-The folder is removed when the smoother is closed, on success or error; made
+Memory is set by the chunk and the block (a full run, about 600 bytes a
+row), not by the log; the temporary folder holds 32 bytes a row of inputs
+plus the output rows. The folder is removed when the smoother is closed, on success or error; made
 inside an output's staging folder (:attr:`cvgnav.outputs.TableWriter.staging_folder`,
 as :func:`smooth_log` does) it is also swept after a SIGKILL
 (:mod:`cvgnav.staging`). The cost is one more filter pass (the kernel runs
@@ -135,6 +136,10 @@ class StreamedSmoother:
         Where to make the temporary folder (beside the output, same filesystem); default the system's.
     backend : str
         The filter's backend (:func:`~cvgnav.ekf_run.run_filter`).
+    block_rows : int
+        Rows the backward pass takes at a time (whole chunks: at least this
+        many, or the rest), whatever the chunks fed: the memory bound of the
+        backward pass.
 
     Examples
     --------
@@ -153,13 +158,18 @@ class StreamedSmoother:
         state: FilterState | None = None,
         folder: str | Path | None = None,
         backend: str = "compiled",
+        block_rows: int = 200_000,
     ):
-        self.model, self.backend = model, backend
+        if block_rows < 1:
+            raise InputError(f"block_rows must be at least 1, got {block_rows}")
+        self.model, self.backend, self.block_rows = model, backend, int(block_rows)
         self.state = state if state is not None else initial_state(model)
         self.folder = Path(tempfile.mkdtemp(prefix=".cvgnav-smooth-", dir=folder))
         self._inputs = open(self.folder / "inputs.f8", "wb+")  # noqa: SIM115 (closed by close())
         self._pending: deque[dict[str, np.ndarray]] = deque()
-        self._chunks: list[tuple[int, int, int, FilterState]] = []  # start row, rows, lookahead rows, state
+        # the backward pass's blocks (consecutive chunks, >= block_rows rows): [first row, rows, lookahead rows, state]
+        self._blocks: list[list] = []
+        self._chunk_count = 0
         self.samples = 0
         self._finished = False
 
@@ -245,46 +255,42 @@ class StreamedSmoother:
         run = run_filter(self.model, **arrays, state=start_state, lookahead=ahead, backend=self.backend)
         self._pending.popleft()
         self._inputs.seek(0, os.SEEK_END)
-        np.stack([arrays[name] for name in INPUTS]).tofile(self._inputs)
+        np.column_stack([arrays[name] for name in INPUTS]).tofile(self._inputs)  # rows of 4: any span is one read
         rows = arrays["time"].shape[0]
-        self._chunks.append((self.samples, rows, ahead[0].shape[0], start_state))
+        if not self._blocks or self._blocks[-1][1] >= self.block_rows:
+            self._blocks.append([self.samples, 0, 0, start_state])
+        self._blocks[-1][1] += rows
+        self._blocks[-1][2] = ahead[0].shape[0]
+        self._chunk_count += 1
         self.samples += rows
         self.state = run.final_state
         return run
 
     # --- backward -----------------------------------------------------------------------------
     def _read(self, start: int, rows: int) -> dict[str, np.ndarray]:
-        """Rows [start, start + rows) of the stored inputs (each chunk is stored as a (4, M) block)."""
-        out = {name: np.empty(rows) for name in INPUTS}
-        got = 0
-        for first, count, _, _ in self._chunks:
-            lo, hi = max(start, first), min(start + rows, first + count)
-            if lo >= hi:
-                continue
-            for i, name in enumerate(INPUTS):
-                offset = 8 * (4 * first + i * count + lo - first)
-                out[name][lo - start : hi - start] = np.fromfile(self._inputs.name, count=hi - lo, offset=offset)
-            got += hi - lo
-        if got != rows:
+        """Rows [start, start + rows) of the stored inputs (stored as rows of four floats)."""
+        block = np.fromfile(self._inputs.name, count=4 * rows, offset=32 * start)
+        if block.size != 4 * rows:
             raise RuntimeError(f"stored inputs: rows {start}..{start + rows} not found")
-        return out
+        block = block.reshape(rows, 4)
+        return {name: np.ascontiguousarray(block[:, i]) for i, name in enumerate(INPUTS)}
 
     @property
     def chunks(self) -> int:
         """Chunks filtered so far."""
-        return len(self._chunks)
+        return self._chunk_count
 
     def backward(
         self,
         sink: Callable[[object], None],
         frame: Callable[[SmoothedChunk], object] = correction_frame,
     ) -> int:
-        """The backward pass, chunk by chunk from the end; then the output rows to ``sink`` in time order.
+        """The backward pass, block by block from the end; then the output rows to ``sink`` in time order.
 
         Parameters
         ----------
         sink : callable
-            Called with each chunk's rows in time order (e.g. :meth:`cvgnav.outputs.TableWriter.write`).
+            Called with each block's rows in time order (e.g. :meth:`cvgnav.outputs.TableWriter.write`).
         frame : callable
             A :class:`SmoothedChunk` to its output rows (a pandas DataFrame, a
             pyarrow Table or a mapping of str to ndarray); default
@@ -303,8 +309,8 @@ class StreamedSmoother:
             self.finish()
         after = None
         schema = None
-        for j in range(len(self._chunks) - 1, -1, -1):
-            first, rows, ahead_rows, state = self._chunks[j]
+        for j in range(len(self._blocks) - 1, -1, -1):
+            first, rows, ahead_rows, state = self._blocks[j]
             inputs = self._read(first, rows)
             ahead = self._read(first + rows, ahead_rows)
             run = run_filter(
@@ -328,7 +334,7 @@ class StreamedSmoother:
                     spool.write_table(table)
             del run, x, P, table
         written = 0
-        for j in range(len(self._chunks)):
+        for j in range(len(self._blocks)):
             path = self.folder / f"out-{j:08d}.arrow"
             with pa.OSFile(str(path), "rb") as handle:
                 table = pa.ipc.open_file(handle).read_all()
@@ -366,6 +372,7 @@ def smooth_chunks(
     frame: Callable[[SmoothedChunk], object] = correction_frame,
     folder: str | Path | None = None,
     on_forward: Callable[[FilterRun], None] | None = None,
+    block_rows: int = 200_000,
 ) -> StreamedSmoothing:
     """Smooth a stream of filter inputs in bounded memory (module notes), the rows to ``sink`` in order.
 
@@ -386,12 +393,14 @@ def smooth_chunks(
         Where the temporary folder goes (beside the output).
     on_forward : callable, optional
         Called with each chunk's forward :class:`~cvgnav.ekf_run.FilterRun` (counts, consistency).
+    block_rows : int
+        Rows the backward pass takes at a time (:class:`StreamedSmoother`).
 
     Returns
     -------
     StreamedSmoothing
     """
-    with StreamedSmoother(model, state=state, folder=folder) as smoother:
+    with StreamedSmoother(model, state=state, folder=folder, block_rows=block_rows) as smoother:
         for inputs in chunks:
             for run in smoother.feed(inputs):
                 if on_forward is not None:
@@ -432,7 +441,7 @@ def smooth_log(
     state : FilterState, optional
         Start of the first sample (a calibration's prior); default the model's prior.
     chunk_rows : int
-        Rows per chunk: the memory bound.
+        Rows per chunk, and of the backward pass's blocks: the memory bound.
     force : bool
         Replace an existing ``out``.
     columns : ColumnMap, optional
@@ -478,4 +487,5 @@ def smooth_log(
             frame=frame,
             folder=writer.staging_folder,
             on_forward=on_forward,
+            block_rows=chunk_rows,
         )

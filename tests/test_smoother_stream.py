@@ -47,11 +47,16 @@ def joined(tables):
     return pa.concat_tables(tables).to_pandas()
 
 
-@pytest.mark.parametrize("rows", [777, 2000, 10**6])
-def test_streamed_equals_the_whole_log_smoother(sim, whole, rows):
+@pytest.mark.parametrize("rows, block_rows", [(777, 1), (777, 2000), (2000, 10**6), (10**6, 1), (1, 1500)])
+def test_streamed_equals_the_whole_log_smoother(sim, whole, rows, block_rows):
     inputs = ekf.filter_inputs(TurntableLog.from_simulation(sim), whole.model.bryan_factor)
     tables, forward = [], []
-    done = smooth_chunks(chunked(inputs, rows), whole.model, tables.append, on_forward=forward.append)
+    done = smooth_chunks(
+        chunked(inputs, rows), whole.model, tables.append, on_forward=forward.append, block_rows=block_rows
+    )
+    n, per_block = len(inputs["time"]), -(-block_rows // rows) * rows  # blocks of whole chunks, >= block_rows
+    assert len(tables) == -(-n // per_block)
+    assert done.chunks == len(forward) == -(-len(inputs["time"]) // rows)
     got, expected = joined(tables), whole.to_frame()
     assert done.samples == len(expected) and list(got.columns) == list(expected.columns)
     for column in expected.columns:
@@ -87,7 +92,7 @@ def test_a_dropout_at_a_chunk_end_is_bridged_as_in_the_whole_log(sim):
     smoothed = rts_smooth(run)
     for rows in (after_gap + 3, after_gap + 1, 500):  # the gap's far side in the last rows of a chunk
         tables = []
-        smooth_chunks(chunked(inputs, rows), model, tables.append)
+        smooth_chunks(chunked(inputs, rows), model, tables.append, block_rows=1)
         np.testing.assert_allclose(
             joined(tables)["angle_error_deg"], smoothed.x[:, 0] / DEG, rtol=1e-10, atol=1e-13, err_msg=str(rows)
         )
