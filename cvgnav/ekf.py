@@ -45,9 +45,11 @@ from cvgnav import model_selection, results, validate
 from cvgnav.ekf_inputs import (
     NO_REFERENCE_ANGLE_SIGMA,
     filter_inputs,
+    glitch_warnings,
     has_measurements,
     monitored_run,
     resolve_measurements,
+    screen_efforts,
     walks_from_efforts,
 )
 from cvgnav.ekf_inputs import effort_noise as estimate_effort_noise
@@ -411,6 +413,7 @@ def correct(
         "stationary": stationary,
     }
     inputs.update({key: np.asarray(value, float) for key, value in optional.items() if value is not None})
+    inputs, glitches = screen_efforts(inputs)
     has_reference = bool(np.any(np.isfinite(table)))
     settings = resolve_measurements(settings or EkfSettings(), inputs, prior_given=prior is not None)
     settings = walks_from_efforts(settings, inputs)
@@ -451,7 +454,7 @@ def correct(
         settings=setup.settings,
         readout_noise_estimated=setup.readout_noise_estimated,
         pattern_angle_logged=pattern_angle_logged,
-        warnings=tuple(warnings),
+        warnings=tuple(glitch_warnings(glitches, optional)) + tuple(warnings),
         consistency=test,
         selection=checked,
         model_selected=selection is not None,

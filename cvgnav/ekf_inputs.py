@@ -21,10 +21,11 @@ from cvgnav.ekf_kernel import INPUT_COLUMNS, KernelInputs
 from cvgnav.ekf_settings import EkfSettings
 from cvgnav.ekf_states import MEASUREMENT_OPTIONS
 from cvgnav.errors import InputError
-from cvgnav.noise import estimate_white_noise
+from cvgnav.noise import MAD_TO_SIGMA, estimate_white_noise
 from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.ekf_run import FilterRun
     from cvgnav.logio import TurntableLog
 
 NO_REFERENCE_ANGLE_SIGMA = 1e-9
@@ -34,6 +35,9 @@ __all__ = [
     "NO_REFERENCE_ANGLE_SIGMA",
     "check_optional_inputs",
     "monitored_run",
+    "screen_efforts",
+    "glitch_warnings",
+    "GLITCH_SIGMAS",
     "filter_inputs",
     "resolve_measurements",
     "has_measurements",
@@ -273,7 +277,7 @@ def check_optional_inputs(inputs: KernelInputs) -> None:
             raise InputError(f"filter input {name} out of range at row {row + 1}: {values[row]!r}")
 
 
-def monitored_run(run, *, no_reference: bool):
+def monitored_run(run: FilterRun, *, no_reference: bool) -> FilterRun:
     """The run as the consistency test sees it: the table's innovations, or the amplitude effort's without reference.
 
     Parameters
@@ -299,3 +303,88 @@ def monitored_run(run, *, no_reference: bool):
         innovation_variance=run.extra_innovation_variance[:, 0].copy(),
         gated=run.extra_gated[:, 0].copy(),
     )
+
+
+GLITCH_SIGMAS = 10.0
+"""An effort sample this many robust sigmas off the mean of its neighbours is a glitch (:func:`screen_efforts`)."""
+
+
+def screen_efforts(inputs: dict) -> tuple[dict, dict[str, np.ndarray]]:
+    """The inputs with glitches of the logged efforts left out (NaN), and the rows left out per effort.
+
+    Parameters
+    ----------
+    inputs : dict
+        The filter's inputs (:func:`filter_inputs`).
+
+    Returns
+    -------
+    inputs : dict
+        A copy; an effort sample is NaN where it was a glitch.
+    rows : dict of str to ndarray of int
+        The rows (0-based) left out of each effort.
+
+    Notes
+    -----
+    The residual of each logged sample against the mean of its two logged neighbours,
+    r_i = z_i - (z_{i-1} + z_{i+1})/2 (one-sided at the ends: z_0 - 2 z_1 + z_2), is
+    compared with ``GLITCH_SIGMAS`` times 1.4826 MAD of all r (the efforts vary
+    slowly against the sampling, so r is their white noise times sqrt(1.5)). A glitch is
+    gated by the filter only once the state knows the effort; on the first samples, with
+    the diffuse prior, it would be taken in and then lock the good samples out (the fast
+    model's first effort, before a carrier period has passed, is 0). Removing it here
+    keeps the start clean; a sample is left out only if it is also the largest residual
+    of its three (a glitch's neighbours have half its residual).
+    """
+    out = dict(inputs)
+    dropped: dict[str, np.ndarray] = {}
+    for key in ("amplitude_effort", "quadrature_effort"):
+        values = inputs.get(key)
+        if values is None:
+            continue
+        z = np.asarray(values, float)
+        logged = np.flatnonzero(np.isfinite(z))
+        if logged.size < 5:
+            continue
+        v = z[logged]
+        r = np.empty(v.size)
+        r[1:-1] = v[1:-1] - 0.5 * (v[:-2] + v[2:])
+        r[0] = v[0] - 2.0 * v[1] + v[2]
+        r[-1] = v[-1] - 2.0 * v[-2] + v[-3]
+        scale = MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
+        big = np.abs(r) > GLITCH_SIGMAS * scale + 1e-12
+        peak = np.abs(r) >= np.maximum(np.abs(np.r_[r[1:], 0.0]), np.abs(np.r_[0.0, r[:-1]]))
+        rows = logged[big & peak]
+        if rows.size:
+            cleaned = z.copy()
+            cleaned[rows] = np.nan
+            out[key] = cleaned
+            dropped[key] = rows
+    return out, dropped
+
+
+def glitch_warnings(dropped: dict[str, np.ndarray], inputs: dict, offset: int = 0) -> list[str]:
+    """One warning line per effort with glitches left out by :func:`screen_efforts` (row, value).
+
+    Parameters
+    ----------
+    dropped : dict of str to ndarray of int
+        :func:`screen_efforts`'s rows.
+    inputs : dict
+        The inputs before screening (for the values).
+    offset : int
+        Rows before these inputs (a stream's earlier chunks).
+
+    Returns
+    -------
+    list of str
+    """
+    lines = []
+    for key, rows in dropped.items():
+        first = int(rows[0])
+        value = float(np.asarray(inputs[key], float)[first])
+        lines.append(
+            f"{INPUT_COLUMNS[key]}: {rows.size} sample(s) more than {GLITCH_SIGMAS:g} sigma off their neighbours "
+            f"left out (a glitch), the first at row {offset + first + 1} ({value:.6g})"
+        )
+    return lines

@@ -47,7 +47,7 @@ import pandas as pd
 from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
-from cvgnav.ekf_inputs import monitored_run, walks_from_efforts
+from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
@@ -303,6 +303,8 @@ class _Stream:
         self.nis_sum = 0.0
         self.monitor = None
         self.measurements = self.no_reference = False
+        self.glitches: list[str] = []
+        self.read_rows = 0
 
     def start(self, log: TurntableLog, path: Path) -> None:
         """Assemble the filter on the first chunk (Bryan factor, calibration, readout noise)."""
@@ -345,7 +347,10 @@ class _Stream:
         """Yield the output frames this chunk completes (None: the log has ended)."""
         if log is not None:
             self.pattern_angle_logged = log.has_pattern_angle
-            inputs = ekf.filter_inputs(log, self.k)
+            raw = ekf.filter_inputs(log, self.k)
+            inputs, dropped = screen_efforts(raw)
+            self.glitches += glitch_warnings(dropped, raw, offset=self.read_rows)
+            self.read_rows += raw["time"].size
             if self.buffer is None:
                 yield self._filter(inputs)
                 return
@@ -409,7 +414,7 @@ class _Stream:
             reference_samples=self.reference,
             lock_in_samples=self.lock,
             nis_sum=self.nis_sum,
-            warnings=tuple(warnings),
+            warnings=tuple(self.glitches) + tuple(warnings),
             out=out,
             source=self.source,
             gated_samples=self.gated,

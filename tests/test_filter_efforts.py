@@ -289,3 +289,37 @@ def test_a_streamed_log_with_efforts_and_no_reference(tmp_path):
     assert result.summary()["reference_samples"] == 0 and "mean_decay" in result.model.state_names
     assert result.summary()["consistent"] == whole.summary()["consistent"] is True
     assert _rms_ratio(whole.corrected_angle, r) < 1.1
+
+
+def test_the_fast_model_without_any_reference():
+    """Issue 12 on the independent model: the fast-variable pendulum with its readout, efforts, no reference.
+
+    Measured (30 s, sine, seeds 1, 2): 0.998 and 1.005 sigma_r, consistent (mean NIS 0.987, 1.003). Its
+    first effort is 0 (no carrier period has passed yet): without the glitch screen it was taken in
+    with the diffuse prior, locked the good samples out for 10 rows and left 57x.
+    """
+    r = simulate(GYRO, SINE, duration=30.0, rng=np.random.default_rng(1), efforts=True, reference=NO_REFERENCE,
+                 model="fast")  # fmt: skip
+    out = ekf.correct_log(TurntableLog.from_simulation(r))
+    assert _rms_ratio(out.corrected_angle, r) <= 1.10
+    assert out.summary()["consistent"] is True
+    assert any("amplitude_control_per_s: 1 sample(s)" in w and "row 1 " in w for w in out.warnings)
+
+
+def test_an_effort_glitch_is_left_out_and_named():
+    from cvgnav.ekf_inputs import screen_efforts
+
+    r = simulate(GYRO, SINE, duration=10.0, rng=np.random.default_rng(8), efforts=True, reference=NO_REFERENCE)
+    frame = r.to_frame()
+    frame.loc[1234, "quadrature_control_per_s"] += 0.5  # 500 sigma
+    log = TurntableLog(frame=frame, params=r.params)
+    inputs = ekf.filter_inputs(log, GYRO.bryan_factor)
+    screened, rows = screen_efforts(inputs)
+    assert list(rows) == ["quadrature_effort"] and rows["quadrature_effort"].tolist() == [1234]
+    assert np.isnan(screened["quadrature_effort"][1234]) and np.isfinite(inputs["quadrature_effort"][1234])
+    # a clean column loses nothing (10 robust sigmas: no false alarm in 5000 samples)
+    assert "amplitude_effort" not in rows
+    out = ekf.correct_log(log)
+    assert any("quadrature_control_per_s: 1 sample(s)" in w and "row 1235" in w for w in out.warnings)
+    clean = ekf.correct_log(TurntableLog.from_simulation(r))
+    assert abs(_rms_ratio(out.corrected_angle, r) - _rms_ratio(clean.corrected_angle, r)) < 0.01
