@@ -20,9 +20,9 @@ Why it is fast
     compiled entry point of its one signature (numba's dispatcher would type
     every argument at every call, several microseconds), so a sample costs the
     call, one kernel row and the corrected angle. One row of ``run_kernel``
-    alone costs 1.6-1.75 us (its per-call setup, about 1.2 us, against
-    0.45-0.54 us a row in a whole log): the 2 us goal needs the kernel's
-    scratch preallocated or its loop body as a one-row function
+    alone costs 1.6-1.75 us (about 1.15 us a call plus 0.5 us a row, its
+    scratch allocations not among the first): the 2 us goal needs the
+    kernel's loop body as a one-row function on a few packed arrays
     (docs/heading_filter.md).
 
 The first :class:`OnlineFilter` of a process compiles the step (a few
