@@ -341,6 +341,16 @@ class OnlineFilter:
         return math.sqrt(float(self._field("corrected_angle_variance")))
 
     @property
+    def bias_rate(self) -> float:
+        """The last sample's estimated rate error of the indicated angle, rad/s (DESIGN 5.2)."""
+        return float(self._field("bias_rate"))
+
+    @property
+    def bias_rate_sigma(self) -> float:
+        """Its 1 sigma, rad/s."""
+        return math.sqrt(float(self._field("bias_rate_variance")))
+
+    @property
     def innovation(self) -> float:
         """The last sample's table innovation y, rad; NaN where not updated."""
         return float(self._field("innovation"))

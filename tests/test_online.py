@@ -38,12 +38,13 @@ def _model(**settings):
 
 def _online(kf, t, gyro, theta, table):
     n = kf.model.dim
-    out = {k: np.empty(t.size) for k in ("angle", "sigma", "innovation", "S")}
+    out = {k: np.empty(t.size) for k in ("angle", "sigma", "innovation", "S", "rate", "rate_sigma")}
     out.update(x=np.empty((t.size, n)), flags=np.empty((t.size, 3), bool))
     for i in range(t.size):
         out["angle"][i] = kf.step(t[i], gyro[i], theta[i], table[i])
         out["sigma"][i] = kf.corrected_angle_sigma
         out["innovation"][i], out["S"][i] = kf.innovation, kf.innovation_variance
+        out["rate"][i], out["rate_sigma"][i] = kf.bias_rate, kf.bias_rate_sigma
         out["x"][i] = kf.x
         out["flags"][i] = kf.updated, kf.gated, kf.lock_in
     return out
@@ -67,6 +68,8 @@ def test_online_is_the_whole_log_run(log, settings):
     _same(got["sigma"], run.corrected_angle_sigma)
     _same(got["innovation"], run.innovation)
     _same(got["S"], run.innovation_variance)
+    _same(got["rate"], run.bias_rate)
+    _same(got["rate_sigma"], np.sqrt(run.bias_rate_variance))
     assert np.max(np.abs(got["x"] - run.x) / np.sqrt(run.variance)) < 1e-12
     assert np.array_equal(got["flags"], np.column_stack([run.updated, run.gated, run.lock_in]))
 
