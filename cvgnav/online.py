@@ -10,8 +10,8 @@ being unknown online).
 
 Why it is fast
     :func:`cvgnav.ekf_run.step` builds arrays, a :class:`~cvgnav.ekf_run.FilterRun`
-    and a new :class:`~cvgnav.ekf_run.FilterState` per sample (170-220 us of
-    CPU on the shared test machine; 3.4-3.7 us here, ``benchmarks/online_step.py``).
+    and a new :class:`~cvgnav.ekf_run.FilterState` per sample (130-220 us of
+    CPU on the shared test machine; 3.4-3.9 us here, ``benchmarks/online_step.py``).
     Here one small compiled function (:func:`_online_step`, generated from the
     fields of the kernel's named tuples, so its packing is never written by
     hand) takes the sample's scalars and the preallocated buffers, builds the
