@@ -313,6 +313,7 @@ def _cmd_correct(args) -> int:
         chunk_rows=args.chunk_rows,
         save_calibration=bool(args.save_calibration),
         plots=bool(args.plots),
+        states=args.states,
     )
     workflow.check_choices(choices)
     names = dict(out=args.out, summary=args.summary, calibration=args.save_calibration, plots=args.plots)
@@ -323,7 +324,7 @@ def _cmd_correct(args) -> int:
         correction = workflow.correct_path(args.log, choices, out=out, force=True, columns=columns)
         _warn(correction.warnings)
         written = workflow.write_correction(correction, outputs, **names)
-    how = f", streamed in chunks of {args.chunk_rows} rows" if args.stream else ""
+    how = f", streamed in chunks of {args.chunk_rows} rows" if workflow.streams(choices) else ""
     print(f"corrected {args.log} with {args.method}{how}: wrote {args.out} and {args.summary}")
     for path in written[2:]:
         saved = args.save_calibration and path == Path(args.save_calibration)
@@ -445,15 +446,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--stream",
-        action="store_true",
-        help="ekf: read, filter and write chunk by chunk in bounded memory (logs of any length)",
+        dest="stream",
+        action="store_const",
+        const=True,
+        default=None,
+        help="read, correct and write chunk by chunk in bounded memory (ekf, lsq): the default "
+        "wherever the method can; kept for scripts",
+    )
+    p.add_argument(
+        "--whole",
+        dest="stream",
+        action="store_const",
+        const=False,
+        help="read the whole log into memory instead of streaming it",
     )
     p.add_argument(
         "--chunk-rows",
         type=_chunk_rows,
         default=200_000,
         metavar="N",
-        help="rows per chunk with --stream (default 200000)",
+        help="rows per chunk when streaming (default 200000)",
+    )
+    p.add_argument(
+        "--states",
+        action="store_true",
+        help="write every column: the states' sigmas, the innovations, the modelled error "
+        "(default: time, angle, sigma, flags, bias rate and the state estimates)",
     )
     p.add_argument("--columns", metavar="MAP.toml", help="the log's column names and units (cvgnav.columns)")
     p.add_argument("--force", action="store_true", help="replace existing output files")

@@ -55,6 +55,23 @@ LEAN_COLUMNS = (
 """The default output table's columns (issue 13), each when the method gives it; the states on request."""
 
 
+def estimate_columns() -> tuple[str, ...]:
+    """The filter's state-estimate columns, in state-table order: in the default output too.
+
+    DESIGN 5.2 names them ("for the filter, ``corrected_angle_sigma_deg`` and
+    the state estimates"): a contract scripts rely on, so the lean default
+    keeps each estimate and leaves out their sigmas, the innovations and the
+    modelled error, which ``--states`` adds.
+
+    Returns
+    -------
+    tuple of str
+    """
+    from cvgnav.ekf_states import STATES
+
+    return tuple(spec.column for spec in STATES)
+
+
 def lean_columns(rows: T, *, states: bool = False) -> T:
     """The columns of an output table to write: the lean ones (:data:`LEAN_COLUMNS`), or all with the states.
 
@@ -69,13 +86,13 @@ def lean_columns(rows: T, *, states: bool = False) -> T:
     Returns
     -------
     same type as ``rows``
-        The columns of :data:`LEAN_COLUMNS` that ``rows`` has, in that order
+        The columns of :data:`LEAN_COLUMNS`, then of :func:`estimate_columns`, that ``rows`` has, in that order
         (pyarrow and mappings: the same buffers, no copy); ``rows`` itself with ``states``.
     """
     if states:
         return rows
     names = list(rows.column_names) if hasattr(rows, "column_names") else list(rows.keys())
-    keep = [name for name in LEAN_COLUMNS if name in names]
+    keep = [name for name in LEAN_COLUMNS + estimate_columns() if name in names]
     if hasattr(rows, "column_names"):  # pyarrow
         return rows.select(keep)
     if hasattr(rows, "iloc"):  # pandas

@@ -13,8 +13,13 @@ through this module, so each decision is made once:
   reference the filter refines it (in-run calibration), and ``lsq`` refuses
   (refining is the filter's job); the thesis method has no physical
   calibration;
-- **streaming**: the filter can read, filter and write chunk by chunk; the
-  batch fits need the whole log.
+- **streaming**, the default for every method that can (issue 13): the
+  filter (and its smoother) and lsq read, filter and write chunk by chunk in
+  bounded memory (:func:`streams`, :mod:`cvgnav.workflow_stream`); the
+  thesis's batch fit needs the whole log;
+- **the output's columns**: time, corrected angle, its sigma, flags, the bias
+  rate and the state estimates (DESIGN 5.2), the rest with ``states``
+  (:func:`cvgnav.tables.lean_columns`).
 
 The command line only parses, calls :func:`check_choices`, :func:`correct` or
 :func:`run_methods`, and prints.
@@ -69,14 +74,17 @@ class Choices:
         Scale of the calibration's 1 sigma (an aged calibration), > 0.
     smooth : bool
         Add the RTS pass (ekf, whole log).
-    stream : bool
-        Read, filter and write in chunks (ekf).
+    stream : bool or None
+        Read, filter and write in chunks (True), the whole log in memory
+        (False), or None: whatever the method can (:func:`streams`).
     chunk_rows : int
         Rows per chunk when streaming.
     save_calibration : bool
         Whether the run should produce a calibration to save.
     plots : bool
         Whether the thesis's figures are wanted (batch, lsq).
+    states : bool
+        Write every output column (state sigmas, innovations, modelled error).
     """
 
     method: str
@@ -86,10 +94,11 @@ class Choices:
     calibration_source: str | None = None
     calibration_inflation: float = 1.0
     smooth: bool = False
-    stream: bool = False
+    stream: bool | None = None
     chunk_rows: int = 200_000
     save_calibration: bool = False
     plots: bool = False
+    states: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +121,8 @@ class Correction:
         Everything the user should read, one line each.
     table_written : Path or None
         Where a streamed run already wrote its corrected table; None for a whole-log run.
+    states : bool
+        Write every column of the table, not only the lean ones.
     """
 
     result: CorrectionResult
@@ -121,6 +132,7 @@ class Correction:
     bryan_factor_source: str
     warnings: tuple[str, ...] = field(default=())
     table_written: Path | None = None
+    states: bool = False
 
 
 def resolve_bryan_factor(log: TurntableLog, override: float | None = None) -> tuple[float, str]:
@@ -174,15 +186,44 @@ def check_choices(choices: Choices) -> None:
         raise InputError("the thesis's batch method has no physical calibration; use --method ekf or lsq")
     if choices.settings is not None and choices.method != "ekf" and choices.calibration is None:
         raise InputError("--ekf settings tune the filter: use them with --method ekf (or --calibration)")
-    if choices.stream:
-        if choices.method != "ekf":
-            raise InputError("--stream is for --method ekf (the batch fits need the whole log at once)")
-        if choices.smooth:
-            raise InputError("--smooth needs the whole log (a backward pass); it cannot be combined with --stream")
-        if not 1 <= choices.chunk_rows <= 50_000_000:
-            raise InputError(f"--chunk-rows must lie in [1, 50000000], got {choices.chunk_rows}")
-    elif choices.smooth and choices.method != "ekf" and choices.calibration is None:
+    if choices.smooth and choices.method != "ekf" and choices.calibration is None:
         raise InputError("--smooth is the filter's backward pass: use it with --method ekf")
+    if not 1 <= choices.chunk_rows <= 50_000_000:
+        raise InputError(f"--chunk-rows must lie in [1, 50000000], got {choices.chunk_rows}")
+    if choices.stream:
+        if choices.method == "batch":
+            raise InputError("--stream is for --method ekf or lsq (the thesis's batch fit needs the whole log at once)")
+        if choices.method == "lsq" and choices.calibration is not None:
+            raise InputError("a calibration applied to a log is the filter's prior: drop --stream, or use --method ekf")
+        if choices.plots:
+            raise InputError("--plots draws from the whole log in memory: drop --stream")
+        if choices.smooth and choices.calibration is not None:
+            raise InputError("--smooth with --calibration needs the whole log: drop --stream")
+
+
+def streams(choices: Choices) -> bool:
+    """Whether a run reads its log chunk by chunk: as asked, else whenever the method can.
+
+    Streamed by default: the filter (with its smoother, without a calibration),
+    and lsq without a calibration or figures; the thesis method, figures and a
+    smoothed calibration need the whole log.
+
+    Parameters
+    ----------
+    choices : Choices
+        The user's choices (``stream`` True or False decides).
+
+    Returns
+    -------
+    bool
+    """
+    if choices.stream is not None:
+        return bool(choices.stream)
+    if choices.plots or choices.method == "batch":
+        return False
+    if choices.method == "lsq":
+        return choices.calibration is None
+    return not (choices.smooth and choices.calibration is not None)
 
 
 def _calibration_summary(summary: dict, choices: Choices, has_reference: bool) -> dict:
@@ -295,6 +336,7 @@ def correct(log: TurntableLog, choices: Choices) -> Correction:
         bryan_factor=k,
         bryan_factor_source=k_source,
         warnings=log.repairs + tuple(result.warnings) + _gated(log, result),
+        states=choices.states,
     )
 
 
@@ -326,48 +368,16 @@ def correct_path(
     Correction
         For a streamed run the output table is on disk at ``out``.
     """
-    from cvgnav.logio import peek_log, read_log
+    from cvgnav.logio import read_log
 
     check_choices(choices)
-    if not choices.stream:
-        return correct(read_log(path, columns=columns), choices)
+    if not streams(choices):
+        return correct(read_log(path, columns=columns), dataclasses.replace(choices, stream=False))
     if out is None:
         raise InputError("a streamed correction needs an output path")
-    from cvgnav.stream import correct_stream
+    from cvgnav.workflow_stream import correct_streamed
 
-    # one pass over the file: the stream checks the calibration against the log and refuses a
-    # log without reference (and without calibration) at the end of the pass, with nothing kept
-    k, k_source = resolve_bryan_factor(peek_log(path, rows=1, columns=columns), choices.bryan_factor)
-
-    def stream(calibration: Calibration | None) -> CorrectionResult:
-        return correct_stream(
-            path,
-            out,
-            bryan_factor=k,
-            settings=choices.settings,
-            calibration=calibration,
-            inflation=choices.calibration_inflation,
-            chunk_rows=choices.chunk_rows,
-            force=force,
-            columns=columns,
-        )
-
-    result = stream(choices.calibration)
-    if choices.calibration is not None and result.reference_samples > 0 and result.summary().get("consistent") is False:
-        # the reference wins, as for the whole log: a second pass without the calibration
-        fresh = stream(None)
-        if fresh.summary().get("consistent") is not False:
-            result = dataclasses.replace(fresh, warnings=(_contradicted(choices), *fresh.warnings))
-    calibration = result.calibration() if choices.save_calibration else None
-    return Correction(
-        result=result,
-        summary=_calibration_summary(result.summary(), choices, result.reference_samples > 0),
-        calibration=calibration,
-        bryan_factor=k,
-        bryan_factor_source=k_source,
-        warnings=tuple(result.warnings),
-        table_written=Path(out),
-    )
+    return correct_streamed(path, choices, out=out, force=force, columns=columns)
 
 
 def _run_method(
@@ -513,7 +523,9 @@ def write_correction(
 
     written = [Path(out), Path(summary)]
     if correction.table_written is None:
-        frame = correction.result.to_frame()
+        from cvgnav.tables import lean_columns
+
+        frame = lean_columns(correction.result.to_frame(), states=correction.states)
         validate.finite_columns(frame, str(out), absent=ABSENT_COLUMNS)
         write_table(frame, out, into=outputs)
     write_json(correction.summary, summary, into=outputs)

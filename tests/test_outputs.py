@@ -673,8 +673,9 @@ def test_a_full_disk_under_pyarrow_is_one_line_and_leaves_nothing(tmp_path, suff
 def test_the_lean_columns_of_each_kind_of_table():
     import pyarrow as pa
 
-    from cvgnav.tables import LEAN_COLUMNS, lean_columns
+    from cvgnav.tables import LEAN_COLUMNS, estimate_columns, lean_columns
 
+    assert "angle_error_deg" in estimate_columns() and "angle_error_sigma_deg" not in estimate_columns()
     n = 4
     full = {
         "time_s": np.arange(n, dtype=float),
@@ -690,6 +691,7 @@ def test_the_lean_columns_of_each_kind_of_table():
     }
     lean = [c for c in LEAN_COLUMNS if c in full]
     assert lean == list(LEAN_COLUMNS)  # every lean column, in the lean order, not the table's
+    lean.append("angle_error_deg")  # then the state estimates (DESIGN 5.2), not their sigmas
     frame, table = pd.DataFrame(full), pa.table(full)
     assert list(lean_columns(frame).columns) == lean
     assert lean_columns(table).column_names == lean

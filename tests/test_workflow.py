@@ -48,12 +48,27 @@ def test_bryan_factor_sources(log, log_without_reference):
 
 
 @pytest.mark.parametrize(
+    "choices, streamed",
+    [
+        (workflow.Choices(method="ekf"), True),
+        (workflow.Choices(method="ekf", smooth=True), True),
+        (workflow.Choices(method="lsq"), True),
+        (workflow.Choices(method="batch"), False),
+        (workflow.Choices(method="lsq", plots=True), False),
+        (workflow.Choices(method="ekf", stream=False), False),
+    ],
+)
+def test_every_method_that_can_streams_by_default(choices, streamed):
+    assert workflow.streams(choices) is streamed
+
+
+@pytest.mark.parametrize(
     "choices, message",
     [
         (workflow.Choices(method="ekf", plots=True), "--plots"),
         (workflow.Choices(method="batch", save_calibration=True), "no physical calibration"),
-        (workflow.Choices(method="lsq", stream=True), "--stream is for --method ekf"),
-        (workflow.Choices(method="ekf", stream=True, smooth=True), "--smooth needs the whole log"),
+        (workflow.Choices(method="batch", stream=True), "--stream is for --method ekf or lsq"),
+        (workflow.Choices(method="lsq", stream=True, plots=True), "--plots draws from the whole log"),
         (workflow.Choices(method="ekf", stream=True, chunk_rows=0), "--chunk-rows"),
         (workflow.Choices(method="nonsense"), "unknown method"),
         (workflow.Choices(method="ekf", calibration_inflation=float("inf")), "--calibration-inflation"),
