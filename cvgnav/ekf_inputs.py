@@ -184,22 +184,30 @@ def _block_phasors(t, theta, z, block, sine_first):
     return fits
 
 
-def _walk_psd(fits, columns, block):
-    """PSD of a random walk that explains the block-to-block changes of ``columns``, beyond their noise."""
+def _walk_psd(fits, columns, block, order=1):
+    """PSD of a walk that explains the block-to-block changes of ``columns`` beyond their noise.
+
+    ``order`` 1: a random walk (first differences, over ``block``); 2: a random walk of the rate
+    (second differences, over ``block`` cubed).
+    """
     excess = []
-    for a, b in zip(fits[:-1], fits[1:], strict=True):
-        if a is None or b is None:
+    weights = (1.0, -1.0) if order == 1 else (1.0, -2.0, 1.0)
+    for k in range(len(fits) - len(weights) + 1):
+        group = fits[k : k + len(weights)]
+        if any(f is None for f in group):
             continue
         for j in columns:
-            excess.append((b[0][j] - a[0][j]) ** 2 - a[1][j] - b[1][j])
+            change = sum(w * f[0][j] for w, f in zip(weights, group, strict=True))
+            noise = sum(w * w * f[1][j] for w, f in zip(weights, group, strict=True))
+            excess.append(change * change - noise)
     if len(excess) < 2:
         return 0.0
     mean, sem = float(np.mean(excess)), float(np.std(excess, ddof=1)) / math.sqrt(len(excess))
-    return mean / block if mean > 3.0 * sem else 0.0  # a change beyond the noise, at 3 standard errors
+    return mean / block**order if mean > 3.0 * sem else 0.0  # a change beyond the noise, at 3 standard errors
 
 
 def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WALK_BLOCK_S) -> EkfSettings:
-    """The settings with the walks of (c, s), d and (c_w, s_w) raised to what the logged efforts show.
+    """The settings with the walks of (c, s), d's rate and (c_w, s_w) raised to what the logged efforts show.
 
     Parameters
     ----------
@@ -221,8 +229,10 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
     (the quadrature effort: a sin 2 theta - b cos 2 theta) by least squares;
     the mean square change of (a, b) from block to block, less the two
     blocks' estimation variances, over ``block`` is the PSD of a random walk
-    that moves the phasor as much (likewise for m, the mean decay d), when
-    that mean exceeds 3 of its standard errors (else the knob stays). A
+    that moves the phasor as much; for m, the mean decay d, which integrates
+    its rate (state ``mean_decay_rate``), the second differences over
+    ``block`` cubed give the walk of that rate (a ramp needs none). A walk is
+    raised when that mean exceeds 3 of its standard errors (else the knob stays). A
     temperature that changes Delta(1/tau) by 0.01 1/s in 2 minutes needs a
     walk ~100 times the default; a steady resonator keeps the default.
     """
@@ -237,7 +247,7 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
         (
             "amplitude_effort",
             False,
-            {"damping_mismatch_walk_per_s_per_rt_h": (1, 2), "mean_decay_walk_per_s_per_rt_h": (0,)},
+            {"damping_mismatch_walk_per_s_per_rt_h": (1, 2), "mean_decay_rate_walk_per_s2_per_rt_h": (0,)},
         ),
         ("quadrature_effort", True, {"frequency_mismatch_walk_hz_per_rt_h": (1, 2)}),
     )
@@ -248,7 +258,8 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
         fits = _block_phasors(t, theta, np.asarray(inputs[key], float), block, sine_first)
         for knob, columns in knobs.items():
             unit = 2.0 * math.pi if knob.startswith("frequency") else 1.0  # the knob is in Hz
-            walk = math.sqrt(_walk_psd(fits, columns, block)) * 60.0 / unit  # per sqrt(h)
+            order = 2 if knob.startswith("mean_decay_rate") else 1  # d is the integral of its rate
+            walk = math.sqrt(_walk_psd(fits, columns, block, order)) * 60.0 / unit  # per sqrt(h)
             if walk > getattr(settings, knob):
                 changes[knob] = min(walk, 1e2)
     return settings.replace(**changes) if changes else settings

@@ -191,6 +191,9 @@ def transition(
     G[1] = w * g1
     out = x.copy()
     out[ia] = x[ia] + w * bias + x[ix.drift] * dt
+    if ix.mean_decay_rate >= 0:  # the mean decay d integrates its rate (cvgnav.ekf_efforts)
+        F[ix.mean_decay, ix.mean_decay_rate] = dt
+        out[ix.mean_decay] = x[ix.mean_decay] + x[ix.mean_decay_rate] * dt
     return out
 
 

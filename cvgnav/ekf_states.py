@@ -36,6 +36,8 @@ name                       unit   meaning
 ``mean_decay``             1/s    d = 2/tau, the mean energy-decay rate the
                                   amplitude loop cancels (with the log's
                                   amplitude effort, :mod:`cvgnav.ekf_efforts`)
+``mean_decay_rate``        1/s^2  d's rate of change (d is its integral: a
+                                  temperature ramp is followed without lag)
 ``effort_offset_cos/sin``  1/s    optional (delta_c, delta_s): the amplitude
                                   effort's phasor less the drift's, g (c, s)
                                   for an actuator gain error g (the efforts
@@ -221,6 +223,8 @@ STATES: tuple[StateSpec, ...] = (
               prior_floor=1e-12),
     StateSpec("mean_decay", "1/s", "_per_s", 1.0, "mean_decay_prior_sigma_per_s", 1.0,
               "mean_decay_walk_per_s_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
+    StateSpec("mean_decay_rate", "1/s^2", "_per_s2", 1.0, "mean_decay_rate_prior_sigma_per_s2", 1.0,
+              "mean_decay_rate_walk_per_s2_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
     StateSpec("effort_offset_cos", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,
               "estimate_actuator_gain_error", True, automatic=True, requires="amplitude_effort"),
     StateSpec("effort_offset_sin", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,

@@ -175,7 +175,8 @@ def test_the_amplitude_effort_corrects_a_log_without_any_reference(seed, profile
 
     The angle is relative to the first sample (its offset unobservable without reference: the
     simulated gyro starts at the case angle, as in the calibration tests), the drift D known only
-    by its prior (the seed gyro has none). Measured 0.995-1.002 on seeds 1-3, both profiles.
+    by its prior (the seed gyro has none). Measured 0.995-1.008 on seeds 1-3, both profiles (effort
+    noise 1e-4: 0.994-1.000; 1e-2: 1.027-1.060).
     """
     r = simulate(GYRO, profile, duration=60.0, rng=np.random.default_rng(seed), efforts=True, reference=NO_REFERENCE)
     log = TurntableLog.from_simulation(r)
@@ -214,8 +215,9 @@ def test_the_quadrature_effort_gives_the_frequency_mismatch():
 def test_a_temperature_drift_is_tracked_by_the_efforts():
     """Issue 12: Delta(1/tau), theta_tau and 2/tau drifting with an unlogged temperature, reference only 0-30 s.
 
-    With the efforts <= 1.15x the floor over 30-120 s (measured 1.052 and 1.081 on seeds 1, 2);
-    without them 4.3x. The walks of (c, s) and d are raised from the efforts' block fits.
+    With the efforts <= 1.15x the floor over 30-120 s (measured 1.018; effort noise 1e-4: 1.010, 1e-2:
+    1.187); without them 4.3x. The walk of (c, s) is raised from the efforts' block fits, and d
+    follows the ramp through its rate state (before it, with a walk on d alone: 1.052).
     """
     p = GYRO.replace(damping_mismatch_per_c=5e-4, theta_tau_per_c=0.5 * DEG, mean_decay_rate_per_c=1e-3)
     r = simulate(p, SINE, duration=120.0, rng=np.random.default_rng(1), efforts=True,
