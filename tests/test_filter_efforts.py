@@ -175,7 +175,7 @@ def test_the_amplitude_effort_corrects_a_log_without_any_reference(seed, profile
 
     The angle is relative to the first sample (its offset unobservable without reference: the
     simulated gyro starts at the case angle, as in the calibration tests), the drift D known only
-    by its prior (the seed gyro has none). Measured 0.995-1.008 on seeds 1-3, both profiles (effort
+    by its prior (the seed gyro has none). Measured 0.995-1.018 on seeds 1-3, both profiles (effort
     noise 1e-4: 0.994-1.000; 1e-2: 1.027-1.060).
     """
     r = simulate(GYRO, profile, duration=60.0, rng=np.random.default_rng(seed), efforts=True, reference=NO_REFERENCE)
