@@ -105,9 +105,10 @@ def test_command_line_stream(tmp_path, log_path, capsys):
                 str(tmp_path / "x.json"),
             ]
         )
-        == 2
-    )
-    assert "--smooth" in capsys.readouterr().err
+        == 0
+    )  # the smoother streams too since issue 13 (cvgnav.workflow_stream)
+    smoothed = pd.read_csv(tmp_path / "x.csv")["corrected_angle_deg"].to_numpy()
+    assert np.sqrt(np.mean((smoothed - truth) ** 2)) < 1.5 * 0.087
 
 
 def test_streamed_calibration_equals_the_whole_log(tmp_path, log_path):
