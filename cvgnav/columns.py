@@ -6,7 +6,10 @@ readers (:func:`cvgnav.logio.read_log`, :func:`cvgnav.logio.iter_log_chunks`
 and the streamed filter on top of it) rename and rescale each chunk as it is
 read, before the checks and repairs of :mod:`cvgnav.repair`, so that every
 method sees the canonical columns in their units. Columns not named in the
-mapping are carried through untouched.
+mapping are carried through untouched. The first stage of the repairs lives
+here too: :func:`validate_columns` (and :func:`validate_chunk`, its frame)
+checks each chunk's columns, and :class:`Rows` holds a chunk's rows as numpy
+columns for :class:`cvgnav.repair.LogRepairer`.
 
 File format
 -----------
@@ -44,6 +47,7 @@ canonical column it becomes.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,7 +57,15 @@ import pandas as pd
 
 from cvgnav.errors import InputError
 
-__all__ = ["CANONICAL", "ColumnMap", "ColumnSpec", "load_column_map"]
+__all__ = [
+    "CANONICAL",
+    "TIME_LIMIT_S",
+    "ColumnMap",
+    "ColumnSpec",
+    "load_column_map",
+    "validate_chunk",
+    "validate_columns",
+]
 
 _DEG_PER_RAD = 180.0 / math.pi
 CANONICAL: dict[str, tuple[str, dict[str, tuple[float, float] | None]]] = {
@@ -215,11 +227,14 @@ class ColumnMap:
             where = f"column '{spec.name}' ({spec.key}, {spec.unit})"
             if pd.api.types.is_datetime64_any_dtype(raw) or pd.api.types.is_timedelta64_dtype(raw):
                 raise InputError(f"{path}: {where} holds timestamps, not numbers")
-            values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
-            bad = np.isnan(values) & ~raw.isna().to_numpy()
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise InputError(f"{path}: row {first_row + i}, {where}: {raw.iloc[i]!r} is not a number")
+            if isinstance(raw.dtype, np.dtype) and raw.dtype.kind in "fiu":  # to_numeric would keep them
+                values = raw.to_numpy(dtype=float)
+            else:
+                values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+                bad = np.isnan(values) & ~raw.isna().to_numpy()
+                if bad.any():
+                    i = int(np.argmax(bad))
+                    raise InputError(f"{path}: row {first_row + i}, {where}: {raw.iloc[i]!r} is not a number")
             scale, offset = spec.conversion
             out[spec.canonical] = values * scale + offset
         return out
@@ -266,3 +281,254 @@ def load_column_map(path: str | Path) -> ColumnMap:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
     return ColumnMap.from_dict(data, source=str(path))
+
+
+TIME_LIMIT_S = 1e12
+"""Largest |time_s| accepted, s (31 700 years: Unix times fit, 1e300 does not)."""
+
+
+# --- a log's rows as arrays ----------------------------------------------------------
+
+
+def _array(column: pd.Series):
+    return column.to_numpy() if isinstance(column.dtype, np.dtype) else column.array
+
+
+def _concat(parts: list):
+    """One column from its pieces, of the dtype ``pandas.concat`` gives."""
+    if all(isinstance(p, np.ndarray) and p.dtype == parts[0].dtype for p in parts):
+        return np.concatenate(parts)
+    joined = pd.concat([pd.Series(p, copy=False) for p in parts], ignore_index=True)
+    return joined.to_numpy() if isinstance(joined.dtype, np.dtype) else joined.array
+
+
+class Rows:
+    """Rows of a log as columns: what the repairer works on, a frame built once when handed out.
+
+    Parameters
+    ----------
+    data : dict
+        Column label -> values, shape (rows,): a numpy array (the log's columns: float64) or a
+        pandas extension array, in the frame's column order.
+    index : pandas.Index
+        The rows' labels, as read.
+    columns : pandas.Index
+        The column labels, as read.
+    """
+
+    __slots__ = ("data", "index", "columns")
+
+    def __init__(self, data: dict, index: pd.Index, columns: pd.Index):
+        self.data, self.index, self.columns = data, index, columns
+
+    @classmethod
+    def of(cls, frame: pd.DataFrame, values: dict[str, np.ndarray] | None = None) -> Rows:
+        """The rows of a frame, with ``values`` (e.g. the validated columns) in place of its own.
+
+        Parameters
+        ----------
+        frame : pandas.DataFrame
+            The rows.
+        values : dict of str to numpy.ndarray, optional
+            Columns that replace the frame's of the same name, shape (rows,).
+        """
+        values = values or {}
+        data = {c: values[c] if c in values else _array(frame[c]) for c in frame.columns}
+        return cls(data, frame.index, frame.columns)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def take(self, rows) -> Rows:
+        """The rows selected by a slice or a boolean mask (numpy indexing; a slice gives views).
+
+        Parameters
+        ----------
+        rows : slice or numpy.ndarray of bool
+            Which rows.
+        """
+        return Rows({c: v[rows] for c, v in self.data.items()}, self.index[rows], self.columns)
+
+    @staticmethod
+    def concat(parts: list[Rows]) -> Rows:
+        """The rows of several pieces one after the other (as ``pandas.concat`` would join frames).
+
+        Parameters
+        ----------
+        parts : list of Rows
+            At least one, with the same columns.
+        """
+        if len(parts) == 1:
+            return parts[0]
+        data = {c: _concat([p.data[c] for p in parts]) for c in parts[0].data}
+        return Rows(data, parts[0].index.append([p.index for p in parts[1:]]), parts[0].columns)
+
+    def frame(self) -> pd.DataFrame:
+        """The rows as a new DataFrame (its own copy of the values)."""
+        return pd.DataFrame(self.data, index=self.index, columns=self.columns)
+
+
+# --- the checks of every chunk (the first stage of cvgnav.repair) -----------------------
+
+
+def _numbers(raw: pd.Series, path, first_row: int, name: str) -> np.ndarray:
+    """A column as floats; refuses text that is not a number and timestamps in an angle column."""
+    if pd.api.types.is_datetime64_any_dtype(raw) or pd.api.types.is_timedelta64_dtype(raw):
+        raise InputError(f"{path}: column '{name}' holds timestamps, not numbers")
+    if isinstance(raw.dtype, np.dtype) and raw.dtype.kind in "fiu":  # numbers already: to_numeric would keep them
+        return raw.to_numpy(dtype=float)
+    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    unparsable = np.isnan(values) & ~raw.isna().to_numpy()
+    if unparsable.any():
+        i = int(np.argmax(unparsable))
+        raise InputError(f"{path}: row {first_row + i}, column '{name}': {raw.iloc[i]!r} is not a number")
+    return values
+
+
+_ZONE = r"\d:\d\d(?::\d\d(?:\.\d*)?)?\s*(?:Z|[+-]\d\d(?::?\d\d)?)$"
+
+
+def _iso_stamps(raw: pd.Series, path, first_row: int) -> tuple[pd.Series, bool]:
+    """ISO 8601 text as timestamps (naive, or UTC when zoned); refuses text that is neither, or mixed zones."""
+    text = raw.astype("string").str.strip()
+    given = text.notna().to_numpy()
+    zoned = text.str.contains(_ZONE, regex=True, na=False).to_numpy()
+    if zoned.any() and not zoned[given].all():
+        i = int(np.argmax(given & ~zoned))
+        raise InputError(
+            f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} has no time zone, unlike row 1"
+        )
+    stamps = pd.to_datetime(text, format="ISO8601", utc=bool(zoned.any()), errors="coerce")
+    bad = stamps.isna().to_numpy() & given
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} is not a number (nor an ISO 8601 time)"
+        )
+    return (stamps.dt.tz_localize(None) if zoned.any() else stamps), bool(zoned.any())
+
+
+def _time_seconds(raw: pd.Series, path, first_row: int, state: dict) -> np.ndarray:
+    """``time_s`` as float seconds: timestamps become seconds from the log's first one (UTC when zoned)."""
+    stamps, zoned = None, False
+    if pd.api.types.is_timedelta64_dtype(raw):
+        return raw.dt.total_seconds().to_numpy(dtype=float)
+    if pd.api.types.is_datetime64_any_dtype(raw):
+        zoned = getattr(raw.dt, "tz", None) is not None
+        stamps = raw.dt.tz_convert("UTC").dt.tz_localize(None) if zoned else raw
+    elif not pd.api.types.is_numeric_dtype(raw) and state.get("kind", ("timestamps",))[0] == "timestamps":
+        first = pd.to_numeric(raw.dropna().iloc[:1], errors="coerce")  # text: timestamps if the first is no number
+        if first.size and np.isnan(first.iloc[0]):
+            stamps, zoned = _iso_stamps(raw, path, first_row)
+    kind = ("timestamps" if stamps is not None else "numbers", zoned)
+    if state.setdefault("kind", kind) != kind:
+        raise InputError(f"{path}: from row {first_row}, column 'time_s' holds {kind[0]}, unlike the rows before")
+    if stamps is None:
+        return _numbers(raw, path, first_row, "time_s")
+    ns = stamps.to_numpy(dtype="datetime64[ns]")
+    valid = ~np.isnat(ns)
+    if "origin" not in state and valid.any():
+        state["origin"] = ns[valid][0]
+        first = pd.Timestamp(state["origin"]).isoformat() + (" UTC" if zoned else "")
+        state["note"] = f"time_s: timestamps converted to seconds from the first sample ({first})"
+    return ((ns - state.get("origin", ns[0])) / np.timedelta64(1, "s")).astype(float)
+
+
+def validate_columns(
+    chunk: pd.DataFrame,
+    path: str | os.PathLike,
+    first_row: int,
+    last_time: float | None,
+    required: tuple[str, ...],
+    optional: tuple[str, ...],
+    time_state: dict,
+) -> dict[str, np.ndarray]:
+    """Check one chunk of a log; return its log columns as float arrays (``time_s`` in seconds).
+
+    Parameters
+    ----------
+    chunk : pandas.DataFrame
+        Rows as read.
+    path : str or Path
+        The log, for the messages.
+    first_row : int
+        File row of the chunk's first row (1 = first data row).
+    last_time : float or None
+        ``time_s`` of the row before the chunk, s.
+    required, optional : tuple of str
+        The log's columns (``time_s`` first); required ones must be present and never empty.
+    time_state : dict
+        Carried from chunk to chunk (empty at first): a timestamp column's kind and origin, and
+        ``note``, the warning line of its conversion.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        Each of those columns the chunk has, float64, shape (rows,), in the chunk's column order
+        of ``required + optional``.
+    """
+    columns = [str(c) for c in chunk.columns]
+    for name in required:
+        if name not in columns:
+            raise InputError(f"{path}: missing required column '{name}' (columns: {', '.join(columns)})")
+    out = {}
+    for name in [c for c in required + optional if c in chunk]:
+        raw = chunk[name]
+        values = _time_seconds(raw, path, first_row, time_state) if name == "time_s" else None
+        values = _numbers(raw, path, first_row, name) if values is None else values
+        if not np.isfinite(values).all():
+            for bad, what in ((np.isinf(values), "infinite value"), (np.isnan(values), "empty value (or NaN)")):
+                if bad.any() and (what[0] == "i" or name in required + ("pattern_angle_deg",)):
+                    raise InputError(f"{path}: row {first_row + int(np.argmax(bad))}, column '{name}': {what}")
+        out[name] = values
+    t = out["time_s"]
+    huge = np.flatnonzero(np.abs(t) > TIME_LIMIT_S)
+    if huge.size:
+        raise InputError(
+            f"{path}: row {first_row + huge[0]}, column 'time_s': {t[huge[0]]:g} s is out of range "
+            f"(|t| <= {TIME_LIMIT_S:g} s)"
+        )
+    steps = np.diff(np.r_[last_time, t]) if last_time is not None else np.diff(t)
+    bad = np.flatnonzero(~(steps > 0))
+    if bad.size:
+        row = first_row + int(bad[0]) + (0 if last_time is not None else 1)
+        raise InputError(f"{path}: row {row}, column 'time_s': time is not strictly increasing")
+    return out
+
+
+def validate_chunk(
+    chunk: pd.DataFrame,
+    path: str | os.PathLike,
+    first_row: int,
+    last_time: float | None,
+    required: tuple[str, ...],
+    optional: tuple[str, ...],
+    time_state: dict,
+) -> pd.DataFrame:
+    """Check one chunk of a log; return it with the log's columns as float (``time_s`` in seconds).
+
+    Parameters
+    ----------
+    chunk : pandas.DataFrame
+        Rows as read.
+    path : str or Path
+        The log, for the messages.
+    first_row : int
+        File row of the chunk's first row (1 = first data row).
+    last_time : float or None
+        ``time_s`` of the row before the chunk, s.
+    required, optional : tuple of str
+        The log's columns (``time_s`` first); required ones must be present and never empty.
+    time_state : dict
+        Carried from chunk to chunk, as for :func:`validate_columns`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A copy with those columns as float64 (the arrays of :func:`validate_columns`).
+    """
+    values = validate_columns(chunk, path, first_row, last_time, required, optional, time_state)
+    out = chunk.copy()
+    for name, column in values.items():
+        out[name] = column
+    return out

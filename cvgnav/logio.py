@@ -43,7 +43,7 @@ from cvgnav import validate
 from cvgnav.columns import ColumnMap
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
-from cvgnav.repair import LogRepairer, validate_chunk
+from cvgnav.repair import LogRepairer, Rows, validate_columns
 from cvgnav.units import DEG
 
 REQUIRED = ("time_s", "gyro_angle_deg")
@@ -324,8 +324,6 @@ class LogChunks:
             params = read_sidecar(self.path)[0]
         self._repairer = LogRepairer(str(self.path), params=params, block_rows=block_rows)
         self._time: dict = {}
-        self._out: list[pd.DataFrame] = []
-        self._out_rows = 0
         self._chunks = self._generate()
 
     def __iter__(self) -> "LogChunks":
@@ -397,31 +395,34 @@ class LogChunks:
         for name in (c for c in columns if columns.count(c) > 1):
             raise InputError(f"{self.path}: column '{name}' appears twice")
 
-    def _generate(self) -> Iterator[pd.DataFrame]:
+    def _repaired(self) -> Iterator[Rows]:
+        """The validated rows through the repairer, as it hands them back."""
         first_row, last_time = 1, None
         for chunk in self._raw():
             self._duplicates([str(c) for c in chunk.columns])
             chunk = chunk if self.columns is None else self.columns.apply(chunk, self.path, first_row)
-            chunk = validate_chunk(chunk, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
+            values = validate_columns(chunk, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
             if len(chunk):
-                last_time = float(chunk["time_s"].iloc[-1])
+                last_time = float(values["time_s"][-1])
             first_row += len(chunk)
-            yield from self._emit(self._repairer.feed(chunk), last=False)
+            yield from self._repairer.feed_rows(Rows.of(chunk, values))
         if first_row == 1:
             raise InputError(f"{self.path}: the log has a header but no rows")
-        yield from self._emit(self._repairer.finish(), last=True)
+        yield from self._repairer.finish_rows()
 
-    def _emit(self, frames: list[pd.DataFrame], *, last: bool) -> Iterator[pd.DataFrame]:
-        """Cut the repaired frames into chunks of ``chunk_rows`` rows."""
-        for frame in frames:
-            if len(frame):
-                self._out.append(frame)
-                self._out_rows += len(frame)
-        while self._out_rows >= self.chunk_rows or (last and self._out_rows):
-            frame = pd.concat(self._out) if len(self._out) > 1 else self._out[0]
-            piece, rest = frame.iloc[: self.chunk_rows], frame.iloc[self.chunk_rows :]
-            self._out, self._out_rows = ([rest] if len(rest) else []), len(rest)
-            yield piece
+    def _generate(self) -> Iterator[pd.DataFrame]:
+        """Cut the repaired rows into chunks of ``chunk_rows`` rows."""
+        out, out_rows = [], 0
+        for rows in (r for r in self._repaired() if len(r)):
+            out.append(rows)
+            out_rows += len(rows)
+            while out_rows >= self.chunk_rows:
+                joined = Rows.concat(out)
+                rest = joined.take(slice(self.chunk_rows, None))
+                out, out_rows = ([rest] if len(rest) else []), len(rest)
+                yield joined.take(slice(0, self.chunk_rows)).frame()
+        if out_rows:
+            yield Rows.concat(out).frame()
 
 
 def iter_log_chunks(
@@ -542,8 +543,8 @@ def read_log(path: str | Path, *, sidecar: bool = True, columns: ColumnMap | Non
         if meta_path is not None:
             params, settings = _read_meta(meta_path)
     chunks = LogChunks(path, DEFAULT_CHUNK_ROWS, params=params, columns=columns)
-    frames = list(chunks)
-    frame = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0].reset_index(drop=True)
+    rows = Rows.concat([r for r in chunks._repaired() if len(r)])  # one frame built, not one per chunk
+    frame = Rows(rows.data, pd.RangeIndex(len(rows)), rows.columns).frame()
     if len(frame) < 2:
         raise InputError(f"{path}: the log needs at least two rows, it has {len(frame)}")
     return TurntableLog(

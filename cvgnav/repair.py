@@ -4,7 +4,7 @@ Real encoders and data loggers write angles modulo a turn, timestamps for
 times and, now and then, a sample that is simply wrong. Two stages, each an
 :class:`~cvgnav.errors.InputError` line when it refuses:
 
-:func:`validate_chunk`
+:func:`validate_chunk` (in :mod:`cvgnav.columns`, named here too)
     Columns are numbers (a ``time_s`` of timestamps, naive or zoned, or ISO
     8601 text, becomes seconds from the first sample, UTC), finite, ``time_s``
     strictly increasing and within :data:`TIME_LIMIT_S`.
@@ -12,7 +12,8 @@ times and, now and then, a sample that is simply wrong. Two stages, each an
     Sees the validated rows block by block (:data:`BLOCK_ROWS` rows, aligned on
     file rows) and repairs them, saying what it did, or refuses; every decision
     depends on the rows only, so the whole-log and the chunked reader give the
-    same numbers whatever the chunk size.
+    same numbers whatever the chunk size. It works on
+    :class:`~cvgnav.columns.Rows` (numpy columns); a frame is built once per chunk handed out.
 
 Angle columns and their turn P: ``gyro_angle_deg`` and ``table_angle_deg``
 360 deg, ``pattern_angle_deg`` 180 deg (theta = atan2(S, R)/2, DESIGN 2.3).
@@ -51,13 +52,13 @@ Wraps
 from __future__ import annotations
 
 import math
-import os
 from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
+from cvgnav.columns import TIME_LIMIT_S, Rows, validate_chunk, validate_columns  # noqa: F401 (the first stage)
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG
@@ -73,132 +74,6 @@ LOOKAHEAD = EDGE_SAMPLES + MAX_RUN + 2
 MAX_GLITCH_FRACTION, MAX_LISTED = 1e-3, 20  # refused above this share of rows; glitches named in warnings
 ANGLE_LIMIT_DEG = 1e9
 """Largest angle accepted, deg (2.8 million turns; float spacing there is 1e-7 deg)."""
-TIME_LIMIT_S = 1e12
-"""Largest |time_s| accepted, s (31 700 years: Unix times fit, 1e300 does not)."""
-
-
-# --- the checks of every chunk ---------------------------------------------------------
-
-
-def _numbers(raw: pd.Series, path, first_row: int, name: str) -> np.ndarray:
-    """A column as floats; refuses text that is not a number and timestamps in an angle column."""
-    if pd.api.types.is_datetime64_any_dtype(raw) or pd.api.types.is_timedelta64_dtype(raw):
-        raise InputError(f"{path}: column '{name}' holds timestamps, not numbers")
-    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
-    unparsable = np.isnan(values) & ~raw.isna().to_numpy()
-    if unparsable.any():
-        i = int(np.argmax(unparsable))
-        raise InputError(f"{path}: row {first_row + i}, column '{name}': {raw.iloc[i]!r} is not a number")
-    return values
-
-
-_ZONE = r"\d:\d\d(?::\d\d(?:\.\d*)?)?\s*(?:Z|[+-]\d\d(?::?\d\d)?)$"
-
-
-def _iso_stamps(raw: pd.Series, path, first_row: int) -> tuple[pd.Series, bool]:
-    """ISO 8601 text as timestamps (naive, or UTC when zoned); refuses text that is neither, or mixed zones."""
-    text = raw.astype("string").str.strip()
-    given = text.notna().to_numpy()
-    zoned = text.str.contains(_ZONE, regex=True, na=False).to_numpy()
-    if zoned.any() and not zoned[given].all():
-        i = int(np.argmax(given & ~zoned))
-        raise InputError(
-            f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} has no time zone, unlike row 1"
-        )
-    stamps = pd.to_datetime(text, format="ISO8601", utc=bool(zoned.any()), errors="coerce")
-    bad = stamps.isna().to_numpy() & given
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InputError(
-            f"{path}: row {first_row + i}, column 'time_s': {raw.iloc[i]!r} is not a number (nor an ISO 8601 time)"
-        )
-    return (stamps.dt.tz_localize(None) if zoned.any() else stamps), bool(zoned.any())
-
-
-def _time_seconds(raw: pd.Series, path, first_row: int, state: dict) -> np.ndarray:
-    """``time_s`` as float seconds: timestamps become seconds from the log's first one (UTC when zoned)."""
-    stamps, zoned = None, False
-    if pd.api.types.is_timedelta64_dtype(raw):
-        return raw.dt.total_seconds().to_numpy(dtype=float)
-    if pd.api.types.is_datetime64_any_dtype(raw):
-        zoned = getattr(raw.dt, "tz", None) is not None
-        stamps = raw.dt.tz_convert("UTC").dt.tz_localize(None) if zoned else raw
-    elif not pd.api.types.is_numeric_dtype(raw) and state.get("kind", ("timestamps",))[0] == "timestamps":
-        first = pd.to_numeric(raw.dropna().iloc[:1], errors="coerce")  # text: timestamps if the first is no number
-        if first.size and np.isnan(first.iloc[0]):
-            stamps, zoned = _iso_stamps(raw, path, first_row)
-    kind = ("timestamps" if stamps is not None else "numbers", zoned)
-    if state.setdefault("kind", kind) != kind:
-        raise InputError(f"{path}: from row {first_row}, column 'time_s' holds {kind[0]}, unlike the rows before")
-    if stamps is None:
-        return _numbers(raw, path, first_row, "time_s")
-    ns = stamps.to_numpy(dtype="datetime64[ns]")
-    valid = ~np.isnat(ns)
-    if "origin" not in state and valid.any():
-        state["origin"] = ns[valid][0]
-        first = pd.Timestamp(state["origin"]).isoformat() + (" UTC" if zoned else "")
-        state["note"] = f"time_s: timestamps converted to seconds from the first sample ({first})"
-    return ((ns - state.get("origin", ns[0])) / np.timedelta64(1, "s")).astype(float)
-
-
-def validate_chunk(
-    chunk: pd.DataFrame,
-    path: str | os.PathLike,
-    first_row: int,
-    last_time: float | None,
-    required: tuple[str, ...],
-    optional: tuple[str, ...],
-    time_state: dict,
-) -> pd.DataFrame:
-    """Check one chunk of a log; return it with the log's columns as float (``time_s`` in seconds).
-
-    Parameters
-    ----------
-    chunk : pandas.DataFrame
-        Rows as read.
-    path : str or Path
-        The log, for the messages.
-    first_row : int
-        File row of the chunk's first row (1 = first data row).
-    last_time : float or None
-        ``time_s`` of the row before the chunk, s.
-    required, optional : tuple of str
-        The log's columns (``time_s`` first); required ones must be present and never empty.
-    time_state : dict
-        Carried from chunk to chunk (empty at first): a timestamp column's kind and origin, and
-        ``note``, the warning line of its conversion.
-
-    Returns
-    -------
-    pandas.DataFrame
-        A copy with those columns as float64.
-    """
-    columns = [str(c) for c in chunk.columns]
-    for name in required:
-        if name not in columns:
-            raise InputError(f"{path}: missing required column '{name}' (columns: {', '.join(columns)})")
-    out = chunk.copy()
-    for name in [c for c in required + optional if c in chunk]:
-        raw = chunk[name]
-        values = _time_seconds(raw, path, first_row, time_state) if name == "time_s" else None
-        values = _numbers(raw, path, first_row, name) if values is None else values
-        for bad, what in ((np.isinf(values), "infinite value"), (np.isnan(values), "empty value (or NaN)")):
-            if bad.any() and (what[0] == "i" or name in required + ("pattern_angle_deg",)):
-                raise InputError(f"{path}: row {first_row + int(np.argmax(bad))}, column '{name}': {what}")
-        out[name] = values
-    t = out["time_s"].to_numpy()
-    huge = np.flatnonzero(np.abs(t) > TIME_LIMIT_S)
-    if huge.size:
-        raise InputError(
-            f"{path}: row {first_row + huge[0]}, column 'time_s': {t[huge[0]]:g} s is out of range "
-            f"(|t| <= {TIME_LIMIT_S:g} s)"
-        )
-    steps = np.diff(np.r_[last_time, t]) if last_time is not None else np.diff(t)
-    bad = np.flatnonzero(~(steps > 0))
-    if bad.size:
-        row = first_row + int(bad[0]) + (0 if last_time is not None else 1)
-        raise InputError(f"{path}: row {row}, column 'time_s': time is not strictly increasing")
-    return out
 
 
 def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
@@ -227,20 +102,30 @@ def _reduce(d: np.ndarray, period: float) -> np.ndarray:
 _Stats = namedtuple("_Stats", "rate dt sigma")  # R (deg/s), the typical step (s), noise per sample (deg)
 
 
-def _block_stats(t: np.ndarray, x: np.ndarray, k: np.ndarray, period: float) -> _Stats | None:
+def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _Stats | None:
+    """R, the typical step and the noise of one column over consecutive kept rows (``cache``: shared by columns)."""
     ok = np.isfinite(x) & (np.abs(x) <= ANGLE_LIMIT_DEG)
-    t, x, k = t[ok], x[ok], k[ok]
-    cont = np.diff(k) == 1
-    steps = _reduce(np.diff(x), period)
-    s, dt = steps[cont], np.diff(t)[cont]
-    if s.size < MIN_STATS_STEPS:
+    if ok.all():  # every step between consecutive samples: the times' steps are every column's
+        if "dt" not in cache:
+            cache["dt"] = np.diff(t)
+        dt, first, pairs, m = cache["dt"], None, None, x.size - 1
+    else:
+        t, x, cont = t[ok], x[ok], np.diff(np.flatnonzero(ok)) == 1
+        dt, first, pairs = np.diff(t)[cont], np.flatnonzero(cont), np.flatnonzero(cont[1:] & cont[:-1])
+        m = first.size
+    if m < MIN_STATS_STEPS:
         return None
-    every = max(1, s.size // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
-    v = np.abs(s[::every]) / dt[::every]
+    every = max(1, m // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
+    i = np.arange(0, m, every) if first is None else first[::every]  # the subset's steps, only those reduced
+    v = np.abs(_reduce(x[i + 1] - x[i], period)) / dt[::every]
     med = float(np.median(v))
-    dd = np.diff(steps)[cont[1:] & cont[:-1]][::every]
+    j = np.arange(0, m - 1, every) if pairs is None else pairs[::every]
+    dd = _reduce(x[j + 2] - x[j + 1], period) - _reduce(x[j + 1] - x[j], period)
     sigma = 1.4826 * float(np.median(np.abs(dd - np.median(dd)))) / math.sqrt(6.0) if dd.size else 0.0
-    return _Stats(2.0 * med + RATE_FACTOR * 1.4826 * float(np.median(np.abs(v - med))), float(np.median(dt)), sigma)
+    if first is None and "dt_median" not in cache:
+        cache["dt_median"] = float(np.median(dt))
+    dt_median = cache["dt_median"] if first is None else float(np.median(dt))
+    return _Stats(2.0 * med + RATE_FACTOR * 1.4826 * float(np.median(np.abs(v - med))), dt_median, sigma)
 
 
 def _slope(t: np.ndarray, u: np.ndarray, sigma: float) -> tuple[float, float]:
@@ -299,11 +184,11 @@ class LogRepairer:
             raise InputError(f"block_rows must be at least {2 * LOOKAHEAD}, got {self.block_rows}")
         self.name, self._params = name, params
         self._tracks: dict[str, _Track] = {}
-        self._pending: list[pd.DataFrame] = []
+        self._pending: list[Rows] = []
         self._pending_rows = self._rows_seen = self._kept = 0  # kept: index of the next row kept
         self._next_row = 1  # file row of the first pending row
         self._remove: set[int] = set()  # rows of the lookahead already found to be glitches
-        self._history: pd.DataFrame | None = None  # the last block_rows kept rows, for a short last block
+        self._history: list[dict] = []  # the last blocks out (>= block_rows kept rows), for a short block
         self._glitches: list[str] = []
         self._skipped: list[int] = []
         self._notes: list[str] = []
@@ -346,22 +231,36 @@ class LogRepairer:
         chunk : pandas.DataFrame
             The next rows, as :func:`validate_chunk` returned them.
         """
+        return [rows.frame() for rows in self.feed_rows(Rows.of(chunk))]
+
+    def finish(self) -> list[pd.DataFrame]:
+        """Decide the last rows; refuses a log with too many glitches (more than 0.1 %, at least one allowed)."""
+        return [rows.frame() for rows in self.finish_rows()]
+
+    def feed_rows(self, rows: Rows) -> list[Rows]:
+        """:meth:`feed` without frames: the validated rows as :class:`Rows`, the repaired ones back.
+
+        Parameters
+        ----------
+        rows : Rows
+            The next rows, their log columns as :func:`validate_columns` returned them.
+        """
         if not self._tracks:
             k = (self._params or SEED_GYRO).bryan_factor
             rate, step = physics_floor(self._params)
-            for c in (c for c in PERIODS if c in chunk):
+            for c in (c for c in PERIODS if c in rows.data):
                 scale = k if c == "pattern_angle_deg" else 1.0
                 self._tracks[c] = _Track(c, PERIODS[c], (rate * scale, step * scale), scale)
-        self._pending.append(chunk)
-        self._pending_rows += len(chunk)
-        self._rows_seen += len(chunk)
+        self._pending.append(rows)
+        self._pending_rows += len(rows)
+        self._rows_seen += len(rows)
         out = []
         while self._pending_rows >= self.block_rows + LOOKAHEAD:
             out.append(self._block(finishing=False))
         return out
 
-    def finish(self) -> list[pd.DataFrame]:
-        """Decide the last rows; refuses a log with too many glitches (more than 0.1 %, at least one allowed)."""
+    def finish_rows(self) -> list[Rows]:
+        """:meth:`finish` without frames."""
         out = []
         while self._pending_rows > 0:
             out.append(self._block(finishing=True))
@@ -377,46 +276,57 @@ class LogRepairer:
 
     # --- one block --------------------------------------------------------
 
-    def _block(self, *, finishing: bool) -> pd.DataFrame:
-        frame = pd.concat(self._pending) if len(self._pending) > 1 else self._pending[0]
-        n = min(self.block_rows, len(frame))
-        block, look = frame.iloc[:n], frame.iloc[n : n + LOOKAHEAD]
-        self._pending, self._pending_rows = ([frame.iloc[n:]] if n < len(frame) else []), len(frame) - n
-        end = finishing and self._pending_rows == len(look)  # the window reaches the last row
-        rows = np.arange(self._next_row, self._next_row + n)
-        wrows = np.arange(self._next_row, self._next_row + n + len(look))
+    def _block(self, *, finishing: bool) -> Rows:
+        frame = Rows.concat(self._pending)
+        total = len(frame)
+        n = min(self.block_rows, total)
+        n_look = min(LOOKAHEAD, total - n)
+        self._pending, self._pending_rows = ([frame.take(slice(n, None))] if n < total else []), total - n
+        end = finishing and self._pending_rows == n_look  # the window reaches the last row
+        first, names = self._next_row, ["time_s", *self._tracks]
         self._next_row += n
-        keep = ~np.isin(rows, list(self._remove))
-        self._remove -= set(rows.tolist())
-        block, rows = block.iloc[keep], rows[keep]
-        window, wrows = pd.concat([block, look]), np.r_[rows, wrows[n:]]
-        stats = block  # this block, or the last block_rows kept rows when it is short
-        if len(block) < self.block_rows and self._history is not None:
-            stats = pd.concat([self._history, block]).iloc[-self.block_rows :]
-        kept = np.arange(self._kept + len(block) - len(stats), self._kept + len(block))
-        gyro = None
+        rows, keep = np.arange(first, first + n), None
+        if self._remove:  # rows of the lookahead found to be glitches by the block before
+            keep = ~np.isin(rows, list(self._remove))
+            self._remove = {r for r in self._remove if not first <= r < first + n}
+            rows = rows[keep]
+        if keep is None or keep.all():  # the window: the block's rows kept and the lookahead (views)
+            keep, window = None, {c: frame.data[c][: n + n_look] for c in names}
+        else:
+            window = {c: np.concatenate([frame.data[c][:n][keep], frame.data[c][n : n + n_look]]) for c in names}
+        wrows, n_kept = np.r_[rows, np.arange(first + n, first + n + n_look)], rows.size
+        stats = {c: window[c][:n_kept] for c in names}  # this block, or the last block_rows kept rows when short
+        if n_kept < self.block_rows and self._history:
+            stats = {c: np.concatenate([h[c] for h in self._history] + [stats[c]])[-self.block_rows :] for c in names}
+        gyro, cache = None, {}
         for column, track in self._tracks.items():
-            track.stats = _block_stats(stats["time_s"].to_numpy(), stats[column].to_numpy(), kept, track.period)
+            track.stats = _block_stats(stats["time_s"], stats[column], track.period, cache)
             if gyro is not None and gyro.stats is not None:  # the same motion: never a tighter bound
                 own = track.stats or _Stats(0.0, gyro.stats.dt, gyro.stats.sigma)
                 track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own.dt, own.sigma)
             gyro = gyro or track
-        wk = self._kept + np.arange(len(window))
+        wk = self._kept + np.arange(wrows.size)
         removed: set[int] = set()
-        for track in self._tracks.values():
-            self._outliers(track, window, wrows, wk, len(block), end, removed)
-        drop = np.isin(wrows, list(removed))
-        self._remove |= set(wrows[drop & (np.arange(len(window)) >= len(block))].tolist())
-        window, wrows, n_block = window.iloc[~drop], wrows[~drop], int(np.count_nonzero(~drop[: len(block)]))
-        wk = self._kept + np.arange(len(window))
-        block = window.iloc[:n_block].copy()
-        gyro_repaired = None
+        found = {c: self._outliers(t, window, wrows, wk, n_kept, end, removed) for c, t in self._tracks.items()}
+        n_block, selected = n_kept, keep
+        if removed:
+            drop = np.isin(wrows, list(removed))
+            self._remove |= set(wrows[drop & (np.arange(wrows.size) >= n_kept)].tolist())
+            window, wrows = {c: v[~drop] for c, v in window.items()}, wrows[~drop]
+            n_block, wk, found = int(np.count_nonzero(~drop[:n_kept])), self._kept + np.arange(wrows.size), {}
+            selected = np.ones(n, dtype=bool) if keep is None else keep.copy()
+            selected[np.flatnonzero(selected)[drop[:n_kept]]] = False
+        repaired, gyro_repaired = {}, None
         for column, track in self._tracks.items():
-            repaired = self._unwrap(track, window, wrows, wk, n_block, gyro_repaired)
-            gyro_repaired = repaired if gyro_repaired is None else gyro_repaired
-            block[column] = repaired[:n_block]
+            values = self._unwrap(track, window, wrows, wk, n_block, gyro_repaired, found.get(column))
+            gyro_repaired = values if gyro_repaired is None else gyro_repaired
+            repaired[column] = values[:n_block]
         self._kept += n_block
-        self._history = block if self._history is None else pd.concat([self._history, block]).iloc[-self.block_rows :]
+        block = frame.take(slice(0, n)) if selected is None else frame.take(slice(0, n)).take(selected)
+        block = Rows({**block.data, **repaired}, block.index, block.columns)
+        self._history.append({c: block.data[c] for c in names})
+        while len(self._history) > 1 and sum(len(h["time_s"]) for h in self._history[1:]) >= self.block_rows:
+            self._history.pop(0)
         for track in self._tracks.values():
             if track.ambiguous and track.wraps:
                 raise InputError(f"{self.name}: {track.ambiguous}")
@@ -424,28 +334,43 @@ class LogRepairer:
 
     # --- glitches ---------------------------------------------------------
 
-    def _samples(self, track: _Track, window: pd.DataFrame, wrows: np.ndarray, wk: np.ndarray, extra=None):
-        """The column's valid samples (t, x, k, row and g: the gyro there): the carried ones, then the window's."""
-        x = window[track.name].to_numpy(dtype=float)
+    @staticmethod
+    def _samples(track: _Track, window: dict, wrows: np.ndarray, wk: np.ndarray):
+        """The column's valid samples (t, x, k, row): the carried ones, then the window's; their count; the mask."""
+        x = window[track.name]
         ok = np.isfinite(x)
-        parts = {"t": window["time_s"].to_numpy(dtype=float), "x": x, "k": wk, "row": wrows, "g": extra}
-        c = len(track.ctx.get("x", ()))
-        out = {key: np.r_[track.ctx[key], v[ok]] if c else v[ok] for key, v in parts.items() if v is not None}
-        return out, c, ok
+        ok = None if ok.all() else ok
+        parts = [window["time_s"], x, wk, wrows]
+        parts = parts if ok is None else [v[ok] for v in parts]
+        if len(track.ctx.get("x", ())):
+            parts = [np.concatenate([track.ctx[key], v]) for key, v in zip(("t", "x", "k", "row"), parts, strict=True)]
+        return parts, len(track.ctx.get("x", ())), ok
 
-    def _outliers(self, track, window, wrows, wk, n_block, end, removed: set[int]) -> None:
-        """Add the rows to skip as glitches in one column to ``removed`` (refuses runs, jumps, out-of-range)."""
-        s_, c, ok = self._samples(track, window, wrows, wk)
-        t, x, k, row = s_["t"], s_["x"], s_["k"], s_["row"]
-        own_hi = c + int(np.count_nonzero(ok[:n_block]))
+    @staticmethod
+    def _steps(track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray):
+        """Between the samples: the steps d, their bound, the gap steps and the steps reduced modulo a turn."""
+        with np.errstate(all="ignore"):
+            d, bound = np.diff(x), track.bound(np.diff(t))
+            gap = bound >= track.period / 4
+            if k.size and k[-1] - k[0] != k.size - 1:  # k increases: it skips a kept row somewhere
+                gap |= np.diff(k) != 1
+            return d, bound, gap, _reduce(d, track.period)
+
+    def _outliers(self, track, window, wrows, wk, n_block, end, removed: set[int]):
+        """Add the rows to skip as glitches in one column to ``removed`` (refuses runs, jumps, out-of-range).
+
+        Returns the samples and their steps for :meth:`_unwrap` (valid while nothing is removed), or None.
+        """
+        (t, x, k, row), c, ok = self._samples(track, window, wrows, wk)
+        own_hi = c + (n_block if ok is None else int(np.count_nonzero(ok[:n_block])))
         if x.size < 2 or track.stats is None:
             return self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
         with np.errstate(all="ignore"):
             inr = np.abs(x) <= ANGLE_LIMIT_DEG
-            d, dt = np.diff(x), np.diff(t)
-            bound = track.bound(dt)
-            gap = (np.diff(k) != 1) | (bound >= track.period / 4)
-            s = np.where(inr[1:] & inr[:-1], _reduce(d, track.period), np.inf)
+            inr = None if inr.all() else inr
+            d, bound, gap, reduced = self._steps(track, t, x, k)
+            s = reduced if inr is None else np.where(inr[1:] & inr[:-1], reduced, np.inf)
+            inr = np.ones(x.size, dtype=bool) if inr is None else inr
         big = ~gap & (np.abs(s) > bound)
         idx = np.flatnonzero(big)
         if idx.size:
@@ -490,6 +415,7 @@ class LogRepairer:
                     f"(step bound {bound[j0]:.3g} deg); row skipped"
                 )
         self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
+        return (t, x, k, row), c, ok, (d, bound, gap, reduced, big if s is reduced else None)
 
     def _return(self, track, t, x, inr, big, gap, j0: int, start: int, stop: int) -> int | None:
         """The first sample in [start, stop], entered by a step beyond the bound, back on the track left at j0."""
@@ -505,6 +431,8 @@ class LogRepairer:
         return None
 
     def _check_range(self, track, x, row, removed) -> None:
+        if np.abs(x).max(initial=0.0) <= ANGLE_LIMIT_DEG:
+            return
         for i in np.flatnonzero(~(np.abs(x) <= ANGLE_LIMIT_DEG)).tolist():
             if int(row[i]) not in removed | self._remove:
                 raise InputError(
@@ -514,20 +442,22 @@ class LogRepairer:
 
     # --- wraps ------------------------------------------------------------
 
-    def _unwrap(self, track, window, wrows, wk, n_block, gyro_repaired) -> np.ndarray:
+    def _unwrap(self, track, window, wrows, wk, n_block, gyro_repaired, found) -> np.ndarray:
         """Turns taken off each valid sample of the block; returns the repaired column over the window."""
-        table = track.name == "table_angle_deg"
-        s_, c, ok = self._samples(track, window, wrows, wk, gyro_repaired if table else None)
-        t, x, k, row, g = s_["t"], s_["x"], s_["k"], s_["row"], s_.get("g")
-        nb = c + int(np.count_nonzero(ok[:n_block]))
+        (t, x, k, row), c, ok = self._samples(track, window, wrows, wk) if found is None else found[:3]
+        g = None
+        if track.name == "table_angle_deg":  # g: the gyro at the table's samples
+            g = gyro_repaired if ok is None else gyro_repaired[ok]
+            g = np.concatenate([track.ctx["g"], g]) if c else g
+        nb = c + (n_block if ok is None else int(np.count_nonzero(ok[:n_block])))
         if nb > c:
             track.low, track.high = min(track.low, float(x[c:nb].min())), max(track.high, float(x[c:nb].max()))
         turns = np.zeros(x.size, dtype=np.int64)
         turns[:c] = track.ctx["turns"] if c else 0
-        steps = self._step_turns(track, t, x, k, row, g, c, nb)
-        owned = steps[max(c - 1, 0) : max(nb - 1, 0)]
-        track.wraps += int(np.count_nonzero(owned))
-        if not track.seen and nb and np.count_nonzero(owned):  # a wrapped column: its first sample's turn
+        steps = self._step_turns(track, t, x, k, row, g, c, nb, None if found is None else found[3])
+        wraps = int(np.count_nonzero(steps[max(c - 1, 0) : max(nb - 1, 0)]))
+        track.wraps += wraps
+        if not track.seen and nb and wraps:  # a wrapped column: its first sample's turn
             origin = float(g[0]) if g is not None else 0.0
             turns[0] = round((x[0] - origin) / track.period)
             if turns[0]:
@@ -541,26 +471,31 @@ class LogRepairer:
             turns[start:nb] = turns[start - 1] + np.cumsum(steps[start - 1 : nb - 1])
         keep = slice(max(nb - LOOKAHEAD, 0), nb)
         track.ctx = {"t": t[keep], "x": x[keep], "k": k[keep], "row": row[keep], "turns": turns[keep]}
-        if table:
-            track.ctx["g"] = g[keep]
-        out = np.full(len(window), np.nan)
-        out[ok] = (x - track.period * turns)[c:]
+        track.ctx = {key: v.copy() for key, v in track.ctx.items()}  # not views of the block's rows
+        if g is not None:
+            track.ctx["g"] = g[keep].copy()
+        values = (x - track.period * turns)[c:] if turns.any() else x[c:]  # x - 0.0 is x
+        if ok is None:
+            return values
+        out = np.full(ok.size, np.nan)
+        out[ok] = values
         return out
 
-    def _step_turns(self, track, t, x, k, row, g, c, nb) -> np.ndarray:
-        """Whole turns in each step between valid samples (0 where undecided)."""
+    def _step_turns(self, track, t, x, k, row, g, c, nb, steps=None) -> np.ndarray:
+        """Whole turns in each step between valid samples (0 where undecided); ``steps``: from :meth:`_steps`."""
         P = track.period
         if x.size < 2 or track.stats is None:
             return np.zeros(max(x.size - 1, 0), dtype=np.int64)
-        d = np.diff(x)
-        bound, s = track.bound(np.diff(t)), _reduce(d, P)
-        gap = (np.diff(k) != 1) | (bound >= P / 4)
-        n = np.where(gap, 0.0, np.round(d / P)).astype(np.int64)
-        fast = ~gap & (np.abs(s) > bound) & (np.abs(d) > P / 2)
-        n[fast] = 0
+        d, bound, gap, s, big = (*self._steps(track, t, x, k), None) if steps is None else steps
         lo, hi = max(c - 1, 0), max(nb - 1, 0)
-        for j in (np.flatnonzero(fast[lo:hi]) + lo).tolist():
-            self._ambiguous(track, row, t, d, j, f"a step beyond the bound {bound[j]:.3g} deg")
+        if np.abs(d).max() < 0.49 * P:  # no step near half a turn: round(d / P) is 0 everywhere
+            n = np.zeros(d.size, dtype=np.int64)
+        else:
+            n = np.where(gap, 0.0, np.round(d / P)).astype(np.int64)
+            fast = (~gap & (np.abs(s) > bound) if big is None else big) & (np.abs(d) > P / 2)
+            n[fast] = 0
+            for j in (np.flatnonzero(fast[lo:hi]) + lo).tolist():
+                self._ambiguous(track, row, t, d, j, f"a step beyond the bound {bound[j]:.3g} deg")
         gaps = np.flatnonzero(gap[lo:hi]) + lo
         if not gaps.size:
             return n
