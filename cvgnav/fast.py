@@ -13,7 +13,12 @@ with d and k of DESIGN 2.2 (``GyroParameters.pendulum_coefficients``: the
 4-theta harmonics enter the anisotropy phasors at the true pattern angle,
 and a temperature profile moves 1/tau, Delta(1/tau) and theta_tau), the
 angular-acceleration term switched by epsilon (``angular_acceleration``) and
-the centripetal term by k' (``centripetal_factor``; both off by default).
+the centripetal term by k' (``centripetal_factor``; both off by default). The
+gyro's constant drift D (``GyroParameters.drift``) is the averaged model's
+pattern precession -k D, carried as the Coriolis coupling 2k (Omega + D) (the
+Coriolis force turns any orbit at -k Omega exactly; the centripetal term keeps
+Omega): the indicated angle gains D t, a rate mode reads Omega + D
+(docs/fast_model.md, "The constant drift").
 
 Electronics, closed in fast variables as a digital controller clocked at
 the carrier (one update per reference period T = N h):
@@ -436,7 +441,8 @@ def run(
     ----------
     params : GyroParameters
         The gyro (truth). Its ``angle_random_walk`` turns the pattern by a
-        random increment after each period (needs ``rng``).
+        random increment after each period (needs ``rng``); its ``drift`` D
+        turns it at -k D, as a case rate D would (module notes).
     profile : Profile
         Table rate profile.
     sample_times : ndarray, shape (M,)

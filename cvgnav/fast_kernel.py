@@ -72,10 +72,10 @@ def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray
 
     Returns
     -------
-    ndarray, shape (18,)
+    ndarray, shape (19,)
         (w, 1/tau, Delta(1/tau), Delta w, theta_tau, theta_w, k, k', use_accel,
         D_4, theta_tau4, Delta w_4, theta_w4, theta (0, set per period),
-        T_ref, d(1/tau)/dT, d Delta(1/tau)/dT, d theta_tau/dT).
+        T_ref, d(1/tau)/dT, d Delta(1/tau)/dT, d theta_tau/dT, D (the drift, rad/s)).
     """
     return np.array(
         [
@@ -97,6 +97,7 @@ def resonator_vector(params: GyroParameters, options: FastOptions) -> np.ndarray
             params.mean_decay_rate_per_c,
             params.damping_mismatch_per_c,
             params.theta_tau_per_c,
+            params.drift,
         ]
     )
 
@@ -112,7 +113,9 @@ def _matmul4(a, b, out):
 
 
 @njit(cache=True)
-def step_matrices(p: np.ndarray, rate: float, accel: float, h: float, phi: np.ndarray, gam: np.ndarray) -> None:
+def step_matrices(
+    p: np.ndarray, rate: float, accel: float, h: float, phi: np.ndarray, gam: np.ndarray, drift: float = 0.0
+) -> None:
     """Exact step map of the free resonator over h at a constant rate.
 
     Parameters
@@ -129,6 +132,10 @@ def step_matrices(p: np.ndarray, rate: float, accel: float, h: float, phi: np.nd
         Out: e^{A h} on the scaled state (x, y, vx / w, vy / w).
     gam : ndarray, shape (4, 2)
         Out: integral of e^{A s} B over [0, h], force (f_x, f_y) per unit mass in.
+    drift : float
+        D, rad/s: the gyro's constant drift, a precession -k D of the pattern
+        carried as the Coriolis coupling 2k (Omega + D) (the centripetal term
+        keeps Omega); docs/fast_model.md derives it.
 
     Notes
     -----
@@ -152,16 +159,19 @@ def step_matrices(p: np.ndarray, rate: float, accel: float, h: float, phi: np.nd
         kyy += w * p[11] * math.cos(ph_k)
         kxy -= w * p[11] * math.sin(ph_k)
     ka = k * accel * use_acc
+    # the drift turns the pattern at -k D for any E, Q (the averaged model's term): the Coriolis force's
+    # turn is -k Omega exactly for any orbit (docs/error_model.md 8), so D joins Omega there and only there
+    coriolis = rate + drift if drift != 0.0 else rate
     a = np.zeros((4, 4))
     a[0, 2] = w
     a[1, 3] = w
     a[2, 0] = -kxx / w
     a[2, 1] = -(kxy - ka) / w
     a[2, 2] = -dxx
-    a[2, 3] = -(dxy - 2.0 * k * rate)
+    a[2, 3] = -(dxy - 2.0 * k * coriolis)
     a[3, 0] = -(kxy + ka) / w
     a[3, 1] = -kyy / w
-    a[3, 2] = -(dxy + 2.0 * k * rate)
+    a[3, 2] = -(dxy + 2.0 * k * coriolis)
     a[3, 3] = -dyy
     m = a * h
     term = np.eye(4)
@@ -273,7 +283,7 @@ def integrate(
 
     Parameters
     ----------
-    p : ndarray, shape (18,)
+    p : ndarray, shape (19,)
         Resonator vector of :func:`resonator_vector`.
     ctrl : ndarray, shape (26,)
         Electronics vector of :func:`cvgnav.fast.run` (E_ref, loop gains, modes, pickoff
@@ -330,6 +340,7 @@ def integrate(
     virtual = cycle_virtual.shape[0] > 0
     harmonics = p[9] != 0.0 or p[11] != 0.0
     thermal = p[15] != 0.0 or p[16] != 0.0 or p[17] != 0.0
+    drift = p[18]
     x, y, ux, uy, phase, wref = carry[0], carry[1], carry[2], carry[3], carry[4], carry[5]
     ip, ie, iq, ir, g, uw, wr = carry[6], carry[7], carry[8], carry[9], carry[10], carry[11], carry[12]
     theta_prev, theta_last, true_prev, true_last = carry[13], carry[14], carry[15], carry[16]
@@ -357,7 +368,7 @@ def integrate(
                 pv[4] = p[4] + p[17] * dtemp
             # the harmonics' pattern angle: the true one, steered to this period's centre
             pv[13] = true_prev + (true_prev - true_last) / T * (T - h)
-            step_matrices(pv, rate, acc, h, phi, gam)
+            step_matrices(pv, rate, acc, h, phi, gam, drift)
             last_rate = rate
             last_acc = acc
         p00, p01, p02, p03 = phi[0, 0], phi[0, 1], phi[0, 2], phi[0, 3]

@@ -5,9 +5,9 @@
 simulator each run uses: ``"averaged"`` (the slow-variable model, the
 default, the numbers of :func:`cvgnav.consistency.run_monte_carlo`
 unchanged) or ``"fast"`` (:mod:`cvgnav.fast`: the pendulum at the carrier
-frequency with its demodulating readout, ideal loops; it has no constant
-drift term yet, so its runs keep the gyro's own truth without drift,
-``truth_from_prior=False``). :func:`run_once`
+frequency with its demodulating readout, ideal loops; the truth drawn from
+the prior, its drift included, as for the averaged model: the fast model
+carries the drift as the averaged one does, docs/fast_model.md). :func:`run_once`
 simulates, filters and scores one run exactly as
 :func:`cvgnav.consistency.run_once` does, on the spec's simulator; the truth
 for the NEES is the simulator's own (the fast model's pattern angle is
@@ -49,8 +49,6 @@ class MonteCarloSpec(consistency.MonteCarloSpec):
         truth's draw, the NEES epochs).
     model : {"averaged", "fast"}
         The simulator of every run (:func:`cvgnav.simulate.simulate`'s ``model``).
-        ``"fast"`` needs ``truth_from_prior=False`` and a gyro without drift:
-        the fast model has no constant-drift term yet (refused in one line).
     """
 
     model: str = "averaged"
@@ -58,13 +56,6 @@ class MonteCarloSpec(consistency.MonteCarloSpec):
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise InputError(f"Monte Carlo model must be one of {', '.join(MODELS)}, got {self.model!r}")
-        if self.model == "fast" and (self.params.drift != 0.0 or self.truth_from_prior):
-            # the fast model has no constant-drift term (cvgnav.fast; tests/test_monte_carlo.py keeps a strict
-            # xfail on it): a drift in the truth would score the filter against a drift the log does not have
-            raise InputError(
-                "Monte Carlo model 'fast': the fast model does not simulate the gyro's constant drift yet, so the "
-                "truth must have none: truth_from_prior = false and a gyro with drift 0 (or model = 'averaged')"
-            )
 
 
 def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> consistency.RunStatistics:

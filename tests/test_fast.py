@@ -562,3 +562,44 @@ def test_run_blocks_hand_out_what_run_returns():
     blocks = list(fast.run_blocks(p, SineRate(30 * DEG, 90 * DEG, 0.3), grid, rng=np.random.default_rng(3), **kw))
     assert len(blocks) > 5 and [b[0] for b in blocks] == list(np.cumsum([0] + [len(b[1]) for b in blocks[:-1]]))
     np.testing.assert_array_equal(np.concatenate([b[1] for b in blocks]), one.samples)
+
+
+# --- the gyro's constant drift D (docs/fast_model.md): a pattern precession -k D, as in the averaged model ------
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.3])
+def test_drift_turns_any_orbit_at_minus_k_drift(ratio):
+    """Still case, no mismatch, free: theta = theta_0 - k D t for a line and an ellipse, as the averaged model says.
+
+    The virtual-precession force at -k D turns the line the same way (the sign), the ellipse a^2/(a^2 - q^2) faster.
+    """
+    p, d = SEED_GYRO.replace(quality_factor_mismatch=0.0, frequency_mismatch=0.0), 30 * DEG
+    t = np.linspace(0, 1.0, 101)
+    kw = dict(controls=FREE, theta0=0.2, quadrature_ratio=ratio)
+    theta = fast.run(p.replace(drift=d), ConstantRate(0.0), t, **kw).column("true_theta")
+    q0 = 2 * ratio / (1 + ratio**2)
+    av = averaged.run(p.replace(drift=d), ConstantRate(0.0).angle, t, controls=FREE, theta0=0.2, quadrature0=q0)[:, 0]
+    closed = 0.2 - K * d * t
+    assert np.abs(theta - closed).max() < 1e-4 * K * d  # measured 9e-10 (line), 1.1e-5 (ellipse) rad in 0.2
+    assert np.abs(av - closed).max() < 1e-12
+    virtual = fast.run(p, ConstantRate(0.0), t, virtual=ConstantRate(-K * d), **kw).column("true_theta")
+    ratio_of_turns = np.polyfit(t, virtual, 1)[0] / np.polyfit(t, theta, 1)[0]
+    assert ratio_of_turns == pytest.approx(1 / (1 - ratio**2), rel=1e-3)
+
+
+def test_drift_fast_against_averaged_and_in_the_rate_modes():
+    """Seed gyro, still case: the pattern under D = 30 deg/s as in the averaged model; rate modes read Omega + D."""
+    d, t = 30 * DEG, np.linspace(0, 1.0, 101)
+    th = fast.run(SEED_GYRO.replace(drift=d), ConstantRate(0.0), t, theta0=0.3).column("true_theta")
+    av = averaged.run(SEED_GYRO.replace(drift=d), ConstantRate(0.0).angle, t, controls=IDEAL, theta0=0.3)[:, 0]
+    assert np.abs(th - av).max() < 1e-4 * abs(th[-1] - th[0])  # measured 1.4e-5
+    t, d = np.arange(0, 3.0, 0.01), 0.5 * DEG
+    for mode in ("rate", "rate_open_loop"):
+        opts = fast.FastOptions(mode=mode)
+        on = fast.run(SEED_GYRO.replace(drift=d), ConstantRate(20 * DEG), t, controls=LOOPS, options=opts)
+        moved = fast.run(SEED_GYRO, ConstantRate(20 * DEG + d), t, controls=LOOPS, options=opts)
+        np.testing.assert_allclose(on.samples, moved.samples, rtol=0, atol=1e-9)  # measured 4e-12
+        if mode == "rate":
+            off = fast.run(SEED_GYRO, ConstantRate(20 * DEG), t, controls=LOOPS, options=opts)
+            gain = on.column("rebalance_gain") - off.column("rebalance_gain")
+            assert gain[t > 1.0].mean() / (2 * K) == pytest.approx(d, rel=1e-4)  # measured 7e-7

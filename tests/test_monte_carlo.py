@@ -10,6 +10,7 @@ from scipy import stats
 
 from cvgnav import consistency
 from cvgnav.cli import main
+from cvgnav.ekf_model import active_states
 from cvgnav.errors import InputError
 from cvgnav.monte_carlo import MonteCarloSpec, run_monte_carlo
 from cvgnav.params import SEED_GYRO
@@ -26,10 +27,9 @@ def test_a_spec_names_a_simulator_it_has():
     assert MonteCarloSpec(**FAST).model == "fast"
     with pytest.raises(InputError, match="Monte Carlo model must be one of averaged, fast, got 'pendulum'"):
         MonteCarloSpec(model="pendulum")
-    with pytest.raises(InputError, match="the fast model does not simulate the gyro's constant drift yet"):
-        MonteCarloSpec(model="fast")  # truth_from_prior draws a drift
-    with pytest.raises(InputError, match="truth_from_prior = false and a gyro with drift 0"):
-        MonteCarloSpec(**{**FAST, "params": SEED_GYRO.replace(drift=DEG_PER_H)})
+    # the fast model carries the drift (docs/fast_model.md): a truth with one, drawn or given, is a fast-model truth
+    assert MonteCarloSpec(model="fast").truth_from_prior
+    assert MonteCarloSpec(**{**FAST, "params": SEED_GYRO.replace(drift=DEG_PER_H)}).params.drift == DEG_PER_H
     with pytest.raises(InputError, match="runs must be an integer >= 1, got 0"):
         run_monte_carlo(MonteCarloSpec(**TINY), runs=0)
 
@@ -108,17 +108,33 @@ def test_the_command_writes_the_same_fast_model_table_for_one_and_two_workers(tm
     assert capsys.readouterr().out.count("at 50 Hz (fast model)") == 2
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: the fast model ignores GyroParameters.drift (cvgnav/fast.py); "
-                   "when fixed, drop the refusal in MonteCarloSpec and this xfail")  # fmt: skip
-def test_the_fast_model_simulates_the_constant_drift_as_the_averaged_one_does():
-    gyro = SEED_GYRO.replace(drift=500 * DEG_PER_H, readout_noise=0.0)
-    slopes = {}
+@pytest.mark.parametrize("drift", [500.0, 5.0])
+def test_the_fast_model_simulates_the_constant_drift_as_the_averaged_one_does(drift):
+    """The indicated angle's drift, fast against averaged (180 deg/s, 4 s): the same slope to 1 % of the drift."""
+    gyro = SEED_GYRO.replace(drift=drift * DEG_PER_H, readout_noise=0.0)
+    slopes, angles = {}, {}
     for model in ("averaged", "fast"):
-        run = simulate(gyro, ConstantRate(180 * DEG), duration=4.0, sample_rate=100.0, rng=np.random.default_rng(0),
-                       model=model)  # fmt: skip
-        without = simulate(gyro.replace(drift=0.0), ConstantRate(180 * DEG), duration=4.0, sample_rate=100.0,
-                           rng=np.random.default_rng(0), model=model)  # fmt: skip
+        kw = dict(duration=4.0, sample_rate=100.0, rng=np.random.default_rng(0), model=model)
+        run = simulate(gyro, ConstantRate(180 * DEG), **kw)
+        kw["rng"] = np.random.default_rng(0)
+        without = simulate(gyro.replace(drift=0.0), ConstantRate(180 * DEG), **kw)
+        angles[model] = (run.gyro_angle, without.gyro_angle)
         slopes[model] = np.polyfit(run.time, run.gyro_angle - without.gyro_angle, 1)[0]
-    # the drift of the indicated angle (0.23 % more: the pattern turns with it, the periodic error moves)
-    assert slopes["averaged"] == pytest.approx(500 * DEG_PER_H, rel=1e-2)
-    assert slopes["fast"] == pytest.approx(slopes["averaged"], rel=1e-2)
+    # the drift of the indicated angle (0.3 % more over 4 s: the pattern turns with it, the periodic error moves)
+    assert slopes["averaged"] == pytest.approx(drift * DEG_PER_H, rel=1e-2)
+    assert slopes["fast"] == pytest.approx(slopes["averaged"], rel=1e-2)  # measured 4e-7 (500 deg/h), 4e-5 (5)
+    # directly: fast minus averaged indicated angle drifts no more with the drift than without it
+    (fast_on, fast_off), (avg_on, avg_off) = angles["fast"], angles["averaged"]
+    excess = np.polyfit(run.time, (fast_on - avg_on) - (fast_off - avg_off), 1)[0]
+    assert abs(excess) < 1e-2 * drift * DEG_PER_H
+
+
+def test_the_filter_is_consistent_on_fast_model_runs_with_the_truth_from_the_prior():
+    """Seeded: 20 fast-model runs whose truth (drift included) is drawn from the prior: NEES and NIS in their bands.
+
+    Before the fast model carried the drift this failed (20 % of the epochs inside the NEES band, NEES near 58).
+    """
+    result = run_monte_carlo(MonteCarloSpec(**{**FAST, "truth_from_prior": True}), runs=20, seed=11, progress=False)
+    assert "drift" in [state.name for state in active_states(MonteCarloSpec().settings)]  # the NEES scores it
+    assert result.nees_fraction_inside() >= 0.90, (result.nees_bounds(), result.average_nees)
+    assert result.nis_fraction_inside() >= 0.90
