@@ -70,6 +70,9 @@ MAGNITUDE_LIMITS = {"1/s": 100.0, "rad/s": 1.0, "1": 0.5}
 """Largest |estimate| and 1 sigma a calibration may hold, by state unit (SI): a damping phasor of
 100 1/s locks a cylinder gyro below thousands of deg/s, a drift of 1 rad/s or a relative error of
 50 % is no gyro; past these a file is refused rather than propagated into NaN."""
+STATE_LIMITS = {"frequency_mismatch_cos": 100.0, "frequency_mismatch_sin": 100.0}
+"""Limits by state where its unit's does not fit (SI): a frequency split of 16 Hz (100 rad/s) is far
+past any whole-angle gyro, while 1 rad/s (0.16 Hz) is within what one may have."""
 BRYAN_FACTOR_TOLERANCE = 1e-6
 """Relative difference of k above which a calibration does not fit a log."""
 ANGLE_FLOOR = 1e-9
@@ -150,7 +153,7 @@ class Calibration:
         if not (np.all(np.isfinite(est)) and np.all(np.isfinite(cov))):
             raise InputError("calibration estimate and covariance must be finite")
         for i, name in enumerate(self.states):
-            limit = MAGNITUDE_LIMITS.get(UNITS[name])
+            limit = STATE_LIMITS.get(name, MAGNITUDE_LIMITS.get(UNITS[name]))
             if limit is not None and not (abs(est[i]) <= limit and cov[i, i] <= limit**2):
                 raise InputError(
                     f"calibration {name} = {est[i]:.6g} {UNITS[name]} (1 sigma {np.sqrt(max(cov[i, i], 0.0)):.3g}) "
@@ -579,6 +582,9 @@ def apply_calibration(
     """
     k = log.bryan_factor(bryan_factor)
     calibration.check_fits(log, k)
+    # the log's own measurements (efforts, stationary rows) refine the calibration too: decided here,
+    # before the prior fixes the layout
+    settings = ekf.resolve_measurements(settings or EkfSettings(), ekf.filter_inputs(log, k))
     settings, prior = filter_prior(
         calibration, settings, has_reference=bool(np.any(log.reference_mask)), inflation=inflation
     )

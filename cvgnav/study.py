@@ -23,8 +23,7 @@ The spec (every key optional; the defaults are
     truth_from_prior = true   # draw each run's c, s, drift and table offset from the filter's prior
                               # (false: the gyro's own, theta_tau drawn uniformly)
     epoch_stride = 10         # score the NEES and NIS every N samples
-    model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast;
-                              # it has no constant drift yet: needs truth_from_prior = false and a gyro without drift)
+    model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast)
     [ekf]                     # the filter's knobs (cvgnav.ekf.EkfSettings), user units
     readout_noise_deg = 0.087
 

@@ -289,7 +289,8 @@ def test_the_calibration_layout_is_the_state_table():
     from cvgnav.calibration import REQUIRED_STATES, UNITS, filter_prior
     from cvgnav.ekf_model import STATES
 
-    assert UNITS == {s.name: s.unit for s in STATES if s.name != "angle_error"}
+    assert UNITS == {s.name: s.unit for s in STATES if s.parameter}
+    assert "angle_error" not in UNITS and "held_angle" not in UNITS  # per-log states travel in no calibration
     assert REQUIRED_STATES == ("damping_mismatch_cos", "damping_mismatch_sin", "drift")
     # a calibration with the 4-theta harmonic switches it on, and its block lands by name
     names = ("damping_mismatch_cos", "damping_mismatch_sin", "drift", "harmonic4_cos", "harmonic4_sin")

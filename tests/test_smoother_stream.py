@@ -14,7 +14,7 @@ from cvgnav.profiles import ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.smoother import rts_smooth
 from cvgnav.smoother_stream import StreamedSmoother, smooth_chunks, smooth_log
-from cvgnav.tables import LEAN_COLUMNS
+from cvgnav.tables import LEAN_COLUMNS, estimate_columns
 from cvgnav.units import DEG
 
 SETTINGS = ekf.EkfSettings(readout_noise_deg=0.087)
@@ -108,8 +108,8 @@ def test_smooth_log_writes_the_table_and_leaves_no_temporary_files(tmp_path, sim
     assert set(tmp_path.iterdir()) - before == {out}
     got = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     expected = whole.to_frame()
-    assert list(got.columns) == [c for c in LEAN_COLUMNS if c in expected.columns]
-    assert {"angle_error_deg", "normalized_innovation"} <= set(expected.columns) - set(got.columns)
+    assert list(got.columns) == [c for c in LEAN_COLUMNS + estimate_columns() if c in expected.columns]
+    assert {"angle_error_sigma_deg", "normalized_innovation"} <= set(expected.columns) - set(got.columns)
     np.testing.assert_allclose(got["corrected_angle_deg"], expected["corrected_angle_deg"], rtol=1e-10)
     np.testing.assert_allclose(got["corrected_angle_sigma_deg"], expected["corrected_angle_sigma_deg"], rtol=1e-10)
 

@@ -88,10 +88,7 @@ def test_every_key_of_a_spec_reaches_the_experiment(tmp_path):
         ('gyro = "missing.toml"\n', "missing.toml: cannot read gyro parameters"),
         ("[gyro.resonator]\nq = 5\n", r"spec.toml \[gyro\]"),
         ("duration = \n", "not valid TOML"),
-        (
-            'model = "fast"\n',
-            r"spec.toml: Monte Carlo model 'fast': the fast model does not simulate the gyro's constant",
-        ),
+        ('model = "slow"\n', r"spec.toml: .*model"),
     ],
 )
 def test_a_bad_spec_is_one_line_naming_the_file(tmp_path, capsys, text, message):
