@@ -487,7 +487,8 @@ def filter_warnings(lock_in_samples: int, samples: int, final_state: FilterState
     warnings = []
     if lock_in_samples:
         warnings.append(
-            f"{100 * lock_in_samples / samples:.1f} % of samples are inside the lock-in zone (flagged "
+            f"{lock_in_samples} of {samples} samples ({100 * lock_in_samples / samples:.2g} %) are inside the "
+            "lock-in zone (flagged "
             "in column lock_in); the correction there is not reliable"
         )
     if not damping_mismatch_estimate(final_state.x, final_state.P)["theta_tau_determined"]:

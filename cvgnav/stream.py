@@ -52,6 +52,7 @@ from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
+from cvgnav.units import DEG
 
 __all__ = ["StreamResult", "correct_stream"]
 
@@ -217,6 +218,7 @@ def correct_stream(
     force: bool = False,
     progress: bool = True,
     columns: ColumnMap | None = None,
+    states: bool = False,
 ) -> StreamResult:
     """Correct a log with the EKF chunk by chunk, writing ``out`` as it goes.
 
@@ -247,11 +249,18 @@ def correct_stream(
         Show a progress bar (on a terminal).
     columns : ColumnMap, optional
         The log's own column names and units (:mod:`cvgnav.columns`).
+    states : bool
+        Write every column; default the lean ones (:func:`cvgnav.tables.lean_columns`).
 
     Returns
     -------
     StreamResult
+        Every output chunk is checked finite before it is written
+        (:func:`cvgnav.validate.finite_columns`); a dead gyro is refused at the
+        end of the pass (:func:`cvgnav.validate.live_gyro`), with nothing written.
     """
+    from cvgnav.tables import lean_columns
+
     if chunk_rows < 10:
         raise InputError(f"chunk_rows must be at least 10, got {chunk_rows}")
     if prior is not None and calibration is not None:
@@ -264,26 +273,64 @@ def correct_stream(
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
     run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
+    ranges = _Ranges()
+
+    def write(frame: pd.DataFrame) -> None:
+        validate.finite_columns(frame, str(out), absent=validate.ABSENT_COLUMNS)
+        writer.write(lean_columns(frame, states=states))
+
     with TableWriter(out, force=force) as writer:
         chunks = iter_log_chunks(path, chunk_rows, columns=columns)
         for chunk in chunks:
             log = TurntableLog(frame=chunk, path=path, params=params)
+            ranges.add(log)
+            # a gyro that does not follow the turning table in this chunk is refused before the filter starts
+            validate.live_gyro(str(path), log.gyro_angle / DEG, log.table_angle / DEG, constant=False)
             if run.setup is None:
                 run.start(log, path)
             for frame in run.take(log):
-                writer.write(frame)
+                write(frame)
             if bar is not None:
                 bar.update(len(chunk))
         for frame in run.take(None):
-            writer.write(frame)
+            write(frame)
+        ranges.check(str(path))
         if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")
     if bar is not None:
         bar.close()
     result = run.result(Path(out))
+    gated = validate.gated_warning(str(path), np.array(run.gated_times), np.array(run.gated_tables), run.gated)
     return dataclasses.replace(
-        result, warnings=chunks.repairs + result.warnings, input_repairs=dict(chunks.repair_counts)
+        result,
+        warnings=chunks.repairs + result.warnings + ((gated,) if gated else ()),
+        input_repairs=dict(chunks.repair_counts),
     )
+
+
+class _Ranges:
+    """The gyro's and the table's extremes over the chunks, for :func:`cvgnav.validate.live_gyro`."""
+
+    def __init__(self):
+        self.gyro = [np.inf, -np.inf, 0]
+        self.table = [np.inf, -np.inf, 0]
+
+    def add(self, log: TurntableLog) -> None:
+        for acc, column in ((self.gyro, "gyro_angle_deg"), (self.table, "table_angle_deg")):
+            if column not in log.frame:
+                continue
+            x = log.frame[column].to_numpy(dtype=float)
+            x = x[np.isfinite(x)]
+            if x.size:
+                acc[0], acc[1], acc[2] = min(acc[0], x.min()), max(acc[1], x.max()), acc[2] + x.size
+
+    def check(self, name: str) -> None:
+        """Refuse a dead gyro: the extremes stand for the columns (the check reads only their range)."""
+
+        def extremes(acc):
+            return np.array(acc[:2]) if acc[2] >= 2 else np.array([])
+
+        validate.live_gyro(name, extremes(self.gyro), extremes(self.table))
 
 
 class _Stream:
@@ -299,6 +346,8 @@ class _Stream:
         self.prefix: dict[str, np.ndarray] | None = None
         self.complete = False
         self.samples = self.reference = self.lock = self.gated = 0
+        self.gated_times: list[float] = []
+        self.gated_tables: list[float] = []
         self.buffered_rows = self.buffered_reference = 0
         self.nis_sum = 0.0
         self.monitor = None
@@ -391,6 +440,9 @@ class _Stream:
         self.reference += int(np.count_nonzero(run.updated))
         self.lock += int(np.count_nonzero(run.lock_in))
         self.gated += int(np.count_nonzero(run.gated))
+        for i in np.flatnonzero(run.gated)[: max(0, validate.GATED_LISTED - len(self.gated_times))]:
+            self.gated_times.append(float(run.time[i]))
+            self.gated_tables.append(float(inputs["table_angle"][i] / DEG))
         nu = run.normalized_innovation
         self.nis_sum += float(np.nansum(nu * nu))
         return self.last.to_frame()

@@ -105,7 +105,7 @@ def no_reference(name: str, method: str) -> InputError:
     )
 
 
-def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
+def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray, *, constant: bool = True) -> None:
     """Refuse a gyro angle that does not follow a turning table: a dead or disconnected sensor.
 
     The indicated angle tracks the case angle to within its errors (scale
@@ -120,6 +120,9 @@ def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
         The log's name, for the message.
     gyro_deg, table_deg : ndarray, shape (N,)
         Indicated and table angles, deg (the table NaN without reference).
+    constant : bool
+        Also refuse a gyro angle that is the same on every row (a whole log;
+        not a short stretch of one, where a quantised still gyro may be constant).
 
     Raises
     ------
@@ -132,7 +135,7 @@ def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
     if gyro.size < 2:
         return
     moved = float(np.ptp(gyro))
-    if moved <= 1e-12 * max(1.0, float(np.max(np.abs(gyro)))):
+    if constant and moved <= 1e-12 * max(1.0, float(np.max(np.abs(gyro)))):
         # a live readout is never exactly constant: its noise alone moves it
         raise InputError(
             f"{name}: gyro_angle_deg holds {gyro[0]:.9g} deg on every one of its {gyro.size} rows: "
@@ -148,6 +151,39 @@ def live_gyro(name: str, gyro_deg: np.ndarray, table_deg: np.ndarray) -> None:
             f"{name}: gyro_angle_deg moves {moved:.3g} deg while table_angle_deg turns {turned:.6g} deg: "
             "a dead or disconnected sensor (or a unit error); nothing to correct"
         )
+
+
+ABSENT_COLUMNS = ("normalized_innovation", "residual_deg")
+"""Output columns empty (NaN) by design where there was no reference; every other value written is finite."""
+GATED_LISTED = 10
+"""How many reference samples kept out by the innovation gate a warning names (the rest are counted)."""
+
+
+def gated_warning(name: str, times: np.ndarray, tables_deg: np.ndarray, count: int) -> str | None:
+    """The warning that names the reference samples the innovation gate kept out, or None.
+
+    Parameters
+    ----------
+    name : str
+        The log's name.
+    times, tables_deg : ndarray, shape (M,)
+        Time (s) and table angle (deg) of the first gated samples, at most
+        :data:`GATED_LISTED` of them.
+    count : int
+        How many were gated in all.
+
+    Returns
+    -------
+    str or None
+    """
+    if count == 0:
+        return None
+    named = ", ".join(f"time_s {t:.6g} (table {a:.6g} deg)" for t, a in zip(times, tables_deg, strict=True))
+    more = f" and {count - len(times)} more" if count > len(times) else ""
+    return (
+        f"{name}: {count} reference sample(s) failed the innovation gate and were not used (a table glitch "
+        f"or a wild gyro sample): {named}{more}"
+    )
 
 
 def finite_columns(frame: pd.DataFrame, what: str, *, absent: Iterable[str] = ()) -> None:

@@ -50,8 +50,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 METHODS = ("batch", "lsq", "ekf")
 """The correction methods, in the order compare and report show them."""
-ABSENT_COLUMNS = ("normalized_innovation", "residual_deg")
-"""Output columns empty (NaN) by design where there was no reference; every other value written is finite."""
+ABSENT_COLUMNS = validate.ABSENT_COLUMNS
 
 
 @dataclass(frozen=True)
@@ -244,43 +243,14 @@ def _contradicted(choices: Choices) -> str:
     )
 
 
-def gated_warning(
-    name: str, time: np.ndarray, table_deg: np.ndarray, gated: np.ndarray, listed: int = 10
-) -> str | None:
-    """The warning that names the reference samples the innovation gate kept out, or None.
-
-    Parameters
-    ----------
-    name : str
-        The log's name.
-    time, table_deg : ndarray, shape (N,)
-        Sample times (s) and table angles (deg) of the filtered samples.
-    gated : ndarray of bool, shape (N,)
-        The filter's ``gated`` flags.
-    listed : int
-        How many are named; the rest are counted.
-
-    Returns
-    -------
-    str or None
-    """
-    rows = np.flatnonzero(gated)
-    if rows.size == 0:
-        return None
-    named = ", ".join(f"time_s {time[i]:.6g} (table {table_deg[i]:.6g} deg)" for i in rows[:listed])
-    more = f" and {rows.size - listed} more" if rows.size > listed else ""
-    return (
-        f"{name}: {rows.size} reference sample(s) failed the innovation gate and were not used (a table glitch "
-        f"or a wild gyro sample): {named}{more}"
-    )
-
-
 def _gated(log: TurntableLog, result: CorrectionResult) -> tuple[str, ...]:
     run = getattr(result, "run", None)
     flags = getattr(run, "gated", None)
     if flags is None or len(flags) != len(log.frame):
         return ()
-    line = gated_warning(log.name, log.time, log.table_angle / DEG, np.asarray(flags, dtype=bool))
+    rows = np.flatnonzero(np.asarray(flags, dtype=bool))
+    listed = rows[: validate.GATED_LISTED]
+    line = validate.gated_warning(log.name, log.time[listed], log.table_angle[listed] / DEG, rows.size)
     return (line,) if line else ()
 
 

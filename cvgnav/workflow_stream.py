@@ -135,7 +135,7 @@ def _filter(path, out, choices: Choices, k: float, *, force: bool, columns) -> C
             chunk_rows=choices.chunk_rows,
             force=force,
             columns=columns,
-            **({"states": choices.states} if _takes_states() else {}),
+            states=choices.states,
         )
 
     result = stream(choices.calibration)
@@ -144,11 +144,3 @@ def _filter(path, out, choices: Choices, k: float, *, force: bool, columns) -> C
         if fresh.summary().get("consistent") is not False:
             result = dataclasses.replace(fresh, warnings=(_contradicted(choices), *fresh.warnings))
     return result
-
-
-def _takes_states() -> bool:
-    import inspect
-
-    from cvgnav.stream import correct_stream
-
-    return "states" in inspect.signature(correct_stream).parameters

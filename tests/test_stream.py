@@ -7,9 +7,9 @@ import pytest
 from cvgnav import ekf
 from cvgnav.cli import main
 from cvgnav.errors import InputError
-from cvgnav.logio import read_log, write_log
+from cvgnav.logio import TurntableLog, read_log, write_log
 from cvgnav.params import SEED_GYRO
-from cvgnav.profiles import ReferenceSegments, SineRate
+from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.stream import correct_stream
 from cvgnav.units import DEG
@@ -37,7 +37,7 @@ def test_streamed_output_is_the_whole_log_output(tmp_path, log_path, suffix):
     settings = ekf.EkfSettings(readout_noise_deg=0.087)
     whole = ekf.correct_log(read_log(log_path), settings=settings)
     out = tmp_path / f"streamed{suffix}"
-    res = correct_stream(log_path, out, settings=settings, chunk_rows=777, progress=False)
+    res = correct_stream(log_path, out, settings=settings, chunk_rows=777, progress=False, states=True)
     streamed = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     expected = whole.to_frame()
     assert list(streamed.columns) == list(expected.columns)
@@ -51,8 +51,8 @@ def test_streamed_output_is_the_whole_log_output(tmp_path, log_path, suffix):
 
 def test_chunk_size_does_not_change_the_numbers(tmp_path, log_path):
     settings = ekf.EkfSettings(readout_noise_deg=0.087)
-    a = correct_stream(log_path, tmp_path / "a.csv", settings=settings, chunk_rows=100, progress=False)
-    b = correct_stream(log_path, tmp_path / "b.csv", settings=settings, chunk_rows=3001, progress=False)
+    a = correct_stream(log_path, tmp_path / "a.csv", settings=settings, chunk_rows=100, progress=False, states=True)
+    b = correct_stream(log_path, tmp_path / "b.csv", settings=settings, chunk_rows=3001, progress=False, states=True)
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv"))
     assert a.summary()["damping_mismatch_per_s"] == b.summary()["damping_mismatch_per_s"]
 
@@ -281,6 +281,31 @@ def test_a_harmonic_chosen_on_a_prefix_that_spans_chunks(tmp_path, monkeypatch):
     base = settings.replace(model="base")
     res = correct_stream(path, tmp_path / "b.csv", settings=base, chunk_rows=500, progress=False)
     whole = ekf.correct_log(read_log(path), settings=base)
-    assert res.summary()["consistent"] is False and res.warnings == whole.warnings
+    # the stream also names the gated samples, which the whole-log path leaves to the workflow
+    kept = tuple(w for w in res.warnings if "innovation gate" not in w)
+    assert res.summary()["consistent"] is False and kept == whole.warnings
     assert any("data support model=base+harmonic4" in w for w in res.warnings)
     _summary_agrees(res, whole)
+
+
+def test_the_stream_refuses_a_dead_gyro_and_names_gated_samples(tmp_path):
+    """The streamed filter applies the whole-log rules: a dead gyro refused with nothing written, a
+    table glitch the gate keeps out named (time and table angle) in a warning, the lean table by default."""
+    run = simulate(
+        SEED_GYRO, ConstantRate(180 * DEG), duration=10.0, sample_rate=200.0, rng=np.random.default_rng(3), seed=3
+    )
+    frame = TurntableLog.from_simulation(run).frame.copy()
+    row = len(frame) * 3 // 4
+    frame.loc[row, "table_angle_deg"] += 0.6  # 7 sigma: within the reader's step bound, the gate's to catch
+    path = tmp_path / "glitch.csv"
+    frame.to_csv(path, index=False)
+    result = correct_stream(path, tmp_path / "o.csv", bryan_factor=SEED_GYRO.bryan_factor, chunk_rows=500)
+    lines = [w for w in result.warnings if "innovation gate" in w]
+    assert result.gated_samples == 1 and len(lines) == 1 and f"time_s {frame['time_s'][row]:.6g}" in lines[0]
+    assert "angle_error_sigma_deg" not in pd.read_csv(tmp_path / "o.csv").columns
+    frame["gyro_angle_deg"] = 0.0
+    dead = tmp_path / "dead.csv"
+    frame.to_csv(dead, index=False)
+    with pytest.raises(InputError, match="dead or disconnected"):
+        correct_stream(dead, tmp_path / "d.csv", bryan_factor=SEED_GYRO.bryan_factor, chunk_rows=500)
+    assert not (tmp_path / "d.csv").exists()
