@@ -14,7 +14,9 @@ reproduce; the names of both modules are re-exported here.
 
 Lock-in
     A pattern locked to a damping axis (|Omega| < Delta(1/tau)/(2k)) makes the
-    gyro stand still. The filter keeps a block-averaged gyro rate over
+    gyro stand still. The filter keeps the pattern's block-averaged precession
+    rate over k (theta / k: the gyro rate, plus any commanded virtual
+    precession, which turns the pattern on a still case) over
     ``lock_in_window`` and flags samples where it is below
     ``lock_in_margin * Delta_hat/(2k)``: in that zone the correction rests on
     sin 2(theta - theta_tau) = 2 k Omega / Delta alone and is flagged, not
@@ -463,7 +465,7 @@ def run_kernel(
                     P[a, b] = Pn[a, b]
         else:
             block_time = t[i]
-            block_angle = gyro[i]
+            block_angle = theta[i] / const.bryan_factor
             block_rate = np.nan
             anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
                 t[i], theta[i], anchor_t, anchor_a, block_t, block_a
@@ -530,11 +532,12 @@ def run_kernel(
                 x_innov_var[i, 2] = scalar_update(x, P, H, y, readout, tmp, Pn, K, HP)
                 x_innov[i, 2] = y
                 still_updated = True
-        # lock-in flag: block-averaged gyro rate against the estimated lock-in rate
+        # lock-in flag: the pattern's block-averaged precession (theta / k: the gyro rate, plus any
+        # commanded virtual precession, which turns the pattern on a still case) against the lock-in rate
         if t[i] - block_time >= window:
-            block_rate = (gyro[i] - block_angle) / (t[i] - block_time)
+            block_rate = (theta[i] / const.bryan_factor - block_angle) / (t[i] - block_time)
             block_time = t[i]
-            block_angle = gyro[i]
+            block_angle = theta[i] / const.bryan_factor
         lock_rate = margin * math.sqrt(x[ic] * x[ic] + x[i_s] * x[i_s]) / (2.0 * const.bryan_factor)
         lock[i] = (not math.isnan(block_rate)) and abs(block_rate) < lock_rate
         for a in range(n):

@@ -60,7 +60,9 @@ class LockInMonitor:
         time : float
             Sample time, s (increasing from call to call).
         gyro_angle : float
-            Indicated case angle, rad.
+            The pattern's angle in indicated units, theta / k, rad (the
+            indicated angle plus any commanded virtual precession: the
+            pattern's own precession is what locks in).
         x : ndarray, shape (n,)
             Posterior state at this sample.
 

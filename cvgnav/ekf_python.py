@@ -168,7 +168,7 @@ def run_python(
             gain = kf.K[:, 0].copy()
         used = updated[i] or np.isfinite(extra[i, 2])
         rate[i], rate_var[i] = _bias_rate(model, x, P, theta[i], gain if used else None)
-        lock[i] = monitor.flag(t[i], gyro[i], x)
+        lock[i] = monitor.flag(t[i], theta[i] / model.bryan_factor, x)  # the pattern's precession (kernel notes)
         xs[i] = x
         Ps[i] = P
         t_prev, theta_prev = t[i], theta[i]

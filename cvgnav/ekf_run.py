@@ -88,9 +88,9 @@ class FilterState:
     last_step : float
         The last step, s; NaN before two samples (:func:`cvgnav.ekf_bridge.is_dropout`).
     lock_in_block_time, lock_in_block_angle : float
-        Start time (s) and indicated angle (rad) of the lock-in flag's current block.
+        Start time (s) and pattern angle over k (rad) of the lock-in flag's current block.
     lock_in_block_rate : float
-        Indicated rate over the last complete block, rad/s; NaN before one.
+        The pattern's precession over k across the last complete block, rad/s; NaN before one.
     gate_run : float
         Consecutive reference samples gated so far (:func:`cvgnav.ekf_measure.innovation_gate`).
     amplitude_gate_run, quadrature_gate_run, stationary_gate_run : float

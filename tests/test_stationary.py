@@ -38,6 +38,9 @@ def test_a_still_bench_with_virtual_precession_learns_the_drift_and_the_periodic
     everything = np.ones(r.time.size, bool)
     assert _rms(out, r, everything) < 1.05
     assert math.sqrt(np.mean((r.gyro_angle - r.case_angle) ** 2)) / gyro.readout_noise > 5  # the test can fail
+    # the pattern precesses at 30 deg/s, far from lock-in, though the case is still: no sample is flagged
+    # after the first blocks (the flag reads the pattern's rate, not the indicated angle's)
+    assert np.mean(out.run.lock_in[r.time > 5.0]) == 0.0
 
 
 def test_stops_between_turns_hold_the_angle():
