@@ -74,6 +74,7 @@ LOOKAHEAD = EDGE_SAMPLES + MAX_RUN + 2
 MAX_GLITCH_FRACTION, MAX_LISTED = 1e-3, 20  # refused above this share of rows; glitches named in warnings
 ANGLE_LIMIT_DEG = 1e9
 """Largest angle accepted, deg (2.8 million turns; float spacing there is 1e-7 deg)."""
+_FLOAT_MAX = float(np.finfo(float).max)
 
 
 def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
@@ -95,6 +96,27 @@ def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
     return (p.lock_in_rate + abs(p.drift)) / DEG, (6.0 * math.sqrt(2.0) * p.readout_noise + p.quantization) / DEG
 
 
+def _within(x: np.ndarray, limit: float) -> bool:
+    """Whether every value is within +-limit (two reductions; False when one is NaN)."""
+    return x.size == 0 or bool(x.max() <= limit and x.min() >= -limit)
+
+
+def median(a: np.ndarray) -> float:
+    """``numpy.median`` of a 1-D float array, the same number, from one partition (numpy's path is 4-7x slower).
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        The values, shape (n,); with a NaN, numpy's own median (NaN).
+    """
+    n = a.size
+    if n == 0 or np.isnan(a).any():
+        return float(np.median(a))
+    h = n // 2
+    p = np.partition(a, h)  # p[h] in its sorted place, the h smaller ones before it
+    return float(p[h]) if n % 2 else (float(p[:h].max()) + float(p[h])) / 2.0  # numpy: the mean of the two
+
+
 def _reduce(d: np.ndarray, period: float) -> np.ndarray:
     return d - period * np.round(d / period)
 
@@ -104,8 +126,8 @@ _Stats = namedtuple("_Stats", "rate dt sigma")  # R (deg/s), the typical step (s
 
 def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _Stats | None:
     """R, the typical step and the noise of one column over consecutive kept rows (``cache``: shared by columns)."""
-    ok = np.isfinite(x) & (np.abs(x) <= ANGLE_LIMIT_DEG)
-    if ok.all():  # every step between consecutive samples: the times' steps are every column's
+    ok = None if _within(x, ANGLE_LIMIT_DEG) else np.isfinite(x) & (np.abs(x) <= ANGLE_LIMIT_DEG)
+    if ok is None:  # every step between consecutive samples: the times' steps are every column's
         if "dt" not in cache:
             cache["dt"] = np.diff(t)
         dt, first, pairs, m = cache["dt"], None, None, x.size - 1
@@ -118,14 +140,14 @@ def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _S
     every = max(1, m // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
     i = np.arange(0, m, every) if first is None else first[::every]  # the subset's steps, only those reduced
     v = np.abs(_reduce(x[i + 1] - x[i], period)) / dt[::every]
-    med = float(np.median(v))
+    med = median(v)
     j = np.arange(0, m - 1, every) if pairs is None else pairs[::every]
     dd = _reduce(x[j + 2] - x[j + 1], period) - _reduce(x[j + 1] - x[j], period)
-    sigma = 1.4826 * float(np.median(np.abs(dd - np.median(dd)))) / math.sqrt(6.0) if dd.size else 0.0
+    sigma = 1.4826 * median(np.abs(dd - median(dd))) / math.sqrt(6.0) if dd.size else 0.0
     if first is None and "dt_median" not in cache:
-        cache["dt_median"] = float(np.median(dt))
-    dt_median = cache["dt_median"] if first is None else float(np.median(dt))
-    return _Stats(2.0 * med + RATE_FACTOR * 1.4826 * float(np.median(np.abs(v - med))), dt_median, sigma)
+        cache["dt_median"] = median(dt)
+    dt_median = cache["dt_median"] if first is None else median(dt)
+    return _Stats(2.0 * med + RATE_FACTOR * 1.4826 * median(np.abs(v - med)), dt_median, sigma)
 
 
 def _slope(t: np.ndarray, u: np.ndarray, sigma: float) -> tuple[float, float]:
@@ -156,7 +178,10 @@ class _Track:
     def bound(self, dt):
         if self.stats is None:
             return np.full(np.shape(dt), np.inf)
-        return np.maximum(self.stats.rate * np.maximum(dt, self.stats.dt), self.floor[0] * dt + self.floor[1])
+        out, floor = np.maximum(dt, self.stats.dt), self.floor[0] * dt  # in place: the same numbers, fewer arrays
+        out *= self.stats.rate
+        floor += self.floor[1]
+        return np.maximum(out, floor, out=out)
 
 
 class LogRepairer:
@@ -307,6 +332,7 @@ class LogRepairer:
             gyro = gyro or track
         wk = self._kept + np.arange(wrows.size)
         removed: set[int] = set()
+        self._shared = None
         found = {c: self._outliers(t, window, wrows, wk, n_kept, end, removed) for c, t in self._tracks.items()}
         n_block, selected = n_kept, keep
         if removed:
@@ -314,6 +340,7 @@ class LogRepairer:
             self._remove |= set(wrows[drop & (np.arange(wrows.size) >= n_kept)].tolist())
             window, wrows = {c: v[~drop] for c, v in window.items()}, wrows[~drop]
             n_block, wk, found = int(np.count_nonzero(~drop[:n_kept])), self._kept + np.arange(wrows.size), {}
+            self._shared = None
             selected = np.ones(n, dtype=bool) if keep is None else keep.copy()
             selected[np.flatnonzero(selected)[drop[:n_kept]]] = False
         repaired, gyro_repaired = {}, None
@@ -334,46 +361,57 @@ class LogRepairer:
 
     # --- glitches ---------------------------------------------------------
 
-    @staticmethod
-    def _samples(track: _Track, window: dict, wrows: np.ndarray, wk: np.ndarray):
-        """The column's valid samples (t, x, k, row): the carried ones, then the window's; their count; the mask."""
-        x = window[track.name]
-        ok = np.isfinite(x)
-        ok = None if ok.all() else ok
+    def _samples(self, track: _Track, window: dict, wrows: np.ndarray, wk: np.ndarray):
+        """The column's valid samples (t, x, k, row): the carried ones, then the window's; their count; the mask.
+
+        Columns without NaN carried the same rows share t, k, row and their steps (``memo``).
+        """
+        x, ctx = window[track.name], track.ctx
+        ok, c = None if _within(x, _FLOAT_MAX) else np.isfinite(x), len(ctx.get("x", ()))
         parts = [window["time_s"], x, wk, wrows]
-        parts = parts if ok is None else [v[ok] for v in parts]
-        if len(track.ctx.get("x", ())):
-            parts = [np.concatenate([track.ctx[key], v]) for key, v in zip(("t", "x", "k", "row"), parts, strict=True)]
-        return parts, len(track.ctx.get("x", ())), ok
+        prior = [ctx.get(key, parts[i][:0]) for i, key in enumerate(("t", "x", "k", "row"))]
+        if ok is not None:
+            parts = [v[ok] for v in parts]
+        elif self._shared and all(map(np.array_equal, self._shared[0], (prior[0], prior[2], prior[3]))):
+            t, k, row, memo = self._shared[1]
+            return [t, np.concatenate([prior[1], x]) if c else x, k, row], c, ok, memo
+        parts = [np.concatenate([a, v]) for a, v in zip(prior, parts, strict=True)] if c else parts
+        memo = {}
+        if ok is None:
+            self._shared = ([prior[0], prior[2], prior[3]], (parts[0], parts[2], parts[3], memo))
+        return parts, c, ok, memo
 
     @staticmethod
-    def _steps(track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray):
+    def _steps(track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray, memo: dict):
         """Between the samples: the steps d, their bound, the gap steps and the steps reduced modulo a turn."""
         with np.errstate(all="ignore"):
-            d, bound = np.diff(x), track.bound(np.diff(t))
+            if "dt" not in memo:
+                memo["dt"] = np.diff(t)
+            d, bound = np.diff(x), track.bound(memo["dt"])
             gap = bound >= track.period / 4
             if k.size and k[-1] - k[0] != k.size - 1:  # k increases: it skips a kept row somewhere
                 gap |= np.diff(k) != 1
-            return d, bound, gap, _reduce(d, track.period)
+            small = _within(d, 0.49 * track.period)  # then d reduces to itself (but for the sign of a zero)
+            return d, bound, gap, d if small else _reduce(d, track.period), small
 
     def _outliers(self, track, window, wrows, wk, n_block, end, removed: set[int]):
         """Add the rows to skip as glitches in one column to ``removed`` (refuses runs, jumps, out-of-range).
 
         Returns the samples and their steps for :meth:`_unwrap` (valid while nothing is removed), or None.
         """
-        (t, x, k, row), c, ok = self._samples(track, window, wrows, wk)
+        (t, x, k, row), c, ok, memo = found = self._samples(track, window, wrows, wk)
         own_hi = c + (n_block if ok is None else int(np.count_nonzero(ok[:n_block])))
         if x.size < 2 or track.stats is None:
             return self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
         with np.errstate(all="ignore"):
-            inr = np.abs(x) <= ANGLE_LIMIT_DEG
-            inr = None if inr.all() else inr
-            d, bound, gap, reduced = self._steps(track, t, x, k)
+            inr = None if _within(x, ANGLE_LIMIT_DEG) else np.abs(x) <= ANGLE_LIMIT_DEG
+            steps = d, bound, gap, reduced, small = self._steps(track, t, x, k, memo)
             s = reduced if inr is None else np.where(inr[1:] & inr[:-1], reduced, np.inf)
-            inr = np.ones(x.size, dtype=bool) if inr is None else inr
-        big = ~gap & (np.abs(s) > bound)
+        big = np.abs(s) > bound
+        big = big if not gap.any() else big & ~gap
         idx = np.flatnonzero(big)
         if idx.size:
+            inr = np.ones(x.size, dtype=bool) if inr is None else inr
             cuts = np.flatnonzero(np.diff(idx) > 1)
             starts, ends = idx[np.r_[0, cuts + 1]], idx[np.r_[cuts, idx.size - 1]]
             last = x.size - 2
@@ -415,7 +453,7 @@ class LogRepairer:
                     f"(step bound {bound[j0]:.3g} deg); row skipped"
                 )
         self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
-        return (t, x, k, row), c, ok, (d, bound, gap, reduced, big if s is reduced else None)
+        return found, (*steps, big if s is reduced else None)
 
     def _return(self, track, t, x, inr, big, gap, j0: int, start: int, stop: int) -> int | None:
         """The first sample in [start, stop], entered by a step beyond the bound, back on the track left at j0."""
@@ -431,7 +469,7 @@ class LogRepairer:
         return None
 
     def _check_range(self, track, x, row, removed) -> None:
-        if np.abs(x).max(initial=0.0) <= ANGLE_LIMIT_DEG:
+        if _within(x, ANGLE_LIMIT_DEG):
             return
         for i in np.flatnonzero(~(np.abs(x) <= ANGLE_LIMIT_DEG)).tolist():
             if int(row[i]) not in removed | self._remove:
@@ -444,7 +482,7 @@ class LogRepairer:
 
     def _unwrap(self, track, window, wrows, wk, n_block, gyro_repaired, found) -> np.ndarray:
         """Turns taken off each valid sample of the block; returns the repaired column over the window."""
-        (t, x, k, row), c, ok = self._samples(track, window, wrows, wk) if found is None else found[:3]
+        (t, x, k, row), c, ok, memo = self._samples(track, window, wrows, wk) if found is None else found[0]
         g = None
         if track.name == "table_angle_deg":  # g: the gyro at the table's samples
             g = gyro_repaired if ok is None else gyro_repaired[ok]
@@ -454,7 +492,7 @@ class LogRepairer:
             track.low, track.high = min(track.low, float(x[c:nb].min())), max(track.high, float(x[c:nb].max()))
         turns = np.zeros(x.size, dtype=np.int64)
         turns[:c] = track.ctx["turns"] if c else 0
-        steps = self._step_turns(track, t, x, k, row, g, c, nb, None if found is None else found[3])
+        steps = self._step_turns(track, t, x, k, row, g, c, nb, memo, None if found is None else found[1])
         wraps = int(np.count_nonzero(steps[max(c - 1, 0) : max(nb - 1, 0)]))
         track.wraps += wraps
         if not track.seen and nb and wraps:  # a wrapped column: its first sample's turn
@@ -468,7 +506,8 @@ class LogRepairer:
         track.seen = track.seen or nb > 0
         start = max(c, 1)
         if nb > start:
-            turns[start:nb] = turns[start - 1] + np.cumsum(steps[start - 1 : nb - 1])
+            whole = steps[start - 1 : nb - 1]
+            turns[start:nb] = turns[start - 1] + np.cumsum(whole) if whole.any() else turns[start - 1]
         keep = slice(max(nb - LOOKAHEAD, 0), nb)
         track.ctx = {"t": t[keep], "x": x[keep], "k": k[keep], "row": row[keep], "turns": turns[keep]}
         track.ctx = {key: v.copy() for key, v in track.ctx.items()}  # not views of the block's rows
@@ -481,14 +520,14 @@ class LogRepairer:
         out[ok] = values
         return out
 
-    def _step_turns(self, track, t, x, k, row, g, c, nb, steps=None) -> np.ndarray:
+    def _step_turns(self, track, t, x, k, row, g, c, nb, memo, steps=None) -> np.ndarray:
         """Whole turns in each step between valid samples (0 where undecided); ``steps``: from :meth:`_steps`."""
         P = track.period
         if x.size < 2 or track.stats is None:
             return np.zeros(max(x.size - 1, 0), dtype=np.int64)
-        d, bound, gap, s, big = (*self._steps(track, t, x, k), None) if steps is None else steps
+        d, bound, gap, s, small, big = (*self._steps(track, t, x, k, memo), None) if steps is None else steps
         lo, hi = max(c - 1, 0), max(nb - 1, 0)
-        if np.abs(d).max() < 0.49 * P:  # no step near half a turn: round(d / P) is 0 everywhere
+        if small:  # no step near half a turn: round(d / P) is 0 everywhere
             n = np.zeros(d.size, dtype=np.int64)
         else:
             n = np.where(gap, 0.0, np.round(d / P)).astype(np.int64)

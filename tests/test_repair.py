@@ -400,3 +400,36 @@ def test_parquet_logs_with_the_old_sidecar_names_are_still_read(tmp_path, sim):
     sim.to_frame().to_csv(tmp_path / "old.csv", index=False)
     assert find_sidecars(log) == (None, None)
     assert read_log(log).params is None
+
+
+def test_the_fast_median_is_numpys_to_the_bit():
+    """repair.median (one partition) against numpy.median: odd and even sizes, ties, infinities, NaN."""
+    rng = np.random.default_rng(7)
+    for size in [*range(1, 40), 20_000, 20_001]:
+        a = rng.normal(size=size)
+        if size > 3:
+            a[rng.integers(0, size, size // 3)] = a[0]  # ties
+        for values in (a, np.abs(a), np.r_[a, np.inf], np.r_[-np.inf, a], np.r_[a, np.nan]):
+            got, want = repair.median(values), float(np.median(values))
+            assert (np.isnan(got) and np.isnan(want)) or got == want, (size, got, want)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_other_columns_keep_their_values_and_types_whatever_the_chunks(tmp_path, clean, suffix):
+    """Text (with empty cells), integers, booleans and floats beside the log, through a glitch and a wrap."""
+    frame = clean.copy()
+    n = len(frame)
+    frame["note"] = pd.Series([f"n{i}" if i % 5 else None for i in range(n)], dtype=object)
+    frame["count"] = np.arange(n) * 3
+    frame["flag"] = np.arange(n) % 3 == 0
+    frame["temperature_c"] = np.where(np.arange(n) % 50 == 0, np.nan, 20.0)
+    frame["gyro_angle_deg"] = np.mod(frame["gyro_angle_deg"], 360.0)
+    frame.loc[4321, "pattern_angle_deg"] += 50.0
+    path = _write(frame, tmp_path, "extra" + suffix)
+    log = _read_every_way(path)
+    written = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+    expected = written.drop(index=4321).reset_index(drop=True)
+    others = ["note", "count", "flag", "temperature_c"]
+    pd.testing.assert_frame_equal(log.frame[others], expected[others], check_exact=True)
+    assert log.skipped_rows == (4322,) and log.repair_counts["unwrapped_gyro_angle"] > 0
+    np.testing.assert_array_equal(log.frame["time_s"], clean["time_s"].drop(index=4321))
