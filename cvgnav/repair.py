@@ -184,6 +184,44 @@ class _Track:
         return np.maximum(out, floor, out=out)
 
 
+class _Steps:
+    """The steps between one column's samples: d, reduced modulo a turn (s); their bound and gaps made on demand.
+
+    ``quiet``: no gap and no step beyond the bound, told from the bound at the least and the largest dt.
+    """
+
+    def __init__(self, track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray, memo: dict):
+        if "dt" not in memo:  # shared by the columns with the same samples
+            memo["dt"] = np.diff(t)
+            memo["dt_range"] = (float(memo["dt"].min()), float(memo["dt"].max())) if t.size > 1 else (0.0, 0.0)
+        self.track, self.k, self.dt, P = track, k, memo["dt"], track.period
+        with np.errstate(all="ignore"):
+            self.d = np.diff(x)
+            self.small = _within(self.d, 0.49 * P)  # then d reduces to itself (but for the sign of a zero)
+            self.s = self.d if self.small else _reduce(self.d, P)
+        self._bound = self._gap = None
+        st, (f0, f1), (lo, hi) = track.stats, track.floor, memo["dt_range"]
+        self.quiet = st is not None and st.rate >= 0 and f0 >= 0 and k.size and k[-1] - k[0] == k.size - 1
+        if self.quiet:  # the same products as bound(), at the smallest and the largest dt
+            low, high = max(st.rate * st.dt, f0 * lo + f1), max(st.rate * max(hi, st.dt), f0 * hi + f1)
+            self.quiet = high < P / 4 and _within(self.s, low)
+
+    @property
+    def bound(self) -> np.ndarray:
+        if self._bound is None:
+            self._bound = self.track.bound(self.dt)
+        return self._bound
+
+    @property
+    def gap(self) -> np.ndarray:  # across a NaN gap (k skips a kept row), or the bound a quarter turn
+        if self._gap is None:
+            with np.errstate(all="ignore"):
+                self._gap = self.bound >= self.track.period / 4
+            if self.k.size and self.k[-1] - self.k[0] != self.k.size - 1:  # k increases: it skips somewhere
+                self._gap |= np.diff(self.k) != 1
+        return self._gap
+
+
 class LogRepairer:
     """Repairs a validated log fed in file order; decisions are made per block of rows.
 
@@ -277,8 +315,7 @@ class LogRepairer:
                 scale = k if c == "pattern_angle_deg" else 1.0
                 self._tracks[c] = _Track(c, PERIODS[c], (rate * scale, step * scale), scale)
         self._pending.append(rows)
-        self._pending_rows += len(rows)
-        self._rows_seen += len(rows)
+        self._pending_rows, self._rows_seen = self._pending_rows + len(rows), self._rows_seen + len(rows)
         out = []
         while self._pending_rows >= self.block_rows + LOOKAHEAD:
             out.append(self._block(finishing=False))
@@ -381,19 +418,6 @@ class LogRepairer:
             self._shared = ([prior[0], prior[2], prior[3]], (parts[0], parts[2], parts[3], memo))
         return parts, c, ok, memo
 
-    @staticmethod
-    def _steps(track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray, memo: dict):
-        """Between the samples: the steps d, their bound, the gap steps and the steps reduced modulo a turn."""
-        with np.errstate(all="ignore"):
-            if "dt" not in memo:
-                memo["dt"] = np.diff(t)
-            d, bound = np.diff(x), track.bound(memo["dt"])
-            gap = bound >= track.period / 4
-            if k.size and k[-1] - k[0] != k.size - 1:  # k increases: it skips a kept row somewhere
-                gap |= np.diff(k) != 1
-            small = _within(d, 0.49 * track.period)  # then d reduces to itself (but for the sign of a zero)
-            return d, bound, gap, d if small else _reduce(d, track.period), small
-
     def _outliers(self, track, window, wrows, wk, n_block, end, removed: set[int]):
         """Add the rows to skip as glitches in one column to ``removed`` (refuses runs, jumps, out-of-range).
 
@@ -405,13 +429,13 @@ class LogRepairer:
             return self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
         with np.errstate(all="ignore"):
             inr = None if _within(x, ANGLE_LIMIT_DEG) else np.abs(x) <= ANGLE_LIMIT_DEG
-            steps = d, bound, gap, reduced, small = self._steps(track, t, x, k, memo)
-            s = reduced if inr is None else np.where(inr[1:] & inr[:-1], reduced, np.inf)
-        big = np.abs(s) > bound
-        big = big if not gap.any() else big & ~gap
-        idx = np.flatnonzero(big)
+            steps = _Steps(track, t, x, k, memo)
+            s = steps.s if inr is None else np.where(inr[1:] & inr[:-1], steps.s, np.inf)
+        big = None if inr is None and steps.quiet else np.abs(s) > steps.bound
+        big = big if big is None or not steps.gap.any() else big & ~steps.gap
+        idx = np.flatnonzero(big) if big is not None else np.zeros(0, dtype=np.int64)
         if idx.size:
-            inr = np.ones(x.size, dtype=bool) if inr is None else inr
+            inr, bound, gap = np.ones(x.size, dtype=bool) if inr is None else inr, steps.bound, steps.gap
             cuts = np.flatnonzero(np.diff(idx) > 1)
             starts, ends = idx[np.r_[0, cuts + 1]], idx[np.r_[cuts, idx.size - 1]]
             last = x.size - 2
@@ -453,7 +477,7 @@ class LogRepairer:
                     f"(step bound {bound[j0]:.3g} deg); row skipped"
                 )
         self._check_range(track, x[c:own_hi], row[c:own_hi], removed)
-        return found, (*steps, big if s is reduced else None)
+        return found, (steps, big if s is steps.s else None)
 
     def _return(self, track, t, x, inr, big, gap, j0: int, start: int, stop: int) -> int | None:
         """The first sample in [start, stop], entered by a step beyond the bound, back on the track left at j0."""
@@ -509,10 +533,8 @@ class LogRepairer:
             whole = steps[start - 1 : nb - 1]
             turns[start:nb] = turns[start - 1] + np.cumsum(whole) if whole.any() else turns[start - 1]
         keep = slice(max(nb - LOOKAHEAD, 0), nb)
-        track.ctx = {"t": t[keep], "x": x[keep], "k": k[keep], "row": row[keep], "turns": turns[keep]}
-        track.ctx = {key: v.copy() for key, v in track.ctx.items()}  # not views of the block's rows
-        if g is not None:
-            track.ctx["g"] = g[keep].copy()
+        carried = {"t": t, "x": x, "k": k, "row": row, "turns": turns} | ({} if g is None else {"g": g})
+        track.ctx = {key: v[keep].copy() for key, v in carried.items()}  # copies: not views of the block's rows
         values = (x - track.period * turns)[c:] if turns.any() else x[c:]  # x - 0.0 is x
         if ok is None:
             return values
@@ -525,19 +547,23 @@ class LogRepairer:
         P = track.period
         if x.size < 2 or track.stats is None:
             return np.zeros(max(x.size - 1, 0), dtype=np.int64)
-        d, bound, gap, s, small, big = (*self._steps(track, t, x, k, memo), None) if steps is None else steps
-        lo, hi = max(c - 1, 0), max(nb - 1, 0)
-        if small:  # no step near half a turn: round(d / P) is 0 everywhere
+        steps, big = (_Steps(track, t, x, k, memo), None) if steps is None else steps
+        d, s, lo, hi = steps.d, steps.s, max(c - 1, 0), max(nb - 1, 0)
+        if steps.small:  # no step near half a turn: round(d / P) is 0 everywhere
             n = np.zeros(d.size, dtype=np.int64)
+        elif steps.quiet:  # no gap, no step beyond the bound
+            n = np.round(d / P).astype(np.int64)
         else:
+            gap, bound = steps.gap, steps.bound
             n = np.where(gap, 0.0, np.round(d / P)).astype(np.int64)
             fast = (~gap & (np.abs(s) > bound) if big is None else big) & (np.abs(d) > P / 2)
             n[fast] = 0
             for j in (np.flatnonzero(fast[lo:hi]) + lo).tolist():
                 self._ambiguous(track, row, t, d, j, f"a step beyond the bound {bound[j]:.3g} deg")
-        gaps = np.flatnonzero(gap[lo:hi]) + lo
+        gaps = np.zeros(0, dtype=np.int64) if steps.quiet else np.flatnonzero(steps.gap[lo:hi]) + lo
         if not gaps.size:
             return n
+        gap = steps.gap
         sid = np.r_[0, np.cumsum(gap)]
         first = np.searchsorted(sid, np.arange(sid[-1] + 1))
         last = np.r_[first[1:] - 1, x.size - 1]
