@@ -1,70 +1,194 @@
-"""Throughput of the EKF paths: compiled kernel, pure numpy, filterpy reference, as ratios in one process.
+"""Throughput of the EKF paths, as ratios in one process: the kernel against the dense kernel it replaced, filterpy.
 
 .venv/bin/python benchmarks/bench_ekf.py [--samples 300000] [--reference-samples 20000] [--repeat 3]
 
-Each path filters the same simulated log (a sine rate profile, reference throughout), best of --repeat; the
-ratios of samples/s are what to quote (the machine is shared: absolute speeds move, ratios much less).
+Kernel: :func:`cvgnav.ekf_kernel.run_kernel` called directly (no output table) against the dense
+F P F^T kernel of commit ``DENSE_COMMIT`` (loaded from git into a temporary module), on the four-state
+model (sine rate, reference throughout) and on every optional state with efforts, stationary rows and
+dropouts. Then :func:`cvgnav.ekf.run_filter`'s backends (compiled, numpy, filterpy) on the same log,
+the online step (:class:`cvgnav.online.OnlineFilter`) against :func:`cvgnav.ekf_run.step`, and the
+filter plus RTS smoother. CPU time of this process, best of --repeat: the machine is shared, quote the
+ratios (absolute speeds move with the load, ratios much less).
 """
 
 import argparse
+import importlib.util
+import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from cvgnav import ekf
+from cvgnav import ekf, ekf_kernel
+from cvgnav.ekf_run import initial_state, step
+from cvgnav.online import OnlineFilter
 from cvgnav.params import SEED_GYRO
-from cvgnav.profiles import SineRate
+from cvgnav.profiles import RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.units import DEG
 
+DENSE_COMMIT = "59c42e5"  # the last kernel with the dense F P F^T
+ROOT = Path(__file__).resolve().parents[1]
+EVERY_STATE = dict(
+    harmonic4=True,
+    estimate_bryan_factor_error=True,
+    bryan_factor_error_prior_sigma=1e-4,
+    estimate_scale_factor_error=True,
+    amplitude_effort=True,
+    estimate_actuator_gain_error=True,
+    quadrature_effort=True,
+    stationary_updates=True,
+)
 
-def speed(model, inputs, backend, n, repeat):
-    """Samples/s of ``backend`` on the first ``n`` samples, best of ``repeat``."""
-    sub = {k: v[:n] for k, v in inputs.items()}
-    best = np.inf
+
+def best(fn, repeat):
+    """Least CPU time of ``repeat`` calls of ``fn``, s."""
+    out = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        ekf.run_filter(model, backend=backend, **sub)
-        best = min(best, time.perf_counter() - t0)
-    return n / best
+        t0 = time.process_time()
+        fn()
+        out = min(out, time.process_time() - t0)
+    return out
+
+
+def dense_kernel():
+    """The module ekf_kernel of DENSE_COMMIT (its numba cache in a fixed temporary directory), or None."""
+    try:
+        source = subprocess.run(
+            ["git", "show", f"{DENSE_COMMIT}:cvgnav/ekf_kernel.py"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    path = Path(tempfile.gettempdir()) / f"cvgnav_dense_kernel_{DENSE_COMMIT}" / "ekf_kernel_dense.py"
+    path.parent.mkdir(exist_ok=True)
+    if not path.exists() or path.read_text() != source:
+        path.write_text(source)
+    spec = importlib.util.spec_from_file_location("ekf_kernel_dense", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def kernel_speed(module, model, inputs, repeat):
+    """Samples/s of ``module.run_kernel`` on ``inputs`` (fresh state each run), best of ``repeat``."""
+    const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
+    state = initial_state(model)
+    out = module.allocate_outputs(inputs.t.size, model.dim, keep_full=False)
+    empty = np.empty(0)
+
+    def run():
+        x, P = state.x.copy(), state.P.copy()
+        module.run_kernel(inputs, const, ix, psd, x, P, state.kernel_carry(), False, out, empty, empty)
+
+    run()  # compile / load the cache
+    return inputs.t.size / best(run, repeat)
+
+
+def logs(samples):
+    """The two benchmark logs as (model, KernelInputs, run_filter keywords)."""
+    duration = samples / 500.0
+    sine = simulate(
+        SEED_GYRO, SineRate(120 * DEG, 90 * DEG, 10.0), duration=duration, sample_rate=500.0,
+        rng=np.random.default_rng(0),
+    )  # fmt: skip
+    plain = dict(
+        time=sine.time, gyro_angle=sine.gyro_angle, pattern_angle=sine.measured_pattern_angle,
+        table_angle=sine.table_angle,
+    )  # fmt: skip
+    stops = simulate(
+        SEED_GYRO, RateSteps((90.0 * DEG, 0.0, 150.0 * DEG, 0.0, -100.0 * DEG), 4.0), duration=duration,
+        sample_rate=500.0, reference=ReferenceSegments(((0.0, 3.0), (9.0, 9.5))), rng=np.random.default_rng(1),
+        efforts=True,
+    )  # fmt: skip
+    keep = (stops.time % 37.0 > 0.4) | (stops.time < 1.0)  # a 0.4 s dropout every 37 s
+    full = dict(
+        time=stops.time[keep], gyro_angle=stops.gyro_angle[keep], pattern_angle=stops.measured_pattern_angle[keep],
+        table_angle=stops.table_angle[keep], amplitude_effort=stops.efforts[keep, 0],
+        quadrature_effort=stops.efforts[keep, 1], stationary=stops.stationary[keep].astype(float),
+    )  # fmt: skip
+
+    def model(settings):
+        return ekf.EkfModel.from_settings(
+            ekf.EkfSettings(**settings), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise,
+            theta_origin=0.3, effort_noise=(1e-4, 1e-4),
+        )  # fmt: skip
+
+    def rows(kw):
+        return ekf_kernel.kernel_inputs(
+            kw["time"], kw["gyro_angle"], kw["pattern_angle"], kw["table_angle"],
+            **{k: kw[k] for k in ("amplitude_effort", "quadrature_effort", "stationary") if k in kw},
+        )  # fmt: skip
+
+    return {
+        "four-state": (model({}), rows(plain), plain),
+        "every state": (model(EVERY_STATE), rows(full), full),
+    }
 
 
 def main(argv=None):
+    """Print the ratios."""
     parser = argparse.ArgumentParser()
     parser.add_argument("--samples", type=int, default=300_000, help="samples for the compiled kernel")
     parser.add_argument("--reference-samples", type=int, default=20_000, help="samples for numpy and filterpy")
+    parser.add_argument("--online-samples", type=int, default=100_000, help="samples for OnlineFilter.step")
+    parser.add_argument("--step-samples", type=int, default=3_000, help="samples for ekf_run.step (slow)")
     parser.add_argument("--repeat", type=int, default=3, help="best of N")
     args = parser.parse_args(argv)
-    res = simulate(
-        SEED_GYRO,
-        SineRate(120 * DEG, 90 * DEG, 10.0),
-        duration=args.samples / 500.0,
-        sample_rate=500.0,
-        rng=np.random.default_rng(0),
-    )
-    model = ekf.EkfModel.from_settings(
-        ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
-    )
-    inputs = dict(
-        time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle, table_angle=res.table_angle
-    )
-    ekf.run_filter(model, **{k: v[:10] for k, v in inputs.items()})  # compile / load the cache
-    n_ref = min(args.reference_samples, res.time.size)
-    speeds = {
-        "compiled": speed(model, inputs, "compiled", res.time.size, args.repeat),
-        "numpy": speed(model, inputs, "numpy", n_ref, args.repeat),
-        "filterpy": speed(model, inputs, "filterpy", n_ref, args.repeat),
-    }
-    sizes = {"compiled": res.time.size, "numpy": n_ref, "filterpy": n_ref}
+    cases = logs(args.samples)
+    old = dense_kernel()
+    print(f"run_kernel (CPU time, best of {args.repeat}; dense = the kernel of {DENSE_COMMIT}):")
+    for name, (model, rows, _) in cases.items():
+        new = kernel_speed(ekf_kernel, model, rows, args.repeat)
+        line = f"  {name:11s} n={model.dim:2d} {rows.t.size:7d} samples  {new / 1e6:6.2f} M samples/s"
+        if old is not None:
+            was = kernel_speed(old, model, rows, args.repeat)
+            line += f"   dense {was / 1e6:6.2f} M samples/s   new / dense = {new / was:5.2f}x"
+        print(line)
+
+    model, _, inputs = cases["four-state"]
+    n_ref = min(args.reference_samples, inputs["time"].size)
+    speeds, sizes = {}, {}
+    for backend in ("compiled", "numpy", "filterpy"):
+        n = inputs["time"].size if backend == "compiled" else n_ref
+        sub = {k: v[:n] for k, v in inputs.items()}
+        ekf.run_filter(model, backend=backend, **{k: v[:10] for k, v in sub.items()})  # compile / import
+        speeds[backend] = n / best(lambda sub=sub, backend=backend: ekf.run_filter(model, backend=backend, **sub), 3)
+        sizes[backend] = n
+    print("run_filter, four-state:")
     for backend, rate in speeds.items():
-        print(f"{backend:9s} {sizes[backend]:8d} samples  {rate / 1e3:9.1f} k samples/s (best of {args.repeat})")
-    print(f"compiled / filterpy = {speeds['compiled'] / speeds['filterpy']:6.1f}x")
-    print(f"compiled / numpy    = {speeds['compiled'] / speeds['numpy']:6.1f}x")
-    print(f"numpy / filterpy    = {speeds['numpy'] / speeds['filterpy']:6.2f}x")
-    t0 = time.perf_counter()
+        print(f"  {backend:9s} {sizes[backend]:8d} samples  {rate / 1e3:9.1f} k samples/s")
+    print(f"  compiled / filterpy = {speeds['compiled'] / speeds['filterpy']:6.1f}x")
+    print(f"  compiled / numpy    = {speeds['compiled'] / speeds['numpy']:6.1f}x")
+
+    t, gyro, theta, table = (inputs[k].tolist() for k in ("time", "gyro_angle", "pattern_angle", "table_angle"))
+    n_online = min(args.online_samples, len(t))
+    n_step = min(args.step_samples, len(t))
+    OnlineFilter(model)  # compile before timing
+
+    def online():
+        s = OnlineFilter(model).step
+        for i in range(n_online):
+            s(t[i], gyro[i], theta[i], table[i])
+
+    def stepped():
+        state = initial_state(model)
+        for i in range(n_step):
+            state, _ = step(state, model, time=t[i], gyro_angle=gyro[i], pattern_angle=theta[i], table_angle=table[i])
+
+    per_online = best(online, args.repeat) / n_online
+    per_step = best(stepped, 1) / n_step
+    print("online, four-state:")
+    print(f"  OnlineFilter.step {per_online * 1e6:8.3f} us/sample")
+    print(f"  ekf_run.step      {per_step * 1e6:8.3f} us/sample  ({per_step / per_online:.1f}x the online step)")
+    t0 = time.process_time()
     run = ekf.run_filter(model, keep_full=True, **{k: v[:100_000] for k, v in inputs.items()})
     ekf.rts_smooth(run)
-    print(f"filter + RTS smoother, 100000 samples: {time.perf_counter() - t0:.3f} s")
+    print(f"filter + RTS smoother, {run.time.size} samples: {time.process_time() - t0:.3f} s")
 
 
 if __name__ == "__main__":

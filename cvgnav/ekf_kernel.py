@@ -52,13 +52,16 @@ from cvgnav.ekf_measure import (
 )
 from cvgnav.ekf_model import KernelConstants, StateIndex
 from cvgnav.ekf_process import (
+    MAX_TRANSITION_ROWS,
     linearize,
     predict,
+    predict_covariance,
     process,
     process_jacobian,
     process_noise,
-    transition,
+    transition_into,
     transition_noise,
+    transition_rows,
 )
 from cvgnav.errors import InputError
 from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
@@ -390,6 +393,11 @@ def run_kernel(
     u = np.empty(n)
     runs = np.empty(3)
     g_rate = np.empty(n)
+    x_next = np.empty(n)
+    rows = np.empty(MAX_TRANSITION_ROWS, np.int64)
+    count = transition_rows(ix, rows)
+    T_rows = np.empty((MAX_TRANSITION_ROWS, n))
+    V_cols = np.empty((n, MAX_TRANSITION_ROWS))
     theta_var = const.theta_noise * const.theta_noise
     R_default = const.measurement_variance
     readout = const.readout_variance
@@ -439,30 +447,18 @@ def run_kernel(
                 xn = bridge_transition(x, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
                 anchor_t, anchor_a, block_t, block_a = np.nan, np.nan, t[i], theta[i]
             else:
-                xn = transition(x, dt, theta_prev, theta[i], const, ix, F, G)
+                transition_into(x, dt, theta_prev, theta[i], const, ix, F, G, x_next)
+                xn = x_next
                 transition_noise(dt, G, const, ix, psd, Q)
                 anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
                     t[i], theta[i], anchor_t, anchor_a, block_t, block_a
                 )
             if reset:
                 reset_held_angle(xn, F, Q, ix, const.held_angle_variance)
-            # P = F P F^T + Q, written out: as a call (ekf_process.sandwich) the kernel ran 30 % slower
-            for a in range(n):
-                for b in range(n):
-                    acc = 0.0
-                    for c in range(n):
-                        acc += F[a, c] * P[c, b]
-                    tmp[a, b] = acc
-            for a in range(n):
-                for b in range(n):
-                    acc = 0.0
-                    for c in range(n):
-                        acc += tmp[a, c] * F[b, c]
-                    Pn[a, b] = acc + Q[a, b]
+            # P = F P F^T + Q on the rows where F is not the identity (the dense product's numbers)
+            predict_covariance(F, P, Q, rows, count, T_rows, V_cols)
             for a in range(n):
                 x[a] = xn[a]
-                for b in range(n):
-                    P[a, b] = Pn[a, b]
         else:
             block_time = t[i]
             block_angle = theta[i] / const.bryan_factor

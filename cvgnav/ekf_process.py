@@ -69,7 +69,11 @@ from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
 
 __all__ = [
     "transition",
+    "transition_into",
     "transition_noise",
+    "transition_rows",
+    "MAX_TRANSITION_ROWS",
+    "predict_covariance",
     "sandwich",
     "linearize",
     "process",
@@ -120,6 +124,38 @@ def transition(
 
     Parameters
     ----------
+    x, dt, theta0, theta1, const, ix, F, G
+        As in :func:`transition_into`.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        f(x), a new array.
+    """
+    out = np.empty_like(x)
+    transition_into(x, dt, theta0, theta1, const, ix, F, G, out)
+    return out
+
+
+@njit(cache=True)
+def transition_into(
+    x: np.ndarray,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    F: np.ndarray,
+    G: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`transition` into a caller's array ``out`` (n,), which may not be ``x`` (no allocation).
+
+    F differs from the identity only in the rows of :func:`transition_rows`
+    (``tests/test_kernel_structure.py`` checks it for every optional state).
+
+    Parameters
+    ----------
     x : ndarray, shape (n,)
         State before the step, SI.
     dt : float
@@ -134,11 +170,8 @@ def transition(
         Overwritten with d f / d x.
     G : ndarray, shape (2,)
         Overwritten with d f_e / d(theta0, theta1).
-
-    Returns
-    -------
-    ndarray, shape (n,)
-        f(x).
+    out : ndarray, shape (n,)
+        Overwritten with f(x).
     """
     n = x.shape[0]
     ia = ix.angle_error
@@ -189,12 +222,12 @@ def transition(
         F[ia, ix.scale_factor_error] = w0 * bias
     G[0] = w * g0
     G[1] = w * g1
-    out = x.copy()
+    for i in range(n):
+        out[i] = x[i]
     out[ia] = x[ia] + w * bias + x[ix.drift] * dt
     if ix.mean_decay_rate >= 0:  # the mean decay d integrates its rate (cvgnav.ekf_efforts)
         F[ix.mean_decay, ix.mean_decay_rate] = dt
         out[ix.mean_decay] = x[ix.mean_decay] + x[ix.mean_decay_rate] * dt
-    return out
 
 
 @njit(cache=True)
@@ -253,6 +286,100 @@ def sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: 
             for c in range(n):
                 acc += tmp[a, c] * F[b, c]
             out[a, b] = acc + Q[a, b]
+
+
+MAX_TRANSITION_ROWS = 3
+"""The most rows :func:`transition_rows` can give (the angle error, the mean decay, the held angle)."""
+
+
+@njit(cache=True)
+def transition_rows(ix: StateIndex, rows: np.ndarray) -> int:
+    """The rows where a step's F can differ from the identity, and Q off its diagonal from zero (compiled).
+
+    The angle error's row (its rate terms), the mean decay's when its rate
+    state is on (F[d, d_dot] = dt) and the held angle's (its reset at a
+    stationary segment's first row, :func:`cvgnav.ekf_efforts.reset_held_angle`).
+    A bridged step's F is a product of such transitions and keeps their rows
+    (:func:`cvgnav.ekf_bridge.bridge_transition`); Q is diagonal but in these
+    rows and their columns. ``tests/test_kernel_structure.py`` checks both
+    for every optional state.
+
+    Parameters
+    ----------
+    ix : StateIndex
+        :meth:`EkfModel.state_index`.
+    rows : ndarray of int, shape (:data:`MAX_TRANSITION_ROWS`,) or longer
+        Overwritten (its first ``count`` entries, increasing).
+
+    Returns
+    -------
+    int
+        count.
+    """
+    rows[0] = ix.angle_error
+    count = 1
+    if ix.mean_decay_rate >= 0:
+        rows[count] = ix.mean_decay
+        count += 1
+    if ix.held_angle >= 0:
+        rows[count] = ix.held_angle
+        count += 1
+    return count
+
+
+@njit(cache=True)
+def predict_covariance(
+    F: np.ndarray, P: np.ndarray, Q: np.ndarray, rows: np.ndarray, count: int, T: np.ndarray, V: np.ndarray
+) -> None:
+    """P = F P F^T + Q in place, for F the identity but in ``rows`` and Q diagonal elsewhere (compiled).
+
+    With S the rows of :func:`transition_rows`, (F P F^T)[a, b] is P[a, b] for
+    a, b outside S, (F P)[a, b] for a in S, (P F^T)[a, b] for b in S, and
+    (F P F^T)[a, b] for both in S: 2 |S| n^2 + |S|^2 n products instead of 2
+    n^3. Each sum runs over the same terms in the same order as the dense
+    product (:func:`sandwich`), whose other terms are exact zeros, so the
+    numbers are the dense product's (to the sign of a zero).
+
+    Parameters
+    ----------
+    F, Q : ndarray, shape (n, n)
+        Transition and process noise of the step (structure above).
+    P : ndarray, shape (n, n)
+        Covariance before the step; overwritten with the prediction.
+    rows : ndarray of int, shape (>= count,)
+        S (:func:`transition_rows`).
+    count : int
+        |S|.
+    T, V : ndarray, shapes (>= count, n) and (n, >= count)
+        Scratch.
+    """
+    n = P.shape[0]
+    for r in range(count):
+        a = rows[r]
+        for b in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += F[a, c] * P[c, b]
+            T[r, b] = acc
+            acc = 0.0
+            for c in range(n):
+                acc += P[b, c] * F[a, c]
+            V[b, r] = acc
+    for b in range(n):  # the rows and columns of S are written over below
+        P[b, b] += Q[b, b]
+    for r in range(count):
+        a = rows[r]
+        for b in range(n):
+            P[a, b] = T[r, b] + Q[a, b]
+            P[b, a] = V[b, r] + Q[b, a]
+    for r in range(count):
+        a = rows[r]
+        for q in range(count):
+            b = rows[q]
+            acc = 0.0
+            for c in range(n):
+                acc += T[r, c] * F[b, c]
+            P[a, b] = acc + Q[a, b]
 
 
 @njit(cache=True)
