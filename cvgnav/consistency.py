@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from cvgnav.ekf_model import EkfModel, EkfSettings, active_states, damping_mismatch_estimate
+from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
@@ -263,6 +263,8 @@ class RunStatistics:
         NEES and NIS at the epochs (NIS NaN where not updated).
     damping_mismatch_error, theta_tau_error : float
         Final estimate minus truth over the reported 1 sigma.
+    dim : int
+        Number of states n of the run's filter (its NEES's degrees of freedom).
     """
 
     time: np.ndarray
@@ -270,6 +272,7 @@ class RunStatistics:
     nis: np.ndarray
     damping_mismatch_error: float
     theta_tau_error: float
+    dim: int = 0
 
 
 def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float) -> float:
@@ -339,12 +342,13 @@ def true_states(
     Parameters
     ----------
     result : SimulationResult
-        A simulated run (its truth: parameters, pattern and case angles).
+        A simulated run (its truth: parameters, pattern and case angles, and
+        the temperature and stationary rows when simulated).
     model : EkfModel
         The filter's model: which states, in which order, and the k it assumes.
     pattern_angle_logged : bool
         The filter's theta is the logged (absolute) pattern angle; else it is
-        relative to theta_0 and so is theta_tau.
+        relative to theta_0 and so are theta_tau and theta_omega.
     table_offset : float
         Offset added to the logged table angle, rad (e = ... - offset).
 
@@ -359,26 +363,76 @@ def true_states(
     c = Delta(1/tau) cos 2 theta_tau', s = Delta(1/tau) sin 2 theta_tau',
     D = drift, (c4, s4) = D_4 (cos 4 theta_tau4', sin 4 theta_tau4') (the damping
     harmonic; the stiffness harmonic acts only through quadrature), epsilon = k_true/k_model - 1 when theta is derived
-    from the gyro angle, else 0.
+    from the gyro angle, else 0. With the loops' efforts (:mod:`cvgnav.ekf_efforts`;
+    g the actuator gain error): d = (1 + g) 2/tau, its rate (1 + g) 2 d(1/tau)/dt,
+    (delta_c, delta_s) = g (c, s), (c_w, s_w) = (1 + g) Delta omega (cos 2 theta_omega',
+    sin 2 theta_omega'). With a temperature profile 1/tau, Delta(1/tau) and theta_tau
+    follow it (:meth:`cvgnav.params.GyroParameters.temperature_terms`). The held
+    angle is alpha + offset at the first row of the current stationary segment
+    (the table comparison's e against alpha_g = h_s + e), held until the next
+    segment; 0, the filter's prior mean, before the first one.
     """
     p = result.params
     theta0 = result.pattern_angle[0]
     e = -(result.pattern_angle - theta0) / p.bryan_factor - result.case_angle - table_offset
-    th = p.theta_tau if pattern_angle_logged else p.theta_tau - theta0
-    th4 = p.theta_tau4 if pattern_angle_logged else p.theta_tau4 - theta0
+    shift = 0.0 if pattern_angle_logged else theta0
+    th4 = p.theta_tau4 - shift
+    if result.temperature is not None and p.has_temperature_dependence:
+        inverse_tau, mismatch, theta_tau = p.temperature_terms(result.temperature)
+        decay_rate = 2.0 * np.gradient(inverse_tau, result.time) if e.size > 1 else np.zeros_like(e)
+    else:
+        inverse_tau, mismatch, theta_tau, decay_rate = p.mean_decay_rate, p.damping_mismatch, p.theta_tau, 0.0
+    th = theta_tau - shift
+    cos, sin = (np.cos, np.sin) if np.ndim(th) else (math.cos, math.sin)
+    c, s = mismatch * cos(2 * th), mismatch * sin(2 * th)
+    gain = 1.0 + p.actuator_gain_error
+    th_w = p.theta_omega - shift
     truth = {
         "angle_error": e,
-        "damping_mismatch_cos": p.damping_mismatch * math.cos(2 * th),
-        "damping_mismatch_sin": p.damping_mismatch * math.sin(2 * th),
+        "damping_mismatch_cos": c,
+        "damping_mismatch_sin": s,
         "drift": p.drift,
         "harmonic4_cos": p.damping_harmonic4 * math.cos(4 * th4),
         "harmonic4_sin": p.damping_harmonic4 * math.sin(4 * th4),
         "bryan_factor_error": 0.0 if pattern_angle_logged else p.bryan_factor / model.bryan_factor - 1.0,
+        "mean_decay": gain * 2.0 * inverse_tau,
+        "mean_decay_rate": gain * decay_rate,
+        "effort_offset_cos": p.actuator_gain_error * c,
+        "effort_offset_sin": p.actuator_gain_error * s,
+        "frequency_mismatch_cos": gain * p.frequency_mismatch_rad * math.cos(2 * th_w),
+        "frequency_mismatch_sin": gain * p.frequency_mismatch_rad * math.sin(2 * th_w),
     }
+    if result.stationary is not None:
+        truth["held_angle"] = held_angle_truth(result.stationary, result.case_angle + table_offset)
     missing = [spec.name for spec in model.states if spec.name not in truth]
     if missing:
         raise InputError(f"no simulator truth for the filter state {missing[0]!r}")
     return np.column_stack([np.broadcast_to(truth[spec.name], e.shape) for spec in model.states])
+
+
+def held_angle_truth(stationary: np.ndarray, case_angle: np.ndarray) -> np.ndarray:
+    """The held angle the filter carries: the case angle at each stationary segment's first row, held on.
+
+    Parameters
+    ----------
+    stationary : ndarray, shape (N,)
+        1 where the case does not turn.
+    case_angle : ndarray, shape (N,)
+        The case angle in the filter's frame (the table's, offset included), rad.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        From the first row of a segment (a stationary row after one that was
+        not, or the first row) to the row before the next segment's first, the
+        case angle of that first row (constant over the segment); 0 before the
+        first segment, the filter's prior mean.
+    """
+    still = np.asarray(stationary) == 1
+    first = still & ~np.concatenate(([False], still[:-1]))
+    last_start = np.maximum.accumulate(np.where(first, np.arange(still.size), -1))
+    angle = np.asarray(case_angle, float)
+    return np.where(last_start >= 0, angle[np.maximum(last_start, 0)], 0.0)
 
 
 def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistics:
@@ -394,48 +448,12 @@ def run_once(spec: MonteCarloSpec, seed: np.random.SeedSequence) -> RunStatistic
     Returns
     -------
     RunStatistics
+        :func:`cvgnav.monte_carlo.run_once`'s, the one runner (the averaged
+        model for a spec of this module).
     """
-    from cvgnav import ekf  # the filter builds on this module
-    from cvgnav.simulate import simulate
+    from cvgnav import monte_carlo  # it builds on this module
 
-    rng = np.random.default_rng(seed)
-    params, offset = draw_truth(spec, rng)
-    result = simulate(
-        params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference, rng=rng
-    )
-    setup = ekf.assemble_filter(
-        bryan_factor=params.bryan_factor,
-        theta_origin=float(result.measured_pattern_angle[0]),
-        settings=spec.settings,
-        gyro_angle=result.gyro_angle,
-        time=result.time,
-    )
-    run = ekf.run_filter(
-        setup.model,
-        time=result.time,
-        gyro_angle=result.gyro_angle,
-        pattern_angle=result.measured_pattern_angle,
-        table_angle=result.table_angle + offset,
-        state=setup.state,
-        keep_full=True,
-    )
-    truth = true_states(result, setup.model, table_offset=offset)
-    idx = np.arange(0, result.time.size, spec.epoch_stride)
-    eps = nees(truth[idx] - run.x[idx], run.P[idx])
-    nu = nis(run.innovation[idx], run.innovation_variance[idx])
-    est = damping_mismatch_estimate(run.final_state.x, run.final_state.P, setup.model.state_names)
-    dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
-    return RunStatistics(
-        time=result.time[idx],
-        nees=eps,
-        nis=nu,
-        damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch) / est["damping_mismatch_sigma"],
-        theta_tau_error=dth / est["theta_tau_sigma"],
-    )
-
-
-def _run_star(args):
-    return run_once(*args)
+    return monte_carlo.run_once(spec, seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -568,24 +586,6 @@ def run_monte_carlo(
     -------
     MonteCarloResult
     """
-    if runs < 1:
-        raise InputError(f"runs must be >= 1, got {runs}")
-    children = np.random.SeedSequence(seed).spawn(runs)
-    jobs = [(spec, child) for child in children]
-    results = map(_run_star, jobs) if executor is None else executor.map(_run_star, jobs)
-    if progress:
-        from tqdm import tqdm
+    from cvgnav import monte_carlo  # the one runner; it builds on this module
 
-        # executor.map yields in run order, so the bar never reorders the results
-        results = tqdm(results, total=runs, unit="run", desc="Monte Carlo", leave=False, disable=None)
-    stats_ = list(results)
-    n = len(active_states(spec.settings))
-    return MonteCarloResult(
-        time=stats_[0].time,
-        nees=np.vstack([s.nees for s in stats_]),
-        nis=np.vstack([s.nis for s in stats_]),
-        damping_mismatch_error=np.array([s.damping_mismatch_error for s in stats_]),
-        theta_tau_error=np.array([s.theta_tau_error for s in stats_]),
-        dim=n,
-        seed=seed,
-    )
+    return monte_carlo.run_monte_carlo(spec, runs=runs, seed=seed, executor=executor, progress=progress)

@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cvgnav import consistency
-from cvgnav.ekf_model import active_states, damping_mismatch_estimate
+from cvgnav.ekf_model import damping_mismatch_estimate
 from cvgnav.errors import InputError
 
 MODELS = ("averaged", "fast")
@@ -49,9 +49,16 @@ class MonteCarloSpec(consistency.MonteCarloSpec):
         truth's draw, the NEES epochs).
     model : {"averaged", "fast"}
         The simulator of every run (:func:`cvgnav.simulate.simulate`'s ``model``).
+    efforts : bool
+        Log the loops' efforts and the stationary rows (``simulate(efforts=True)``,
+        their noise ``params.effort_noise``) and filter with them: the
+        settings' effort and stationary knobs left at None follow the log
+        (:func:`cvgnav.ekf.resolve_measurements`), and the NEES covers their
+        states (:func:`cvgnav.consistency.true_states`).
     """
 
     model: str = "averaged"
+    efforts: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -85,17 +92,34 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
 
     rng = np.random.default_rng(seed)
     params, offset = consistency.draw_truth(spec, rng)
+    efforts = bool(getattr(spec, "efforts", False))
     result = simulate(
         params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference,
-        rng=rng, model=getattr(spec, "model", "averaged"),
+        rng=rng, model=getattr(spec, "model", "averaged"), **({"efforts": True} if efforts else {}),
     )  # fmt: skip
+    settings, extra = spec.settings, {}
+    if efforts:
+        extra = {
+            "amplitude_effort": result.efforts[:, 0],
+            "quadrature_effort": result.efforts[:, 1],
+            "stationary": result.stationary.astype(float),
+        }
+        settings = ekf.resolve_measurements(settings, extra)
     setup = ekf.assemble_filter(
         bryan_factor=params.bryan_factor,
         theta_origin=float(result.measured_pattern_angle[0]),
-        settings=spec.settings,
+        settings=settings,
         gyro_angle=result.gyro_angle,
         time=result.time,
+        efforts=(extra["amplitude_effort"], extra["quadrature_effort"]) if efforts else None,
     )
+    if not np.any(np.isfinite(result.table_angle)):
+        # no reference at all: the angle is relative to the first sample, as cvgnav.ekf.correct takes it
+        offset = 0.0
+        x0, P0 = setup.model.prior()
+        ia = setup.model.index("angle_error")
+        P0[ia, ia] = ekf.NO_REFERENCE_ANGLE_SIGMA**2
+        setup = replace(setup, state=ekf.initial_state(setup.model, x0, P0))
     run = ekf.run_filter(
         setup.model,
         time=result.time,
@@ -104,6 +128,7 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
         table_angle=result.table_angle + offset,
         state=setup.state,
         keep_full=True,
+        **extra,
     )
     truth = consistency.true_states(result, setup.model, table_offset=offset)
     idx = np.arange(0, result.time.size, spec.epoch_stride)
@@ -117,6 +142,7 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
         nis=nu,
         damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch) / est["damping_mismatch_sigma"],
         theta_tau_error=dth / est["theta_tau_sigma"],
+        dim=len(setup.model.states),
     )
 
 
@@ -170,6 +196,6 @@ def run_monte_carlo(
         nis=np.vstack([s.nis for s in stats]),
         damping_mismatch_error=np.array([s.damping_mismatch_error for s in stats]),
         theta_tau_error=np.array([s.theta_tau_error for s in stats]),
-        dim=len(active_states(spec.settings)),
+        dim=stats[0].dim,
         seed=seed,
     )
