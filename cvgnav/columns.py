@@ -285,6 +285,13 @@ def load_column_map(path: str | Path) -> ColumnMap:
 
 TIME_LIMIT_S = 1e12
 """Largest |time_s| accepted, s (31 700 years: Unix times fit, 1e300 does not)."""
+FLOAT_MAX = float(np.finfo(float).max)
+"""The largest finite float: every value within it is finite."""
+
+
+def _within(x: np.ndarray, limit: float) -> bool:
+    """Whether every value is within +-limit (two reductions, no array; False when one is NaN)."""
+    return x.size == 0 or bool(x.max() <= limit and x.min() >= -limit)
 
 
 # --- a log's rows as arrays ----------------------------------------------------------
@@ -476,20 +483,20 @@ def validate_columns(
         raw = chunk[name]
         values = _time_seconds(raw, path, first_row, time_state) if name == "time_s" else None
         values = _numbers(raw, path, first_row, name) if values is None else values
-        if not np.isfinite(values).all():
+        if not _within(values, FLOAT_MAX):  # not every value finite
             for bad, what in ((np.isinf(values), "infinite value"), (np.isnan(values), "empty value (or NaN)")):
                 if bad.any() and (what[0] == "i" or name in required + ("pattern_angle_deg",)):
                     raise InputError(f"{path}: row {first_row + int(np.argmax(bad))}, column '{name}': {what}")
         out[name] = values
     t = out["time_s"]
-    huge = np.flatnonzero(np.abs(t) > TIME_LIMIT_S)
+    huge = np.zeros(0, dtype=np.int64) if _within(t, TIME_LIMIT_S) else np.flatnonzero(np.abs(t) > TIME_LIMIT_S)
     if huge.size:
         raise InputError(
             f"{path}: row {first_row + huge[0]}, column 'time_s': {t[huge[0]]:g} s is out of range "
             f"(|t| <= {TIME_LIMIT_S:g} s)"
         )
     steps = np.diff(np.r_[last_time, t]) if last_time is not None else np.diff(t)
-    bad = np.flatnonzero(~(steps > 0))
+    bad = np.flatnonzero(~(steps > 0)) if steps.size and not steps.min() > 0 else np.zeros(0, dtype=np.int64)
     if bad.size:
         row = first_row + int(bad[0]) + (0 if last_time is not None else 1)
         raise InputError(f"{path}: row {row}, column 'time_s': time is not strictly increasing")

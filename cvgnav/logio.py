@@ -313,8 +313,7 @@ class LogChunks:
         block_rows: int | None = None,
         columns: ColumnMap | None = None,
     ):
-        self.path, self.columns = Path(path), columns
-        self.kind = _kind(self.path)
+        self.path, self.columns, self.kind = Path(path), columns, _kind(Path(path))
         if not self.path.is_file():
             raise InputError(f"{self.path}: log file not found")
         if chunk_rows < 1:
@@ -376,9 +375,9 @@ class LogChunks:
             else:
                 import pyarrow.parquet as pq
 
-                # checksums catch a damaged page; pre-buffered row groups stay in the pool (memory grows)
-                parquet = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)
-                source = (batch.to_pandas() for batch in parquet.iter_batches(batch_size=rows))
+                # checksums catch a damaged page; pre-buffered row groups stay in the pool (memory grows);
+                parquet = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)  # split: no 2-D copy
+                source = (b.to_pandas(split_blocks=True) for b in parquet.iter_batches(batch_size=rows))
             yield from source
         except InputError:
             raise

@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from cvgnav.columns import TIME_LIMIT_S, Rows, validate_chunk, validate_columns  # noqa: F401 (the first stage)
+from cvgnav.columns import FLOAT_MAX, TIME_LIMIT_S, Rows, _within, validate_chunk, validate_columns  # noqa: F401 (first stage)
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.units import DEG
@@ -74,7 +74,6 @@ LOOKAHEAD = EDGE_SAMPLES + MAX_RUN + 2
 MAX_GLITCH_FRACTION, MAX_LISTED = 1e-3, 20  # refused above this share of rows; glitches named in warnings
 ANGLE_LIMIT_DEG = 1e9
 """Largest angle accepted, deg (2.8 million turns; float spacing there is 1e-7 deg)."""
-_FLOAT_MAX = float(np.finfo(float).max)
 
 
 def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
@@ -94,11 +93,6 @@ def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
     """
     p = params or SEED_GYRO
     return (p.lock_in_rate + abs(p.drift)) / DEG, (6.0 * math.sqrt(2.0) * p.readout_noise + p.quantization) / DEG
-
-
-def _within(x: np.ndarray, limit: float) -> bool:
-    """Whether every value is within +-limit (two reductions; False when one is NaN)."""
-    return x.size == 0 or bool(x.max() <= limit and x.min() >= -limit)
 
 
 def median(a: np.ndarray) -> float:
@@ -125,29 +119,35 @@ _Stats = namedtuple("_Stats", "rate dt sigma")  # R (deg/s), the typical step (s
 
 
 def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _Stats | None:
-    """R, the typical step and the noise of one column over consecutive kept rows (``cache``: shared by columns)."""
-    ok = None if _within(x, ANGLE_LIMIT_DEG) else np.isfinite(x) & (np.abs(x) <= ANGLE_LIMIT_DEG)
-    if ok is None:  # every step between consecutive samples: the times' steps are every column's
+    """R, the typical step and the noise of a column over kept rows, from the steps between valid neighbours."""
+    if _within(x, ANGLE_LIMIT_DEG):  # every step: the times' steps are every such column's
         if "dt" not in cache:
             cache["dt"] = np.diff(t)
-        dt, first, pairs, m = cache["dt"], None, None, x.size - 1
+        dt, m = cache["dt"], x.size - 1
+        every = max(1, m // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
+        s = _reduce(x[1::every] - x[0:m:every], period)  # the steps at 0, every, 2 every, ...
+        later = _reduce(x[2::every] - x[1:m:every], period)  # and the ones after them
+        dd = later - s[: later.size]
     else:
-        t, x, cont = t[ok], x[ok], np.diff(np.flatnonzero(ok)) == 1
-        dt, first, pairs = np.diff(t)[cont], np.flatnonzero(cont), np.flatnonzero(cont[1:] & cont[:-1])
-        m = first.size
+        ok = np.abs(x) <= ANGLE_LIMIT_DEG  # False for NaN
+        pair = ok[:-1] & ok[1:]
+        p, q = np.flatnonzero(pair), np.flatnonzero(pair[:-1] & pair[1:])  # steps, and two steps in a row
+        dt, m = t[p + 1] - t[p], p.size
+        every = max(1, m // STATS_SAMPLES)
+        i, j = p[::every], q[::every]
+        s = _reduce(x[i + 1] - x[i], period)
+        dd = _reduce(x[j + 2] - x[j + 1], period) - _reduce(x[j + 1] - x[j], period)
     if m < MIN_STATS_STEPS:
         return None
-    every = max(1, m // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
-    i = np.arange(0, m, every) if first is None else first[::every]  # the subset's steps, only those reduced
-    v = np.abs(_reduce(x[i + 1] - x[i], period)) / dt[::every]
+    v = np.abs(s) / dt[::every]
     med = median(v)
-    j = np.arange(0, m - 1, every) if pairs is None else pairs[::every]
-    dd = _reduce(x[j + 2] - x[j + 1], period) - _reduce(x[j + 1] - x[j], period)
     sigma = 1.4826 * median(np.abs(dd - median(dd))) / math.sqrt(6.0) if dd.size else 0.0
-    if first is None and "dt_median" not in cache:
+    rate = 2.0 * med + RATE_FACTOR * 1.4826 * median(np.abs(v - med))
+    if dt is not cache.get("dt"):
+        return _Stats(rate, median(dt), sigma)
+    if "dt_median" not in cache:
         cache["dt_median"] = median(dt)
-    dt_median = cache["dt_median"] if first is None else median(dt)
-    return _Stats(2.0 * med + RATE_FACTOR * 1.4826 * median(np.abs(v - med)), dt_median, sigma)
+    return _Stats(rate, cache["dt_median"], sigma)
 
 
 def _slope(t: np.ndarray, u: np.ndarray, sigma: float) -> tuple[float, float]:
@@ -404,7 +404,7 @@ class LogRepairer:
         Columns without NaN carried the same rows share t, k, row and their steps (``memo``).
         """
         x, ctx = window[track.name], track.ctx
-        ok, c = None if _within(x, _FLOAT_MAX) else np.isfinite(x), len(ctx.get("x", ()))
+        ok, c = None if _within(x, FLOAT_MAX) else np.isfinite(x), len(ctx.get("x", ()))
         parts = [window["time_s"], x, wk, wrows]
         prior = [ctx.get(key, parts[i][:0]) for i, key in enumerate(("t", "x", "k", "row"))]
         if ok is not None:
