@@ -1,0 +1,108 @@
+"""The turntable-free calibration study (experiments/turntable_free.py): its findings hold on seeded logs."""
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cvgnav.units import DEG, DEG_PER_H
+
+PATH = Path(__file__).resolve().parents[1] / "experiments" / "turntable_free.py"
+
+
+@pytest.fixture(scope="module")
+def study():
+    spec = importlib.util.spec_from_file_location("turntable_free", PATH)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["turntable_free"] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    yield module
+    del sys.modules["turntable_free"]
+
+
+def test_efforts_without_any_reference_reach_the_floor_and_the_truth(study):
+    """No table at all, the efforts logged (seed 4, not one the filter was tuned on): RMS <= 1.1 sigma_r and
+    Delta(1/tau), theta_tau, Delta f, theta_omega, 2/tau within 3 of their sigma (measured 1.00, |z| < 2)."""
+    efforts = next(s for s in study.SCHEMES if s.name == "efforts")
+    sim, out = study.run_log(efforts, study.GYRO, seed=4, duration=60.0)
+    errors = study.errors_over_time(sim, out)
+    assert study._rms_floor(errors) <= 1.10
+    assert math.sqrt(np.mean((sim.gyro_angle - sim.case_angle) ** 2)) / sim.params.readout_noise > 5  # can fail
+    s, p = out.summary(), study.GYRO
+    assert s["reference_samples"] == 0
+    for key, sigma, truth in (
+        ("damping_mismatch_per_s", "damping_mismatch_sigma_per_s", p.damping_mismatch),
+        ("theta_tau_deg", "theta_tau_sigma_deg", p.theta_tau / DEG),
+        ("frequency_mismatch_hz", "frequency_mismatch_sigma_hz", p.frequency_mismatch),
+        ("theta_omega_deg", "theta_omega_sigma_deg", p.theta_omega / DEG),
+        ("mean_decay_per_s", "mean_decay_sigma_per_s", 2 * p.mean_decay_rate),
+    ):
+        assert abs(s[key] - truth) < 3 * s[sigma], key
+    # the curves: the final estimate's error is the summary's (the filter's last posterior)
+    assert errors["damping_rel_error"].iloc[-1] == pytest.approx(s["damping_mismatch_per_s"] / p.damping_mismatch - 1)
+    assert abs(errors["theta_tau_error_deg"].iloc[-1] - (s["theta_tau_deg"] - p.theta_tau / DEG)) < 1e-9
+
+
+def test_the_efforts_do_not_see_a_drift_the_still_bench_does(study):
+    """A 5 deg/h drift: without any reference the efforts leave it to its prior (the angle walks off, RMS over
+    30-60 s measured 1.23 on seed 1), the still bench's stationary rows pin it (1.00, D 5.03 +- 0.15 deg/h)."""
+    gyro = study.GYRO.replace(drift=5 * DEG_PER_H)
+    schemes = {s.name: s for s in study.SCHEMES}
+    sim, out = study.run_log(schemes["efforts"], gyro, seed=1, duration=60.0)
+    errors = study.errors_over_time(sim, out)
+    assert study._rms_floor(errors, 30.0) > 1.15 and study._rms_floor(errors, 30.0) > study._rms_floor(errors, 0, 10)
+    assert abs(out.summary()["drift_deg_per_h"]) < 0.1  # its prior mean, 0
+    sim, out = study.run_log(schemes["bench"], gyro, seed=1, duration=60.0)
+    s = out.summary()
+    assert study._rms_floor(study.errors_over_time(sim, out)) < 1.05
+    assert abs(s["drift_deg_per_h"] - 5.0) < 4 * s["drift_sigma_deg_per_h"] and s["drift_sigma_deg_per_h"] < 0.5
+
+
+def test_an_actuator_gain_error_scales_the_turntable_free_calibration_and_a_short_reference_finds_it(study):
+    """g = 5 %: with no reference Delta(1/tau) comes out (1 + g) times the truth (measured +4.9 %, RMS 1.17);
+    with a reference 0-30 s and g estimated, g = 0.0487 +- 0.0011 and Delta(1/tau) within 0.07 %, RMS 0.99
+    (and the consistency test cannot see g without a reference: the first run is consistent, 64 sigma off)."""
+    gyro = study.GYRO.replace(actuator_gain_error=0.05)
+    no_ref = next(s for s in study.SCHEMES if s.name == "efforts")
+    sim, out = study.run_log(no_ref, gyro, seed=1, duration=60.0)
+    row = study._summary_row(sim, out, study.errors_over_time(sim, out), 0.0)
+    assert abs(row["damping_rel_error"] - 0.05) < 0.005 and row["damping_z"] > 10 and row["rms_over_floor"] > 1.1
+    assert row["consistent"] is True  # the effort's innovations are white: g is invisible without a reference
+    with_ref = study.Scheme("efforts_ref30_g", "", "30s", True)
+    settings = study.ekf.EkfSettings(estimate_actuator_gain_error=True)
+    sim, out = study.run_log(with_ref, gyro, seed=1, duration=60.0, settings=settings)
+    row = study._summary_row(sim, out, study.errors_over_time(sim, out), 30.0)
+    s = out.summary()
+    assert abs(s["actuator_gain_error"] - 0.05) < 4 * s["actuator_gain_error_sigma"] and abs(row["damping_z"]) < 3
+    assert abs(row["damping_rel_error"]) < 0.005 and row["rms_over_floor"] <= 1.05
+
+
+def test_time_to_accuracy_is_the_first_time_the_errors_stay_inside(study):
+    t = np.arange(10) * 1.0
+    frame = pd.DataFrame({
+        "time_s": t,
+        "damping_rel_error": [0.5, 0.005, 0.02, 0.005, 0.005, 0.001, 0.0, 0.0, 0.0, 0.0],
+        "theta_tau_error_deg": [3.0, 0.1, 0.1, 0.1, 0.6, 0.1, 0.1, 0.1, 0.1, 0.1],
+        "damping_rel_sigma": [np.inf, 0.02, 0.02, 0.009, 0.008, 0.007, 0.006, 0.005, 0.004, 0.003],
+        "theta_tau_sigma_deg": [np.inf, 1.0, 0.4, 0.4, 0.3, 0.2, 0.2, 0.2, 0.2, 0.2],
+    })  # fmt: skip
+    assert study.time_to_accuracy(frame) == (5.0, 3.0)  # left the target at t = 4; sigma inside from t = 3
+    frame.loc[9, "theta_tau_error_deg"] = 1.0
+    assert math.isnan(study.time_to_accuracy(frame)[0])  # not inside at the end: never
+
+
+def test_the_quick_bench_part_writes_its_table_and_figure(study, tmp_path, capsys):
+    """(d) end to end: the bench reaches 1 % / 0.5 deg sooner the faster the pattern is driven."""
+    assert study.main(["--quick", "--parts", "d", "--out", str(tmp_path)]) == 0
+    table = pd.read_csv(tmp_path / "d.csv")
+    assert {"d.md", "d.png", "d_cases.csv"} <= {p.name for p in tmp_path.iterdir()}
+    for scheme in ("bench", "bench_bare"):
+        times = table[table["scheme"] == scheme].sort_values("virtual_rate_deg_s")["time_to_target_s"].to_numpy()
+        assert np.all(np.isfinite(times)) and np.all(np.diff(times) < 0)
+    assert "time_to_target_s" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        study.main(["--parts", "e"])
