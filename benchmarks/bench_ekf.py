@@ -14,6 +14,7 @@ ratios (absolute speeds move with the load, ratios much less).
 import argparse
 import importlib.util
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -70,6 +71,7 @@ def dense_kernel():
         path.write_text(source)
     spec = importlib.util.spec_from_file_location("ekf_kernel_dense", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # numba's cache finds a function's module by name
     spec.loader.exec_module(module)
     return module
 

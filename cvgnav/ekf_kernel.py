@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition, is_dropout, rate_after_gap, rate_before_gap
-from cvgnav.ekf_efforts import effort_updates, reset_held_angle, scalar_update, stationary_row
+from cvgnav.ekf_efforts import effort_updates, reset_held_angle, stationary_row
 from cvgnav.ekf_measure import (
     innovation,
     innovation_gate,
@@ -64,7 +64,7 @@ from cvgnav.ekf_process import (
     transition_rows,
 )
 from cvgnav.errors import InputError
-from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
+from cvgnav.navigation_kernel import bias_rate_moments, bias_rate_readout_cross
 
 __all__ = [
     "KernelInputs",
@@ -279,38 +279,41 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
 
 
 @njit(cache=True)
-def _joseph_update(x, P, H, y, S, R, tmp, Pn, K, HP, u):
+def _joseph_update(x, P, H, y, S, R, K, HP, u, nonzero):
     """Update in place: x += K y, P = (I - K H) P (I - K H)^T + K R K^T, K = P H^T / S.
 
     Written with the products H P and P H^T so that H = e_ia gives the
-    four-state update's numbers to the last bit (``tmp``, ``Pn``: (n, n),
-    ``K``, ``HP``, ``u``: (n,) scratch).
+    four-state update's numbers to the last bit; the sums run over H's
+    nonzero entries only (the others add exact zeros) and P is written in one
+    pass, each entry as (P - K HP) - u K + K R K in the dense form's order
+    (``K``, ``HP``, ``u``: (n,) scratch; ``nonzero``: (n,) int scratch).
     """
     n = x.shape[0]
+    m = 0
+    for c in range(n):
+        if H[c] != 0.0:
+            nonzero[m] = c
+            m += 1
     for a in range(n):
         acc = 0.0
         row = 0.0
-        for c in range(n):
+        for j in range(m):
+            c = nonzero[j]
             acc += P[a, c] * H[c]
             row += H[c] * P[c, a]
         K[a] = acc / S
         HP[a] = row
     for a in range(n):
         x[a] += K[a] * y
-    for a in range(n):
-        for b in range(n):
-            tmp[a, b] = P[a, b] - K[a] * HP[b]
-    for a in range(n):
+    for a in range(n):  # u = (P - K HP) H^T
         acc = 0.0
-        for c in range(n):
-            acc += tmp[a, c] * H[c]
+        for j in range(m):
+            c = nonzero[j]
+            acc += (P[a, c] - K[a] * HP[c]) * H[c]
         u[a] = acc
     for a in range(n):
         for b in range(n):
-            Pn[a, b] = tmp[a, b] - u[a] * K[b] + K[a] * R * K[b]
-    for a in range(n):
-        for b in range(n):
-            P[a, b] = Pn[a, b]
+            P[a, b] = P[a, b] - K[a] * HP[b] - u[a] * K[b] + K[a] * R * K[b]
 
 
 @njit(cache=True)
@@ -394,6 +397,7 @@ def run_kernel(
     runs = np.empty(3)
     g_rate = np.empty(n)
     x_next = np.empty(n)
+    nonzero = np.empty(n, np.int64)
     rows = np.empty(MAX_TRANSITION_ROWS, np.int64)
     count = transition_rows(ix, rows)
     T_rows = np.empty((MAX_TRANSITION_ROWS, n))
@@ -515,7 +519,7 @@ def run_kernel(
                         for b in range(n):
                             P[a, b] = tmp[a, b] - tmp[a, ia] * K[b] + K[a] * R * K[b]
                 else:
-                    _joseph_update(x, P, H, y, S, R, tmp, Pn, K, HP, u)
+                    _joseph_update(x, P, H, y, S, R, K, HP, u, nonzero)
                 innov[i] = y
                 innov_var[i] = S
                 updated[i] = True
@@ -525,7 +529,8 @@ def run_kernel(
             S = quadratic(P, H, H) + readout
             x_gated[i, 2], runs[2] = innovation_gate(y, S, const.gate_threshold, runs[2], const.gate_max_consecutive)
             if not x_gated[i, 2]:
-                x_innov_var[i, 2] = scalar_update(x, P, H, y, readout, tmp, Pn, K, HP)
+                _joseph_update(x, P, H, y, S, readout, K, HP, u, nonzero)  # ekf_efforts.scalar_update's numbers
+                x_innov_var[i, 2] = S
                 x_innov[i, 2] = y
                 still_updated = True
         # lock-in flag: the pattern's block-averaged precession (theta / k: the gyro rate, plus any
@@ -554,9 +559,8 @@ def run_kernel(
             else:
                 out_var[i] = output_row_variance(P, a_out, b_out, H, False, const)
         # the bias rate (cvgnav.navigation_kernel), with the readout noise the row's v_r update shares with theta
-        rate, rate_var = bias_rate_row_into(x, P, theta[i], theta_var, const, ix, g_rate)
+        rate, rate_var, rate_theta = bias_rate_moments(x, P, theta[i], theta_var, const, ix, g_rate)
         if updated[i] or still_updated:  # K is that update's gain (the efforts' came before it)
-            _, rate_theta = bias_rate_gradient(x, theta[i], const, ix, g_rate)
             rate_var = max(rate_var + bias_rate_readout_cross(g_rate, rate_theta, K, const), 0.0)
         out.bias_rate[i] = rate
         out.bias_rate_variance[i] = rate_var

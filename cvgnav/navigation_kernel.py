@@ -67,6 +67,7 @@ __all__ = [
     "bias_rate_gradient",
     "bias_rate_row",
     "bias_rate_row_into",
+    "bias_rate_moments",
     "bias_rate_readout_cross",
     "bias_rates",
     "RunArrays",
@@ -158,6 +159,34 @@ def bias_rate_row_into(
     rate, variance : float
         rad/s and (rad/s)^2.
     """
+    rate, variance, _ = bias_rate_moments(x, P, theta, theta_variance, const, ix, g)
+    return rate, variance
+
+
+@njit(cache=True)
+def bias_rate_moments(
+    x: np.ndarray,
+    P: np.ndarray,
+    theta: float,
+    theta_variance: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    g: np.ndarray,
+) -> tuple[float, float, float]:
+    """:func:`bias_rate_row_into` with dr/dtheta too (the kernel's readout cross term needs it), in one evaluation.
+
+    Parameters
+    ----------
+    x, P, theta, theta_variance, const, ix
+        As in :func:`bias_rate_row`.
+    g : ndarray, shape (n,)
+        Overwritten with dr/dx.
+
+    Returns
+    -------
+    rate, variance, rate_theta : float
+        rad/s, (rad/s)^2 and 1/s.
+    """
     rate, rate_theta = bias_rate_gradient(x, theta, const, ix, g)
     n = g.shape[0]
     var = 0.0
@@ -169,7 +198,7 @@ def bias_rate_row_into(
             row += P[a, b] * g[b]
         var += g[a] * row
     var += rate_theta * rate_theta * theta_variance
-    return rate, max(var, 0.0)
+    return rate, max(var, 0.0), rate_theta
 
 
 @njit(cache=True)

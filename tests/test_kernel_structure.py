@@ -11,6 +11,7 @@ dropouts.
 
 import importlib.util
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -155,6 +156,7 @@ def _load_dense_kernel(directory):
     path.write_text(source)
     spec = importlib.util.spec_from_file_location("ekf_kernel_dense", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # numba's cache finds a function's module by name
     spec.loader.exec_module(module)
     return module
 
