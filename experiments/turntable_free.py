@@ -480,7 +480,7 @@ def _plot_a(curves: pd.DataFrame, path: Path) -> None:
         _dress(ax, title, "time (s)", unit, log="" if rms else "y")
         if rms:
             ax.axhline(1.0, color="k", lw=0.7)
-            ax.set_ylim(0.8, 2.0)
+            ax.set_ylim(0.8, 2.4)
     _save(fig, path, axes.flat[-1], bottom=0.1,
           title="(a) the same resonator with and without a turntable: errors' envelope (largest |error| over 2 s), "
           "median over seeds; no line: the scheme does not estimate it")  # fmt: skip
