@@ -7,10 +7,14 @@ default, the numbers of :func:`cvgnav.consistency.run_monte_carlo`
 unchanged) or ``"fast"`` (:mod:`cvgnav.fast`: the pendulum at the carrier
 frequency with its demodulating readout, ideal loops; the truth drawn from
 the prior, its drift included, as for the averaged model: the fast model
-carries the drift as the averaged one does, docs/fast_model.md). :func:`run_once`
-simulates, filters and scores one run exactly as
-:func:`cvgnav.consistency.run_once` does, on the spec's simulator; the truth
-for the NEES is the simulator's own (the fast model's pattern angle is
+carries the drift as the averaged one does, docs/fast_model.md). This module holds the
+one Monte Carlo runner: :func:`cvgnav.consistency.run_once` and
+:func:`cvgnav.consistency.run_monte_carlo` call :func:`run_once` and
+:func:`run_monte_carlo`. With ``efforts`` the runs log the loops' efforts
+and stationary rows and the filter uses them (its effort, frequency-mismatch
+and held-angle states scored too); a run without any reference takes its
+angle relative to the first sample, as :func:`cvgnav.ekf.correct` does. The
+truth for the NEES is the simulator's own (the fast model's pattern angle is
 demodulated from the displacement itself, :mod:`cvgnav.fast` notes), mapped
 onto the filter's states by :func:`cvgnav.consistency.true_states`.
 
@@ -81,13 +85,15 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
 
     Notes
     -----
-    The same steps as :func:`cvgnav.consistency.run_once`: the truth drawn
-    (:func:`cvgnav.consistency.draw_truth`), the run simulated, the filter
-    assembled from the log alone and run over it, then
+    The truth drawn (:func:`cvgnav.consistency.draw_truth`), the run
+    simulated (with ``spec.efforts``: the efforts and stationary rows logged,
+    the knobs left at None following them), the filter assembled from the log
+    alone and run over it (no reference at all: the angle error's prior
+    ``cvgnav.ekf.NO_REFERENCE_ANGLE_SIGMA`` and no table offset), then
     NEES_k = (x_k - x_hat_k)^T P_k^-1 (x_k - x_hat_k) and NIS_k = y_k^2 / S_k at
     every ``epoch_stride``-th sample.
     """
-    from cvgnav import ekf  # the filter builds on the consistency module, as in its run_once
+    from cvgnav import ekf  # the filter builds on the consistency module
     from cvgnav.simulate import simulate
 
     rng = np.random.default_rng(seed)
@@ -190,6 +196,8 @@ def run_monte_carlo(
         # executor.map yields in run order, so the bar never reorders the results
         results = tqdm(results, total=runs, unit="run", desc="Monte Carlo", leave=False, disable=None)
     stats = list(results)
+    if len({s.dim for s in stats}) > 1:
+        raise InputError("the runs' filters carry different states (a still row in some runs only): no common NEES")
     return consistency.MonteCarloResult(
         time=stats[0].time,
         nees=np.vstack([s.nees for s in stats]),

@@ -350,3 +350,47 @@ def test_true_states_carry_the_damping_harmonic():
     relative = dict(zip(model.state_names, cs.true_states(res, model, pattern_angle_logged=False).T, strict=True))
     th4 = 10 * DEG - res.pattern_angle[0]
     assert relative["harmonic4_sin"][0] == pytest.approx(0.003 * np.sin(4 * th4), rel=1e-14)
+
+
+def test_the_held_angle_truth_is_each_segments_first_case_angle():
+    stationary = np.array([0, 1, 1, 0, 0, 1, 1, 1, 0])
+    angle = np.arange(9.0) * 0.1
+    expected = [0.0, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5, 0.5, 0.5]
+    np.testing.assert_array_equal(cs.held_angle_truth(stationary, angle), expected)
+    # a log that starts still holds its first angle from the first row
+    np.testing.assert_array_equal(cs.held_angle_truth(np.array([1, 1, 0]), np.array([0.3, 0.3, 0.4])), [0.3] * 3)
+
+
+def test_a_long_run_with_efforts_converges_to_the_truth_of_every_state():
+    """true_states against the filter itself: 30 s with efforts, g = 0.05, a temperature ramp, still segments.
+
+    Every one of the 11 states ends within 4 sigma of its truth (measured |z| <= 1.3 at 30 s, seed 3);
+    a truth without the (1 + g) of d or with g (c, s) of the wrong sign is hundreds of sigma off.
+    """
+    from cvgnav.simulate import parse_temperature
+
+    p = SEED_GYRO.replace(effort_noise=1e-3, actuator_gain_error=0.05, mean_decay_rate_per_c=2e-4)
+    profile = RateSteps((0.0, 120 * DEG, 0.0, -90 * DEG, 0.0, 150 * DEG), 5.0)
+    ramp = parse_temperature("ramp:20,40")
+    res = simulate(p, profile, duration=30.0, sample_rate=100.0, rng=np.random.default_rng(3), efforts=True,
+                   reference=ReferenceSegments(((0.0, 12.0),)), temperature=ramp)  # fmt: skip
+    settings = ekf.EkfSettings(estimate_actuator_gain_error=True, effort_noise_per_s=1e-3)
+    run = ekf.correct(
+        time=res.time, gyro_angle=res.gyro_angle, pattern_angle=res.measured_pattern_angle,
+        table_angle=res.table_angle, bryan_factor=p.bryan_factor, settings=settings,
+        amplitude_effort=res.efforts[:, 0], quadrature_effort=res.efforts[:, 1], stationary=res.stationary,
+    ).run  # fmt: skip
+    names = run.model.state_names
+    assert {"mean_decay", "mean_decay_rate", "effort_offset_cos", "frequency_mismatch_sin", "held_angle"} <= set(names)
+    truth = cs.true_states(res, run.model)
+    z = dict(zip(names, (run.x[-1] - truth[-1]) / np.sqrt(run.variance[-1]), strict=True))
+    assert all(abs(v) < 4 for v in z.values()), z
+    column = dict(zip(names, truth[-1], strict=True))
+    sigma = dict(zip(names, np.sqrt(run.variance[-1]), strict=True))
+    # the truths are the physical ones: d's rate is the ramp's (1 + g) 2 d(1/tau)/dt, the held angle 150 deg
+    assert column["mean_decay_rate"] == pytest.approx(1.05 * 2 * 2e-4 * 20 / 30, rel=1e-6)
+    assert column["held_angle"] == pytest.approx(150 * DEG, rel=1e-12)
+    i = names.index("mean_decay")
+    assert abs(run.x[-1, i] - column["mean_decay"] / 1.05) > 100 * sigma["mean_decay"]  # the comparison can fail
+    i = names.index("effort_offset_cos")
+    assert abs(run.x[-1, i] + column["effort_offset_cos"]) > 10 * sigma["effort_offset_cos"]

@@ -10,11 +10,11 @@ from scipy import stats
 
 from cvgnav import consistency
 from cvgnav.cli import main
-from cvgnav.ekf_model import active_states
+from cvgnav.ekf_model import EkfSettings, active_states
 from cvgnav.errors import InputError
 from cvgnav.monte_carlo import MonteCarloSpec, run_monte_carlo
 from cvgnav.params import SEED_GYRO
-from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
+from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.units import DEG, DEG_PER_H
 
@@ -138,3 +138,80 @@ def test_the_filter_is_consistent_on_fast_model_runs_with_the_truth_from_the_pri
     assert "drift" in [state.name for state in active_states(MonteCarloSpec().settings)]  # the NEES scores it
     assert result.nees_fraction_inside() >= 0.90, (result.nees_bounds(), result.average_nees)
     assert result.nis_fraction_inside() >= 0.90
+
+
+# --- the loops' efforts logged: the NEES of every state the filter then carries ---------------
+STEPS = RateSteps((0.0, 120 * DEG, 0.0, -90 * DEG), 2.0)  # still 0-2 s and 4-6 s: the held angle from the first row
+EFFORTS = {"params": SEED_GYRO.replace(effort_noise=1e-3), "profile": STEPS, "duration": 8.0, "sample_rate": 50.0,
+           "epoch_stride": 5, "efforts": True}  # fmt: skip
+EPOCHS = (2.0, 4.0, 6.0, 7.9)  # s
+
+
+def nees_at_epochs(result, epochs=EPOCHS):
+    """The average NEES at ``epochs`` and its band: 95 % for the family of epochs (Bonferroni, 1 - 0.05 / E each).
+
+    The epochs of one run share its truth, so a fraction of epochs inside a band is no test with a known
+    false-alarm rate; a few epochs, each at 1 - 0.05 / E, are (at most 5 % for a consistent filter).
+    """
+    index = [int(np.searchsorted(result.time, t)) for t in epochs]
+    return result.average_nees[index], result.nees_bounds(1.0 - 0.05 / len(epochs))
+
+
+def test_the_nees_of_every_state_with_the_efforts_and_a_reference_at_first():
+    """60 runs, truth from the prior, efforts (noise 1e-3, estimated), reference 0-3 s: 9 states, NEES in its band.
+
+    Measured (seed 2026): 9.05, 9.18, 8.08, 8.47 at the epochs, band (7.69, 10.43); seeds 0-9 pass too
+    (7.86-10.18). The first epochs sit below n = 9 (t = 0: 6.80 over 400 runs): d, its rate and (c_w, s_w) have fixed
+    truths under a diffuse prior, and the linear filter's expected NEES for fixed truths,
+    n - tr(P0^-1 P) + (x - m)^T P0^-1 P P0^-1 (x - m), is 6.78 there (400 runs: 6.80 +- 0.18 measured).
+    """
+    result = run_monte_carlo(MonteCarloSpec(**EFFORTS, reference=ReferenceSegments(((0.0, 3.0),))), runs=60,
+                             seed=2026, progress=False)  # fmt: skip
+    assert result.dim == 9  # angle, c, s, D, d, its rate, c_w, s_w, the held angle
+    values, (lo, hi) = nees_at_epochs(result)
+    assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
+    assert result.nis_fraction_inside() >= 0.90
+    for z in (result.damping_mismatch_error, result.theta_tau_error):
+        assert abs(np.mean(z)) < 3 / np.sqrt(z.size) and 0.75 < np.std(z) < 1.25
+
+
+def test_the_nees_with_the_actuator_gain_error():
+    """400 runs with g = 0.05 and its states (11): the band is tight (+-5 %) and the NEES stays in it.
+
+    Measured (seed 1): 10.70, 11.07, 11.04, 10.82 at the epochs, band (10.42, 11.59).
+    """
+    spec = MonteCarloSpec(**{**EFFORTS, "params": EFFORTS["params"].replace(actuator_gain_error=0.05)},
+                          reference=ReferenceSegments(((0.0, 3.0),)),
+                          settings=EkfSettings(estimate_actuator_gain_error=True))  # fmt: skip
+    result = run_monte_carlo(spec, runs=400, seed=1, progress=False)
+    assert result.dim == 11
+    values, (lo, hi) = nees_at_epochs(result)
+    assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
+
+
+def test_the_nees_without_any_reference():
+    """No reference at all, efforts on a sine (no still rows: 8 states), the angle from the first sample.
+
+    Measured (seed 3): 7.6, 7.3, 7.5, 7.8 at the epochs, band (6.77, 9.35); seeds 0-5 all pass, averages
+    7.1-8.5 (2-3 % below n = 8: the walks of the filter, absent from the truth, and the diffuse priors).
+    """
+    spec = MonteCarloSpec(**{**EFFORTS, "profile": SineRate(120 * DEG, 90 * DEG, 4.0)}, reference=ReferenceSegments(()))
+    result = run_monte_carlo(spec, runs=60, seed=3, progress=False)
+    assert result.dim == 8
+    values, (lo, hi) = nees_at_epochs(result)
+    assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
+    assert np.all(np.isnan(result.nis))  # no table comparison to score
+
+
+@pytest.mark.xfail(strict=True, reason="no reference, case at rest in lock-in: the NEES is far above n (report H9)")
+def test_the_nees_without_any_reference_with_still_rows():
+    """Known failure: no reference, still rows, truth from the prior (Delta(1/tau) up to 0.2 1/s, in lock-in at rest).
+
+    300 runs: average NEES 29 +- 5 at 0.7 s, 14 +- 4 at 1.4 s (n = 9), from runs flagged locked in on the still
+    segment (theta_tau near theta_0 or theta_0 + 90 deg; one run 1364); 9.2, 8.9, 9.0 from 2.8 s on. With a
+    reference at first the same truths give 8.7 at 0.7 s. Here (seed 0): 21.7, 9.5, 7.6, 8.5.
+    """
+    result = run_monte_carlo(MonteCarloSpec(**EFFORTS, reference=ReferenceSegments(())), runs=60, seed=0,
+                             progress=False)  # fmt: skip
+    values, (lo, hi) = nees_at_epochs(result, (0.7, 1.4, 4.0, 7.9))
+    assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
