@@ -364,7 +364,7 @@ def test_the_held_angle_truth_is_each_segments_first_case_angle():
 def test_a_long_run_with_efforts_converges_to_the_truth_of_every_state():
     """true_states against the filter itself: 30 s with efforts, g = 0.05, a temperature ramp, still segments.
 
-    Every one of the 11 states ends within 4 sigma of its truth (measured |z| <= 1.3 at 30 s, seed 3);
+    Every one of the 11 states ends within 4 sigma of its truth (measured |z| <= 1.32 at 30 s, seed 3);
     a truth without the (1 + g) of d or with g (c, s) of the wrong sign is hundreds of sigma off.
     """
     from cvgnav.simulate import parse_temperature
