@@ -4,15 +4,15 @@ Every figure is measured in this process, best of ``--repeat`` (the machine is s
 move, ratios less).
 
 .venv/bin/python benchmarks/bench_read.py [--hours 1] [--rate 500] [--workdir DIR] [--log PATH]
-    [--chunk-rows 200000] [--old REV] [--repeat 3]
+    [--chunk-rows 200000] [--old REV] [--repeat 3] [--no-check]
 
 - the floor: pyarrow reading the log's columns batch by batch (``pre_buffer=False``, page checksums
   verified, as the reader does) and taking each column as a numpy array;
 - ``cvgnav.logio.LogChunks`` over the same file: read, validated and repaired, one DataFrame per chunk;
 - with ``--old REV`` (default: the commit before the read path moved to numpy columns, ``none`` to skip)
   the reader of that revision (its ``cvgnav/repair.py`` and ``cvgnav/logio.py`` from ``git show``,
-  imported from a temporary folder) on the same file, and a check that both give the same frames,
-  warnings and counts.
+  imported from a temporary folder) on the same file, and (unless ``--no-check``: it holds both
+  readers' frames) a check that both give the same frames, warnings and counts.
 
 The log (Parquet, simulated by ``cvgnav simulate`` when missing) is ``--log``, else
 ``WORKDIR/log_<hours>h.parquet`` (the name ``bench_end_to_end.py`` uses).
@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--chunk-rows", type=int, default=200_000)
     parser.add_argument("--old", default=OLD_DEFAULT)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--no-check", action="store_true")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.workdir or Path(tmp)
@@ -132,7 +133,8 @@ def main(argv: list[str] | None = None) -> None:
                 f"  LogChunks @{args.old:<8}{t_old:8.3f} s  {rows / t_old / 1e6:7.1f} M rows/s  "
                 f"{t_old / t_floor:5.2f}x floor; now {t_old / t_new:.2f}x faster"
             )
-            print(f"  old and new: {same(old, logio, path, args.chunk_rows)}")
+            if not args.no_check:
+                print(f"  old and new: {same(old, logio, path, args.chunk_rows)}")
 
 
 if __name__ == "__main__":

@@ -185,26 +185,24 @@ class _Track:
 
 
 class _Steps:
-    """The steps between one column's samples: d, reduced modulo a turn (s); their bound and gaps made on demand.
-
-    ``quiet``: no gap and no step beyond the bound, told from the bound at the least and the largest dt.
-    """
+    """Steps between a column's samples: d, reduced (s); ``quiet``: no gap, none beyond the bound; the arrays lazily."""
 
     def __init__(self, track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray, memo: dict):
         if "dt" not in memo:  # shared by the columns with the same samples
             memo["dt"] = np.diff(t)
             memo["dt_range"] = (float(memo["dt"].min()), float(memo["dt"].max())) if t.size > 1 else (0.0, 0.0)
-        self.track, self.k, self.dt, P = track, k, memo["dt"], track.period
+        self.track, self.k, self.dt, P, self._bound, self._gap = track, k, memo["dt"], track.period, None, None
         with np.errstate(all="ignore"):
             self.d = np.diff(x)
-            self.small = _within(self.d, 0.49 * P)  # then d reduces to itself (but for the sign of a zero)
+            low, high = self.d_range = (float(self.d.min()), float(self.d.max())) if self.d.size else (0.0, 0.0)
+            self.small = high <= 0.49 * P and low >= -0.49 * P  # d reduces to itself (but for the sign of a zero)
             self.s = self.d if self.small else _reduce(self.d, P)
-        self._bound = self._gap = None
         st, (f0, f1), (lo, hi) = track.stats, track.floor, memo["dt_range"]
         self.quiet = st is not None and st.rate >= 0 and f0 >= 0 and k.size and k[-1] - k[0] == k.size - 1
         if self.quiet:  # the same products as bound(), at the smallest and the largest dt
             low, high = max(st.rate * st.dt, f0 * lo + f1), max(st.rate * max(hi, st.dt), f0 * hi + f1)
-            self.quiet = high < P / 4 and _within(self.s, low)
+            within = self.d_range[1] <= low and self.d_range[0] >= -low if self.small else _within(self.s, low)
+            self.quiet = high < P / 4 and within
 
     @property
     def bound(self) -> np.ndarray:
@@ -434,6 +432,8 @@ class LogRepairer:
         big = None if inr is None and steps.quiet else np.abs(s) > steps.bound
         big = big if big is None or not steps.gap.any() else big & ~steps.gap
         idx = np.flatnonzero(big) if big is not None else np.zeros(0, dtype=np.int64)
+        if inr is None and not idx.size:
+            return found, (steps, big if s is steps.s else None)  # no glitch; every sample within range
         if idx.size:
             inr, bound, gap = np.ones(x.size, dtype=bool) if inr is None else inr, steps.bound, steps.gap
             cuts = np.flatnonzero(np.diff(idx) > 1)
