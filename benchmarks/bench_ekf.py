@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cvgnav import ekf, ekf_kernel
+from cvgnav import ekf, ekf_kernel, online
 from cvgnav.ekf_run import initial_state, step
 from cvgnav.online import OnlineFilter
 from cvgnav.params import SEED_GYRO
@@ -89,6 +89,32 @@ def kernel_speed(module, model, inputs, repeat):
 
     run()  # compile / load the cache
     return inputs.t.size / best(run, repeat)
+
+
+def online_cost(model, columns, n, repeat, kernel=None):
+    """CPU s per :meth:`OnlineFilter.step` over ``n`` samples of ``columns`` (t, gyro, theta, table lists).
+
+    ``kernel``: a module whose ``run_kernel`` the step calls instead of the current one (the dense
+    kernel; the generated step is rebuilt for it, and the current one restored after).
+    """
+    t, gyro, theta, table = columns
+    saved, compiled = online.run_kernel, dict(online._COMPILED)
+    if kernel is not None:
+        online.run_kernel = kernel.run_kernel
+        online._COMPILED.clear()
+    try:
+        OnlineFilter(model)  # compile before timing
+
+        def run():
+            s = OnlineFilter(model).step
+            for i in range(n):
+                s(t[i], gyro[i], theta[i], table[i])
+
+        return best(run, repeat) / n
+    finally:
+        online.run_kernel = saved
+        online._COMPILED.clear()
+        online._COMPILED.update(compiled)
 
 
 def logs(samples):
@@ -170,22 +196,19 @@ def main(argv=None):
     t, gyro, theta, table = (inputs[k].tolist() for k in ("time", "gyro_angle", "pattern_angle", "table_angle"))
     n_online = min(args.online_samples, len(t))
     n_step = min(args.step_samples, len(t))
-    OnlineFilter(model)  # compile before timing
-
-    def online():
-        s = OnlineFilter(model).step
-        for i in range(n_online):
-            s(t[i], gyro[i], theta[i], table[i])
 
     def stepped():
         state = initial_state(model)
         for i in range(n_step):
             state, _ = step(state, model, time=t[i], gyro_angle=gyro[i], pattern_angle=theta[i], table_angle=table[i])
 
-    per_online = best(online, args.repeat) / n_online
+    per_online = online_cost(model, (t, gyro, theta, table), n_online, args.repeat)
     per_step = best(stepped, 1) / n_step
     print("online, four-state:")
     print(f"  OnlineFilter.step {per_online * 1e6:8.3f} us/sample")
+    if old is not None:
+        was = online_cost(model, (t, gyro, theta, table), n_online, args.repeat, kernel=old)
+        print(f"  the same on the dense kernel {was * 1e6:8.3f} us/sample  (new / dense = {was / per_online:.2f}x)")
     print(f"  ekf_run.step      {per_step * 1e6:8.3f} us/sample  ({per_step / per_online:.1f}x the online step)")
     t0 = time.process_time()
     run = ekf.run_filter(model, keep_full=True, **{k: v[:100_000] for k, v in inputs.items()})

@@ -384,24 +384,18 @@ def run_kernel(
     amp_effort, quad_effort = inputs.amplitude_effort, inputs.quadrature_effort
     N = t.shape[0]
     n = x.shape[0]
-    F = np.empty((n, n))
-    Q = np.empty((n, n))
-    G = np.empty(2)
-    Pn = np.empty((n, n))
-    tmp = np.empty((n, n))
-    H = np.empty(n)
-    a_out = np.empty(n)
-    K = np.empty(n)
-    HP = np.empty(n)
-    u = np.empty(n)
-    runs = np.empty(3)
-    g_rate = np.empty(n)
-    x_next = np.empty(n)
-    nonzero = np.empty(n, np.int64)
-    rows = np.empty(MAX_TRANSITION_ROWS, np.int64)
+    # the scratch in four allocations (views of them): the online step calls the kernel once a sample
+    m = MAX_TRANSITION_ROWS
+    mats = np.empty((4, n, n))
+    F, Q, Pn, tmp = mats[0], mats[1], mats[2], mats[3]
+    vecs = np.empty((7 + 2 * m, n))
+    H, a_out, K, HP, u, g_rate, x_next = vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], vecs[6]
+    T_rows, V_rows = vecs[7 : 7 + m], vecs[7 + m : 7 + 2 * m]
+    small = np.empty(5)
+    G, runs = small[0:2], small[2:5]
+    ints = np.empty((2, max(n, m)), np.int64)
+    nonzero, rows = ints[0], ints[1]
     count = transition_rows(ix, rows)
-    T_rows = np.empty((MAX_TRANSITION_ROWS, n))
-    V_cols = np.empty((n, MAX_TRANSITION_ROWS))
     theta_var = const.theta_noise * const.theta_noise
     R_default = const.measurement_variance
     readout = const.readout_variance
@@ -460,7 +454,7 @@ def run_kernel(
             if reset:
                 reset_held_angle(xn, F, Q, ix, const.held_angle_variance)
             # P = F P F^T + Q on the rows where F is not the identity (the dense product's numbers)
-            predict_covariance(F, P, Q, rows, count, T_rows, V_cols)
+            predict_covariance(F, P, Q, rows, count, T_rows, V_rows)
             for a in range(n):
                 x[a] = xn[a]
         else:

@@ -350,8 +350,8 @@ def predict_covariance(
         S (:func:`transition_rows`).
     count : int
         |S|.
-    T, V : ndarray, shapes (>= count, n) and (n, >= count)
-        Scratch.
+    T, V : ndarray, shape (>= count, n)
+        Scratch (rows of F P and of P F^T transposed).
     """
     n = P.shape[0]
     for r in range(count):
@@ -364,14 +364,14 @@ def predict_covariance(
             acc = 0.0
             for c in range(n):
                 acc += P[b, c] * F[a, c]
-            V[b, r] = acc
+            V[r, b] = acc
     for b in range(n):  # the rows and columns of S are written over below
         P[b, b] += Q[b, b]
     for r in range(count):
         a = rows[r]
         for b in range(n):
             P[a, b] = T[r, b] + Q[a, b]
-            P[b, a] = V[b, r] + Q[b, a]
+            P[b, a] = V[r, b] + Q[b, a]
     for r in range(count):
         a = rows[r]
         for q in range(count):

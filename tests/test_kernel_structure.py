@@ -127,7 +127,7 @@ def test_the_structured_product_is_the_dense_one(name):
     rows = np.empty(MAX_TRANSITION_ROWS, np.int64)
     count = transition_rows(ix, rows)
     rng = np.random.default_rng(4)
-    T, V = np.empty((MAX_TRANSITION_ROWS, n)), np.empty((n, MAX_TRANSITION_ROWS))
+    T, V = np.empty((MAX_TRANSITION_ROWS, n)), np.empty((MAX_TRANSITION_ROWS, n))
     for _ in range(50):
         F, Q = np.eye(n), np.diag(rng.uniform(0, 1, n))
         for a in rows[:count]:
