@@ -377,8 +377,9 @@ def true_states(
     e = -(result.pattern_angle - theta0) / p.bryan_factor - result.case_angle - table_offset
     shift = 0.0 if pattern_angle_logged else theta0
     th4 = p.theta_tau4 - shift
-    if result.temperature is not None and p.has_temperature_dependence:
-        inverse_tau, mismatch, theta_tau = p.temperature_terms(result.temperature)
+    temperature, stationary = getattr(result, "temperature", None), getattr(result, "stationary", None)
+    if temperature is not None and p.has_temperature_dependence:
+        inverse_tau, mismatch, theta_tau = p.temperature_terms(temperature)
         decay_rate = 2.0 * np.gradient(inverse_tau, result.time) if e.size > 1 else np.zeros_like(e)
     else:
         inverse_tau, mismatch, theta_tau, decay_rate = p.mean_decay_rate, p.damping_mismatch, p.theta_tau, 0.0
@@ -402,8 +403,8 @@ def true_states(
         "frequency_mismatch_cos": gain * p.frequency_mismatch_rad * math.cos(2 * th_w),
         "frequency_mismatch_sin": gain * p.frequency_mismatch_rad * math.sin(2 * th_w),
     }
-    if result.stationary is not None:
-        truth["held_angle"] = held_angle_truth(result.stationary, result.case_angle + table_offset)
+    if stationary is not None:
+        truth["held_angle"] = held_angle_truth(stationary, result.case_angle + table_offset)
     missing = [spec.name for spec in model.states if spec.name not in truth]
     if missing:
         raise InputError(f"no simulator truth for the filter state {missing[0]!r}")

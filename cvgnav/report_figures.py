@@ -42,6 +42,8 @@ class _SidecarRun:
     params: GyroParameters
     pattern_angle: np.ndarray
     case_angle: np.ndarray
+    temperature: np.ndarray | None = None
+    stationary: np.ndarray | None = None
 
 
 def sidecar_true_states(log: TurntableLog, result: EkfCorrection) -> np.ndarray | None:
@@ -68,6 +70,8 @@ def sidecar_true_states(log: TurntableLog, result: EkfCorrection) -> np.ndarray 
         params=log.params,
         pattern_angle=truth["true_pattern_angle_deg"].to_numpy(float) * DEG,
         case_angle=truth["true_case_angle_deg"].to_numpy(float) * DEG,
+        temperature=log.frame["temperature_c"].to_numpy(float) if "temperature_c" in log.frame else None,
+        stationary=log.frame["stationary"].to_numpy(float) if "stationary" in log.frame else None,
     )
     try:
         return true_states(run, result.model, pattern_angle_logged=log.has_pattern_angle)
