@@ -313,7 +313,7 @@ def corrected_rows(fit: LsqResult, chunk: Mapping[str, np.ndarray], integrals: D
 
 
 @dataclass(frozen=True, eq=False)
-class LsqStreamResult:
+class LsqStreamResult(results.SamplesOnDisk):
     """A streamed lsq correction: the fit in memory, the corrected table on disk (or given to a sink).
 
     Implements :class:`cvgnav.results.CorrectionResult` like
@@ -340,6 +340,7 @@ class LsqStreamResult:
     warnings: tuple[str, ...] = ()
     input_repairs: dict = field(default_factory=dict)
     method = "lsq"
+    UNWRITTEN = "where the sink put it"
 
     def summary(self) -> dict:
         """:meth:`cvgnav.lsq.LsqResult.summary` of the whole log, plus ``streamed``.
@@ -366,29 +367,6 @@ class LsqStreamResult:
         Calibration
         """
         return self.fit.calibration(log)
-
-    def _on_disk(self, what: str) -> InputError:
-        where = f"in {self.out}" if self.out is not None else "where the sink put it"
-        return InputError(f"a streamed correction keeps no samples in memory: its {what} is {where}")
-
-    @property
-    def time(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (column ``time_s`` of :attr:`out`)."""
-        raise self._on_disk("time_s column")
-
-    @property
-    def corrected_angle(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (column ``corrected_angle_deg`` of :attr:`out`)."""
-        raise self._on_disk("corrected_angle_deg column")
-
-    @property
-    def corrected_angle_sigma(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (column ``corrected_angle_sigma_deg`` of :attr:`out`)."""
-        raise self._on_disk("corrected_angle_sigma_deg column")
-
-    def to_frame(self):
-        """Not kept in memory: raises InputError naming the file the table was written to."""
-        raise self._on_disk("corrected table")
 
 
 def correct_chunks(

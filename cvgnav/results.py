@@ -124,3 +124,44 @@ class CorrectionResult(Protocol):
         log : TurntableLog
             The log the result corrected (its provenance goes into the calibration).
         """
+
+
+class SamplesOnDisk:
+    """The per-sample members of a streamed result, whose rows went to a file (``out``), not to memory.
+
+    A streamed correction implements :class:`CorrectionResult` with these:
+    :attr:`time`, :attr:`corrected_angle`, :attr:`corrected_angle_sigma`
+    and :meth:`to_frame` raise an :class:`~cvgnav.errors.InputError` that
+    says where the table is. A subclass has an ``out`` attribute (Path or
+    None) and may set :attr:`UNWRITTEN` (where the rows are when ``out`` is
+    None) and :attr:`HINT` (what to do instead).
+    """
+
+    UNWRITTEN = "on disk"
+    HINT = ""
+
+    def _on_disk(self, what: str):
+        from cvgnav.errors import InputError
+
+        out = getattr(self, "out", None)
+        where = f"in {out}" if out is not None else self.UNWRITTEN
+        return InputError(f"a streamed correction keeps no samples in memory: its {what} is {where}{self.HINT}")
+
+    @property
+    def time(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (column ``time_s`` of ``out``)."""
+        raise self._on_disk("time_s column")
+
+    @property
+    def corrected_angle(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (column ``corrected_angle_deg`` of ``out``)."""
+        raise self._on_disk("corrected_angle_deg column")
+
+    @property
+    def corrected_angle_sigma(self) -> np.ndarray:
+        """Not kept in memory: raises InputError (column ``corrected_angle_sigma_deg`` of ``out``)."""
+        raise self._on_disk("corrected_angle_sigma_deg column")
+
+    def to_frame(self) -> pd.DataFrame:
+        """Not kept in memory: raises InputError naming the file the table was written to."""
+        raise self._on_disk("corrected table")

@@ -52,13 +52,14 @@ from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
+from cvgnav.results import SamplesOnDisk
 from cvgnav.units import DEG
 
 __all__ = ["StreamResult", "correct_stream"]
 
 
 @dataclass(frozen=True, eq=False)
-class StreamResult:
+class StreamResult(SamplesOnDisk):
     """What a streamed correction leaves besides its output file.
 
     Implements :class:`cvgnav.results.CorrectionResult`, except that the
@@ -110,6 +111,7 @@ class StreamResult:
     model_selected: bool = False
     input_repairs: dict = field(default_factory=dict)
     method = "ekf"
+    HINT = " (read it from there, or correct without --stream)"
 
     # --- what the whole log gives ---------------------------------------------------------------
     @property
@@ -176,33 +178,6 @@ class StreamResult:
         Calibration
         """
         return Calibration.from_ekf(self, log if log is not None else self.source)
-
-    # --- what is on disk ------------------------------------------------------------------------
-    def _on_disk(self, what: str) -> InputError:
-        where = f"in {self.out}" if self.out is not None else "on disk"
-        return InputError(
-            f"a streamed correction keeps no samples in memory: its {what} is {where} "
-            "(read it from there, or correct without --stream)"
-        )
-
-    @property
-    def time(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (the times are column ``time_s`` of :attr:`out`)."""
-        raise self._on_disk("time_s column")
-
-    @property
-    def corrected_angle(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (column ``corrected_angle_deg`` of :attr:`out`)."""
-        raise self._on_disk("corrected_angle_deg column")
-
-    @property
-    def corrected_angle_sigma(self) -> np.ndarray:
-        """Not kept in memory: raises InputError (column ``corrected_angle_sigma_deg`` of :attr:`out`)."""
-        raise self._on_disk("corrected_angle_sigma_deg column")
-
-    def to_frame(self) -> pd.DataFrame:
-        """Not kept in memory: raises InputError naming the file the table was written to."""
-        raise self._on_disk("corrected table")
 
 
 def correct_stream(
