@@ -80,7 +80,7 @@ def correct_streamed(
         )
         return Correction(
             result=result,
-            summary={**result.summary(), "input_repairs": dict(result.input_repairs)},
+            summary=result.summary(),
             calibration=result.calibration(head) if choices.save_calibration else None,
             bryan_factor=k,
             bryan_factor_source=k_source,
