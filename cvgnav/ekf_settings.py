@@ -171,6 +171,14 @@ class EkfSettings:
     walks_from_efforts : bool
         Raise the walks of (c, s), d and (c_w, s_w) to what the logged efforts
         show (:func:`cvgnav.ekf_inputs.walks_from_efforts`: a temperature drift).
+    temperature_coefficients : bool or None
+        Add the temperature coefficients of the damping-mismatch phasor (c, s)
+        and of the mean decay, with the log's ``temperature_c`` as an input.
+        None (default): when the log carries ``temperature_c``.
+    adaptive_walks : bool
+        Estimate the random-walk intensities from the innovations (maximum
+        likelihood), so that the reported sigma stays honest when the
+        resonator drifts more than the walks' defaults allow.
     """
 
     readout_noise_deg: float | None = None
@@ -210,6 +218,8 @@ class EkfSettings:
     frequency_mismatch_walk_hz_per_rt_h: float = 1e-4
     held_angle_prior_sigma_deg: float = 360.0
     walks_from_efforts: bool = True
+    temperature_coefficients: bool | None = None
+    adaptive_walks: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.model, str) and self.model.strip()):
