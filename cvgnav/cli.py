@@ -503,9 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibration_export)
 
     p = sub.add_parser("params", help="show the seed gyro (or a TOML file) and derived quantities")
-    p.add_argument("--params", type=Path, metavar="GYRO.toml")
-    p.add_argument("--write", metavar="GYRO.toml", help="write the parameters as TOML instead")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--params", type=Path, metavar="GYRO.toml", help="show this gyro instead of the seed gyro")
+    p.add_argument("--write", metavar="GYRO.toml", help="write the parameters as TOML (a template to edit) instead")
+    p.add_argument("--force", action="store_true", help="replace an existing TOML file")
     p.set_defaults(func=_cmd_params)
 
     p = sub.add_parser("demo", help="simulate the thesis's gyro, correct it, show the result")
