@@ -101,18 +101,39 @@ class Comparison:
     scores: tuple
     log_name: str
 
+    @property
+    def scored_against(self) -> str | None:
+        """What the improvement, detrended RMS and vs_thesis are measured against.
+
+        Returns
+        -------
+        str or None
+            ``"reference"`` when the log has reference samples, else ``"truth"``
+            when the simulator's sidecar truth is beside it, else None (nothing
+            to score against: the table then carries the estimates only).
+        """
+        if np.any(np.isfinite(self.table_angle)):
+            return "reference"
+        return "truth" if self.true_angle is not None else None
+
+    def _against(self) -> np.ndarray | None:
+        return {"reference": self.table_angle, "truth": self.true_angle}.get(self.scored_against)
+
     def _row(self, name, corrected, summary, error):
-        raw_ref = _rms(self.gyro_angle - self.table_angle)
+        against = self._against()
         row = {"method": name}
         if corrected is None:
             row["note"] = error
             return row
-        ref = _rms(corrected - self.table_angle)
-        row["rms_vs_reference_deg"] = ref / DEG
+        row["rms_vs_reference_deg"] = _rms(corrected - self.table_angle) / DEG
         if self.true_angle is not None:
             row["rms_vs_truth_deg"] = _rms(corrected - self.true_angle) / DEG
-        row["improvement"] = raw_ref / ref if ref > 0 else math.inf
-        row["rms_detrended_deg"] = _rms_detrended(self.time, corrected - self.table_angle) / DEG
+        if against is not None:
+            raw, own = _rms(self.gyro_angle - against), _rms(corrected - against)
+            row["improvement"] = raw / own if own > 0 else math.inf
+            row["rms_detrended_deg"] = _rms_detrended(self.time, corrected - against) / DEG
+        else:
+            row["improvement"] = row["rms_detrended_deg"] = float("nan")
         for key in (
             "damping_mismatch_per_s",
             "damping_mismatch_sigma_per_s",
@@ -127,13 +148,23 @@ class Comparison:
         return row
 
     def to_frame(self) -> pd.DataFrame:
-        """One row per method (and the uncorrected gyro): RMS in deg, ratios, estimated parameters."""
+        """One row per method (and the uncorrected gyro): RMS in deg, ratios, estimated parameters.
+
+        Returns
+        -------
+        DataFrame
+            Indexed by method. ``rms_vs_reference_deg`` (NaN without reference),
+            ``rms_vs_truth_deg`` when the sidecar truth is known; ``improvement``,
+            ``vs_thesis`` and ``rms_detrended_deg`` against :attr:`scored_against`
+            (NaN when there is nothing to score against); the estimates; ``note``.
+        """
         rows = [self._row("gyro (uncorrected)", self.gyro_angle, {}, None)]
         rows += [self._row(s.method, s.corrected, s.summary, s.error) for s in self.scores]
         frame = pd.DataFrame(rows).set_index("method")
-        thesis = frame["rms_vs_reference_deg"].get("batch", float("nan")) if "rms_vs_reference_deg" in frame else np.nan
-        if "rms_vs_reference_deg" in frame:
-            frame.insert(frame.columns.get_loc("improvement") + 1, "vs_thesis", thesis / frame["rms_vs_reference_deg"])
+        column = "rms_vs_truth_deg" if self.scored_against == "truth" else "rms_vs_reference_deg"
+        if column in frame:
+            thesis = frame[column].get("batch", float("nan"))
+            frame.insert(frame.columns.get_loc("improvement") + 1, "vs_thesis", thesis / frame[column])
         return frame
 
     def format_table(self) -> str:
@@ -148,9 +179,10 @@ class Comparison:
         """
         frame = self.to_frame()
         has_truth = "rms_vs_truth_deg" in frame
+        has_ref = self.scored_against == "reference"
         head = [
             "method",
-            "RMS vs ref",
+            "RMS vs ref" if has_ref else None,
             "RMS vs truth" if has_truth else None,
             "RMS detrended",
             "improvement",
@@ -160,7 +192,7 @@ class Comparison:
             "drift deg/h",
         ]
         head = [h for h in head if h is not None]
-        units = ["", "deg", "deg" if has_truth else None, "deg", "x", "x", "+- 1 sigma", "+- 1 sigma", "+- 1 sigma"]
+        units = ["", "deg" if has_ref else None, "deg" if has_truth else None, "deg", "x", "x"] + ["+- 1 sigma"] * 3
         units = [u for u in units if u is not None]
 
         def num(value, fmt):
@@ -179,7 +211,7 @@ class Comparison:
             if row.get("note"):
                 notes.append(row["note"])
                 label = f"{name} [{len(notes)}]"
-            cells = [label, num(row.get("rms_vs_reference_deg"), ".4f")]
+            cells = [label] + ([num(row.get("rms_vs_reference_deg"), ".4f")] if has_ref else [])
             if has_truth:
                 cells.append(num(row.get("rms_vs_truth_deg"), ".4f"))
             cells += [
@@ -199,11 +231,35 @@ class Comparison:
                 for i, (c, w) in enumerate(zip(cells, widths, strict=True))
             )
 
-        out = [self.log_name, line(head), line(units), "  ".join("-" * w for w in widths)]
+        out = [self.log_name]
+        if not has_ref:
+            out.append(self.scoring_words())
+        out += [line(head), line(units), "  ".join("-" * w for w in widths)]
         out += [line(r) for r in rows]
         for i, note in enumerate(notes, start=1):
             out.append(f"[{i}] {note}")
         return "\n".join(out)
+
+    def scoring_words(self) -> str:
+        """One line: what the errors, the improvement and the detrended RMS are measured against.
+
+        Returns
+        -------
+        str
+            Plain text, for the terminal table and the report.
+        """
+        if self.scored_against == "reference":
+            words = "scored against the table reference on its samples"
+            return words + (" (and the simulator's truth on every sample)" if self.true_angle is not None else "")
+        if self.scored_against == "truth":
+            return (
+                "no table reference in this log: scored against the simulator's true case angle "
+                "(the sidecar truth) on every sample"
+            )
+        return (
+            "no table reference and no simulator truth: nothing to score the corrected angle against; "
+            "the estimates only"
+        )
 
     def figure(self) -> Figure:
         """Overlay of every method's error, full scale and zoomed (see :meth:`plot`).
@@ -223,6 +279,11 @@ class Comparison:
             against, shown, what = self.table_angle, ref, "reference"
         fig = new_figure((10, 7), dpi=110)
         axes = fig.subplots(2, 1, sharex=True)
+        if not shown.any():
+            for ax in axes:
+                panel_note(ax, self.scoring_words())
+            axes[0].set_title(f"{Path(self.log_name).name}: no error to draw")
+            return fig
         raw = (self.gyro_angle - against) / DEG
         axes[0].plot(self.time[shown], raw[shown], color="0.6", lw=0.6, label="gyro (uncorrected)")
         # bottom panel: 0.5 s running means, so that the systematic residual shows under the noise
@@ -270,7 +331,10 @@ class Comparison:
         axes[0].set_ylabel(f"corrected - {what}, deg")
         axes[1].set_ylabel("0.5 s running mean, deg")
         axes[1].set_xlabel("time, s  (shaded: reference segments)")
-        axes[0].set_title(f"{Path(self.log_name).name}: correction methods against the {what}")
+        title = f"{Path(self.log_name).name}: correction methods against the {what}"
+        if not ref.any():
+            title += " (the sidecar's; the log has no reference)"
+        axes[0].set_title(title)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[1].legend(loc="upper right", fontsize=8)
         fig.tight_layout()
@@ -351,8 +415,10 @@ def compare_log(
     Parameters
     ----------
     log : TurntableLog
-        Must have reference samples. Its simulator truth, when present, is
-        used for scoring only.
+        The log. Without reference samples the methods that need them (lsq)
+        are skipped with a one-line note, the filter runs on the loops'
+        efforts or stationary rows, and the scores are against the
+        simulator's truth when the sidecar has it (:attr:`Comparison.scored_against`).
     bryan_factor : float, optional
         k, default as :func:`cvgnav.workflow.resolve_bryan_factor` gives it.
     ekf_settings : EkfSettings, optional
@@ -364,9 +430,15 @@ def compare_log(
     """
     from cvgnav.workflow import run_methods
 
+    results = run_methods(log, bryan_factor=bryan_factor, settings=ekf_settings)
     if not np.any(log.reference_mask):
-        raise InputError(
-            f"{log.name}: no reference samples (table_angle_deg is empty or absent): "
-            "scoring the methods needs reference samples"
-        )
-    return compare_results(log, run_methods(log, bryan_factor=bryan_factor, settings=ekf_settings))
+        if isinstance(results.get("ekf"), InputError):
+            raise InputError(
+                f"{log.name}: no reference samples (table_angle_deg is empty or absent) and no loop efforts "
+                "(amplitude_control_per_s, quadrature_control_per_s) or stationary rows: comparing the methods "
+                "needs one of them"
+            )
+        for name in ("lsq",):
+            if isinstance(results.get(name), InputError):
+                results[name] = InputError(f"skipped: {name} needs reference samples and this log has none")
+    return compare_results(log, results)

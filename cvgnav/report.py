@@ -123,18 +123,17 @@ class Report:
 
 
 # --- the filter's evidence -----------------------------------------------------------------
-MIN_UPDATES = 20
+MIN_UPDATES = figures.MIN_UPDATES
 """Fewest reference updates the NIS windows and the whiteness are computed from."""
 
 
 def _updates(result: EkfCorrection, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time, innovation y and its variance S of the updated samples, in order; refused when too few."""
-    run = result.run
-    updated = np.asarray(run.updated, bool) & np.isfinite(run.innovation)
+    y, S, updated, _ = figures.measured_innovations(result.run)
     count = int(np.count_nonzero(updated))
     if count < MIN_UPDATES:
         raise InputError(f"{what} needs at least {MIN_UPDATES} reference updates, got {count}")
-    return np.asarray(result.time)[updated], run.innovation[updated], run.innovation_variance[updated]
+    return np.asarray(result.time)[updated], y[updated], S[updated]
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,9 +239,9 @@ class Whiteness:
     @property
     def ljung_box(self) -> tuple[float, float]:
         """The portmanteau statistic Q = N (N + 2) sum r_k^2 / (N - k) and its p-value against chi2(L)."""
-        n = self.samples
-        q = float(n * (n + 2) * np.sum(self.autocorrelation**2 / (n - self.lags)))
-        return q, float(stats.chi2.sf(q, self.lags.size))
+        from cvgnav.innovations import ljung_box
+
+        return ljung_box(self.autocorrelation, self.samples)
 
     @property
     def white(self) -> bool:
@@ -334,20 +333,24 @@ def _parameters_section(log: TurntableLog) -> list[str]:
 def _corrections_section(log: TurntableLog, comparison: Comparison) -> list[str]:
     frame = comparison.to_frame()
     has_truth = "rms_vs_truth_deg" in frame
+    has_ref = comparison.scored_against == "reference"
+    against = {"reference": "the reference", "truth": "the sidecar truth"}.get(comparison.scored_against, "nothing")
     parts = [
         "<h2>The corrections</h2>",
-        "<p>RMS of the corrected angle minus the table reference on the reference samples"
-        + (", and minus the simulator's true case angle on every sample" if has_truth else "")
-        + "; <em>detrended</em> forgives each method a line against the reference. "
+        f"<p><b>Measured against:</b> {html.escape(comparison.scoring_words())}. "
+        + ("RMS of the corrected angle minus the table reference on the reference samples" if has_ref else "RMS")
+        + (("," if has_ref else " of the corrected angle") + " minus the simulator's true case angle on every sample")
+        * has_truth
+        + f"; <em>detrended</em> forgives each method a line against {against}. "
         "<em>improvement</em> is the uncorrected gyro's RMS over the method's; "
         "<em>vs thesis</em> the thesis method's over the method's.</p>",
     ]
-    header = ["method", "RMS vs ref, deg"] + (["RMS vs truth, deg"] if has_truth else [])
+    header = ["method"] + (["RMS vs ref, deg"] if has_ref else []) + (["RMS vs truth, deg"] if has_truth else [])
     header += ["RMS detrended, deg", "improvement", "vs thesis", "Δ(1/τ), 1/s", "θ_τ, deg", "drift, deg/h"]
     rows, notes = [], []
     for name, row in frame.iterrows():
         row = row.to_dict()
-        cells = [html.escape(str(name)), _fmt(row.get("rms_vs_reference_deg"))]
+        cells = [html.escape(str(name))] + ([_fmt(row.get("rms_vs_reference_deg"))] if has_ref else [])
         if has_truth:
             cells.append(_fmt(row.get("rms_vs_truth_deg")))
         cells += [
@@ -372,9 +375,13 @@ def _corrections_section(log: TurntableLog, comparison: Comparison) -> list[str]
         )
     parts.append(_img(png_base64(comparison.figure()), "methods compared"))
     parts.append(
-        "<p>Each method's corrected error with the band of the sigma it reports "
-        "(the error is against the truth where the sidecar has it, else against the reference; "
-        "against the reference the table's own noise adds to it).</p>"
+        "<p>Each method's corrected error with the band of the sigma it reports, against "
+        + (
+            "the simulator's true case angle (sidecar) on every sample"
+            if has_truth
+            else ("the reference (its own noise adds to it)" if has_ref else "nothing: no reference, no truth")
+        )
+        + ".</p>"
     )
     parts.append(_img(figures.method_errors_figure(comparison), "corrected error with its sigma bands"))
     return parts
@@ -399,7 +406,7 @@ def _error_model_rows(result: EkfCorrection) -> tuple[list[tuple[str, str]], lis
     return rows, knobs
 
 
-def _nis_verdict(windows: NisWindows, summary: dict) -> str:
+def _nis_verdict(windows: NisWindows, summary: dict, measured: str = "reference") -> str:
     test = windows.test
     low, high = test.bounds
     side = "inside" if test.inside else ("above" if test.mean > high else "below")
@@ -409,7 +416,7 @@ def _nis_verdict(windows: NisWindows, summary: dict) -> str:
         "below": "the innovations are smaller than the filter says (its noise settings are pessimistic)",
     }[side]
     words = (
-        f"Mean NIS {test.mean:.3f} over {test.updates:,} reference updates, {side} its two-sided 95 % bounds "
+        f"Mean NIS {test.mean:.3f} over {test.updates:,} {measured} updates, {side} its two-sided 95 % bounds "
         f"[{low:.3f}, {high:.3f}]: {meaning}. {100 * windows.fraction_inside:.0f} % of the windows of "
         f"{windows.window} updates lie inside their own bounds [{windows.bounds[0]:.3f}, {windows.bounds[1]:.3f}] "
         "(95 % expected)."
@@ -473,7 +480,13 @@ def _filter_section(log: TurntableLog, result: EkfCorrection) -> list[str]:
         whiteness = innovation_whiteness(result)
     except InputError as exc:
         return parts + [f'<div class="warn">{html.escape(str(exc))}</div>']
-    parts.append(_nis_verdict(windows, result.summary()))
+    measured = figures.measured_innovations(result.run)[3]
+    if measured != "reference":
+        parts.append(
+            f"<p>The log has no table reference: the NIS and the whiteness below are those of the "
+            f"<b>{measured}</b> updates, the filter's measurement in its place.</p>"
+        )
+    parts.append(_nis_verdict(windows, result.summary(), measured))
     parts.append(_img(figures.nis_figure(windows), "NIS over time against chi-square bounds"))
     parts.append("<h3>Innovation whiteness</h3>")
     parts.append(_whiteness_words(whiteness))
@@ -506,7 +519,10 @@ def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Rep
     Parameters
     ----------
     log : TurntableLog
-        Needs reference samples (the methods are scored against them).
+        The log. Without reference samples it needs the loops' efforts or
+        stationary rows (the filter runs on them; lsq is skipped with a note),
+        and its figures are against the sidecar truth where there is one
+        (each section says what it is measured against).
     bryan_factor : float, optional
         k; default ``log.bryan_factor()`` (DESIGN 5.2).
 
@@ -533,6 +549,12 @@ def build_report(log: TurntableLog, *, bryan_factor: float | None = None) -> Rep
     parts += _allan_section(comparison)
     lsq = next((s.summary for s in comparison.scores if s.method == "lsq" and s.corrected is not None), None)
     parts.append("<h2>The periodic bias against the pattern angle</h2>")
+    if not np.any(log.reference_mask):
+        parts.append(
+            "<p>The uncorrected gyro's error rate against the "
+            + ("sidecar truth: the log has no reference" if log.truth is not None else "reference: none here")
+            + "; no least-squares model (it needs a reference).</p>"
+        )
     parts.append(_img(figures.pattern_figure(log, k, lsq), "error rate against pattern angle"))
     body = "\n".join(parts)
     page = (

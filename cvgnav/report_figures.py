@@ -79,6 +79,45 @@ def sidecar_true_states(log: TurntableLog, result: EkfCorrection) -> np.ndarray 
         return None
 
 
+MIN_UPDATES = 20
+"""Fewest updates of a measurement that :func:`measured_innovations` takes the evidence from."""
+EXTRA_MEASUREMENTS = ((0, "amplitude-effort"), (2, "stationary-row"), (1, "quadrature-effort"))
+"""Without reference updates, the measurements whose innovations the evidence shows, in this order."""
+
+
+def measured_innovations(run) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The innovations the filter's evidence is drawn from: the table's, or without them an effort's.
+
+    Parameters
+    ----------
+    run : FilterRun
+        The filter pass (``innovation``, ``innovation_variance``, ``updated`` and,
+        when present, ``extra_innovation``, ``extra_innovation_variance``).
+
+    Returns
+    -------
+    y, S : ndarray, shape (N,)
+        Innovation and its variance, NaN where not used.
+    used : ndarray of bool, shape (N,)
+        The rows whose update was applied.
+    what : str
+        ``"reference"``, or the measurement used without reference
+        (``"amplitude-effort"``, ``"stationary-row"``, ``"quadrature-effort"``)
+        when the table gave fewer than :data:`MIN_UPDATES` updates.
+    """
+    used = np.asarray(run.updated, bool) & np.isfinite(run.innovation)
+    extra = getattr(run, "extra_innovation", None)
+    if np.count_nonzero(used) >= MIN_UPDATES or extra is None:
+        return run.innovation, run.innovation_variance, used, "reference"
+    gated = getattr(run, "extra_gated", None)
+    for column, what in EXTRA_MEASUREMENTS:
+        y, S = extra[:, column], run.extra_innovation_variance[:, column]
+        mask = np.isfinite(y) & np.isfinite(S) & (True if gated is None else ~np.asarray(gated[:, column], bool))
+        if np.count_nonzero(mask) >= MIN_UPDATES:
+            return y, S, mask, what
+    return run.innovation, run.innovation_variance, used, "reference"
+
+
 def output_allan_deviations(
     comparison: Comparison,
 ) -> tuple[dict[str, AllanDeviation], dict[str, NoiseTerms], str]:
@@ -196,7 +235,15 @@ def method_errors_figure(comparison: Comparison) -> str:
     ran = [s for s in comparison.scores if s.corrected is not None]
     truth = comparison.true_angle is not None
     against = comparison.true_angle if truth else comparison.table_angle
+    what = "truth" if truth else "reference"
+    if truth and comparison.scored_against == "truth":
+        what = "sidecar truth: the log has no reference"
     t = comparison.time
+    if comparison.scored_against is None:
+        fig, ax = _one_panel((10, 2.4))
+        panel_note(ax, comparison.scoring_words())
+        ax.set_axis_off()
+        return _encode(fig)
     fig = new_figure((10, 2.4 * max(len(ran), 1) + 0.6), dpi=DPI)
     axes = np.atleast_1d(fig.subplots(max(len(ran), 1), 1, sharex=True))
     for ax, score in zip(axes, ran, strict=False):
@@ -219,7 +266,7 @@ def method_errors_figure(comparison: Comparison) -> str:
         ax.legend(loc="upper right", fontsize=7)
         shade_reference(ax, t, np.isfinite(comparison.table_angle))
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(f"time, s  (error against the {'truth' if truth else 'reference'}; shaded: reference segments)")
+    axes[-1].set_xlabel(f"time, s  (error against the {what}; shaded: reference segments)")
     return _encode(fig)
 
 
@@ -345,7 +392,7 @@ def nis_figure(windows: NisWindows) -> str:
     ax.plot(windows.time[inside], windows.mean[inside], "o", color="C0", ms=3, label="window mean NIS, inside")
     ax.plot(windows.time[~inside], windows.mean[~inside], "x", color="C3", ms=5, label="outside")
     ax.set_yscale("log")
-    ax.set_xlabel("time, s (mean time of the window's reference updates)")
+    ax.set_xlabel("time, s (mean time of the window's updates)")
     ax.set_ylabel("mean NIS  $y^2/S$")
     ax.set_title(
         f"NIS over time: {100 * windows.fraction_inside:.0f} % of {windows.mean.size} windows inside (95 % expected)",
@@ -375,7 +422,7 @@ def whiteness_figure(whiteness: Whiteness) -> str:
     ax.vlines(whiteness.lags, 0.0, r, colors=np.where(outside, "C3", "C0").tolist(), lw=2)
     ax.axhspan(-band, band, color="C2", alpha=0.15, lw=0, label=r"$\pm 1.96/\sqrt{N}$" + f", N = {whiteness.samples}")
     ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xlabel("lag, reference updates")
+    ax.set_xlabel("lag, updates")
     ax.set_ylabel("autocorrelation")
     ax.set_title(
         f"Innovation whiteness: {100 * whiteness.fraction_outside:.1f} % of {whiteness.lags.size} lags outside "
@@ -416,7 +463,8 @@ def pattern_figure(log: TurntableLog, k: float, lsq_summary: dict | None) -> str
     Parameters
     ----------
     log : TurntableLog
-        The log (its reference samples).
+        The log: its error against the reference samples, or without any
+        against the sidecar's true case angle (the title says which).
     k : float
         Bryan factor.
     lsq_summary : dict or None
@@ -430,6 +478,10 @@ def pattern_figure(log: TurntableLog, k: float, lsq_summary: dict | None) -> str
     ref, t = log.reference_mask, log.time
     theta = log.pattern_angle(k)
     err = log.gyro_angle - log.table_angle
+    against = "the table reference"
+    truth = log.true_case_angle() if not ref.any() else None
+    if truth is not None:  # no reference: the sidecar's true case angle in its place
+        ref, err, against = np.ones_like(ref), log.gyro_angle - truth, "the sidecar truth (the log has no reference)"
     width = max(2, int(round(0.2 / max(float(np.median(np.diff(t))), 1e-9))))
     idx = np.flatnonzero(ref)
     fig, ax = _one_panel((7, 3.8))
@@ -458,8 +510,10 @@ def pattern_figure(log: TurntableLog, k: float, lsq_summary: dict | None) -> str
                 label=r"lsq model $-\Delta(1/\tau)/(2k)\,\sin 2(\theta-\theta_\tau) + D$",
             )
         ax.legend(fontsize=8)
+    else:
+        panel_note(ax, "no reference samples and no simulator truth: no error rate to draw")
     ax.set_xlabel(r"pattern angle $\theta$ mod 180, deg")
     ax.set_ylabel("error rate, deg/h")
-    ax.set_title("The bias lives in the pattern angle")
+    ax.set_title(f"The bias lives in the pattern angle (error against {against})", fontsize=9)
     ax.grid(alpha=0.3)
     return _encode(fig)

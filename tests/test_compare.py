@@ -97,7 +97,8 @@ def test_cli_compare_refuses_a_log_without_reference(tmp_path, capsys):
     path = tmp_path / "noref.csv"
     write_log(res, path)
     assert main(["compare", str(path)]) == 2
-    assert "needs reference samples" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no reference samples" in err and "no loop efforts" in err and "Traceback" not in err
 
 
 def off_scale_lines(ax):
@@ -161,3 +162,68 @@ def test_format_table_prints_rms_detrended():
         # the columns that were there keep their numbers
         assert f"{frame.loc[method, 'rms_vs_reference_deg']:.4f}" in row
         assert f"{frame.loc[method, 'rms_vs_truth_deg']:.4f}" in row
+
+
+# --- logs without a table reference (issue 12) ----------------------------------------------
+def _no_reference(**kw):
+    res = simulate(SEED_GYRO, duration=20.0, sample_rate=500.0, reference=ReferenceSegments(()),
+                   rng=np.random.default_rng(3), **kw)  # fmt: skip
+    return res, TurntableLog.from_simulation(res)
+
+
+@pytest.mark.parametrize(
+    "kind",
+    [
+        dict(profile=ConstantRate(180.0 * DEG), efforts=True),  # the loops' efforts, turning case
+        dict(profile=ConstantRate(0.0), virtual_rate=ConstantRate(30.0 * DEG)),  # still bench, virtual precession
+    ],
+    ids=["efforts", "still-bench"],
+)
+def test_a_log_without_reference_is_scored_against_the_sidecar_truth(kind):
+    res, log = _no_reference(**kind)
+    assert not np.any(log.reference_mask)
+    comparison = compare_log(log)
+    assert comparison.scored_against == "truth"
+    frame = comparison.to_frame()
+    assert frame.loc["lsq", "note"] == "skipped: lsq needs reference samples and this log has none"
+    assert np.isnan(frame.loc["lsq", "rms_vs_truth_deg"])
+    assert frame["rms_vs_reference_deg"].isna().all()
+    ekf = next(s for s in comparison.scores if s.method == "ekf").corrected
+    # a second computation of the scores, from the simulator's arrays
+    truth_rms = np.sqrt(np.mean((ekf - res.case_angle) ** 2))
+    raw_rms = np.sqrt(np.mean((res.gyro_angle - res.case_angle) ** 2))
+    assert frame.loc["ekf", "rms_vs_truth_deg"] == pytest.approx(truth_rms / DEG, rel=1e-12)
+    assert frame.loc["ekf", "improvement"] == pytest.approx(raw_rms / truth_rms, rel=1e-12)
+    batch = frame.loc["batch", "rms_vs_truth_deg"]
+    assert frame.loc["ekf", "vs_thesis"] == pytest.approx(batch / frame.loc["ekf", "rms_vs_truth_deg"], rel=1e-12)
+    assert frame.loc["ekf", "rms_vs_truth_deg"] < 1.1 * SIGMA_DEG < raw_rms / DEG
+    text = comparison.format_table()
+    assert "scored against the simulator's true case angle" in text and "RMS vs ref" not in text
+    assert "skipped: lsq needs reference samples" in text
+    fig = comparison.figure()
+    assert "the log has no reference" in fig.axes[0].get_title()
+
+
+def test_a_log_without_reference_or_truth_shows_the_estimates_only():
+    _, log = _no_reference(profile=ConstantRate(180.0 * DEG), efforts=True)
+    log = TurntableLog(log.frame, params=log.params, settings=log.settings)
+    comparison = compare_log(log)
+    assert comparison.scored_against is None
+    frame = comparison.to_frame()
+    assert frame["improvement"].isna().all() and "rms_vs_truth_deg" not in frame
+    assert (
+        abs(frame.loc["ekf", "damping_mismatch_per_s"] - SEED_GYRO.damping_mismatch)
+        < 4 * (frame.loc["ekf", "damping_mismatch_sigma_per_s"])
+    )
+    assert "nothing to score the corrected angle against" in comparison.format_table()
+    assert "nothing to score" in notes(comparison.figure().axes[0])
+
+
+def test_cli_compare_a_simulated_log_without_reference(tmp_path, capsys):
+    path = tmp_path / "eff.csv"
+    args = ["simulate", "--efforts", "--reference", "none", "--duration", "10", "--out", str(path)]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(["compare", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "RMS vs truth" in out and "skipped: lsq" in out

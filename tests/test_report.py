@@ -250,3 +250,57 @@ def test_the_report_renders_in_headless_chromium(page, tmp_path):
     images = decoded_images(dom)
     assert len(images) == dom.count("<img ") == page.read_text().count("<img ") >= 6
     assert "Allan deviation of the raw and corrected outputs" in dom and "Verdict:" in dom
+
+
+def test_whiteness_uses_the_shared_ljung_box():
+    from scipy import stats
+
+    from cvgnav.innovations import ljung_box
+
+    rng = np.random.default_rng(8)
+    y = rng.standard_normal(3000)
+    y[1:] += 0.3 * y[:-1]  # MA(1): r_1 = 0.3 / 1.09, Q far above chi2(30)
+    w = report.innovation_whiteness(fake_filter(y, np.full(3000, 2.0)), max_lag=30)
+    assert w.ljung_box == ljung_box(w.autocorrelation, w.samples)
+    # a second computation, lag by lag from the definition
+    nu = y / np.sqrt(2.0)
+    nu = nu - nu.mean()
+    n = nu.size
+    q = 0.0
+    for k in range(1, 31):
+        r = float(np.sum(nu[:-k] * nu[k:]) / np.sum(nu * nu))
+        q += r * r / (n - k)
+    q *= n * (n + 2)
+    assert w.ljung_box[0] == pytest.approx(q, rel=1e-12)
+    assert w.ljung_box[1] == pytest.approx(stats.chi2.sf(q, 30), rel=1e-9)
+    assert not w.white
+
+
+# --- logs without a table reference (issue 12) ----------------------------------------------
+def test_report_of_a_log_with_efforts_and_no_reference(tmp_path, capsys):
+    log = tmp_path / "eff.csv"
+    assert main(["simulate", "--efforts", "--reference", "none", "--duration", "10", "--out", str(log)]) == 0
+    out = tmp_path / "r.html"
+    assert main(["report", str(log), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "no table reference in this log: scored against the simulator&#x27;s true case angle" in text
+    assert "RMS vs ref, deg" not in text and "RMS vs truth, deg" in text
+    assert "skipped: lsq needs reference samples" in text
+    assert "amplitude-effort</b> updates" in text and "amplitude-effort updates, " in text
+    assert "sidecar truth: the log has no reference" in text
+    assert len(decoded_images(text)) == text.count("<img ") >= 8
+
+
+def test_report_of_a_still_bench_with_virtual_precession():
+    sim = simulate(SEED_GYRO, ConstantRate(0.0), duration=20.0, rng=np.random.default_rng(4),
+                   virtual_rate=ConstantRate(30 * DEG), reference=ReferenceSegments(()))  # fmt: skip
+    log = TurntableLog.from_simulation(sim)
+    text = report.build_report(log).html
+    assert "stationary-row</b> updates" in text and "stationary-row updates, " in text
+    frame = compare_log(log).to_frame()
+    assert f"{frame.loc['ekf', 'rms_vs_truth_deg']:.4g}" in text
+    assert frame.loc["ekf", "rms_vs_truth_deg"] < 1.1 * SEED_GYRO.readout_noise / DEG
+    # without the sidecar truth there is nothing to score against: the report says so and still renders
+    bare = report.build_report(TurntableLog(log.frame)).html
+    assert "nothing to score the corrected angle against" in bare
+    assert "No Allan deviation" in bare and len(decoded_images(bare)) >= 6
