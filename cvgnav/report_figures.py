@@ -26,6 +26,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.allan import AllanDeviation, NoiseTerms
     from cvgnav.compare import Comparison
     from cvgnav.ekf import EkfCorrection
+    from cvgnav.ekf_run import FilterRun
     from cvgnav.logio import TurntableLog
     from cvgnav.params import GyroParameters
     from cvgnav.report import NisWindows, Whiteness
@@ -85,7 +86,7 @@ EXTRA_MEASUREMENTS = ((0, "amplitude-effort"), (2, "stationary-row"), (1, "quadr
 """Without reference updates, the measurements whose innovations the evidence shows, in this order."""
 
 
-def measured_innovations(run) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+def measured_innovations(run: FilterRun) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """The innovations the filter's evidence is drawn from: the table's, or without them an effort's.
 
     Parameters
