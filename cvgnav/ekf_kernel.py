@@ -51,6 +51,7 @@ from cvgnav.ekf_measure import (
     update,
 )
 from cvgnav.ekf_model import KernelConstants, StateIndex
+from cvgnav.ekf_pickoff_angle import pickoff_angles
 from cvgnav.ekf_process import (
     MAX_TRANSITION_ROWS,
     linearize,
@@ -408,6 +409,8 @@ def run_kernel(
     # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     efforts = ix.mean_decay >= 0 or ix.frequency_mismatch_cos >= 0
+    # the pickoff term at the previous row's pattern angle, whose noise is not this row's (ekf_pickoff_angle)
+    th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(t, theta, carry, const.bridge_gap)
     t_prev = carry.time
     theta_prev = carry.pattern_angle
     anchor_t, anchor_a = carry.rate_anchor_time, carry.rate_anchor_angle
@@ -497,7 +500,7 @@ def run_kernel(
                 y = z - x[ia]
                 S = P[ia, ia] + R
             else:
-                y = z - measurement_row(x, theta[i], table[i], const, ix, H)
+                y = z - measurement_row(x, th_m[i], table[i], const, ix, H)
                 S = quadratic(P, H, H) + R
             gated[i], gate_run = innovation_gate(y, S, const.gate_threshold, gate_run, const.gate_max_consecutive)
             if not gated[i]:
@@ -519,7 +522,7 @@ def run_kernel(
                 updated[i] = True
         still_updated = False
         if still and math.isnan(table[i]):
-            y = gyro[i] - stationary_row(x, theta[i], const, ix, H)
+            y = gyro[i] - stationary_row(x, th_m[i], const, ix, H)
             S = quadratic(P, H, H) + readout
             x_gated[i, 2], runs[2] = innovation_gate(y, S, const.gate_threshold, runs[2], const.gate_max_consecutive)
             if not x_gated[i, 2]:
@@ -543,12 +546,12 @@ def run_kernel(
             share = 2.0 * readout / R if updated[i] else 0.0
             out_var[i] = max(P[ia, ia] + readout - share * P[ia, ia], 0.0)
         else:
-            _, b_out = output_row(x, gyro[i], theta[i], const, ix, a_out)
+            _, b_out = output_row(x, gyro[i], th_m[i], const, ix, a_out)
             if still_updated:
-                stationary_row(x, theta[i], const, ix, H)
+                stationary_row(x, th_m[i], const, ix, H)
                 out_var[i] = _readout_cross_variance(P, a_out, b_out, H, readout, readout)
             elif updated[i]:
-                measurement_row(x, theta[i], table[i], const, ix, H)
+                measurement_row(x, th_m[i], table[i], const, ix, H)
                 out_var[i] = _readout_cross_variance(P, a_out, b_out, H, R, readout)
             else:
                 out_var[i] = output_row_variance(P, a_out, b_out, H, False, const)

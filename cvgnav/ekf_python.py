@@ -21,6 +21,7 @@ from cvgnav.ekf_kernel import KernelInputs, predict
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import innovation, innovation_gate, measurement, output_moments, update
 from cvgnav.ekf_model import EkfModel
+from cvgnav.ekf_pickoff_angle import run_pickoff_angles
 from cvgnav.ekf_run import ANCHOR_FIELDS, FilterRun, FilterState, input_fields, row_variances
 from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
 
@@ -109,6 +110,7 @@ def run_python(
     t_prev, theta_prev, gate_run = state.time, state.pattern_angle, state.gate_run
     anchors = (state.rate_anchor_time, state.rate_anchor_angle, state.rate_block_time, state.rate_block_angle)
     last_step = state.last_step
+    th_m = run_pickoff_angles(model, t, theta, state)  # the pickoff term's pattern angles
     for i in range(N):
         reset = extras.starts_segment(inputs.stationary[i])
         if math.isnan(t_prev):
@@ -135,7 +137,7 @@ def run_python(
                 if reset:
                     x, P = extras.forget_held_angle(x, P)
         if kf is not None:
-            kf.pattern_angle = theta[i]
+            kf.pattern_angle, kf.pickoff_angle = theta[i], th_m[i]
             for j, z in enumerate((inputs.amplitude_effort[i], inputs.quadrature_effort[i])):
                 if extras.uses(j, z):
                     extra[i, j], extra_var[i, j], extra_gated[i, j] = kf.update_extra(EXTRA_MEASUREMENTS[j], z)
@@ -144,7 +146,7 @@ def run_python(
                 if extras.uses(j, z):
                     x, P, extra[i, j], extra_var[i, j], extra_gated[i, j] = extras.update(j, x, P, z, theta[i])
         z = gyro[i] - table[i]
-        sample = {"pattern_angle": theta[i], "table_angle": table[i]}
+        sample = {"pattern_angle": th_m[i], "table_angle": table[i]}
         if kf is not None and np.isfinite(z):
             kf.update(z, table_angle=table[i], R=None if np.isnan(inputs.table_variance[i]) else R_rows[i])
             gated[i], updated[i] = kf.gated, not kf.gated
@@ -161,7 +163,7 @@ def run_python(
             if kf is not None:
                 extra[i, 2], extra_var[i, 2], extra_gated[i, 2] = kf.update_extra("stationary", gyro[i])
             else:
-                x, P, extra[i, 2], extra_var[i, 2], extra_gated[i, 2] = extras.update(2, x, P, gyro[i], theta[i])
+                x, P, extra[i, 2], extra_var[i, 2], extra_gated[i, 2] = extras.update(2, x, P, gyro[i], th_m[i])
                 gain = extras.gain
         if kf is not None:
             x, P = kf.x.copy(), kf.P.copy()
@@ -195,7 +197,7 @@ def run_python(
         xs,
         Ps,
         gyro_angle=gyro,
-        pattern_angle=theta,
+        pattern_angle=th_m,
         table_angle=table,
         updated=updated,
         **row_variances(model, inputs.table_variance, still_updated),
@@ -218,4 +220,5 @@ def run_python(
         extra_gated=extra_gated,
         bias_rate=rate,
         bias_rate_variance=rate_var,
+        pickoff_angle=th_m,
     )

@@ -45,6 +45,7 @@ from cvgnav.ekf_measure import (
     output_moments,
 )
 from cvgnav.ekf_model import EkfModel, measurement_side_summary
+from cvgnav.ekf_pickoff_angle import run_pickoff_angles
 from cvgnav.errors import InputError
 from cvgnav.smoother import SmoothedRun
 
@@ -204,6 +205,10 @@ class FilterRun:
     bias_rate, bias_rate_variance : ndarray, shape (N,), or None
         The estimated rate error of the indicated angle (rad/s) and its
         variance ((rad/s)^2), NaN where not computed.
+    pickoff_angle : ndarray, shape (N,), or None
+        The pattern angle the pickoff term is evaluated at, rad: the previous
+        row's (:mod:`cvgnav.ekf_pickoff_angle`); None or
+        ``pattern_angle`` for a model without the pickoff states.
     """
 
     time: np.ndarray
@@ -234,6 +239,7 @@ class FilterRun:
     extra_gated: np.ndarray | None = None
     bias_rate: np.ndarray | None = None
     bias_rate_variance: np.ndarray | None = None
+    pickoff_angle: np.ndarray | None = None
 
     @property
     def reference_variance(self) -> np.ndarray:
@@ -259,12 +265,17 @@ class FilterRun:
     @property
     def corrected_angle(self) -> np.ndarray:
         """The corrected output, rad, shape (N,): alpha_g - e_hat for the four states (:func:`output`)."""
-        return output(self.model, self.x, gyro_angle=self.gyro_angle, pattern_angle=self.pattern_angle)[0]
+        return output(self.model, self.x, gyro_angle=self.gyro_angle, pattern_angle=_pickoff_angle(self))[0]
 
     @property
     def corrected_angle_sigma(self) -> np.ndarray:
         """1 sigma of corrected minus true case angle, rad, shape (N,) (module notes)."""
         return np.sqrt(self.corrected_angle_variance)
+
+
+def _pickoff_angle(run: FilterRun) -> np.ndarray:
+    """The pattern angles of the run's pickoff term (its ``pickoff_angle``, else the measured ones)."""
+    return run.pattern_angle if run.pickoff_angle is None else run.pickoff_angle
 
 
 def corrected_angle_sigma(model: EkfModel, variance: np.ndarray, updated: np.ndarray) -> np.ndarray:
@@ -312,7 +323,7 @@ def corrected_output(run: FilterRun, smoothed: SmoothedRun | None = None) -> tup
         smoothed.x,
         smoothed.P,
         gyro_angle=run.gyro_angle,
-        pattern_angle=run.pattern_angle,
+        pattern_angle=_pickoff_angle(run),
         table_angle=run.table_angle,
         updated=run.updated,
         **row_variances(run.model, run.table_variance, run.stationary_updated),
@@ -495,6 +506,7 @@ def _run_compiled(model, inputs, state, keep_full, ahead):
         **input_fields(inputs),
         model=model,
         final_state=FilterState.from_kernel(x, P, carry),
+        pickoff_angle=run_pickoff_angles(model, inputs.t, inputs.theta, state),
         **arrays,
     )
 

@@ -14,9 +14,10 @@ plugged into filterpy's own hooks, in filterpy's vocabulary:
 - ``update(z)`` with z = alpha_g - alpha_T (rad), where the table angle is
   known; ``HJacobian`` and ``Hx`` default to this model's (``H = [1, 0,
   ...]`` and ``h(x) = [e]`` for the four states; with the scale-factor error
-  give ``update(z, table_angle=...)``, with the pickoff error the sample's
-  pattern angle is the last ``predict``'s theta1, or :attr:`GyroErrorEkf.pattern_angle`
-  set by hand for the first sample), and filterpy's Joseph-form covariance update is used;
+  give ``update(z, table_angle=...)``; with the pickoff error the pickoff term is
+  evaluated at :attr:`GyroErrorEkf.pickoff_angle`, the previous sample's pattern
+  angle, whose noise is not this sample's: :mod:`cvgnav.ekf_pickoff_angle`), and
+  filterpy's Joseph-form covariance update is used;
   a measurement that fails the innovation gate (y^2/S above the model's
   ``gate_threshold``) is not used: filterpy keeps the prior, as for
   ``z=None``, and :attr:`GyroErrorEkf.gated` is set.
@@ -83,6 +84,9 @@ class GyroErrorEkf(ExtendedKalmanFilter):
     pattern_angle, table_angle : float
         The current sample's measured pattern angle (set by :meth:`predict`)
         and table angle (set by :meth:`update`; NaN before one), rad.
+    pickoff_angle : float
+        The pattern angle the pickoff term is evaluated at, rad: the previous
+        sample's, set by :meth:`predict` (:mod:`cvgnav.ekf_pickoff_angle`).
     extra_runs : list of float
         Consecutive gated samples of each of :data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`.
 
@@ -139,6 +143,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.updated = self.gated = False
         self.gate_run = float(gate_run)
         self.pattern_angle = model.theta_origin if pattern_angle is None else float(pattern_angle)
+        self.pickoff_angle = self.pattern_angle
         self.table_angle = float("nan")
         self.extra_runs = [0.0, 0.0, 0.0] if extra_runs is None else [float(r) for r in extra_runs]
         self._extras = None
@@ -213,6 +218,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges)
         super().predict(u)
         self.updated = self.gated = False
+        # the pickoff term at the previous sample's theta (cvgnav.ekf_pickoff_angle); after a dropout at theta1
+        self.pickoff_angle = float(theta1 if edges else theta0)
         self.pattern_angle, self.table_angle = float(theta1), float("nan")
 
     def update(
@@ -253,7 +260,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             raise InputError("this model measures a scale-factor error: give update(z, table_angle=...)")
         self.table_angle = float("nan") if table_angle is None else float(table_angle)
         if HJacobian is None and Hx is None and not args and not hx_args:
-            args = hx_args = (self.pattern_angle, 0.0 if table_angle is None else float(table_angle))
+            args = hx_args = (self.pickoff_angle, 0.0 if table_angle is None else float(table_angle))
         HJacobian, Hx = HJacobian or self.HJacobian, Hx or self.hx
         self.gated = False
         if z is not None:
@@ -306,7 +313,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         which = EXTRA_MEASUREMENTS.index(kind)
         if self._extras is None:
             self._extras = ExtraMeasurements(self.model, self._fresh_state())
-        h, H, R = self._extras.measure(which, self.x, self.pattern_angle)
+        h, H, R = self._extras.measure(which, self.x, self.pickoff_angle if which == 2 else self.pattern_angle)
         y, S = float(z - h), float(H @ self.P @ H + R)
         gated, self.extra_runs[which] = innovation_gate(
             y, S, self.model.gate_threshold, self.extra_runs[which], self.model.gate_max_consecutive
@@ -337,7 +344,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         -------
         float
         """
-        return float(output(self.model, self.x, gyro_angle=gyro_angle, pattern_angle=self.pattern_angle)[0])
+        return float(output(self.model, self.x, gyro_angle=gyro_angle, pattern_angle=self.pickoff_angle)[0])
 
     def corrected_angle_sigma(self, *, updated: bool | None = None, gyro_angle: float | None = None) -> float:
         """1 sigma of the corrected minus the true angle, rad (:mod:`cvgnav.ekf_measure` notes).
@@ -367,7 +374,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
             self.x[None, :],
             self.P[None, :, :],
             gyro_angle=np.array([gyro_angle]),
-            pattern_angle=np.array([self.pattern_angle]),
+            pattern_angle=np.array([self.pickoff_angle]),
             table_angle=np.array([self.table_angle]),
             updated=np.array([used]),
         )

@@ -126,7 +126,7 @@ class LaggedEstimates:
 
 
 _KEPT = ("x", "P", "x_prior", "P_prior", "F")
-_ROWS = ("time", "gyro_angle", "pattern_angle", "table_angle", "updated")
+_ROWS = ("time", "gyro_angle", "pattern_angle", "table_angle", "updated", "pickoff_angle")
 
 
 class FixedLagSmoother:

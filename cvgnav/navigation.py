@@ -283,6 +283,7 @@ def _arrays(run: FilterRun) -> RunArrays:
         stationary_variance=np.ones(run.time.shape)
         if extra_variance is None
         else np.where(still, extra_variance[:, 2], 1.0),
+        pickoff_theta=run.pattern_angle if run.pickoff_angle is None else run.pickoff_angle,
     )
 
 

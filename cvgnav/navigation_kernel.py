@@ -310,6 +310,7 @@ RunArrays = namedtuple(
         "effort_updated",
         "stationary_updated",
         "stationary_variance",
+        "pickoff_theta",
     ),
 )
 RunArrays.__doc__ = """A kept filter run's arrays, as :func:`update_row` reads them (SI; N samples, n states).
@@ -319,7 +320,8 @@ Jacobians (N, n) or (N, n, n); gyro, theta, table (N,): indicated, measured patt
 angles (table 0 where absent); table_updated (N,) bool; reference_variance (N,): R of the
 row's table measurement; innovation_variance (N,): its S (1 where not updated);
 effort_updated (N,) bool: an effort measurement was used on the row; stationary_updated (N,)
-bool; stationary_variance (N,): the stationary update's S (1 where not used).
+bool; stationary_variance (N,): the stationary update's S (1 where not used); pickoff_theta
+(N,): the pattern angle of the pickoff term (:mod:`cvgnav.ekf_pickoff_angle`; theta without it).
 """
 
 
@@ -397,19 +399,19 @@ def update_row(
                 U[b, a] = Y[a, b] / d[a]
         if table or still:
             if table:
-                measurement_row(run.x[m], run.theta[m], run.table[m], const, ix, H)
+                measurement_row(run.x[m], run.pickoff_theta[m], run.table[m], const, ix, H)
                 _gain(run.P[m], H, run.reference_variance[m], K)
             else:
-                stationary_row(run.x[m], run.theta[m], const, ix, H)
+                stationary_row(run.x[m], run.pickoff_theta[m], const, ix, H)
                 _gain(run.P[m], H, readout, K)
             for a in range(n):
                 cv[a] = -K[a] * readout
         return True
     if table:
-        measurement_row(run.x_prior[m], run.theta[m], run.table[m], const, ix, H)
+        measurement_row(run.x_prior[m], run.pickoff_theta[m], run.table[m], const, ix, H)
         _gain(run.P_prior[m], H, run.innovation_variance[m], K)
     else:
-        stationary_row(run.x_prior[m], run.theta[m], const, ix, H)
+        stationary_row(run.x_prior[m], run.pickoff_theta[m], const, ix, H)
         _gain(run.P_prior[m], H, run.stationary_variance[m], K)
     for a in range(n):
         cv[a] = -K[a] * readout
@@ -526,7 +528,7 @@ def error_rows(
     readout = const.readout_variance
     for l in range(indices.shape[0]):
         i = indices[l]
-        angle[l], b = output_row(run.x[i], run.gyro[i], run.theta[i], const, ix, a_out)
+        angle[l], b = output_row(run.x[i], run.gyro[i], run.pickoff_theta[i], const, ix, a_out)
         rate[l], rate_theta = bias_rate_gradient(run.x[i], run.theta[i], const, ix, g)
         for a in range(n):
             W[l, 0, a] = -a_out[a]

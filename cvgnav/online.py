@@ -39,6 +39,7 @@ from numba import njit
 from cvgnav.ekf_kernel import KernelCarry, KernelInputs, KernelOutputs, allocate_outputs, run_kernel
 from cvgnav.ekf_measure import output_row
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+from cvgnav.ekf_pickoff_angle import pickoff_angles
 from cvgnav.ekf_run import FilterState, initial_state
 from cvgnav.errors import InputError
 
@@ -168,10 +169,12 @@ def _generate_step(layout: _Layout):
         f"    rows[0:{L.row_outputs}] = rows[{L.fresh_rows}:{L.fresh_rows + L.row_outputs}]",
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
+        "    gap = const.bridge_gap",
+        "    pickoff = theta if ix.pickoff_error_cos < 0 else pickoff_angles(row.t, row.theta, carry, gap)[0]",
         f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
     ]
     lines += [f"    work[{L.carried + k}] = new.{name}" for k, name in enumerate(KernelCarry._fields)]
-    lines += [f"    angle, b = output_row(x, gyro, theta, const, ix, rows[{L.a}])", "    return angle"]
+    lines += [f"    angle, b = output_row(x, gyro, pickoff, const, ix, rows[{L.a}])", "    return angle"]
     namespace = {
         "math": math,
         "KernelCarry": KernelCarry,
@@ -181,6 +184,7 @@ def _generate_step(layout: _Layout):
         "StateIndex": StateIndex,
         "run_kernel": run_kernel,
         "output_row": output_row,
+        "pickoff_angles": pickoff_angles,
     }
     exec(compile("\n".join(lines), "<cvgnav.online._online_step>", "exec"), namespace)  # noqa: S102
     return njit(namespace["_online_step"])
