@@ -1,0 +1,111 @@
+"""Low rates near lock-in: the pickoff term must not cancel the readout noise (cvgnav.ekf_pickoff_angle).
+
+At 2.5-4 deg/s the pattern angle sweeps only part of a cycle; with the pickoff term evaluated
+at the sample's own noisy theta, ``model=auto`` chose harmonic4 + pickoff_error on ideal logs,
+came out below the readout-noise floor (it subtracted noise) and inconsistent.
+"""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cvgnav import ekf
+from cvgnav.ekf_pickoff_angle import pickoff_angles, run_pickoff_angles
+from cvgnav.logio import TurntableLog, read_log
+from cvgnav.params import SEED_GYRO
+from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
+from cvgnav.simulate import simulate
+from cvgnav.stream import correct_stream
+from cvgnav.units import DEG
+
+K = SEED_GYRO.bryan_factor
+PICKOFF = SEED_GYRO.replace(pickoff_gain_asymmetry=0.002, theta_pickoff=20 * DEG)
+
+
+def _sim(params, profile, *, seed, duration=60.0, sample_rate=500.0, reference=None):
+    return simulate(
+        params,
+        profile,
+        duration=duration,
+        sample_rate=sample_rate,
+        reference=reference,
+        rng=np.random.default_rng(seed),
+    )
+
+
+def _floor_ratio(corr, res):
+    late = res.time > 5.0
+    return float(np.sqrt(np.mean((corr.corrected_angle - res.case_angle)[late] ** 2)) / res.params.readout_noise)
+
+
+@pytest.mark.parametrize(("rate", "seed"), [(2.5, 1), (3.0, 1), (3.0, 2), (4.0, 3)])
+def test_ideal_low_rate_logs_keep_the_base_model_at_the_floor(rate, seed):
+    # 60 s at 500 Hz: theta sweeps 56-90 deg, a part of a 2 theta cycle (the case that failed)
+    res = _sim(SEED_GYRO, ConstantRate(rate * DEG), seed=seed)
+    corr = ekf.correct_log(TurntableLog(frame=res.to_frame(), params=res.params))
+    s = corr.summary()
+    assert s["error_model_evidence"]["model"] == "base"
+    assert s["consistent"] is True
+    assert 0.95 < _floor_ratio(corr, res) <= 1.05
+    assert s["damping_mismatch_per_s"] == pytest.approx(SEED_GYRO.damping_mismatch, rel=0.01)
+
+
+def test_a_real_pickoff_asymmetry_at_a_low_varying_rate_is_still_found():
+    res = _sim(PICKOFF, SineRate(4 * DEG, 2.5 * DEG, 40.0), seed=1, duration=120.0)
+    corr = ekf.correct_log(TurntableLog(frame=res.to_frame(), params=res.params))
+    s = corr.summary()
+    assert "pickoff_error" in s["error_model_evidence"]["model"]
+    assert "harmonic4" not in s["error_model_evidence"]["model"]
+    assert s["consistent"] is True
+    assert _floor_ratio(corr, res) <= 1.05
+    delta, sigma = s["pickoff_gain_asymmetry"], s["pickoff_gain_asymmetry_sigma"]
+    assert abs(delta - 0.002) < 4 * sigma < 0.002
+
+
+def test_the_pickoff_angle_is_the_previous_rows_and_its_noise_is_not_the_rows_own():
+    res = _sim(SEED_GYRO, ConstantRate(3 * DEG), seed=5, duration=20.0)
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(estimate_pickoff_error=True), bryan_factor=K, readout_noise=SEED_GYRO.readout_noise
+    )
+    theta = res.measured_pattern_angle
+    th = run_pickoff_angles(model, res.time, theta, ekf.initial_state(model))
+    assert th[0] == theta[0]
+    np.testing.assert_array_equal(th[1:], theta[:-1])
+    # the logged theta carries the indicated angle's readout noise: -k n, correlation -1 with n;
+    # the previous row's carries none of it (seeded: |r| < 4/sqrt(N))
+    n = theta - res.pattern_angle
+    mine = (th - res.pattern_angle)[1:] - np.mean((th - res.pattern_angle)[1:])
+    own = n[1:] - n[1:].mean()
+    assert np.corrcoef(own, n[1:])[0, 1] == pytest.approx(1.0)
+    assert abs(np.corrcoef(mine, own)[0, 1]) < 4 / np.sqrt(own.size)
+    # a dropout: the first row after it takes its own theta; chunks give the whole log's angles
+    t = res.time.copy()
+    t[3000:] += 2.0
+    whole = pickoff_angles(t, theta, ekf.initial_state(model).kernel_carry(), model.bridge_gap)
+    assert whole[3000] == theta[3000] and whole[3001] == theta[3000]
+    run = ekf.run_filter(model, time=t[:3000], gyro_angle=res.gyro_angle[:3000], pattern_angle=theta[:3000],
+                         table_angle=res.table_angle[:3000])  # fmt: skip
+    rest = pickoff_angles(t[3000:], theta[3000:], run.final_state.kernel_carry(), model.bridge_gap)
+    np.testing.assert_array_equal(np.concatenate([run.pickoff_angle, rest]), whole)
+    # a model without the pickoff states reads theta itself
+    base = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SEED_GYRO.readout_noise)
+    assert run_pickoff_angles(base, res.time, theta, ekf.initial_state(base)) is theta
+
+
+def test_the_pickoff_model_streamed_in_chunks_gives_the_whole_log_numbers(tmp_path):
+    res = _sim(PICKOFF, SineRate(60 * DEG, 50 * DEG, 8.0), seed=2, duration=30.0, sample_rate=200.0,
+               reference=ReferenceSegments(((0.0, 12.0), (20.0, 24.0))))  # fmt: skip
+    frame = res.to_frame()
+    keep = ~((res.time > 15.0) & (res.time < 16.5))  # a dropout, bridged
+    path = tmp_path / "log.csv"
+    frame[keep].to_csv(path, index=False)
+    settings = ekf.EkfSettings(readout_noise_deg=0.087, model="base+pickoff_error")
+    whole = ekf.correct_log(read_log(path), settings=settings)
+    out = tmp_path / "streamed.csv"
+    streamed_result = correct_stream(path, out, settings=settings, chunk_rows=777, progress=False, states=True)
+    streamed = pd.read_csv(out)
+    expected = whole.to_frame()
+    np.testing.assert_allclose(streamed["corrected_angle_deg"], expected["corrected_angle_deg"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(streamed["corrected_angle_sigma_deg"], expected["corrected_angle_sigma_deg"], rtol=1e-12)
+    s, w = streamed_result.summary(), whole.summary()
+    assert s["pickoff_gain_asymmetry"] == pytest.approx(w["pickoff_gain_asymmetry"], rel=1e-12)
