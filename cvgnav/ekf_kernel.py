@@ -51,7 +51,7 @@ from cvgnav.ekf_measure import (
     update,
 )
 from cvgnav.ekf_model import KernelConstants, StateIndex
-from cvgnav.ekf_pickoff_angle import pickoff_angles
+from cvgnav.ekf_pickoff_angle import pattern_angle_before, pickoff_angles
 from cvgnav.ekf_process import (
     MAX_TRANSITION_ROWS,
     linearize,
@@ -106,13 +106,15 @@ KernelCarry = namedtuple(
         "quadrature_gate_run",
         "stationary_gate_run",
         "stationary_previous",
+        "pattern_angle_before",
     ),
 )
 KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
 
 The fields of :class:`cvgnav.ekf.FilterState` of the same names: the gated runs of the
-extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`) and whether the last row
-was stationary (1.0; 0.0 or NaN: not), for the held angle's reset.
+extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), whether the last row
+was stationary (1.0; 0.0 or NaN: not), for the held angle's reset, and the pattern angle of
+the row before the last, for the pickoff term (:mod:`cvgnav.ekf_pickoff_angle`).
 """
 
 # --- the kernel's per-row inputs -------------------------------------------------------
@@ -409,7 +411,7 @@ def run_kernel(
     # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     efforts = ix.mean_decay >= 0 or ix.frequency_mismatch_cos >= 0
-    # the pickoff term at the previous row's pattern angle, whose noise is not this row's (ekf_pickoff_angle)
+    # the pickoff term at theta extrapolated from the two rows before, its noise not this row's (ekf_pickoff_angle)
     th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(t, theta, carry, const.bridge_gap)
     t_prev = carry.time
     theta_prev = carry.pattern_angle
@@ -567,6 +569,8 @@ def run_kernel(
                     Ps_post[i, a, b] = P[a, b]
         t_prev = t[i]
         theta_prev = theta[i]
+    before = pattern_angle_before(theta, carry)
+    still_flag = 1.0 if was_still else 0.0  # no inline control flow among numba's many keywords
     return KernelCarry(
         time=t_prev,
         pattern_angle=theta_prev,
@@ -582,5 +586,6 @@ def run_kernel(
         amplitude_gate_run=runs[0],
         quadrature_gate_run=runs[1],
         stationary_gate_run=runs[2],
-        stationary_previous=1.0 if was_still else 0.0,
+        stationary_previous=still_flag,
+        pattern_angle_before=before,
     )

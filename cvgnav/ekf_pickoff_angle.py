@@ -25,39 +25,50 @@ Why not the sample's own measured pattern angle
     With theta's noise made independent of n (the same log), the selection
     kept the base model, consistent, Delta(1/tau) right.
 
-The previous sample's pattern angle
-    So the term is evaluated at theta_tilde_k = theta_{k-1}, the measured
-    pattern angle of the sample before: its noise, k sigma_r, is independent
-    of the row's n, and it is what every implementation has without a
-    threshold or a new carried value (:class:`cvgnav.ekf_kernel.KernelCarry`
-    carries it; filterpy's ``predict(u)`` gets it as u[1]), so the compiled
-    kernel, the python paths, an engineer's own filterpy loop, chunks and
-    online steps give the same numbers to the last bit.
+The pattern angle extrapolated from the two samples before
+    So the term is evaluated at
 
-    Its bias is the step's lag, theta_tilde - theta = -theta' dt = k Omega dt
-    (0.14 deg at 180 deg/s and 500 Hz). The pickoff term at theta - theta' dt
-    is pi(theta) - pi'(theta) theta' dt: at a constant rate that is the same
-    2 theta sinusoid turned by 2 theta' dt, which (p_c, p_s) absorb exactly
-    (the reported theta_g then sits theta' dt from the true one, 0.14 deg at
-    180 deg/s and 500 Hz, against its sigma of 0.36 deg for delta = 0.2 %);
-    where the rate varies by Delta Omega about its mean the part not absorbed
-    is at most 2|p| Delta Omega dt = delta Delta Omega dt (from pi' = 2(p_c cos
-    2 theta + p_s sin 2 theta)/k and theta' = -k Omega): 3e-5 rad for delta = 1 %
-    on a sine 120 +- 90 deg/s at 500 Hz, 2 % of the seed gyro's sigma_r (its
-    square, 4e-4, is what it adds to the RMS). A rate extrapolation, theta_{k-1}
-    + r_hat dt, would remove the lag but needs a rate carried across chunks and
-    steps (the dropout bridge's anchors switch on absolute-time thresholds, which
-    a loop that knows only dt cannot reproduce to the bit).
+    .. math::
 
-    The price of the independent noise: the term's own noise, 2|p| sigma_r
-    |cos 2(theta - theta_g)| (delta sigma_r at most, 1 % of sigma_r for delta =
-    1 %), and a lag-one correlation of the innovations of about delta cos 2(theta
-    - theta_g) (the row's term holds n_{k-1}); a spurious large p pays for both
-    in the likelihood instead of cancelling noise.
+        \tilde\theta_k = \theta_{k-1} + (\theta_{k-1} - \theta_{k-2})
+            \frac{t_k - t_{k-1}}{t_{k-1} - t_{k-2}},
+
+    whose noise, (1 + r) v_{k-1} - r v_{k-2} with r the ratio of the steps
+    (variance 5 (k sigma_r)^2 at uniform steps), is independent of the row's
+    n. It needs no threshold and one more carried value,
+    ``pattern_angle_before`` = theta_{k-2} (:class:`cvgnav.ekf_kernel.KernelCarry`,
+    :class:`cvgnav.ekf_run.FilterState`); filterpy's ``predict(u)`` has
+    theta_{k-1} as u[1] and keeps the u[1] and the step of the call before. So
+    the compiled kernel, the python paths, an engineer's own filterpy loop,
+    chunks and online steps give the same numbers to the last bit. (A rate
+    from the dropout bridge's anchors would not: they switch on absolute-time
+    thresholds, which a loop that knows only dt cannot reproduce.)
+
+    Its bias is the curvature's: theta_tilde - theta = -theta'' dt (dt +
+    dt_prev)/2 to second order, theta'' = -k dOmega/dt: 1.7e-6 rad of
+    theta for a sine 120 +- 90 deg/s of period 10 s at 500 Hz (57 deg/s^2),
+    and the pickoff term's error 2|p|/k times that, 5e-8 rad for delta = 1 %.
+    theta_{k-1} alone lags by -theta' dt = k Omega dt (0.14 deg at 180 deg/s
+    and 500 Hz): at a constant rate that turns the 2 theta sinusoid by 2
+    theta' dt, which (p_c, p_s) absorb, so theta_g came out k Omega dt off.
+    Measured for delta = 1 % at 20 deg on that sine (60 s at 500 Hz,
+    reference 0-20 s, RMS over 20-60 s, seeds 1-8): theta_{k-1} gave theta_g
+    +0.13 deg off (1.9 sigma on average) and RMS 1.0078 sigma_r; the
+    extrapolation 0.07 sigma and 1.0061 (the sample's own theta: 0.07 sigma,
+    1.0061); delta 0.00994-0.01006 with all three.
+
+    The price of the independent noise: the term's own noise, 2|p| sqrt(5)
+    sigma_r |cos 2(theta - theta_g)| (2.2 % of sigma_r for delta = 1 %: 2.5e-4
+    of the output variance), and correlations of the innovations at lags one
+    and two of about 2 delta and delta times cos 2(theta - theta_g) (0.4 % and
+    0.2 % for the issue's 0.2 %), which a spurious large p pays for in the
+    likelihood instead of cancelling noise.
 
     The first sample (no earlier one) and the first after a dropout
     (:func:`cvgnav.ekf_bridge.is_dropout`: theta_{k-1} is a gap away) take
-    their own theta_k: one row each.
+    their own theta_k, the second sample theta_{k-1}: one row each. The
+    second row after a dropout extrapolates with the gap's mean rate, for one
+    step.
 
 The process keeps the measured theta: the drift, a function of the true theta
 integrated between samples, sees theta_k's noise only through dt (Delta dt n / 2,
@@ -73,7 +84,26 @@ from numba import njit
 
 from cvgnav.ekf_bridge import is_dropout
 
-__all__ = ["pickoff_angles", "run_pickoff_angles"]
+__all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles"]
+
+
+@njit(cache=True)
+def extrapolated_angle(theta1: float, theta0: float, dt: float, last_step: float) -> float:
+    """theta_tilde from the two samples before (module notes), rad.
+
+    Parameters
+    ----------
+    theta1, theta0 : float
+        theta_{k-1} and theta_{k-2}, rad.
+    dt, last_step : float
+        t_k - t_{k-1} and t_{k-1} - t_{k-2}, s.
+
+    Returns
+    -------
+    float
+        theta1 + (theta1 - theta0) dt / last_step.
+    """
+    return theta1 + (theta1 - theta0) * (dt / last_step)
 
 
 @njit(cache=True)
@@ -87,26 +117,53 @@ def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry, gap: float) -> np.nd
     carry : KernelCarry
         The kernel's carried scalars before the first row
         (:meth:`cvgnav.ekf_run.FilterState.kernel_carry`): ``time``,
-        ``pattern_angle`` and ``last_step`` are read.
+        ``pattern_angle``, ``pattern_angle_before`` and ``last_step`` are read.
     gap : float
         :attr:`cvgnav.ekf_model.EkfModel.bridge_gap`, s.
 
     Returns
     -------
     ndarray, shape (N,)
-        theta_{k-1}, rad; theta_k at the first row and after a dropout.
+        theta_tilde, rad; theta_k at the first row and after a dropout, theta_{k-1} at the second.
     """
     out = np.empty(t.shape[0])
     t_prev, theta_prev, last_step = carry.time, carry.pattern_angle, carry.last_step
+    before = carry.pattern_angle_before
     for i in range(t.shape[0]):
         if math.isnan(t_prev):
             out[i] = theta[i]
         else:
             dt = t[i] - t_prev
-            out[i] = theta[i] if is_dropout(dt, last_step, gap) else theta_prev
+            if is_dropout(dt, last_step, gap):
+                out[i] = theta[i]
+            elif math.isnan(before):
+                out[i] = theta_prev
+            else:
+                out[i] = extrapolated_angle(theta_prev, before, dt, last_step)
             last_step = dt
-        t_prev, theta_prev = t[i], theta[i]
+        before, t_prev, theta_prev = theta_prev, t[i], theta[i]
     return out
+
+
+@njit(cache=True)
+def pattern_angle_before(theta: np.ndarray, carry) -> float:
+    """theta_{k-2} after a chunk: the carry's ``pattern_angle_before`` for the next, rad (NaN when none).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (N,)
+        The chunk's measured pattern angles, rad.
+    carry : KernelCarry
+        The carried scalars before the chunk.
+
+    Returns
+    -------
+    float
+    """
+    n = theta.shape[0]
+    if n >= 2:
+        return theta[n - 2]
+    return carry.pattern_angle if n == 1 else carry.pattern_angle_before
 
 
 def run_pickoff_angles(model, time: np.ndarray, theta: np.ndarray, state) -> np.ndarray:

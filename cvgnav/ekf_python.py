@@ -21,7 +21,7 @@ from cvgnav.ekf_kernel import KernelInputs, predict
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import innovation, innovation_gate, measurement, output_moments, update
 from cvgnav.ekf_model import EkfModel
-from cvgnav.ekf_pickoff_angle import run_pickoff_angles
+from cvgnav.ekf_pickoff_angle import pattern_angle_before, run_pickoff_angles
 from cvgnav.ekf_run import ANCHOR_FIELDS, FilterRun, FilterState, input_fields, row_variances
 from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
 
@@ -190,6 +190,7 @@ def run_python(
         quadrature_gate_run=float(runs[1]),
         stationary_gate_run=float(runs[2]),
         stationary_previous=extras.previous,
+        pattern_angle_before=float(pattern_angle_before(theta, state.kernel_carry())),
     )
     still_updated = np.isfinite(extra[:, 2])
     _, output_variance = output_moments(

@@ -99,6 +99,9 @@ class FilterState:
     stationary_previous : float
         1.0 when the last row was stationary (0.0 or NaN: not): a stationary
         row after one that was not resets the held angle.
+    pattern_angle_before : float
+        Measured pattern angle of the sample before the last, rad; NaN when
+        none (the pickoff term's extrapolation, :mod:`cvgnav.ekf_pickoff_angle`).
     """
 
     x: np.ndarray
@@ -118,6 +121,7 @@ class FilterState:
     quadrature_gate_run: float = 0.0
     stationary_gate_run: float = 0.0
     stationary_previous: float = math.nan
+    pattern_angle_before: float = math.nan
 
     @property
     def started(self) -> bool:
@@ -206,8 +210,8 @@ class FilterRun:
         The estimated rate error of the indicated angle (rad/s) and its
         variance ((rad/s)^2), NaN where not computed.
     pickoff_angle : ndarray, shape (N,), or None
-        The pattern angle the pickoff term is evaluated at, rad: the previous
-        row's (:mod:`cvgnav.ekf_pickoff_angle`); None or
+        The pattern angle the pickoff term is evaluated at, rad: extrapolated
+        from the two rows before (:mod:`cvgnav.ekf_pickoff_angle`); None or
         ``pattern_angle`` for a model without the pickoff states.
     """
 

@@ -15,8 +15,8 @@ plugged into filterpy's own hooks, in filterpy's vocabulary:
   known; ``HJacobian`` and ``Hx`` default to this model's (``H = [1, 0,
   ...]`` and ``h(x) = [e]`` for the four states; with the scale-factor error
   give ``update(z, table_angle=...)``; with the pickoff error the pickoff term is
-  evaluated at :attr:`GyroErrorEkf.pickoff_angle`, the previous sample's pattern
-  angle, whose noise is not this sample's: :mod:`cvgnav.ekf_pickoff_angle`), and
+  evaluated at :attr:`GyroErrorEkf.pickoff_angle`, the pattern angle extrapolated
+  from the samples before, whose noise is not this one's: :mod:`cvgnav.ekf_pickoff_angle`), and
   filterpy's Joseph-form covariance update is used;
   a measurement that fails the innovation gate (y^2/S above the model's
   ``gate_threshold``) is not used: filterpy keeps the prior, as for
@@ -45,6 +45,7 @@ from cvgnav.ekf_measure import (
     output_moments,
 )
 from cvgnav.ekf_model import EkfModel
+from cvgnav.ekf_pickoff_angle import extrapolated_angle
 from cvgnav.errors import InputError
 
 __all__ = ["GyroErrorEkf"]
@@ -85,8 +86,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         The current sample's measured pattern angle (set by :meth:`predict`)
         and table angle (set by :meth:`update`; NaN before one), rad.
     pickoff_angle : float
-        The pattern angle the pickoff term is evaluated at, rad: the previous
-        sample's, set by :meth:`predict` (:mod:`cvgnav.ekf_pickoff_angle`).
+        The pattern angle the pickoff term is evaluated at, rad: extrapolated
+        from the samples before by :meth:`predict` (:mod:`cvgnav.ekf_pickoff_angle`).
     extra_runs : list of float
         Consecutive gated samples of each of :data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`.
 
@@ -144,6 +145,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.gate_run = float(gate_run)
         self.pattern_angle = model.theta_origin if pattern_angle is None else float(pattern_angle)
         self.pickoff_angle = self.pattern_angle
+        self._before = None  # theta0 and dt of the last predict
         self.table_angle = float("nan")
         self.extra_runs = [0.0, 0.0, 0.0] if extra_runs is None else [float(r) for r in extra_runs]
         self._extras = None
@@ -218,8 +220,12 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges)
         super().predict(u)
         self.updated = self.gated = False
-        # the pickoff term at the previous sample's theta (cvgnav.ekf_pickoff_angle); after a dropout at theta1
-        self.pickoff_angle = float(theta1 if edges else theta0)
+        # the pickoff term at theta extrapolated from the samples before (cvgnav.ekf_pickoff_angle)
+        before = self._before
+        self.pickoff_angle = float(
+            theta1 if edges else theta0 if before is None else extrapolated_angle(theta0, before[0], dt, before[1])
+        )
+        self._before = (float(theta0), float(dt))
         self.pattern_angle, self.table_angle = float(theta1), float("nan")
 
     def update(

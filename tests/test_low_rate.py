@@ -62,15 +62,20 @@ def test_a_real_pickoff_asymmetry_at_a_low_varying_rate_is_still_found():
     assert abs(delta - 0.002) < 4 * sigma < 0.002
 
 
-def test_the_pickoff_angle_is_the_previous_rows_and_its_noise_is_not_the_rows_own():
+def test_the_pickoff_angle_is_extrapolated_from_the_rows_before_and_its_noise_is_not_the_rows_own():
     res = _sim(SEED_GYRO, ConstantRate(3 * DEG), seed=5, duration=20.0)
     model = ekf.EkfModel.from_settings(
         ekf.EkfSettings(estimate_pickoff_error=True), bryan_factor=K, readout_noise=SEED_GYRO.readout_noise
     )
     theta = res.measured_pattern_angle
     th = run_pickoff_angles(model, res.time, theta, ekf.initial_state(model))
-    assert th[0] == theta[0]
-    np.testing.assert_array_equal(th[1:], theta[:-1])
+    assert th[0] == theta[0] and th[1] == theta[0]
+    dt = np.diff(res.time)
+    np.testing.assert_allclose(th[2:], theta[1:-1] + (theta[1:-1] - theta[:-2]) * dt[1:] / dt[:-1], rtol=0, atol=1e-15)
+    # no lag: against the true pattern angle it is as good on average as the logged one
+    assert abs(np.mean(th[2:] - res.pattern_angle[2:])) < 3 * np.sqrt(5.0) * K * SEED_GYRO.readout_noise / np.sqrt(
+        th.size
+    )
     # the logged theta carries the indicated angle's readout noise: -k n, correlation -1 with n;
     # the previous row's carries none of it (seeded: |r| < 4/sqrt(N))
     n = theta - res.pattern_angle
@@ -82,7 +87,8 @@ def test_the_pickoff_angle_is_the_previous_rows_and_its_noise_is_not_the_rows_ow
     t = res.time.copy()
     t[3000:] += 2.0
     whole = pickoff_angles(t, theta, ekf.initial_state(model).kernel_carry(), model.bridge_gap)
-    assert whole[3000] == theta[3000] and whole[3001] == theta[3000]
+    assert whole[3000] == theta[3000]  # the first row after the dropout: its own, then the gap's mean rate
+    assert whole[3001] == theta[3000] + (theta[3000] - theta[2999]) * ((t[3001] - t[3000]) / (t[3000] - t[2999]))
     run = ekf.run_filter(model, time=t[:3000], gyro_angle=res.gyro_angle[:3000], pattern_angle=theta[:3000],
                          table_angle=res.table_angle[:3000])  # fmt: skip
     rest = pickoff_angles(t[3000:], theta[3000:], run.final_state.kernel_carry(), model.bridge_gap)
@@ -109,3 +115,33 @@ def test_the_pickoff_model_streamed_in_chunks_gives_the_whole_log_numbers(tmp_pa
     np.testing.assert_allclose(streamed["corrected_angle_sigma_deg"], expected["corrected_angle_sigma_deg"], rtol=1e-12)
     s, w = streamed_result.summary(), whole.summary()
     assert s["pickoff_gain_asymmetry"] == pytest.approx(w["pickoff_gain_asymmetry"], rel=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["filterpy", "numpy", "online"])
+def test_every_path_evaluates_the_pickoff_term_alike_across_a_dropout(backend):
+    res = _sim(PICKOFF, SineRate(60 * DEG, 50 * DEG, 8.0), seed=3, duration=12.0, sample_rate=100.0,
+               reference=ReferenceSegments(((0.0, 6.0), (9.0, 12.0))))  # fmt: skip
+    keep = ~((res.time > 7.0) & (res.time < 8.0))
+    t, gyro, theta, table = (a[keep] for a in (res.time, res.gyro_angle, res.measured_pattern_angle, res.table_angle))
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(estimate_pickoff_error=True, harmonic4=True), bryan_factor=K, readout_noise=0.087 * DEG
+    )
+    run = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, keep_full=True)
+    if backend == "online":  # online, the rate after the gap is unknown: ekf_run.step's numbers
+        from cvgnav.online import OnlineFilter
+
+        kf, state, steps = OnlineFilter(model), ekf.initial_state(model), []
+        angle = np.array([kf.step(t[i], gyro[i], theta[i], table[i]) for i in range(t.size)])
+        for i in range(t.size):
+            state, out = ekf.step(state, model, time=t[i], gyro_angle=gyro[i], pattern_angle=theta[i],
+                                  table_angle=table[i])  # fmt: skip
+            steps.append(out.corrected_angle)
+        np.testing.assert_allclose(angle, steps, rtol=0, atol=1e-12)
+        before = t < 7.0  # and the whole log's before the dropout
+        np.testing.assert_allclose(angle[before], run.corrected_angle[before], rtol=0, atol=1e-12)
+        return
+    other = ekf.run_filter(model, time=t, gyro_angle=gyro, pattern_angle=theta, table_angle=table, backend=backend)
+    np.testing.assert_array_equal(other.pickoff_angle, run.pickoff_angle)
+    assert np.max(np.abs(other.x - run.x) / np.sqrt(run.variance)) < 1e-10
+    np.testing.assert_allclose(other.corrected_angle, run.corrected_angle, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(other.corrected_angle_sigma, run.corrected_angle_sigma, rtol=1e-10, atol=1e-9 * DEG)
