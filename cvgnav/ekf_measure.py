@@ -19,9 +19,9 @@ Measurement (only where the table angle alpha_T is logged)
     (the angle error in indicated units, the table offset included; it is
     the old e when s = 0) the table comparison is e + s alpha_T + (1 + s) pi,
     with the table angle a known input (its noise enters through s v_T,
-    second order). theta is the previous sample's measured pattern angle,
-    whose noise is not this sample's (:mod:`cvgnav.ekf_pickoff_angle`: at the
-    sample's own, a spurious pickoff cancelled readout noise at low rates)
+    second order). theta is the pattern angle extrapolated from the samples
+    before, whose noise is not this sample's (:mod:`cvgnav.ekf_pickoff_angle`:
+    at the sample's own, a spurious pickoff cancelled readout noise at low rates)
     (the pickoff error and the Bryan-factor error epsilon are not estimated together:
     :data:`cvgnav.ekf_model.EXCLUSIVE_OPTIONS`). :func:`measurement` gives h
     and H = dh/dx.

@@ -353,7 +353,9 @@ class GyroBlock:
         x : ndarray, shape (m,) or (m, 1)
             The user's state, SI.
         pattern_angle : float
-            The sample's measured pattern angle theta, rad.
+            The sample's measured pattern angle theta, rad; with the pickoff
+            states, the one extrapolated from the samples before, whose noise
+            is not this sample's (:mod:`cvgnav.ekf_pickoff_angle`).
         reference : float
             The reference angle alpha_T (table or heading), rad; read only
             with the scale-factor error.
@@ -455,7 +457,7 @@ class GyroBlock:
         gyro_angle : float
             The sample's indicated angle alpha_g, rad.
         pattern_angle : float
-            Its measured pattern angle, rad.
+            Its measured pattern angle, rad (with the pickoff states, as in :meth:`h`).
 
         Returns
         -------
