@@ -51,7 +51,7 @@ from cvgnav.ekf_measure import (
     update,
 )
 from cvgnav.ekf_model import KernelConstants, StateIndex
-from cvgnav.ekf_pickoff_angle import pattern_angle_before, pickoff_angles
+from cvgnav.ekf_pickoff_angle import drift_angle, pattern_angle_before, pickoff_angles
 from cvgnav.ekf_process import (
     MAX_TRANSITION_ROWS,
     linearize,
@@ -444,13 +444,14 @@ def run_kernel(
             dt = t[i] - t_prev
             dropout = is_dropout(dt, last_step, const.bridge_gap)
             last_step = dt
+            th0, th1 = drift_angle(theta_prev, x, ix), drift_angle(theta[i], x, ix)  # the pickoff's error removed
             if dropout:
                 rate0, lag0 = rate_before_gap(t_prev, theta_prev, anchor_t, anchor_a, block_t, block_a)
                 rate1, lag1 = rate_after_gap(i, t, theta, const.bridge_gap, next_t, next_theta)
-                xn = bridge_transition(x, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
+                xn = bridge_transition(x, dt, th0, th1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
                 anchor_t, anchor_a, block_t, block_a = np.nan, np.nan, t[i], theta[i]
             else:
-                transition_into(x, dt, theta_prev, theta[i], const, ix, F, G, x_next)
+                transition_into(x, dt, th0, th1, const, ix, F, G, x_next)
                 xn = x_next
                 transition_noise(dt, G, const, ix, psd, Q)
                 anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(

@@ -70,9 +70,24 @@ The pattern angle extrapolated from the two samples before
     second row after a dropout extrapolates with the gap's mean rate, for one
     step.
 
-The process keeps the measured theta: the drift, a function of the true theta
-integrated between samples, sees theta_k's noise only through dt (Delta dt n / 2,
-3e-5 n at 500 Hz), which is in Q.
+The process: the drift at the pickoff-corrected theta
+    The drift is a function of the true pattern angle, and the logged one
+    carries the pickoff's angle error too: theta_m = theta - (delta/2) sin
+    2(theta - theta_g) + v (docs/error_model.md 2), so with the pickoff states
+    the process takes theta = theta_m + p_c sin 2 theta_m - p_s cos 2 theta_m
+    (:func:`drift_angle`, at the estimate before the step; its Jacobian in p
+    is left out of F, second order). At theta_m the drift's error, Delta
+    cos 2(theta - theta_tau) (delta/2) sin 2(theta - theta_g), integrates over
+    a cycle of 2 theta to about Delta delta / (4 k Omega) of angle against the
+    pickoff term's delta / (2k): a part Delta / (2 Omega) of it, 10 % at 4
+    deg/s. Measured (sine 4 +- 2.5 deg/s, period 40 s, 120 s at 500 Hz,
+    delta = 0.2 % at 20 deg, ``model=base+pickoff_error``, seeds 1-3): delta
+    0.00220-0.00229 +- 0.000115 at theta_m (2.1 sigma high on average),
+    0.00203-0.00212 with the log's theta replaced by the true one plus its
+    noise, 0.00191-0.00225 with :func:`drift_angle`; on a sine 120 +- 90 deg/s
+    0.00199-0.00201 +- 0.000013 either way.
+    The readout noise of theta enters the drift only through dt (Delta dt n
+    / 2, 3e-5 n at 500 Hz), which is in Q.
 """
 
 from __future__ import annotations
@@ -84,7 +99,31 @@ from numba import njit
 
 from cvgnav.ekf_bridge import is_dropout
 
-__all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles"]
+__all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles", "drift_angle"]
+
+
+@njit(cache=True)
+def drift_angle(theta: float, x: np.ndarray, ix) -> float:
+    """The pattern angle the process's drift is evaluated at: the measured one with the pickoff's error removed, rad.
+
+    Parameters
+    ----------
+    theta : float
+        Measured pattern angle theta_m, rad.
+    x : ndarray, shape (n,)
+        The state (its p_c, p_s are read).
+    ix : StateIndex
+        :meth:`cvgnav.ekf_model.EkfModel.state_index`.
+
+    Returns
+    -------
+    float
+        theta_m + p_c sin 2 theta_m - p_s cos 2 theta_m (module notes); theta_m itself
+        without the pickoff states.
+    """
+    if ix.pickoff_error_cos < 0:
+        return theta
+    return theta + x[ix.pickoff_error_cos] * math.sin(2.0 * theta) - x[ix.pickoff_error_sin] * math.cos(2.0 * theta)
 
 
 @njit(cache=True)

@@ -21,7 +21,7 @@ from cvgnav.ekf_kernel import KernelInputs, predict
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import innovation, innovation_gate, measurement, output_moments, update
 from cvgnav.ekf_model import EkfModel
-from cvgnav.ekf_pickoff_angle import pattern_angle_before, run_pickoff_angles
+from cvgnav.ekf_pickoff_angle import drift_angle, pattern_angle_before, run_pickoff_angles
 from cvgnav.ekf_run import ANCHOR_FIELDS, FilterRun, FilterState, input_fields, row_variances
 from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
 
@@ -133,7 +133,8 @@ def run_python(
                 if reset:
                     kf.x, kf.P = extras.forget_held_angle(kf.x, kf.P)
             else:
-                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model, edges=u[3:] or None)
+                th0, th1 = (drift_angle(a, x, model.state_index()) for a in u[1:3])  # the pickoff's error removed
+                x, P = predict(x, P, dt=u[0], theta0=th0, theta1=th1, model=model, edges=u[3:] or None)
                 if reset:
                     x, P = extras.forget_held_angle(x, P)
         if kf is not None:

@@ -45,7 +45,7 @@ from cvgnav.ekf_measure import (
     output_moments,
 )
 from cvgnav.ekf_model import EkfModel
-from cvgnav.ekf_pickoff_angle import extrapolated_angle
+from cvgnav.ekf_pickoff_angle import drift_angle, extrapolated_angle
 from cvgnav.errors import InputError
 
 __all__ = ["GyroErrorEkf"]
@@ -217,8 +217,10 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         """
         dt, theta0, theta1 = u[:3]
         edges = tuple(u[3:7]) or None
-        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges)
-        super().predict(u)
+        ix = self.model.state_index()  # the drift at theta with the pickoff's error removed (ekf_pickoff_angle)
+        th0, th1 = drift_angle(float(theta0), self.x, ix), drift_angle(float(theta1), self.x, ix)
+        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=th0, theta1=th1, model=self.model, edges=edges)
+        super().predict((dt, th0, th1, *u[3:7]))
         self.updated = self.gated = False
         # the pickoff term at theta extrapolated from the samples before (cvgnav.ekf_pickoff_angle)
         before = self._before

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from cvgnav import ekf
-from cvgnav.ekf_pickoff_angle import pickoff_angles, run_pickoff_angles
+from cvgnav.ekf_pickoff_angle import drift_angle, pickoff_angles, run_pickoff_angles
 from cvgnav.logio import TurntableLog, read_log
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
@@ -59,7 +59,7 @@ def test_a_real_pickoff_asymmetry_at_a_low_varying_rate_is_still_found():
     assert s["consistent"] is True
     assert _floor_ratio(corr, res) <= 1.05
     delta, sigma = s["pickoff_gain_asymmetry"], s["pickoff_gain_asymmetry_sigma"]
-    assert abs(delta - 0.002) < 4 * sigma < 0.002
+    assert abs(delta - 0.002) < 3 * sigma < 0.001
 
 
 def test_the_pickoff_angle_is_extrapolated_from_the_rows_before_and_its_noise_is_not_the_rows_own():
@@ -145,3 +145,24 @@ def test_every_path_evaluates_the_pickoff_term_alike_across_a_dropout(backend):
     assert np.max(np.abs(other.x - run.x) / np.sqrt(run.variance)) < 1e-10
     np.testing.assert_allclose(other.corrected_angle, run.corrected_angle, rtol=0, atol=1e-12)
     np.testing.assert_allclose(other.corrected_angle_sigma, run.corrected_angle_sigma, rtol=1e-10, atol=1e-9 * DEG)
+
+
+def test_the_drift_angle_removes_the_pickoffs_angle_error_from_the_logged_theta():
+    # the simulator's readout: theta_m = theta - (delta/2) sin 2(theta - theta_g) + v (docs/error_model.md 2)
+    delta, theta_g = 0.01, 20 * DEG
+    params = SEED_GYRO.replace(pickoff_gain_asymmetry=delta, theta_pickoff=theta_g)
+    res = _sim(params, SineRate(60 * DEG, 40 * DEG, 8.0), seed=7, duration=20.0)
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(estimate_pickoff_error=True), bryan_factor=K, readout_noise=SEED_GYRO.readout_noise
+    )
+    ix = model.state_index()
+    x = np.zeros(model.dim)
+    x[ix.pickoff_error_cos], x[ix.pickoff_error_sin] = delta / 2 * np.cos(2 * theta_g), delta / 2 * np.sin(2 * theta_g)
+    pickoff = np.sin(2 * (res.pattern_angle - theta_g))
+    raw = res.measured_pattern_angle - res.pattern_angle
+    fixed = np.array([drift_angle(a, x, ix) for a in res.measured_pattern_angle]) - res.pattern_angle
+    assert np.corrcoef(raw, pickoff)[0, 1] < -0.5  # the pickoff's error: delta/2 = 2.9 k sigma_r here
+    assert abs(np.corrcoef(fixed, pickoff)[0, 1]) < 4 / np.sqrt(raw.size)
+    assert np.std(fixed) == pytest.approx(K * SEED_GYRO.readout_noise, rel=0.03)
+    base = ekf.EkfModel.from_settings(ekf.EkfSettings(), bryan_factor=K, readout_noise=SEED_GYRO.readout_noise)
+    assert drift_angle(0.3, np.zeros(base.dim), base.state_index()) == 0.3
