@@ -226,7 +226,13 @@ def _max_rel(a, b):
 
 @pytest.mark.parametrize("name", list(MODELS))
 def test_the_kernel_gives_the_dense_kernels_numbers(dense, name):
-    model = _model(MODELS[name])
+    settings = dict(MODELS[name])
+    if settings.get("estimate_pickoff_error"):
+        # the pickoff term's and the drift's pattern angles changed after DENSE_COMMIT
+        # (cvgnav.ekf_pickoff_angle); with p frozen at 0 (a prior sigma whose square underflows) the
+        # physics is the dense kernel's and the structure of the full layout is still compared
+        settings["pickoff_error_prior_sigma"] = 1e-200
+    model = _model(settings)
     inputs = _log(20 + len(name))
     chunks = 3 if "every" in name else 1  # across chunk boundaries too
     new, x_new, P_new, carry_new = _run(ekf_kernel, model, inputs, chunks)
@@ -241,4 +247,7 @@ def test_the_kernel_gives_the_dense_kernels_numbers(dense, name):
     worst = {k: _max_rel(new[k], old[k]) for k in ekf_kernel.KernelOutputs._fields}
     assert max(worst.values()) <= 1e-12, worst
     assert _max_rel(x_new, x_old) <= 1e-12 and _max_rel(P_new, P_old) <= 1e-12
-    np.testing.assert_array_equal(np.array(carry_new), np.array(carry_old))  # NaN where both are NaN
+    known = carry_old[0]._fields  # the fields the dense kernel carried (pattern_angle_before came later)
+    np.testing.assert_array_equal(  # NaN where both are NaN
+        [[getattr(c, f) for f in known] for c in carry_new], [[getattr(c, f) for f in known] for c in carry_old]
+    )
