@@ -93,17 +93,23 @@ The process: the drift at the pickoff-corrected theta
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from cvgnav.ekf_bridge import is_dropout
 
+if TYPE_CHECKING:  # the kernel imports this module
+    from cvgnav.ekf_kernel import KernelCarry
+    from cvgnav.ekf_model import EkfModel, StateIndex
+    from cvgnav.ekf_run import FilterState
+
 __all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles", "drift_angle"]
 
 
 @njit(cache=True)
-def drift_angle(theta: float, x: np.ndarray, ix) -> float:
+def drift_angle(theta: float, x: np.ndarray, ix: StateIndex) -> float:
     """The pattern angle the process's drift is evaluated at: the measured one with the pickoff's error removed, rad.
 
     Parameters
@@ -146,7 +152,7 @@ def extrapolated_angle(theta1: float, theta0: float, dt: float, last_step: float
 
 
 @njit(cache=True)
-def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry, gap: float) -> np.ndarray:
+def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry: KernelCarry, gap: float) -> np.ndarray:
     """The pattern angle theta_tilde of each row's pickoff term (module notes), compiled.
 
     Parameters
@@ -185,7 +191,7 @@ def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry, gap: float) -> np.nd
 
 
 @njit(cache=True)
-def pattern_angle_before(theta: np.ndarray, carry) -> float:
+def pattern_angle_before(theta: np.ndarray, carry: KernelCarry) -> float:
     """theta_{k-2} after a chunk: the carry's ``pattern_angle_before`` for the next, rad (NaN when none).
 
     Parameters
@@ -205,7 +211,7 @@ def pattern_angle_before(theta: np.ndarray, carry) -> float:
     return carry.pattern_angle if n == 1 else carry.pattern_angle_before
 
 
-def run_pickoff_angles(model, time: np.ndarray, theta: np.ndarray, state) -> np.ndarray:
+def run_pickoff_angles(model: EkfModel, time: np.ndarray, theta: np.ndarray, state: FilterState) -> np.ndarray:
     """The pattern angles a run's measurement and output evaluate the pickoff term at.
 
     Parameters
