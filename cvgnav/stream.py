@@ -42,20 +42,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from cvgnav import ekf, model_selection, validate
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
 from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
 from cvgnav.ekf_model import EkfModel, EkfSettings
+from cvgnav.ekf_run import corrected_output
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
 from cvgnav.results import SamplesOnDisk
+from cvgnav.tables import BackgroundWriter, lean_columns
 from cvgnav.units import DEG
 
-__all__ = ["StreamResult", "correct_stream"]
+__all__ = ["StreamResult", "correct_stream", "output_columns"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,8 +235,6 @@ def correct_stream(
         (:func:`cvgnav.validate.finite_columns`); a dead gyro is refused at the
         end of the pass (:func:`cvgnav.validate.live_gyro`), with nothing written.
     """
-    from cvgnav.tables import lean_columns
-
     if chunk_rows < 10:
         raise InputError(f"chunk_rows must be at least 10, got {chunk_rows}")
     if prior is not None and calibration is not None:
@@ -250,25 +249,25 @@ def correct_stream(
     run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
     ranges = _Ranges()
 
-    def write(frame: pd.DataFrame) -> None:
-        validate.finite_columns(frame, str(out), absent=validate.ABSENT_COLUMNS)
-        writer.write(lean_columns(frame, states=states))
+    def write(correction: ekf.EkfCorrection) -> None:
+        columns = output_columns(correction, states=states)
+        validate.finite_columns(columns, str(out), absent=validate.ABSENT_COLUMNS)
+        background.write(columns)
 
-    with TableWriter(out, force=force) as writer:
+    with TableWriter(out, force=force) as writer, BackgroundWriter(writer.write) as background:
         chunks = iter_log_chunks(path, chunk_rows, columns=columns)
         for chunk in chunks:
             log = TurntableLog(frame=chunk, path=path, params=params)
-            ranges.add(log)
             # a gyro that does not follow the turning table in this chunk is refused before the filter starts
-            validate.live_gyro(str(path), log.gyro_angle / DEG, log.table_angle / DEG, constant=False)
+            ranges.add(log, str(path))
             if run.setup is None:
                 run.start(log, path)
-            for frame in run.take(log):
-                write(frame)
+            for correction in run.take(log):
+                write(correction)
             if bar is not None:
                 bar.update(len(chunk))
-        for frame in run.take(None):
-            write(frame)
+        for correction in run.take(None):
+            write(correction)
         ranges.check(str(path))
         if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")
@@ -290,14 +289,18 @@ class _Ranges:
         self.gyro = [np.inf, -np.inf, 0]
         self.table = [np.inf, -np.inf, 0]
 
-    def add(self, log: TurntableLog) -> None:
+    def add(self, log: TurntableLog, name: str) -> None:
+        """Take a chunk's extremes (one pass over each column) and refuse a gyro that does not follow its table."""
+        found = []
         for acc, column in ((self.gyro, "gyro_angle_deg"), (self.table, "table_angle_deg")):
             if column not in log.frame:
+                found.append(np.array([]))
                 continue
-            x = log.frame[column].to_numpy(dtype=float)
-            x = x[np.isfinite(x)]
-            if x.size:
-                acc[0], acc[1], acc[2] = min(acc[0], x.min()), max(acc[1], x.max()), acc[2] + x.size
+            lo, hi, size = _extremes(log.frame[column].to_numpy(dtype=float))
+            if size:
+                acc[0], acc[1], acc[2] = min(acc[0], lo), max(acc[1], hi), acc[2] + size
+            found.append(np.array([lo, hi]) if size >= 2 else np.array([]))
+        validate.live_gyro(name, *found, constant=False)
 
     def check(self, name: str) -> None:
         """Refuse a dead gyro: the extremes stand for the columns (the check reads only their range)."""
@@ -306,6 +309,52 @@ class _Ranges:
             return np.array(acc[:2]) if acc[2] >= 2 else np.array([])
 
         validate.live_gyro(name, extremes(self.gyro), extremes(self.table))
+
+
+def _extremes(x: np.ndarray) -> tuple[float, float, int]:
+    """Least and largest finite value of ``x`` and how many are finite (two reductions when all are)."""
+    if x.size:
+        lo, hi = x.min(), x.max()
+        if np.isfinite(lo) and np.isfinite(hi):
+            return float(lo), float(hi), x.size
+    x = x[np.isfinite(x)]
+    return (float(x.min()), float(x.max()), x.size) if x.size else (np.inf, -np.inf, 0)
+
+
+def output_columns(correction: ekf.EkfCorrection, *, states: bool = False) -> dict[str, np.ndarray]:
+    """A filtered chunk's output columns as arrays: :meth:`cvgnav.ekf.EkfCorrection.to_frame` without the frame.
+
+    Only the columns written are computed, the corrected angle once.
+
+    Parameters
+    ----------
+    correction : EkfCorrection
+        A chunk's filter pass (not smoothed).
+    states : bool
+        Every column of ``to_frame``, in its order; default the lean ones
+        (:func:`cvgnav.tables.lean_columns`), in theirs.
+
+    Returns
+    -------
+    dict of str to ndarray
+        The same names, order and values as ``lean_columns(correction.to_frame(), states=states)``.
+    """
+    run = correction.run
+    angle, sigma = corrected_output(run, correction.smoothed)
+    data = {"time_s": run.time, "corrected_angle_deg": angle / DEG, "corrected_angle_sigma_deg": sigma / DEG}
+    x = correction.states
+    sd = np.sqrt(np.maximum(correction.state_variance, 0.0)) if states else None
+    for j, spec in enumerate(correction.model.states):
+        data[spec.column] = x[:, j] / spec.scale
+        if states:
+            data[spec.sigma_column] = sd[:, j] / spec.scale
+    if states:
+        data["normalized_innovation"] = run.normalized_innovation
+    data["bias_rate_deg_s"] = run.bias_rate / DEG
+    data["bias_rate_sigma_deg_s"] = np.sqrt(run.bias_rate_variance) / DEG
+    data["lock_in"] = run.lock_in
+    data["gated"] = run.gated
+    return lean_columns(data, states=states)
 
 
 class _Stream:
@@ -368,7 +417,7 @@ class _Stream:
         self.monitor = InnovationMonitor(noise_samples=estimated, gate_probability=self.setup.settings.gate_probability)
 
     def take(self, log: TurntableLog | None):
-        """Yield the output frames this chunk completes (None: the log has ended)."""
+        """Yield the filtered chunks (:class:`cvgnav.ekf.EkfCorrection`) this chunk completes (None: the log ended)."""
         if log is not None:
             self.pattern_angle_logged = log.has_pattern_angle
             raw = ekf.filter_inputs(log, self.k)
@@ -400,7 +449,7 @@ class _Stream:
         for inputs in buffered:
             yield self._filter(inputs)
 
-    def _filter(self, inputs: dict[str, np.ndarray]) -> pd.DataFrame:
+    def _filter(self, inputs: dict[str, np.ndarray]) -> ekf.EkfCorrection:
         run = ekf.run_filter(self.setup.model, **inputs, state=self.state or self.setup.state)
         self.state = run.final_state
         self.last = ekf.EkfCorrection(
@@ -420,7 +469,7 @@ class _Stream:
             self.gated_tables.append(float(inputs["table_angle"][i] / DEG))
         nu = run.normalized_innovation
         self.nis_sum += float(np.nansum(nu * nu))
-        return self.last.to_frame()
+        return self.last
 
     def result(self, out: Path) -> StreamResult:
         """The streamed result, with the whole log's test and warnings."""

@@ -9,7 +9,7 @@ turns that into one line and exit status 2.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -186,13 +186,13 @@ def gated_warning(name: str, times: np.ndarray, tables_deg: np.ndarray, count: i
     )
 
 
-def finite_columns(frame: pd.DataFrame, what: str, *, absent: Iterable[str] = ()) -> None:
+def finite_columns(frame: pd.DataFrame | Mapping[str, np.ndarray], what: str, *, absent: Iterable[str] = ()) -> None:
     """Refuse a result table that holds NaN or inf, before it is written (issue 10: nothing non-finite is written).
 
     Parameters
     ----------
-    frame : pandas.DataFrame
-        The table; float columns are checked, others (booleans, text) are not.
+    frame : pandas.DataFrame or mapping of str to ndarray
+        The table (or its columns as arrays); float columns are checked, others (booleans, text) are not.
     what : str
         What the table is (an output path), for the message.
     absent : iterable of str
@@ -205,15 +205,16 @@ def finite_columns(frame: pd.DataFrame, what: str, *, absent: Iterable[str] = ()
         Naming the first column, row and value that is not finite.
     """
     absent = set(absent)
-    for name in frame.columns:
-        values = frame[name]
-        if values.dtype.kind not in "fc":
+    for name in list(frame.keys()):
+        x = np.asarray(frame[name])
+        if x.dtype.kind not in "fc" or x.size == 0:
             continue
-        x = values.to_numpy()
+        if name not in absent and x.dtype.kind == "f" and np.isfinite(x.min()) and np.isfinite(x.max()):
+            continue  # two reductions: a NaN or an inf would be an extreme
         bad = np.isinf(x) if name in absent else ~np.isfinite(x)
         if bad.any():
             row = int(np.argmax(bad))
-            at = f" at time_s = {frame['time_s'].iloc[row]:.9g}" if "time_s" in frame else ""
+            at = f" at time_s = {np.asarray(frame['time_s'])[row]:.9g}" if "time_s" in frame else ""
             raise InputError(
                 f"{what}: the result would hold {x[row]} in column {name} (row {row + 1}{at}; {int(bad.sum())} "
                 "such rows); nothing was written: check the inputs' ranges (calibration, settings, parameters)"

@@ -309,3 +309,89 @@ def test_the_stream_refuses_a_dead_gyro_and_names_gated_samples(tmp_path):
     with pytest.raises(InputError, match="dead or disconnected"):
         correct_stream(dead, tmp_path / "d.csv", bryan_factor=SEED_GYRO.bryan_factor, chunk_rows=500)
     assert not (tmp_path / "d.csv").exists()
+
+
+# --- the output path: arrays, not frames; the writer in a thread (issue 13) --------------------
+
+
+@pytest.mark.parametrize("states", [False, True])
+def test_output_columns_are_the_frames_columns(log_path, states):
+    from cvgnav.stream import output_columns
+    from cvgnav.tables import lean_columns
+
+    correction = ekf.correct_log(read_log(log_path), settings=ekf.EkfSettings(readout_noise_deg=0.087))
+    expected = lean_columns(correction.to_frame(), states=states)
+    got = output_columns(correction, states=states)
+    assert list(got) == list(expected.columns)
+    for name, values in got.items():
+        assert values.dtype == expected[name].dtype, name
+        np.testing.assert_array_equal(values, expected[name].to_numpy(), err_msg=name)  # bit for bit, NaN where NaN
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_write_error_in_the_writer_thread_is_raised_and_leaves_nothing(tmp_path, log_path, monkeypatch, suffix):
+    from cvgnav import tables
+    from cvgnav.outputs import OutputError
+
+    calls = []
+    write = tables.TableSink.write
+
+    def failing(self, table):
+        calls.append(table.num_rows)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        write(self, table)
+
+    monkeypatch.setattr(tables.TableSink, "write", failing)
+    out = tmp_path / f"o{suffix}"
+    with pytest.raises(OutputError, match="No space left on device; nothing was written"):
+        correct_stream(log_path, out, settings=ekf.EkfSettings(readout_noise_deg=0.087), chunk_rows=500, progress=False)
+    assert 3 <= len(calls) < 4000 // 500  # raised by a later chunk's write, not after the whole log
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv", "run.sim.json", "run.truth.csv"]
+
+
+def test_the_background_writer_writes_in_order_and_drops_the_rest_on_an_error():
+    from cvgnav.tables import BackgroundWriter
+
+    seen = []
+    with BackgroundWriter(seen.append, depth=1) as background:
+        for i in range(50):
+            background.write(i)
+    assert seen == list(range(50))
+
+    def broken(item):
+        if item == 2:
+            raise ValueError("chunk 2")
+        seen.append(item)
+
+    seen.clear()
+    with pytest.raises(ValueError, match="chunk 2"):
+        with BackgroundWriter(broken, depth=1) as background:
+            for i in range(50):
+                background.write(i)
+    assert seen == [0, 1]
+    seen.clear()
+    with pytest.raises(KeyError):
+        with BackgroundWriter(seen.append, depth=1) as background:
+            background.write(0)
+            raise KeyError("the caller's error wins")
+    assert seen in ([], [0])
+
+
+def test_finite_columns_takes_arrays_as_frames():
+    from cvgnav import validate
+
+    t = np.arange(5.0)
+    for x in (np.array([0.0, 1.0, np.inf, 2.0, 3.0]), np.array([0.0, np.nan, 1.0, 2.0, 3.0])):
+        messages = []
+        for table in ({"time_s": t, "a": x}, pd.DataFrame({"time_s": t, "a": x})):
+            with pytest.raises(InputError) as caught:
+                validate.finite_columns(table, "o.parquet")
+            messages.append(str(caught.value))
+        assert messages[0] == messages[1]
+        row = int(np.flatnonzero(~np.isfinite(x))[0])
+        assert f"in column a (row {row + 1} at time_s = {row:g}; 1 such rows)" in messages[0]
+    validate.finite_columns({"time_s": t, "a": np.array([0.0, np.nan, 1, 2, 3])}, "o", absent=["a"])
+    with pytest.raises(InputError, match="inf in column a"):
+        validate.finite_columns({"time_s": t, "a": np.array([0.0, np.nan, np.inf, 2, 3])}, "o", absent=["a"])
+    validate.finite_columns({"time_s": t, "flag": np.array([True] * 5)}, "o")
