@@ -9,6 +9,9 @@ Every figure is a ratio measured in this run (the machine is shared: absolute ti
    cvgnav.smoother.rts (compiled) against cvgnav.smoother.rts_reference (the python loop it replaced), on the
    first --python-rows samples (default: all), and the compiled pass on every sample; their largest
    difference in the smoothed corrected angle.
+   Then the memory of the whole-log smoother (tracemalloc peak, numpy's arrays included): the filter kept in full
+   and cvgnav.smoother.rts_smooth against cvgnav.smoother_blocks.smooth_in_blocks (one block kept in full at a
+   time), with their time and their largest difference.
 2. whole processes (wall time, peak RSS): `cvgnav correct --method ekf --smooth` (the whole-log path: the filter
    kept in full, then the compiled pass) and cvgnav.smoother_stream.smooth_log (the two-pass streamed smoother,
    200 000 rows a chunk) on the same Parquet log.
@@ -104,7 +107,51 @@ def bench_in_process(log: Path, python_rows: int | None) -> None:
     a, b = corrected_output(sub, fast), corrected_output(sub, slow)
     print(f"   largest difference: angle {np.max(np.abs(a[0] - b[0])):.1e} rad, sigma", end="")
     print(f" {np.max(np.abs(a[1] / b[1] - 1)):.1e} relative")
-    del compiled, run, kept
+    del compiled, run, kept, fast, slow, sub
+    bench_memory(setup, inputs)
+
+
+def _peak(work):
+    """(result, seconds, tracemalloc peak in MB) of work()."""
+    import gc
+    import tracemalloc
+
+    gc.collect()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    out = work()
+    seconds = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    return out, seconds, peak
+
+
+def bench_memory(setup, inputs) -> None:
+    from cvgnav import ekf
+    from cvgnav.smoother import rts_smooth
+    from cvgnav.smoother_blocks import smooth_in_blocks
+
+    def kept_in_full():
+        run = ekf.run_filter(setup.model, **inputs, state=setup.state, keep_full=True)
+        smoothed = rts_smooth(run)
+        return run.x, smoothed
+
+    def in_blocks():
+        run, smoothed = smooth_in_blocks(setup.model, inputs, setup.state)
+        return run.x, smoothed
+
+    (xw, whole), tw, mw = _peak(kept_in_full)
+    del xw
+    (xb, blocks), tb, mb = _peak(in_blocks)
+    del xb
+    dx = np.max(np.abs(blocks.x - whole.x))
+    dp = np.max(np.abs(blocks.P - whole.P) / np.maximum(np.abs(whole.P), 1e-300))
+    smoothed_mb = (whole.x.nbytes + whole.P.nbytes) / 1e6
+    print(f"   whole-log smoother memory (tracemalloc peak; the smoothed x and P alone are {smoothed_mb:.0f} MB):")
+    print(f"     kept in full + rts_smooth: {mw:7.0f} MB  {tw:6.2f} s")
+    print(f"     smooth_in_blocks:          {mb:7.0f} MB  {tb:6.2f} s")
+    print(f"     blocks / kept in full: memory {mb / mw:4.2f}x, time {tb / tw:4.2f}x", end="")
+    print(f"; largest difference x {dx:.1e}, P {dp:.1e} relative")
 
 
 def bench_processes(folder: Path, log: Path) -> None:
