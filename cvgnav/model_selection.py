@@ -41,16 +41,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cvgnav.adaptive import WALK_GROUPS, WalkAdaptation, adapt_walks
 from cvgnav.ekf_model import EkfModel, EkfSettings, damping_mismatch_estimate
 from cvgnav.ekf_run import FilterState, run_filter
 from cvgnav.ekf_states import EXCLUSIVE_OPTIONS, STATES
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, inconsistency_warnings
+from cvgnav.run_warnings import filter_warnings
+from cvgnav.selection_results import SELECTION_MARGIN, Candidate, ModelSelection
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.ekf import FilterSetup
@@ -75,6 +77,7 @@ __all__ = [
     "filter_warnings",
     "review_run",
     "error_model_evidence",
+    "WalkAdaptation",
 ]
 
 BASE = "base"
@@ -83,8 +86,6 @@ SELECTION_REFERENCE_SAMPLES = 200_000
 """Reference samples the selection runs on, at most (the first ones)."""
 SELECTION_MAX_SAMPLES = 1_000_000
 """Samples the selection's prefix spans, at most (a log with sparse reference)."""
-SELECTION_MARGIN = 6.0
-"""BIC decrease a group must bring to be kept: "strong" evidence, 2 ln B > 6 (Kass and Raftery 1995)."""
 
 _DESCRIPTIONS = {
     "harmonic4": "a 4-theta drift harmonic (damping, or the quadrature of a frequency split)",
@@ -244,98 +245,6 @@ def innovation_log_likelihood(innovation: np.ndarray, innovation_variance: np.nd
     return float(-0.5 * np.sum(np.log(2.0 * math.pi * S) + y * y / S)), int(y.size)
 
 
-@dataclass(frozen=True)
-class Candidate:
-    """One model the selection ran.
-
-    Attributes
-    ----------
-    name : str
-        ``"base"`` plus groups.
-    states : tuple of str
-        Its state names.
-    log_likelihood : float
-        ln L of its run on the selection's prefix.
-    updates : int
-        n, the reference updates of that run.
-    bic : float
-        -2 ln L + k ln n, k = ``len(states)`` (inf when ln L is -inf).
-    """
-
-    name: str
-    states: tuple[str, ...]
-    log_likelihood: float
-    updates: int
-    bic: float
-
-    def evidence(self) -> dict:
-        """The candidate's entry in the summary's ``error_model_evidence``.
-
-        Returns
-        -------
-        dict
-            ``bic``, ``log_likelihood``, ``states`` (their number), JSON-ready.
-        """
-        finite = math.isfinite(self.bic)
-        return {
-            "bic": self.bic if finite else None,
-            "log_likelihood": self.log_likelihood if finite else None,
-            "states": len(self.states),
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class ModelSelection:
-    """The outcome of :func:`select_model`.
-
-    Attributes
-    ----------
-    chosen : Candidate
-        The model kept.
-    candidates : tuple of Candidate
-        Every model run, in the order run.
-    settings : EkfSettings
-        The settings with the chosen model's option knobs on.
-    samples : int
-        Samples the selection ran on (:func:`selection_prefix`).
-    whole : bool
-        Whether those are all the samples.
-    """
-
-    chosen: Candidate
-    candidates: tuple[Candidate, ...]
-    settings: EkfSettings
-    samples: int
-    whole: bool
-
-    def evidence(self, how: str = "auto") -> dict:
-        """The summary's ``error_model_evidence``.
-
-        Parameters
-        ----------
-        how : str
-            ``"auto"`` (the model was chosen here) or ``"explicit"`` (run to
-            check an explicit model).
-
-        Returns
-        -------
-        dict
-            ``selection``, ``criterion``, ``winner``, ``samples``,
-            ``reference_samples``, ``whole_log`` and ``candidates`` (name ->
-            :meth:`Candidate.evidence`).
-        """
-        return {
-            "selection": how,
-            "criterion": "BIC = -2 ln L + k ln n (innovation log-likelihood without the gate, k states, "
-            f"n reference updates); a group is kept when it lowers the BIC by more than {SELECTION_MARGIN:g}",
-            "winner": self.chosen.name,
-            "samples": self.samples,
-            "reference_samples": self.chosen.updates,
-            "whole_log": self.whole,
-            "candidates": {c.name: c.evidence() for c in self.candidates},
-        }
-
-
 def compatible(groups: tuple[str, ...] | list[str]) -> bool:
     """Whether the option groups can be estimated together (none of ``EXCLUSIVE_OPTIONS`` both on).
 
@@ -387,19 +296,18 @@ def select_model(
     prefix = {key: np.asarray(value)[:n] for key, value in inputs.items()}
     candidates: list[Candidate] = []
 
-    def evaluate(groups: tuple[str, ...]) -> tuple[Candidate, EkfSettings]:
-        chosen = resolve_settings(settings, groups)
+    def evaluate(groups: tuple[str, ...], walks: EkfSettings = settings) -> tuple[Candidate, EkfSettings]:
+        chosen = resolve_settings(_with_walks(settings, walks), groups)
         setup = start(chosen.replace(gate_probability=1.0))
         run = run_filter(setup.model, **prefix, state=setup.state)
         ll, updates = innovation_log_likelihood(run.innovation, run.innovation_variance)
         dim = setup.model.dim
         bic = -2.0 * ll + dim * math.log(max(updates, 1)) if math.isfinite(ll) else math.inf
-        candidate = Candidate(model_name(groups), setup.model.state_names, ll, updates, bic)
-        candidates.append(candidate)
-        return candidate, chosen
+        return Candidate(model_name(groups), setup.model.state_names, ll, updates, bic), chosen
 
     current: tuple[str, ...] = ()
     best = evaluate(current)
+    candidates.append(best[0])
     remaining = list(option_groups())
     while remaining:
         # a group that cannot be estimated together with one already kept is not tried
@@ -407,20 +315,54 @@ def select_model(
         if not remaining:
             break
         trials = [(evaluate((*current, g)), g) for g in remaining]
+        candidates.extend(trial[0] for trial, _ in trials)
         trial, group = min(trials, key=lambda item: item[0][0].bic)
         if not trial[0].bic < best[0].bic - SELECTION_MARGIN:
             break
         best, current = trial, (*current, group)
         remaining.remove(group)
     if also is not None and model_name(also) not in {c.name for c in candidates} and compatible(also):
-        evaluate(also)
+        candidates.append(evaluate(also)[0])
+    adaptation = recheck = None
+    rechecked: list[Candidate] = []
+    if settings.adaptive_walks:  # the walks of the chosen model, then: do its added groups still pay for themselves?
+        adaptation = adapt_walks(prefix, best[1], start)
+        best = (best[0], _with_walks(best[1], adaptation.settings))
+        if adaptation.raised and current:
+            best, current, rechecked = _backward(evaluate, best, current, adaptation.settings)
+            if rechecked:  # a group was dropped: the walks once more, on the model kept
+                recheck = adapt_walks(prefix, best[1], start)
+                best = (best[0], _with_walks(best[1], recheck.settings))
     return ModelSelection(
         chosen=best[0],
         candidates=tuple(candidates),
         settings=best[1],
         samples=n,
         whole=complete and n == np.asarray(inputs["time"]).size,
+        adaptation=adaptation,
+        recheck=recheck,
+        rechecked=tuple(rechecked),
     )
+
+
+def _backward(evaluate, best, current, walks):
+    """With the adapted walks, drop the added groups whose removal costs less than the margin (lowest BIC first)."""
+    full = evaluate(current, walks)
+    run: list[Candidate] = [full[0]]
+    kept, changed = full, False
+    while current:
+        trials = [(evaluate(tuple(g for g in current if g != drop), walks), drop) for drop in current]
+        run.extend(trial[0] for trial, _ in trials)
+        trial, drop = min(trials, key=lambda item: item[0][0].bic)
+        if not trial[0].bic < kept[0].bic + SELECTION_MARGIN:
+            break
+        kept, current, changed = trial, tuple(g for g in current if g != drop), True
+    return (kept if changed else best), current, (run if changed else [])
+
+
+def _with_walks(settings: EkfSettings, source: EkfSettings) -> EkfSettings:
+    """``settings`` with the walk knobs of :data:`cvgnav.adaptive.WALK_GROUPS` taken from ``source``."""
+    return settings.replace(**{knob: getattr(source, knob) for _, knobs in WALK_GROUPS for knob in knobs})
 
 
 def selection_hint(selection: ModelSelection, used: str) -> str | None:
@@ -465,35 +407,6 @@ def groups_of(state_names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     tuple of str
     """
     return tuple(g for g in option_groups() if set(_group_states(g)) <= set(state_names))
-
-
-def filter_warnings(lock_in_samples: int, samples: int, final_state: FilterState) -> list[str]:
-    """What a user must be told after a filter pass: lock-in samples, an undetermined theta_tau.
-
-    Parameters
-    ----------
-    lock_in_samples : int
-        Samples flagged inside the lock-in zone.
-    samples : int
-        All samples.
-    final_state : FilterState
-        The state after the last sample.
-
-    Returns
-    -------
-    list of str
-        One line each.
-    """
-    warnings = []
-    if lock_in_samples:
-        warnings.append(
-            f"{lock_in_samples} of {samples} samples ({100 * lock_in_samples / samples:.2g} %) are inside the "
-            "lock-in zone (flagged "
-            "in column lock_in); the correction there is not reliable"
-        )
-    if not damping_mismatch_estimate(final_state.x, final_state.P)["theta_tau_determined"]:
-        warnings.append("the damping mismatch is not distinguishable from zero: theta_tau is undetermined")
-    return warnings
 
 
 def review_run(
