@@ -359,6 +359,7 @@ def correct(
     amplitude_effort: np.ndarray | None = None,
     quadrature_effort: np.ndarray | None = None,
     stationary: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
 ) -> EkfCorrection:
     """Correct arrays (SI) with the EKF; :func:`correct_log` for a :class:`TurntableLog`.
 
@@ -388,6 +389,10 @@ def correct(
         loops' efforts, 1/s and rad/s; the stationary flag). An effort or
         stationary rows switch their states on unless the settings say otherwise
         (:func:`resolve_measurements`).
+    temperature : ndarray, shape (N,), optional
+        The resonator's temperature, degC (NaN where not logged): it switches the
+        temperature coefficients on (:mod:`cvgnav.ekf_temperature`) unless the
+        settings say otherwise.
 
     Returns
     -------
@@ -411,6 +416,7 @@ def correct(
         "amplitude_effort": amplitude_effort,
         "quadrature_effort": quadrature_effort,
         "stationary": stationary,
+        "temperature": temperature,
     }
     inputs.update({key: np.asarray(value, float) for key, value in optional.items() if value is not None})
     inputs, glitches = screen_efforts(inputs)

@@ -20,6 +20,7 @@ import pandas as pd
 from cvgnav.ekf_kernel import INPUT_COLUMNS, KernelInputs
 from cvgnav.ekf_settings import EkfSettings
 from cvgnav.ekf_states import MEASUREMENT_OPTIONS
+from cvgnav.ekf_temperature import first_temperature, temperature_offsets
 from cvgnav.errors import InputError
 from cvgnav.noise import MAD_TO_SIGMA, estimate_white_noise
 from cvgnav.units import DEG
@@ -91,7 +92,7 @@ def filter_inputs(log: TurntableLog, bryan_factor: float) -> dict[str, np.ndarra
         of the optional columns the log carries (DESIGN 5.1,
         :data:`cvgnav.ekf_kernel.INPUT_COLUMNS`): ``table_sigma`` (rad, from
         ``table_sigma_deg``), ``amplitude_effort`` (1/s), ``quadrature_effort``
-        (rad/s), ``stationary`` (1 or 0).
+        (rad/s), ``stationary`` (1 or 0), ``temperature`` (degC, from ``temperature_c``).
     """
     out = {
         "time": log.time,
@@ -129,7 +130,9 @@ def resolve_measurements(settings: EkfSettings, inputs: dict, *, prior_given: bo
     Returns
     -------
     EkfSettings
-        No knob left at None.
+        No knob left at None; with the temperature coefficients on, T_0
+        (``temperature_reference_c``) the inputs' first logged temperature
+        unless given (:mod:`cvgnav.ekf_temperature`).
     """
     changes = {}
     for knob, key in MEASUREMENT_OPTIONS.items():
@@ -139,7 +142,15 @@ def resolve_measurements(settings: EkfSettings, inputs: dict, *, prior_given: bo
                 np.any(values == 1.0) if key == "stationary" else np.any(np.isfinite(values))
             )
             changes[knob] = present and not prior_given
-    return settings.replace(**changes) if changes else settings
+    settings = settings.replace(**changes) if changes else settings
+    if settings.temperature_coefficients and settings.temperature_reference_c is None:
+        first = first_temperature(inputs.get("temperature"))
+        if first is None:
+            raise InputError(
+                "EKF setting temperature_coefficients=true needs the log's temperature_c (or temperature_reference_c)"
+            )
+        settings = settings.replace(temperature_reference_c=first)  # T_0: the first logged temperature
+    return settings
 
 
 def has_measurements(inputs: dict) -> bool:
@@ -182,6 +193,30 @@ def _block_phasors(t, theta, z, block, sine_first):
         cov = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
         fits.append((coef, np.diag(cov)))
     return fits
+
+
+def _detrended(fits, t, offset, block):
+    """The block fits with each coefficient's least-squares line in the block's mean Delta T taken out.
+
+    With the temperature coefficients the phasor's (and d's) change with T is the model's, not a walk's.
+    """
+    edges = np.arange(t[0], t[-1] + block, block)
+    means = [float(np.mean(offset[(t >= lo) & (t < hi)])) if np.any((t >= lo) & (t < hi)) else 0.0 for lo, hi in
+             zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
+    used = [k for k, f in enumerate(fits) if f is not None]
+    if len(used) < 3:
+        return fits
+    X = np.column_stack([np.ones(len(used)), [means[k] for k in used]])
+    out = list(fits)
+    for j in range(len(fits[used[0]][0])):
+        y = np.array([fits[k][0][j] for k in used])
+        w = 1.0 / np.sqrt(np.maximum([fits[k][1][j] for k in used], 1e-300))
+        slope = np.linalg.lstsq(X * w[:, None], y * w, rcond=None)[0][1]
+        for k in used:
+            coef = out[k][0].copy()
+            coef[j] -= slope * means[k]
+            out[k] = (coef, out[k][1])
+    return out
 
 
 def _walk_psd(fits, columns, block, order=1):
@@ -235,6 +270,9 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
     raised when that mean exceeds 3 of its standard errors (else the knob stays). A
     temperature that changes Delta(1/tau) by 0.01 1/s in 2 minutes needs a
     walk ~100 times the default; a steady resonator keeps the default.
+    With the temperature coefficients on, each block coefficient's line in the
+    block's mean Delta T is taken out first: what the temperature explains
+    is the coefficients', only the rest a walk's.
     """
     if not settings.walks_from_efforts:
         return settings
@@ -256,6 +294,9 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
         if not knob_on or inputs.get(key) is None:
             continue
         fits = _block_phasors(t, theta, np.asarray(inputs[key], float), block, sine_first)
+        if key == "amplitude_effort" and settings.temperature_coefficients and inputs.get("temperature") is not None:
+            offset = temperature_offsets(inputs["temperature"], settings.temperature_reference_c)[1]
+            fits = _detrended(fits, t, offset, block)
         for knob, columns in knobs.items():
             unit = 2.0 * math.pi if knob.startswith("frequency") else 1.0  # the knob is in Hz
             order = 2 if knob.startswith("mean_decay_rate") else 1  # d is the integral of its rate
@@ -279,6 +320,7 @@ def check_optional_inputs(inputs: KernelInputs) -> None:
         ("amplitude_control_per_s", inputs.amplitude_effort, lambda a: np.abs(a) < 1e6),
         ("quadrature_control_per_s", inputs.quadrature_effort, lambda a: np.abs(a) < 1e6),
         ("stationary", inputs.stationary, lambda a: (a == 0) | (a == 1)),
+        ("temperature_c", inputs.temperature, lambda a: (a >= -273.15) & (a <= 1000.0)),
     )
     for name, values, ok in checks:
         given = ~np.isnan(values)

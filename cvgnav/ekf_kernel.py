@@ -39,6 +39,14 @@ from numba import njit
 
 from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition, is_dropout, rate_after_gap, rate_before_gap
 from cvgnav.ekf_efforts import effort_updates, reset_held_angle, stationary_row
+from cvgnav.ekf_kernel_io import (
+    FULL_RUN_FIELDS,
+    INPUT_COLUMNS,
+    KernelInputs,
+    KernelOutputs,
+    allocate_outputs,
+    kernel_inputs,
+)
 from cvgnav.ekf_measure import (
     innovation,
     innovation_gate,
@@ -63,8 +71,8 @@ from cvgnav.ekf_process import (
     transition_noise,
     transition_rows,
 )
-from cvgnav.errors import InputError
-from cvgnav.navigation_kernel import bias_rate_moments, bias_rate_readout_cross
+from cvgnav.ekf_temperature import effective_state, temperature_step, transition_at_temperature
+from cvgnav.navigation_kernel import bias_rate_moments, bias_rate_moments_at, bias_rate_readout_cross
 
 __all__ = [
     "KernelInputs",
@@ -105,177 +113,16 @@ KernelCarry = namedtuple(
         "quadrature_gate_run",
         "stationary_gate_run",
         "stationary_previous",
+        "temperature",
     ),
 )
 KernelCarry.__doc__ = """The scalars the kernel carries from one sample to the next (SI; NaN before the first).
 
 The fields of :class:`cvgnav.ekf.FilterState` of the same names: the gated runs of the
-extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`) and whether the last row
-was stationary (1.0; 0.0 or NaN: not), for the held angle's reset.
+extra measurements (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), whether the last row
+was stationary (1.0; 0.0 or NaN: not), for the held angle's reset, and the last logged
+temperature (degC; NaN: none yet), held over rows without one (:mod:`cvgnav.ekf_temperature`).
 """
-
-# --- the kernel's per-row inputs -------------------------------------------------------
-KernelInputs = namedtuple(
-    "KernelInputs",
-    ("t", "theta", "gyro", "table", "table_variance", "amplitude_effort", "quadrature_effort", "stationary"),
-)
-KernelInputs.__doc__ = """The per-row inputs of :func:`run_kernel`: equal-length float arrays (N,), SI, NaN = absent.
-
-t (s, increasing); theta, the measured pattern angle (rad); gyro, the indicated angle
-(rad); table, the table angle (rad; NaN: no reference); table_variance, the row's own
-reference variance sigma_T,i^2 (rad^2; NaN: the model's ``table_noise``^2); amplitude_effort
-(1/s) and quadrature_effort (rad/s), the loops' logged efforts (NaN: not logged);
-stationary, 1.0 where the case is known not to turn (0 or NaN: not known). Build it with
-:func:`kernel_inputs`; a numba-compatible named tuple, stable for compiled callers.
-"""
-
-INPUT_COLUMNS = {
-    "table_sigma": "table_sigma_deg",
-    "amplitude_effort": "amplitude_control_per_s",
-    "quadrature_effort": "quadrature_control_per_s",
-    "stationary": "stationary",
-}
-"""The optional filter inputs (keyword of :func:`kernel_inputs`) and the log column (DESIGN 5.1) of each."""
-
-
-def kernel_inputs(
-    time: np.ndarray,
-    gyro_angle: np.ndarray,
-    pattern_angle: np.ndarray,
-    table_angle: np.ndarray,
-    *,
-    table_sigma: np.ndarray | None = None,
-    amplitude_effort: np.ndarray | None = None,
-    quadrature_effort: np.ndarray | None = None,
-    stationary: np.ndarray | None = None,
-) -> KernelInputs:
-    """The kernel's inputs from arrays (SI); an absent column is a NaN array.
-
-    Parameters
-    ----------
-    time : ndarray, shape (N,)
-        s.
-    gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
-        alpha_g, theta and alpha_T, rad (alpha_T NaN without reference).
-    table_sigma : ndarray, shape (N,), optional
-        The reference's own 1 sigma per row, rad, in [0, 90 deg] (NaN: the model's ``table_noise``).
-    amplitude_effort, quadrature_effort : ndarray, shape (N,), optional
-        The loops' logged efforts, 1/s and rad/s (NaN where not logged).
-    stationary : ndarray, shape (N,), optional
-        1 where the case is known not to turn.
-
-    Returns
-    -------
-    KernelInputs
-        Contiguous float64 arrays (fresh where converted).
-    """
-    t = np.ascontiguousarray(time, dtype=float)
-    n = t.shape[0]
-
-    def column(values, square=False):
-        if values is None:
-            return np.full(n, np.nan)
-        a = np.ascontiguousarray(values, dtype=float)
-        if a.shape != (n,):
-            raise InputError(f"every filter input must have shape ({n},), got {a.shape}")
-        if not square:
-            return a
-        bad = ~np.isnan(a) & ~((a >= 0) & (a <= 90 * math.pi / 180))  # a sigma in [0, 90 deg]
-        if np.any(bad):
-            row = int(np.argmax(bad))
-            raise InputError(f"filter input table_sigma_deg out of range at row {row + 1}: {np.degrees(a[row])!r}")
-        return a * a
-
-    return KernelInputs(
-        t=t,
-        theta=column(pattern_angle),
-        gyro=column(gyro_angle),
-        table=column(table_angle),
-        table_variance=column(table_sigma, square=True),
-        amplitude_effort=column(amplitude_effort),
-        quadrature_effort=column(quadrature_effort),
-        stationary=column(stationary),
-    )
-
-
-# --- the compiled whole-log kernel -----------------------------------------------
-KernelOutputs = namedtuple(
-    "KernelOutputs",
-    (
-        "x",
-        "variance",
-        "innovation",
-        "innovation_variance",
-        "lock_in",
-        "updated",
-        "gated",
-        "corrected_angle_variance",
-        "P",
-        "x_prior",
-        "P_prior",
-        "F",
-        "Q",
-        "extra_innovation",
-        "extra_innovation_variance",
-        "extra_gated",
-        "bias_rate",
-        "bias_rate_variance",
-    ),
-)
-KernelOutputs.__doc__ = """The arrays the kernel writes, named as the fields of :class:`cvgnav.ekf.FilterRun`.
-
-x, variance (N, n): posterior states and covariance diagonals; innovation,
-innovation_variance (N,): y and S, NaN where not updated; lock_in, updated,
-gated (N,) bool; corrected_angle_variance (N,): of the corrected output,
-rad^2; P, x_prior, P_prior, F, Q: posterior covariances, priors, transition
-and process-noise matrices (N, ...) when the full run is kept, else of length
-0 (:data:`FULL_RUN_FIELDS`); extra_innovation, extra_innovation_variance (N, 3) and
-extra_gated (N, 3) bool: y, S and the gate of the amplitude effort, the quadrature effort
-and the stationary update (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), NaN where not
-used; bias_rate, bias_rate_variance (N,): the estimated rate error of the indicated angle
-and its variance, rad/s and (rad/s)^2 (NaN where not computed).
-"""
-FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
-"""The fields of :class:`KernelOutputs` filled only when the full run is kept."""
-
-
-def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutputs:
-    """Empty output arrays for :func:`run_kernel`.
-
-    Parameters
-    ----------
-    samples : int
-        N.
-    dim : int
-        n, the number of states.
-    keep_full : bool
-        Size the :data:`FULL_RUN_FIELDS` for N samples (else 0).
-
-    Returns
-    -------
-    KernelOutputs
-    """
-    full = samples if keep_full else 0
-    return KernelOutputs(
-        x=np.empty((samples, dim)),
-        variance=np.empty((samples, dim)),
-        innovation=np.empty(samples),
-        innovation_variance=np.empty(samples),
-        lock_in=np.empty(samples, dtype=np.bool_),
-        updated=np.empty(samples, dtype=np.bool_),
-        gated=np.empty(samples, dtype=np.bool_),
-        corrected_angle_variance=np.empty(samples),
-        P=np.empty((full, dim, dim)),
-        x_prior=np.empty((full, dim)),
-        P_prior=np.empty((full, dim, dim)),
-        F=np.empty((full, dim, dim)),
-        Q=np.empty((full, dim, dim)),
-        extra_innovation=np.full((samples, 3), np.nan),  # the kernel writes only the rows it uses
-        extra_innovation_variance=np.full((samples, 3), np.nan),
-        extra_gated=np.zeros((samples, 3), dtype=np.bool_),
-        bias_rate=np.empty(samples),
-        bias_rate_variance=np.empty(samples),
-    )
 
 
 @njit(cache=True)
@@ -388,9 +235,10 @@ def run_kernel(
     m = MAX_TRANSITION_ROWS
     mats = np.empty((4, n, n))
     F, Q, Pn, tmp = mats[0], mats[1], mats[2], mats[3]
-    vecs = np.empty((7 + 2 * m, n))
+    vecs = np.empty((8 + 2 * m, n))
     H, a_out, K, HP, u, g_rate, x_next = vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], vecs[6]
-    T_rows, V_rows = vecs[7 : 7 + m], vecs[7 + m : 7 + 2 * m]
+    x_eff = vecs[7]  # the state with the phasor at the row's temperature (cvgnav.ekf_temperature)
+    T_rows, V_rows = vecs[8 : 8 + m], vecs[8 + m : 8 + 2 * m]
     small = np.empty(5)
     G, runs = small[0:2], small[2:5]
     ints = np.empty((2, max(n, m)), np.int64)
@@ -405,6 +253,9 @@ def run_kernel(
     ic = ix.damping_mismatch_cos
     i_s = ix.damping_mismatch_sin
     ih = ix.held_angle
+    tcoef = ix.damping_mismatch_temperature_cos >= 0
+    temperature, held_T, T0 = inputs.temperature, carry.temperature, const.temperature_reference
+    step_dT = row_dT = 0.0
     # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     efforts = ix.mean_decay >= 0 or ix.frequency_mismatch_cos >= 0
@@ -432,6 +283,8 @@ def run_kernel(
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     x_innov, x_innov_var, x_gated = out.extra_innovation, out.extra_innovation_variance, out.extra_gated
     for i in range(N):
+        if tcoef:
+            held_T, step_dT, row_dT = temperature_step(held_T, temperature[i], T0)
         still = ih >= 0 and stationary[i] == 1.0
         reset = still and not was_still
         was_still = stationary[i] == 1.0
@@ -442,10 +295,24 @@ def run_kernel(
             if dropout:
                 rate0, lag0 = rate_before_gap(t_prev, theta_prev, anchor_t, anchor_a, block_t, block_a)
                 rate1, lag1 = rate_after_gap(i, t, theta, const.bridge_gap, next_t, next_theta)
-                xn = bridge_transition(x, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
+                if tcoef:  # at the step's temperature, then the chain rule (cvgnav.ekf_temperature)
+                    effective_state(x, step_dT, ix, x_eff, False)
+                    xn = bridge_transition(
+                        x_eff, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
+                    )
+                    transition_at_temperature(x, step_dT, ix, F, xn)
+                else:
+                    xn = bridge_transition(
+                        x, dt, theta_prev, theta[i], rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
+                    )
                 anchor_t, anchor_a, block_t, block_a = np.nan, np.nan, t[i], theta[i]
             else:
-                transition_into(x, dt, theta_prev, theta[i], const, ix, F, G, x_next)
+                if tcoef:
+                    effective_state(x, step_dT, ix, x_eff, False)
+                    transition_into(x_eff, dt, theta_prev, theta[i], const, ix, F, G, x_next)
+                    transition_at_temperature(x, step_dT, ix, F, x_next)
+                else:
+                    transition_into(x, dt, theta_prev, theta[i], const, ix, F, G, x_next)
                 xn = x_next
                 transition_noise(dt, G, const, ix, psd, Q)
                 anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
@@ -488,7 +355,7 @@ def run_kernel(
         if efforts:
             effort_updates(
                 x, P, theta[i], amp_effort[i], quad_effort[i], const, ix, runs,
-                x_innov[i], x_innov_var[i], x_gated[i], H, tmp, Pn, K, HP,
+                x_innov[i], x_innov_var[i], x_gated[i], H, tmp, Pn, K, HP, row_dT,
             )  # fmt: skip
         R = R_default if math.isnan(table_var[i]) else readout + table_var[i]
         if not math.isnan(table[i]):
@@ -533,7 +400,11 @@ def run_kernel(
             block_rate = (theta[i] / const.bryan_factor - block_angle) / (t[i] - block_time)
             block_time = t[i]
             block_angle = theta[i] / const.bryan_factor
-        lock_rate = margin * math.sqrt(x[ic] * x[ic] + x[i_s] * x[i_s]) / (2.0 * const.bryan_factor)
+        cl, sl = x[ic], x[i_s]
+        if tcoef:
+            cl += x[ix.damping_mismatch_temperature_cos] * row_dT
+            sl += x[ix.damping_mismatch_temperature_sin] * row_dT
+        lock_rate = margin * math.sqrt(cl * cl + sl * sl) / (2.0 * const.bryan_factor)
         lock[i] = (not math.isnan(block_rate)) and abs(block_rate) < lock_rate
         for a in range(n):
             xs[i, a] = x[a]
@@ -553,7 +424,12 @@ def run_kernel(
             else:
                 out_var[i] = output_row_variance(P, a_out, b_out, H, False, const)
         # the bias rate (cvgnav.navigation_kernel), with the readout noise the row's v_r update shares with theta
-        rate, rate_var, rate_theta = bias_rate_moments(x, P, theta[i], theta_var, const, ix, g_rate)
+        if tcoef:
+            rate, rate_var, rate_theta = bias_rate_moments_at(
+                x, P, theta[i], theta_var, const, ix, g_rate, row_dT, x_eff
+            )
+        else:
+            rate, rate_var, rate_theta = bias_rate_moments(x, P, theta[i], theta_var, const, ix, g_rate)
         if updated[i] or still_updated:  # K is that update's gain (the efforts' came before it)
             rate_var = max(rate_var + bias_rate_readout_cross(g_rate, rate_theta, K, const), 0.0)
         out.bias_rate[i] = rate
@@ -564,6 +440,7 @@ def run_kernel(
                     Ps_post[i, a, b] = P[a, b]
         t_prev = t[i]
         theta_prev = theta[i]
+    still_flag = 1.0 if was_still else 0.0  # outside the call: numba takes no control flow in many keywords
     return KernelCarry(
         time=t_prev,
         pattern_angle=theta_prev,
@@ -579,5 +456,6 @@ def run_kernel(
         amplitude_gate_run=runs[0],
         quadrature_gate_run=runs[1],
         stationary_gate_run=runs[2],
-        stationary_previous=1.0 if was_still else 0.0,
+        stationary_previous=still_flag,
+        temperature=held_T,
     )

@@ -48,11 +48,12 @@ class LockInMonitor:
     ):
         self.model = model
         self._cs = (model.index("damping_mismatch_cos"), model.index("damping_mismatch_sin"))
+        self._cs_t = (model.index("damping_mismatch_temperature_cos"), model.index("damping_mismatch_temperature_sin"))
         self.block_time = block_time
         self.block_angle = block_angle
         self.block_rate = block_rate
 
-    def flag(self, time: float, gyro_angle: float, x: np.ndarray) -> bool:
+    def flag(self, time: float, gyro_angle: float, x: np.ndarray, temperature: float = 0.0) -> bool:
         """Whether the sample at ``time`` lies in the lock-in zone of the estimate ``x``.
 
         Parameters
@@ -65,6 +66,8 @@ class LockInMonitor:
             pattern's own precession is what locks in).
         x : ndarray, shape (n,)
             Posterior state at this sample.
+        temperature : float
+            The sample's Delta T, K: the phasor is taken at it (:mod:`cvgnav.ekf_temperature`).
 
         Returns
         -------
@@ -77,6 +80,9 @@ class LockInMonitor:
         elif time - self.block_time >= model.lock_in_window:
             self.block_rate = (gyro_angle - self.block_angle) / (time - self.block_time)
             self.block_time, self.block_angle = time, gyro_angle
-        amplitude = math.hypot(x[self._cs[0]], x[self._cs[1]])
+        c, s = x[self._cs[0]], x[self._cs[1]]
+        if self._cs_t[0] >= 0:
+            c, s = c + x[self._cs_t[0]] * temperature, s + x[self._cs_t[1]] * temperature
+        amplitude = math.hypot(c, s)
         threshold = model.lock_in_margin * amplitude / (2.0 * model.bryan_factor)
         return not math.isnan(self.block_rate) and abs(self.block_rate) < threshold

@@ -78,6 +78,7 @@ KernelConstants = namedtuple(
         "amplitude_effort_variance",
         "quadrature_effort_variance",
         "held_angle_variance",
+        "temperature_reference",
     ),
 )
 KernelConstants.__doc__ = """The scalar model constants the compiled kernel reads, by name.
@@ -93,7 +94,8 @@ bridged (s; inf: never); bridge_uncertainty (1); table_variance sigma_T^2, the r
 variance where a row gives none of its own (rad^2); amplitude_effort_variance and
 quadrature_effort_variance, the logged efforts' white-noise variances ((1/s)^2, (rad/s)^2;
 NaN without the measurement); held_angle_variance, the held angle's variance at the first
-row of a stationary segment (rad^2).
+row of a stationary segment (rad^2); temperature_reference T_0 (degC; NaN: none,
+:mod:`cvgnav.ekf_temperature`).
 """
 
 
@@ -133,6 +135,8 @@ class EkfModel:
         The bridge's unknown part (:class:`EkfSettings`).
     amplitude_effort_noise, quadrature_effort_noise : float
         1 sigma of the logged efforts' white noise (1/s, rad/s); NaN when not measured.
+    temperature_reference : float
+        T_0 of the temperature coefficients, degC (NaN without them; :mod:`cvgnav.ekf_temperature`).
     """
 
     bryan_factor: float
@@ -150,6 +154,7 @@ class EkfModel:
     bridge_uncertainty: float = 0.02
     amplitude_effort_noise: float = math.nan
     quadrature_effort_noise: float = math.nan
+    temperature_reference: float = math.nan
 
     @classmethod
     def from_settings(
@@ -198,6 +203,14 @@ class EkfModel:
                 raise InputError(
                     f"the {name} effort's noise is unknown: give EkfSettings.effort_noise_per_s or the effort column"
                 )
+        reference = math.nan
+        if "damping_mismatch_temperature_cos" in names:
+            if settings.temperature_reference_c is None:
+                raise InputError(
+                    "the temperature coefficients need a reference temperature: give "
+                    "EkfSettings.temperature_reference_c or the log's temperature_c"
+                )
+            reference = float(settings.temperature_reference_c)
         return cls(
             bryan_factor=k,
             readout_noise=float(readout_noise),
@@ -214,6 +227,7 @@ class EkfModel:
             bridge_uncertainty=settings.bridge_uncertainty,
             amplitude_effort_noise=noise[0],
             quadrature_effort_noise=noise[1],
+            temperature_reference=reference,
         )
 
     @property
@@ -280,6 +294,7 @@ class EkfModel:
             held_angle_variance=self.prior_sigma[self.index("held_angle")] ** 2
             if self.index("held_angle") >= 0
             else 0.0,
+            temperature_reference=self.temperature_reference,
         )
         return StateIndex(**{name: self.index(name) for name in STATE_NAMES}), constants, psd
 
@@ -504,7 +519,9 @@ def optional_state_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dic
         amplitude effort ``mean_decay_per_s`` (2/tau) and its sigma and the
         efforts' noise (``amplitude_effort_noise_per_s``,
         ``quadrature_effort_noise_rad_s``); ``actuator_gain_error`` and its sigma
-        (:func:`actuator_gain_estimate`; d and Delta f are then divided by 1 + g).
+        (:func:`actuator_gain_estimate`; d and Delta f are then divided by 1 + g); with
+        the temperature coefficients ``temperature_reference_c`` (T_0, at which the
+        damping keys hold) and :func:`cvgnav.ekf_temperature.coefficient_summary`'s keys.
     """
     out = {}
 
@@ -532,6 +549,11 @@ def optional_state_summary(model: EkfModel, x: np.ndarray, P: np.ndarray) -> dic
         out["theta_omega_deg"] = axis / DEG
         out["theta_omega_sigma_deg"] = sig_axis / DEG
         out["quadrature_effort_noise_rad_s"] = model.quadrature_effort_noise
+    if model.index("damping_mismatch_temperature_cos") >= 0:
+        from cvgnav.ekf_temperature import coefficient_summary  # it builds on this module
+
+        out["temperature_reference_c"] = model.temperature_reference
+        out.update(coefficient_summary(model.state_names, x, P, gain))
     if model.index("mean_decay") >= 0:
         i = model.index("mean_decay")
         out["mean_decay_per_s"] = float(x[i]) / (1.0 + gain)

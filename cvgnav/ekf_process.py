@@ -66,6 +66,7 @@ import numpy as np
 from numba import njit
 
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
+from cvgnav.ekf_temperature import effective_state, transition_at_temperature
 
 __all__ = [
     "transition",
@@ -398,6 +399,7 @@ def linearize(
     theta1: float,
     model: EkfModel,
     edges: tuple[float, float, float, float] | None = None,
+    temperature: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Everything a prediction needs of one step, in one evaluation (module notes).
 
@@ -416,6 +418,10 @@ def linearize(
         dropout and how far from them they were measured (rad/s, s; NaN when
         not known): the step is then bridged
         (:func:`cvgnav.ekf_bridge.bridge_transition`).
+    temperature : float
+        The step's Delta T, K, with the temperature coefficients: the step is
+        evaluated at the phasor of that temperature and F extended by the
+        chain rule (:mod:`cvgnav.ekf_temperature`).
 
     Returns
     -------
@@ -434,15 +440,21 @@ def linearize(
     Q = np.empty((n, n))
     const, ix, psd = model.kernel_constants(), model.state_index(), model.process_psd()
     x = np.asarray(x, float)
+    xe = x
+    if ix.damping_mismatch_temperature_cos >= 0:  # at the step's temperature (cvgnav.ekf_temperature)
+        xe = np.empty_like(x)
+        effective_state(x, float(temperature), ix, xe, False)
     if edges is None:
-        f = _linearize(x, float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
+        f = _linearize(xe, float(dt), float(theta0), float(theta1), const, ix, psd, F, G, Q)
     else:
         from cvgnav.ekf_bridge import bridge_transition  # the bridge builds on this module
 
         rate0, lag0, rate1, lag1 = (float(v) for v in edges)
         f = bridge_transition(
-            x, float(dt), float(theta0), float(theta1), rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
+            xe, float(dt), float(theta0), float(theta1), rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
         )
+    if xe is not x:
+        transition_at_temperature(x, float(temperature), ix, F, f)
     return f, F, G, Q
 
 
@@ -454,15 +466,16 @@ def process(
     theta1: float,
     model: EkfModel,
     edges: tuple[float, float, float, float] | None = None,
+    temperature: float = 0.0,
 ) -> np.ndarray:
     """The process function f(x) of one step, shape (n,): :func:`linearize`'s ``f``.
 
     Parameters
     ----------
-    x, dt, theta0, theta1, model, edges
+    x, dt, theta0, theta1, model, edges, temperature
         As in :func:`linearize`.
     """
-    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges)[0]
+    return linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges, temperature=temperature)[0]
 
 
 def process_jacobian(
@@ -498,6 +511,7 @@ def predict(
     theta1: float,
     model: EkfModel,
     edges: tuple[float, float, float, float] | None = None,
+    temperature: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One EKF prediction, pure numpy: x = f(x), P = F P F^T + Q.
 
@@ -505,7 +519,7 @@ def predict(
     ----------
     x, P : ndarray, shapes (n,) and (n, n)
         Posterior state (SI) and covariance at the start of the step.
-    dt, theta0, theta1, model, edges
+    dt, theta0, theta1, model, edges, temperature
         As in :func:`linearize`.
 
     Returns
@@ -513,5 +527,5 @@ def predict(
     x, P : ndarray, shapes (n,) and (n, n)
         Prior at the end of the step.
     """
-    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges)
+    x1, F, _, Q = linearize(x, dt=dt, theta0=theta0, theta1=theta1, model=model, edges=edges, temperature=temperature)
     return x1, F @ P @ F.T + Q

@@ -16,13 +16,20 @@ import math
 import numpy as np
 
 from cvgnav.ekf_bridge import advance_rate_anchors, is_dropout, rate_after_gap, rate_before_gap
-from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, ExtraMeasurements
+from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS
+from cvgnav.ekf_extras import ExtraMeasurements
 from cvgnav.ekf_kernel import KernelInputs, predict
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import innovation, innovation_gate, measurement, output_moments, update
 from cvgnav.ekf_model import EkfModel
 from cvgnav.ekf_run import ANCHOR_FIELDS, FilterRun, FilterState, input_fields, row_variances
-from cvgnav.navigation_kernel import bias_rate_gradient, bias_rate_readout_cross, bias_rate_row_into
+from cvgnav.ekf_temperature import temperature_step
+from cvgnav.navigation_kernel import (
+    bias_rate_gradient,
+    bias_rate_moments_at,
+    bias_rate_readout_cross,
+    bias_rate_row_into,
+)
 
 __all__ = ["run_python", "extras_runs"]
 
@@ -42,13 +49,19 @@ def extras_runs(state: FilterState) -> list[float]:
     return [state.amplitude_gate_run, state.quadrature_gate_run, state.stationary_gate_run]
 
 
-def _bias_rate(model: EkfModel, x: np.ndarray, P: np.ndarray, theta: float, gain: np.ndarray | None):
+def _bias_rate(model: EkfModel, x: np.ndarray, P: np.ndarray, theta: float, gain: np.ndarray | None, offset: float):
     """The row's bias rate and its variance (:mod:`cvgnav.navigation_kernel`), the v_r update's share with theta."""
     const, ix = model.kernel_constants(), model.state_index()
     g = np.empty(model.dim)
-    rate, var = bias_rate_row_into(x, P, theta, const.theta_noise**2, const, ix, g)
+    if ix.damping_mismatch_temperature_cos >= 0:  # at the row's temperature (cvgnav.ekf_temperature)
+        rate, var, rate_theta = bias_rate_moments_at(
+            x, P, theta, const.theta_noise**2, const, ix, g, offset, np.empty(model.dim)
+        )
+    else:
+        rate, var = bias_rate_row_into(x, P, theta, const.theta_noise**2, const, ix, g)
+        if gain is not None:
+            _, rate_theta = bias_rate_gradient(x, theta, const, ix, g)
     if gain is not None:
-        _, rate_theta = bias_rate_gradient(x, theta, const, ix, g)
         var = max(var + bias_rate_readout_cross(g, rate_theta, np.ascontiguousarray(gain, float), const), 0.0)
     return rate, var
 
@@ -98,7 +111,9 @@ def run_python(
     if backend == "filterpy":
         from cvgnav.filterpy_ekf import GyroErrorEkf
 
-        kf = GyroErrorEkf(model, x, P, gate_run=state.gate_run, extra_runs=extras_runs(state))
+        kf = GyroErrorEkf(
+            model, x, P, gate_run=state.gate_run, extra_runs=extras_runs(state), temperature=state.temperature
+        )
     monitor = LockInMonitor(
         model,
         block_time=state.lock_in_block_time,
@@ -109,7 +124,11 @@ def run_python(
     t_prev, theta_prev, gate_run = state.time, state.pattern_angle, state.gate_run
     anchors = (state.rate_anchor_time, state.rate_anchor_angle, state.rate_block_time, state.rate_block_angle)
     last_step = state.last_step
+    held, T0 = state.temperature, model.temperature_reference
+    step_dT = row_dT = 0.0
     for i in range(N):
+        if model.index("damping_mismatch_temperature_cos") >= 0:
+            held, step_dT, row_dT = temperature_step(held, float(inputs.temperature[i]), T0)
         reset = extras.starts_segment(inputs.stationary[i])
         if math.isnan(t_prev):
             anchors = advance_rate_anchors(t[i], theta[i], *anchors)
@@ -117,6 +136,8 @@ def run_python(
                 x, P = extras.forget_held_angle(x, P)
                 if kf is not None:
                     kf.x, kf.P = x.copy(), P.copy()
+            if kf is not None:
+                kf.set_temperature(inputs.temperature[i])
         else:
             u = (t[i] - t_prev, theta_prev, theta[i])
             dropout, last_step = is_dropout(u[0], last_step, model.bridge_gap), u[0]
@@ -127,11 +148,13 @@ def run_python(
             else:
                 anchors = advance_rate_anchors(t[i], theta[i], *anchors)
             if kf is not None:
-                kf.predict(u)
+                kf.predict(u, temperature=inputs.temperature[i])
                 if reset:
                     kf.x, kf.P = extras.forget_held_angle(kf.x, kf.P)
             else:
-                x, P = predict(x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model, edges=u[3:] or None)
+                x, P = predict(
+                    x, P, dt=u[0], theta0=u[1], theta1=u[2], model=model, edges=u[3:] or None, temperature=step_dT
+                )
                 if reset:
                     x, P = extras.forget_held_angle(x, P)
         if kf is not None:
@@ -142,7 +165,7 @@ def run_python(
         else:
             for j, z in enumerate((inputs.amplitude_effort[i], inputs.quadrature_effort[i])):
                 if extras.uses(j, z):
-                    x, P, extra[i, j], extra_var[i, j], extra_gated[i, j] = extras.update(j, x, P, z, theta[i])
+                    x, P, extra[i, j], extra_var[i, j], extra_gated[i, j] = extras.update(j, x, P, z, theta[i], row_dT)
         z = gyro[i] - table[i]
         sample = {"pattern_angle": theta[i], "table_angle": table[i]}
         if kf is not None and np.isfinite(z):
@@ -167,8 +190,8 @@ def run_python(
             x, P = kf.x.copy(), kf.P.copy()
             gain = kf.K[:, 0].copy()
         used = updated[i] or np.isfinite(extra[i, 2])
-        rate[i], rate_var[i] = _bias_rate(model, x, P, theta[i], gain if used else None)
-        lock[i] = monitor.flag(t[i], theta[i] / model.bryan_factor, x)  # the pattern's precession (kernel notes)
+        rate[i], rate_var[i] = _bias_rate(model, x, P, theta[i], gain if used else None, row_dT)
+        lock[i] = monitor.flag(t[i], theta[i] / model.bryan_factor, x, row_dT)  # the pattern's precession
         xs[i] = x
         Ps[i] = P
         t_prev, theta_prev = t[i], theta[i]
@@ -188,6 +211,7 @@ def run_python(
         quadrature_gate_run=float(runs[1]),
         stationary_gate_run=float(runs[2]),
         stationary_previous=extras.previous,
+        temperature=float(kf.temperature if kf is not None else held),
     )
     still_updated = np.isfinite(extra[:, 2])
     _, output_variance = output_moments(

@@ -13,12 +13,8 @@ python paths compute the lock-in flag with their own implementation
 :func:`step` runs the compiled kernel on one sample, so a sample-by-sample run
 gives the whole-log numbers exactly.
 
-Corrected output
-    alpha_hat = alpha_g - e_hat. Its error is (e_hat - e) + v_r, with the
-    readout noise v_r of the sample (not the table's): var = P_ee +
-    sigma_r^2 (1 - 2 P_ee / R) at an updated sample, P_ee + sigma_r^2 at a
-    predicted-only one (:mod:`cvgnav.ekf_measure` notes,
-    :func:`corrected_angle_sigma`).
+Corrected output: alpha_g - e_hat, whose error holds the sample's readout noise
+(:mod:`cvgnav.ekf_measure` notes, :func:`corrected_angle_sigma`).
 """
 
 from __future__ import annotations
@@ -37,6 +33,7 @@ from cvgnav.ekf_kernel import (
     kernel_inputs,
     run_kernel,
 )
+from cvgnav.ekf_kernel_io import check_inputs
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import (
     MEASUREMENT_SIDE_STATES,
@@ -98,6 +95,9 @@ class FilterState:
     stationary_previous : float
         1.0 when the last row was stationary (0.0 or NaN: not): a stationary
         row after one that was not resets the held angle.
+    temperature : float
+        The last logged temperature, degC (NaN: none yet), held over rows
+        without one (:mod:`cvgnav.ekf_temperature`).
     """
 
     x: np.ndarray
@@ -117,6 +117,7 @@ class FilterState:
     quadrature_gate_run: float = 0.0
     stationary_gate_run: float = 0.0
     stationary_previous: float = math.nan
+    temperature: float = math.nan
 
     @property
     def started(self) -> bool:
@@ -193,9 +194,10 @@ class FilterRun:
     P, x_prior, P_prior, F, Q : ndarray or None
         Full posterior covariances (N, n, n), priors and transition matrices,
         when kept for smoothing or checking.
-    table_variance, amplitude_effort, quadrature_effort, stationary : ndarray, shape (N,), or None
+    table_variance, amplitude_effort, quadrature_effort, stationary, temperature : ndarray, shape (N,), or None
         The optional inputs (:class:`cvgnav.ekf_kernel.KernelInputs`: the row's
-        own reference variance, rad^2, the efforts, the stationary flag; NaN = absent).
+        own reference variance, rad^2, the efforts, the stationary flag, the
+        temperature, degC; NaN = absent).
     extra_innovation, extra_innovation_variance : ndarray, shape (N, 3), or None
         y and S of the amplitude effort, the quadrature effort and the
         stationary update (:data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`), NaN where not used.
@@ -229,6 +231,7 @@ class FilterRun:
     amplitude_effort: np.ndarray | None = None
     quadrature_effort: np.ndarray | None = None
     stationary: np.ndarray | None = None
+    temperature: np.ndarray | None = None
     extra_innovation: np.ndarray | None = None
     extra_innovation_variance: np.ndarray | None = None
     extra_gated: np.ndarray | None = None
@@ -320,37 +323,6 @@ def corrected_output(run: FilterRun, smoothed: SmoothedRun | None = None) -> tup
     return angle, np.sqrt(variance)
 
 
-def check_inputs(
-    time: np.ndarray, gyro_angle: np.ndarray, pattern_angle: np.ndarray, table_angle: np.ndarray
-) -> list[np.ndarray]:
-    """The filter's input arrays, checked and made contiguous float arrays.
-
-    Parameters
-    ----------
-    time : ndarray, shape (N,)
-        s, strictly increasing.
-    gyro_angle, pattern_angle : ndarray, shape (N,)
-        alpha_g and theta, rad, finite.
-    table_angle : ndarray, shape (N,)
-        alpha_T, rad, NaN without reference.
-
-    Returns
-    -------
-    list of ndarray
-        ``[time, gyro_angle, pattern_angle, table_angle]``.
-    """
-    arrays = [np.ascontiguousarray(a, dtype=float) for a in (time, gyro_angle, pattern_angle, table_angle)]
-    n = arrays[0].shape[0]
-    if any(a.ndim != 1 or a.shape[0] != n for a in arrays):
-        raise InputError("time, gyro angle, pattern angle and table angle must be 1-D arrays of one length")
-    for name, a in zip(("time", "gyro angle", "pattern angle"), arrays[:3], strict=True):
-        if not np.all(np.isfinite(a)):
-            raise InputError(f"{name} must be finite at every sample (row {int(np.argmax(~np.isfinite(a))) + 1})")
-    if n > 1 and not np.all(np.diff(arrays[0]) > 0):
-        raise InputError("time must be strictly increasing")
-    return arrays
-
-
 def row_variances(model: EkfModel, table_variance: np.ndarray | None, stationary_updated: np.ndarray | None) -> dict:
     """The per-row keywords of :func:`cvgnav.ekf_measure.output_moments` (none when nothing is per row).
 
@@ -391,6 +363,7 @@ def run_filter(
     amplitude_effort: np.ndarray | None = None,
     quadrature_effort: np.ndarray | None = None,
     stationary: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
 ) -> FilterRun:
     """Run the EKF over samples (a whole log or one chunk of a stream).
 
@@ -430,6 +403,9 @@ def run_filter(
         when the model has their states (:mod:`cvgnav.ekf_efforts`).
     stationary : ndarray, shape (N,), optional
         1 on rows where the case does not turn (used with the ``held_angle`` state).
+    temperature : ndarray, shape (N,), optional
+        The resonator's temperature, degC (NaN: not logged; used with the
+        temperature coefficients, :mod:`cvgnav.ekf_temperature`).
 
     Returns
     -------
@@ -445,6 +421,7 @@ def run_filter(
         amplitude_effort=amplitude_effort,
         quadrature_effort=quadrature_effort,
         stationary=stationary,
+        temperature=temperature,
     )
     check_optional_inputs(inputs)
     state = state or initial_state(model)
@@ -479,6 +456,7 @@ def input_fields(inputs: KernelInputs) -> dict:
         "amplitude_effort": inputs.amplitude_effort,
         "quadrature_effort": inputs.quadrature_effort,
         "stationary": inputs.stationary,
+        "temperature": inputs.temperature,
     }
 
 
@@ -542,6 +520,7 @@ def step(
     amplitude_effort: float = float("nan"),
     quadrature_effort: float = float("nan"),
     stationary: float = float("nan"),
+    temperature: float = float("nan"),
 ) -> tuple[FilterState, StepOutput]:
     """One online sample: predict to ``time``, update if ``table_angle`` is finite.
 
@@ -562,8 +541,8 @@ def step(
         alpha_T, rad; NaN for no reference.
     lookahead : (ndarray, ndarray), optional
         The next samples' times and pattern angles, when known (:func:`run_filter`).
-    table_sigma, amplitude_effort, quadrature_effort, stationary : float
-        The sample's optional inputs (:func:`run_filter`; rad, 1/s, rad/s, 1 or 0), NaN when absent.
+    table_sigma, amplitude_effort, quadrature_effort, stationary, temperature : float
+        The sample's optional inputs (:func:`run_filter`; rad, 1/s, rad/s, 1 or 0, degC), NaN when absent.
 
     Returns
     -------
@@ -583,6 +562,7 @@ def step(
         amplitude_effort=np.array([amplitude_effort]),
         quadrature_effort=np.array([quadrature_effort]),
         stationary=np.array([stationary]),
+        temperature=np.array([temperature]),
     )
     out = StepOutput(
         corrected_angle=float(run.corrected_angle[0]),

@@ -52,6 +52,9 @@ SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
     "frequency_mismatch_prior_sigma_hz": (0.0, 1e4, True),
     "frequency_mismatch_walk_hz_per_rt_h": (0.0, 1e2, False),
     "held_angle_prior_sigma_deg": (0.0, 1e6, True),
+    "temperature_coefficient_prior_sigma_per_s_per_c": (0.0, 1e2, True),
+    "mean_decay_temperature_prior_sigma_per_s_per_c": (0.0, 1e2, True),
+    "temperature_reference_c": (-273.15, 1000.0, False),
 }
 """Accepted range of every numeric knob of :class:`EkfSettings`, user units: (low, high, low excluded)."""
 
@@ -174,7 +177,18 @@ class EkfSettings:
     temperature_coefficients : bool or None
         Add the temperature coefficients of the damping-mismatch phasor (c, s)
         and of the mean decay, with the log's ``temperature_c`` as an input.
-        None (default): when the log carries ``temperature_c``.
+        None (default): when the log carries ``temperature_c``
+        (:mod:`cvgnav.ekf_temperature`: states ``damping_mismatch_temperature_cos/sin``
+        and, with the amplitude effort, ``mean_decay_temperature``).
+    temperature_coefficient_prior_sigma_per_s_per_c : float
+        Prior 1 sigma of each of (c_T, s_T), 1/s per degC (or K): 1e-3 is 7 % of
+        the seed gyro's Delta(1/tau) per degree.
+    mean_decay_temperature_prior_sigma_per_s_per_c : float
+        Prior 1 sigma of d_T, the mean decay's coefficient, 1/s per degC.
+    temperature_reference_c : float or None
+        T_0, the temperature at which (c, s) and d hold, degC (only differences
+        are used). None: the log's first logged temperature
+        (:func:`cvgnav.ekf_inputs.resolve_measurements`); a calibration sets its own.
     adaptive_walks : bool
         Estimate the random-walk intensities from the innovations (maximum
         likelihood), so that the reported sigma stays honest when the
@@ -219,6 +233,9 @@ class EkfSettings:
     held_angle_prior_sigma_deg: float = 360.0
     walks_from_efforts: bool = True
     temperature_coefficients: bool | None = None
+    temperature_coefficient_prior_sigma_per_s_per_c: float = 1e-3
+    mean_decay_temperature_prior_sigma_per_s_per_c: float = 0.1
+    temperature_reference_c: float | None = None
     adaptive_walks: bool = True
 
     def __post_init__(self):

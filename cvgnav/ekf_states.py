@@ -44,6 +44,13 @@ name                       unit   meaning
                                   are logged as (1 + g) times what they cancel)
 ``frequency_mismatch_cos`` rad/s  c_w = Delta omega cos 2 theta_omega (with
 ``frequency_mismatch_sin`` rad/s  the quadrature effort); s_w likewise
+``damping_mismatch_        1/s/K  optional (c_T, s_T): the temperature
+temperature_cos/sin``             coefficients of (c, s) (with the log's
+                                  ``temperature_c``): the phasor of the
+                                  drift and the effort is (c + c_T dT,
+                                  s + s_T dT), dT = T - T_0
+``mean_decay_temperature`` 1/s/K  optional d_T: d + d_T dT is the mean
+                                  decay (with the amplitude effort too)
 ``held_angle``             rad    the case angle of the current stationary
                                   segment, in indicated units (with the
                                   ``stationary`` column): reset at each
@@ -202,6 +209,8 @@ _PICKOFF_PRIOR = "pickoff_error_prior_sigma"
 _DW_PRIOR = "frequency_mismatch_prior_sigma_hz"
 _DW_WALK = "frequency_mismatch_walk_hz_per_rt_h"
 _HZ = 2.0 * math.pi  # rad/s in one Hz
+_TC_PRIOR = "temperature_coefficient_prior_sigma_per_s_per_c"
+_TC = "temperature_coefficients"
 
 STATES: tuple[StateSpec, ...] = (
     StateSpec("angle_error", "rad", "_deg", DEG, "angle_prior_sigma_deg", DEG,
@@ -233,6 +242,12 @@ STATES: tuple[StateSpec, ...] = (
               "quadrature_effort", True, automatic=True),
     StateSpec("frequency_mismatch_sin", "rad/s", "_hz", _HZ, _DW_PRIOR, _HZ, _DW_WALK, _HZ * PER_S_PER_RT_H,
               "quadrature_effort", True, automatic=True),
+    StateSpec("damping_mismatch_temperature_cos", "1/s/K", "_per_s_per_c", 1.0, _TC_PRIOR, 1.0, None, 1.0, _TC, True,
+              automatic=True),
+    StateSpec("damping_mismatch_temperature_sin", "1/s/K", "_per_s_per_c", 1.0, _TC_PRIOR, 1.0, None, 1.0, _TC, True,
+              automatic=True),
+    StateSpec("mean_decay_temperature", "1/s/K", "_per_s_per_c", 1.0, "mean_decay_temperature_prior_sigma_per_s_per_c",
+              1.0, None, 1.0, _TC, True, automatic=True, requires="amplitude_effort"),
     StateSpec("held_angle", "rad", "_deg", DEG, "held_angle_prior_sigma_deg", DEG, None, 1.0,
               "stationary_updates", False, automatic=True),
 )  # fmt: skip
@@ -276,6 +291,7 @@ MEASUREMENT_OPTIONS = {
     "amplitude_effort": "amplitude_effort",
     "quadrature_effort": "quadrature_effort",
     "stationary_updates": "stationary",
+    "temperature_coefficients": "temperature",
 }
 """The knobs that the log's columns switch on when left at None: knob -> filter input (:mod:`cvgnav.ekf_efforts`)."""
 

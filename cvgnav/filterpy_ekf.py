@@ -19,7 +19,11 @@ plugged into filterpy's own hooks, in filterpy's vocabulary:
   set by hand for the first sample), and filterpy's Joseph-form covariance update is used;
   a measurement that fails the innovation gate (y^2/S above the model's
   ``gate_threshold``) is not used: filterpy keeps the prior, as for
-  ``z=None``, and :attr:`GyroErrorEkf.gated` is set.
+  ``z=None``, and :attr:`GyroErrorEkf.gated` is set;
+- with the temperature coefficients (:mod:`cvgnav.ekf_temperature`), give each
+  sample's temperature (degC, NaN: not logged) as ``predict(u, temperature=T)``
+  (``set_temperature(T)`` at the first sample): the step uses the mean of the
+  two samples' temperatures, the efforts the sample's.
 
 Call ``predict()`` then ``update()``; never ``predict_update``, which
 evaluates the Jacobian before predicting and mislabels ``x_prior``. It is the
@@ -29,6 +33,7 @@ compiled kernel reproduces it to 1e-12 (``tests/test_ekf.py``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -44,6 +49,7 @@ from cvgnav.ekf_measure import (
     output_moments,
 )
 from cvgnav.ekf_model import EkfModel
+from cvgnav.ekf_temperature import temperature_step
 from cvgnav.errors import InputError
 
 __all__ = ["GyroErrorEkf"]
@@ -66,6 +72,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         Measured pattern angle of the first sample, rad; default the model's theta_origin.
     extra_runs : sequence of 3 floats, optional
         Gated runs of the extra measurements before the first (:meth:`update_extra`).
+    temperature : float
+        The temperature held before the first sample, degC (NaN: none).
 
     Attributes
     ----------
@@ -85,6 +93,9 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         and table angle (set by :meth:`update`; NaN before one), rad.
     extra_runs : list of float
         Consecutive gated samples of each of :data:`cvgnav.ekf_efforts.EXTRA_MEASUREMENTS`.
+    temperature, temperature_offset : float
+        The current sample's temperature (degC, the last logged) and its Delta T
+        from the model's ``temperature_reference`` (K; 0 without the coefficients).
 
     Examples
     --------
@@ -126,6 +137,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         gate_run: float = 0.0,
         pattern_angle: float | None = None,
         extra_runs: Sequence[float] | None = None,
+        temperature: float = math.nan,
     ):
         n = model.dim
         super().__init__(dim_x=n, dim_z=1)
@@ -142,6 +154,8 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         self.table_angle = float("nan")
         self.extra_runs = [0.0, 0.0, 0.0] if extra_runs is None else [float(r) for r in extra_runs]
         self._extras = None
+        self.temperature, self.temperature_offset, self._step_offset = float(temperature), 0.0, 0.0
+        self._has_t = model.index("damping_mismatch_temperature_cos") >= 0
 
     # --- the model in filterpy's terms -------------------------------------------------------
     def fx(self, x: np.ndarray, u: Sequence[float]) -> np.ndarray:
@@ -165,7 +179,9 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         ndarray, shape (n,)
         """
         dt, theta0, theta1 = u[:3]
-        return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=tuple(u[3:7]) or None)
+        edges = tuple(u[3:7]) or None
+        offset = self._step_offset
+        return process(x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges, temperature=offset)
 
     def HJacobian(self, x: np.ndarray, pattern_angle: float, table_angle: float) -> np.ndarray:
         """The measurement Jacobian H = dh/dx, filterpy's ``HJacobian``, shape (1, n) (:mod:`cvgnav.ekf_measure`).
@@ -200,17 +216,38 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         """
         self.x = self.fx(self.x, u)
 
-    def predict(self, u: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+    def set_temperature(self, temperature: float) -> None:
+        """The current sample's temperature, degC (NaN: the last one holds), without a step (the first sample).
+
+        Parameters
+        ----------
+        temperature : float
+            degC.
+        """
+        self._step_temperature(temperature)
+
+    def _step_temperature(self, temperature):
+        if self._has_t:
+            self.temperature, self._step_offset, self.temperature_offset = temperature_step(
+                self.temperature, float(temperature), self.model.temperature_reference
+            )
+
+    def predict(self, u: Sequence[float] = (0.0, 0.0, 0.0), temperature: float = math.nan) -> None:
         """Set ``F`` and ``Q`` at the current estimate, then filterpy's ``predict()``.
 
         Parameters
         ----------
         u : sequence of 3 or 7 floats
             As in :meth:`fx`. Call it between consecutive samples.
+        temperature : float
+            The new sample's temperature, degC (NaN: not logged, the last one holds).
         """
         dt, theta0, theta1 = u[:3]
         edges = tuple(u[3:7]) or None
-        _, self.F, _, self.Q = linearize(self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges)
+        self._step_temperature(temperature)
+        _, self.F, _, self.Q = linearize(
+            self.x, dt=dt, theta0=theta0, theta1=theta1, model=self.model, edges=edges, temperature=self._step_offset
+        )
         super().predict(u)
         self.updated = self.gated = False
         self.pattern_angle, self.table_angle = float(theta1), float("nan")
@@ -301,12 +338,13 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         gated : bool
             Whether the innovation gate rejected it (filterpy then keeps the prior).
         """
-        from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, ExtraMeasurements
+        from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS
+        from cvgnav.ekf_extras import ExtraMeasurements
 
         which = EXTRA_MEASUREMENTS.index(kind)
         if self._extras is None:
             self._extras = ExtraMeasurements(self.model, self._fresh_state())
-        h, H, R = self._extras.measure(which, self.x, self.pattern_angle)
+        h, H, R = self._extras.measure(which, self.x, self.pattern_angle, self.temperature_offset)
         y, S = float(z - h), float(H @ self.P @ H + R)
         gated, self.extra_runs[which] = innovation_gate(
             y, S, self.model.gate_threshold, self.extra_runs[which], self.model.gate_max_consecutive

@@ -49,6 +49,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 
 from cvgnav.ekf_run import FilterRun
+from cvgnav.ekf_temperature import temperature_offsets
 from cvgnav.errors import InputError
 from cvgnav.navigation_kernel import RunArrays, error_rows, transition_products
 from cvgnav.units import DEG
@@ -280,10 +281,18 @@ def _arrays(run: FilterRun) -> RunArrays:
         innovation_variance=np.where(run.updated, run.innovation_variance, 1.0),
         effort_updated=effort,
         stationary_updated=still,
+        temperature_offset=_temperature_offsets(run),
         stationary_variance=np.ones(run.time.shape)
         if extra_variance is None
         else np.where(still, extra_variance[:, 2], 1.0),
     )
+
+
+def _temperature_offsets(run: FilterRun) -> np.ndarray:
+    """Each row's Delta T of the temperature coefficients, K (zeros without them; :mod:`cvgnav.ekf_temperature`)."""
+    if run.model.index("damping_mismatch_temperature_cos") < 0 or run.temperature is None:
+        return np.zeros(run.time.shape)
+    return temperature_offsets(run.temperature, run.model.temperature_reference)[1]
 
 
 def _rows(run: FilterRun, idx: np.ndarray):

@@ -62,12 +62,14 @@ from numba import njit
 from cvgnav.ekf_efforts import stationary_row
 from cvgnav.ekf_measure import measurement_row, output_row
 from cvgnav.ekf_model import KernelConstants, StateIndex
+from cvgnav.ekf_temperature import bias_rate_variance_at, effective_state, temperature_jacobian
 
 __all__ = [
     "bias_rate_gradient",
     "bias_rate_row",
     "bias_rate_row_into",
     "bias_rate_moments",
+    "bias_rate_moments_at",
     "bias_rate_readout_cross",
     "bias_rates",
     "RunArrays",
@@ -202,6 +204,42 @@ def bias_rate_moments(
 
 
 @njit(cache=True)
+def bias_rate_moments_at(
+    x: np.ndarray,
+    P: np.ndarray,
+    theta: float,
+    theta_variance: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    g: np.ndarray,
+    offset: float,
+    xe: np.ndarray,
+) -> tuple[float, float, float]:
+    """:func:`bias_rate_moments` at the row's temperature (the model's temperature coefficients; compiled).
+
+    The rate at the phasor (c + c_T dT, s + s_T dT) and g extended by
+    dr/dc_T = dT dr/dc (:mod:`cvgnav.ekf_temperature`).
+
+    Parameters
+    ----------
+    x, P, theta, theta_variance, const, ix, g
+        As in :func:`bias_rate_moments`.
+    offset : float
+        The row's Delta T, K.
+    xe : ndarray, shape (n,)
+        Scratch (the effective state).
+
+    Returns
+    -------
+    rate, variance, rate_theta : float
+    """
+    effective_state(x, offset, ix, xe, False)
+    rate, rate_theta = bias_rate_gradient(xe, theta, const, ix, g)
+    temperature_jacobian(g, offset, ix, False)
+    return rate, bias_rate_variance_at(P, g, rate_theta, theta_variance), rate_theta
+
+
+@njit(cache=True)
 def bias_rate_row(
     x: np.ndarray, P: np.ndarray, theta: float, theta_variance: float, const: KernelConstants, ix: StateIndex
 ) -> tuple[float, float]:
@@ -310,6 +348,7 @@ RunArrays = namedtuple(
         "effort_updated",
         "stationary_updated",
         "stationary_variance",
+        "temperature_offset",
     ),
 )
 RunArrays.__doc__ = """A kept filter run's arrays, as :func:`update_row` reads them (SI; N samples, n states).
@@ -319,7 +358,8 @@ Jacobians (N, n) or (N, n, n); gyro, theta, table (N,): indicated, measured patt
 angles (table 0 where absent); table_updated (N,) bool; reference_variance (N,): R of the
 row's table measurement; innovation_variance (N,): its S (1 where not updated);
 effort_updated (N,) bool: an effort measurement was used on the row; stationary_updated (N,)
-bool; stationary_variance (N,): the stationary update's S (1 where not used).
+bool; stationary_variance (N,): the stationary update's S (1 where not used); temperature_offset
+(N,): the row's Delta T of the temperature coefficients (K; 0 without them).
 """
 
 
@@ -519,6 +559,7 @@ def error_rows(
     """
     n = run.x.shape[1]
     a_out = np.empty(n)
+    xe = np.empty(n)
     g = np.empty(n)
     H = np.empty(n)
     cv = np.empty(n)
@@ -527,7 +568,12 @@ def error_rows(
     for l in range(indices.shape[0]):
         i = indices[l]
         angle[l], b = output_row(run.x[i], run.gyro[i], run.theta[i], const, ix, a_out)
-        rate[l], rate_theta = bias_rate_gradient(run.x[i], run.theta[i], const, ix, g)
+        if ix.damping_mismatch_temperature_cos >= 0:  # at the row's temperature (cvgnav.ekf_temperature)
+            effective_state(run.x[i], run.temperature_offset[i], ix, xe, False)
+            rate[l], rate_theta = bias_rate_gradient(xe, run.theta[i], const, ix, g)
+            temperature_jacobian(g, run.temperature_offset[i], ix, False)
+        else:
+            rate[l], rate_theta = bias_rate_gradient(run.x[i], run.theta[i], const, ix, g)
         for a in range(n):
             W[l, 0, a] = -a_out[a]
             W[l, 1, a] = -g[a]

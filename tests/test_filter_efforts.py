@@ -223,6 +223,7 @@ def test_a_temperature_drift_is_tracked_by_the_efforts():
     r = simulate(p, SINE, duration=120.0, rng=np.random.default_rng(1), efforts=True,
                  reference=ReferenceSegments(((0.0, 30.0),)), temperature=parse_temperature("ramp:20,40"))  # fmt: skip
     log = TurntableLog.from_simulation(r)
+    log = TurntableLog(frame=log.frame.drop(columns="temperature_c"))  # the temperature is not logged
     out = ekf.correct_log(log)
     assert _rms_ratio(out.corrected_angle, r, after=30.0) <= 1.15
     assert (

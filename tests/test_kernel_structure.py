@@ -241,4 +241,6 @@ def test_the_kernel_gives_the_dense_kernels_numbers(dense, name):
     worst = {k: _max_rel(new[k], old[k]) for k in ekf_kernel.KernelOutputs._fields}
     assert max(worst.values()) <= 1e-12, worst
     assert _max_rel(x_new, x_old) <= 1e-12 and _max_rel(P_new, P_old) <= 1e-12
-    np.testing.assert_array_equal(np.array(carry_new), np.array(carry_old))  # NaN where both are NaN
+    old_carry = np.array(carry_old)  # the dense kernel's fields come first; the temperature it lacks stays NaN
+    np.testing.assert_array_equal(np.array(carry_new)[:, : old_carry.shape[1]], old_carry)  # NaN where both are NaN
+    assert np.all(np.isnan(np.array([c.temperature for c in carry_new])))
