@@ -14,12 +14,13 @@ Why it is fast
     CPU on the shared test machine; 3.4-3.9 us here, ``benchmarks/online_step.py``).
     Here one small compiled function (:func:`_online_step`, generated from the
     fields of the kernel's named tuples, so its packing is never written by
-    hand) takes the sample's scalars and the preallocated buffers, builds the
+    hand) takes the sample's scalars and three preallocated buffers, builds the
     kernel's named tuples from views inside numba, calls the kernel natively
-    and writes the carried scalars back. Python calls it through the
-    compiled entry point of its one signature (numba's dispatcher would type
-    every argument at every call, several microseconds), so a sample costs the
-    call, one kernel row and the corrected angle. One row of ``run_kernel``
+    and writes the carried scalars back. Python calls it through numba's
+    public dispatcher, which types every argument at every call (about 0.1 us
+    an array, 0.25 us a call over the compiled entry point it used to call
+    directly, numba's internal API): hence three buffers, the state index
+    compiled in. A sample costs the call, one kernel row and the corrected angle. One row of ``run_kernel``
     alone costs 1.6-1.75 us (about 1.15 us a call plus 0.5 us a row, its
     scratch allocations not among the first): the 2 us goal needs the
     kernel's loop body as a one-row function on a few packed arrays
@@ -44,12 +45,22 @@ from cvgnav.errors import InputError
 
 __all__ = ["OnlineFilter"]
 
-SAMPLE_FIELDS = ("t", "theta", "gyro", "table", "table_variance", "amplitude_effort", "quadrature_effort", "stationary")
+SAMPLE_FIELDS = (
+    "t",
+    "theta",
+    "gyro",
+    "table",
+    "table_variance",
+    "amplitude_effort",
+    "quadrature_effort",
+    "stationary",
+    "temperature",
+)
 """The per-row inputs :meth:`OnlineFilter.step` knows, in the kernel's names (``ekf_kernel.KernelInputs``)."""
 
 _ROW_FIELDS = KernelInputs._fields
-if set(_ROW_FIELDS) != set(SAMPLE_FIELDS):  # pragma: no cover - a new kernel input: teach step() about it
-    raise ImportError(f"cvgnav.online does not know the kernel inputs {set(_ROW_FIELDS) ^ set(SAMPLE_FIELDS)}")
+if not set(_ROW_FIELDS) <= set(SAMPLE_FIELDS):  # pragma: no cover - a new kernel input: teach step() about it
+    raise ImportError(f"cvgnav.online does not know the kernel inputs {set(_ROW_FIELDS) - set(SAMPLE_FIELDS)}")
 
 
 _TIME = KernelCarry._fields.index("time")
@@ -61,12 +72,14 @@ class _Layout:
     ``work`` (float64, 1-D): the row's inputs, the scalar outputs, the carried
     scalars and the kernel constants; ``rows`` (float64, (m, n)): the (1, n)
     outputs, x, the process PSD and the output Jacobian's scratch, one row
-    each; ``cube`` (float64, (1, n, n)): P; ``flags`` (bool): the boolean
-    outputs; ``index`` (int64): the state index. The kernel's empty full-run
-    fields are zero-length slices of ``rows`` and ``cube``; any other shape
-    is a reshaped slice of ``work`` or ``flags``. Generated from the kernel's
+    each, then P (n rows); ``flags`` (bool): the boolean outputs. The state
+    index is written into the generated code as constants (it is part of
+    :attr:`key`). The kernel's empty full-run fields are zero-length slices
+    of ``rows`` (reshaped for the (0, n, n) ones); any other shape is a
+    reshaped slice of ``work`` or ``flags``. Generated from the kernel's
     named tuples for a model of dim n: slices are cheap in numba, reshapes
-    and arguments are not.
+    and arguments are not (each argument costs the dispatcher's typing at
+    every call: three arrays, not five).
     """
 
     def __init__(self, model: EkfModel):
@@ -79,7 +92,7 @@ class _Layout:
             value = getattr(template, name)
             shape, size = value.shape, int(value.size)
             if value.dtype.kind != "b" and shape in ((0, n), (0, n, n)):
-                expr = "rows[0:0]" if len(shape) == 2 else "cube[0:0]"
+                expr = "rows[0:0]" if len(shape) == 2 else f"rows[0:0].reshape((0, {n}, {n}))"
                 self.outputs[name] = (None, 0, shape, expr)
             elif value.dtype.kind != "b" and shape == (1, n):
                 self.outputs[name] = ("rows", row_at, shape, f"rows[{row_at}:{row_at + 1}]")
@@ -104,10 +117,11 @@ class _Layout:
         self.row_outputs = row_at
         self.x, self.psd, self.a = row_at, row_at + 1, row_at + 2
         self.fresh_rows = row_at + 3
-        self.row_count = self.fresh_rows + row_at
+        self.P = self.fresh_rows + row_at
+        self.row_count = self.P + n
         self.flag_outputs = flag_at
         self.flag_size = max(2 * flag_at, 1)
-        self.index_kinds = [_kind(v) for v in model.state_index()]
+        self.index = tuple(int(v) for v in model.state_index())
 
     def fill_fresh(self, work: np.ndarray, rows: np.ndarray, flags: np.ndarray) -> None:
         """Write the template outputs into the buffers' fresh copies (and the outputs themselves)."""
@@ -127,7 +141,7 @@ class _Layout:
     @property
     def key(self) -> tuple:
         """What the generated code depends on."""
-        return (self.dim, tuple(self.const_kinds), tuple(self.index_kinds))
+        return (self.dim, tuple(self.const_kinds), self.index)
 
 
 def _kind(value) -> str:
@@ -143,7 +157,7 @@ def _generate_step(layout: _Layout):
     L = layout
     time_at = L.carried + _TIME
     lines = [
-        "def _online_step(" + ", ".join(SAMPLE_FIELDS) + ", work, rows, cube, flags, index):",
+        "def _online_step(" + ", ".join(SAMPLE_FIELDS) + ", work, rows, flags):",
         "    if not (math.isfinite(t) and math.isfinite(theta) and math.isfinite(gyro)):",
         "        return math.nan",
         f"    if not math.isnan(work[{time_at}]) and not t > work[{time_at}]:",
@@ -158,7 +172,7 @@ def _generate_step(layout: _Layout):
     row = ", ".join(f"work[{k}:{k + 1}]" for k in range(len(_ROW_FIELDS)))
     lines.append(f"    row = KernelInputs({row})")
     const = ", ".join(_cast(kind, f"work[{L.const + k}]") for k, kind in enumerate(L.const_kinds))
-    index = ", ".join(_cast(kind, f"index[{k}]") for k, kind in enumerate(L.index_kinds))
+    index = ", ".join(str(k) for k in L.index)
     outputs = ", ".join(expr for *_, expr in L.outputs.values())
     carry = ", ".join(f"work[{L.carried + k}]" for k in range(len(KernelCarry._fields)))
     lines += [
@@ -168,7 +182,8 @@ def _generate_step(layout: _Layout):
         f"    rows[0:{L.row_outputs}] = rows[{L.fresh_rows}:{L.fresh_rows + L.row_outputs}]",
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
-        f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, cube[0], carry, False, out, work[0:0], work[0:0])",
+        f"    P = rows[{L.P}:{L.P + L.dim}]",
+        f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, P, carry, False, out, work[0:0], work[0:0])",
     ]
     lines += [f"    work[{L.carried + k}] = new.{name}" for k, name in enumerate(KernelCarry._fields)]
     lines += [f"    angle, b = output_row(x, gyro, theta, const, ix, rows[{L.a}])", "    return angle"]
@@ -247,16 +262,15 @@ class OnlineFilter:
         rows = np.zeros((layout.row_count, n))
         rows[layout.x] = state.x
         rows[layout.psd] = model.process_psd()
-        cube = np.array(state.P, dtype=float).reshape(1, n, n)
-        self._work, self._rows, self._cube = work, rows, cube
+        rows[layout.P : layout.P + n] = state.P
+        self._work, self._rows = work, rows
         self._flags = np.zeros(layout.flag_size, np.bool_)
         layout.fill_fresh(work, rows, self._flags)
-        index = np.array([int(v) for v in model.state_index()], np.int64)
-        self._buffers = (work, rows, cube, self._flags, index)
+        self._buffers = (work, rows, self._flags)
         step = _COMPILED[layout.key]
         if not step.signatures:  # compile on copies: the warm-up sample must leave this filter untouched
             step(*(0.0,) * len(SAMPLE_FIELDS), *(np.copy(b) for b in self._buffers))
-        self._entry = step.overloads[step.signatures[0]].entry_point  # the hot path skips the dispatcher's typing
+        self._entry = step  # numba's dispatcher: its one signature, typed at every call (public API)
 
     # --- the hot path ------------------------------------------------------------------------
     def step(
@@ -270,6 +284,7 @@ class OnlineFilter:
         amplitude_effort: float = math.nan,
         quadrature_effort: float = math.nan,
         stationary: float = math.nan,
+        temperature: float = math.nan,
     ) -> float:
         """Filter one sample: predict to ``time``, update where a reference is given; the corrected angle.
 
@@ -287,6 +302,8 @@ class OnlineFilter:
             The loops' logged efforts, 1/s and rad/s; NaN: not logged.
         stationary : float
             1 where the case is known not to turn; NaN or 0: not known.
+        temperature : float
+            The resonator's temperature, degC; NaN: not logged (the last one holds).
 
         Returns
         -------
@@ -302,6 +319,7 @@ class OnlineFilter:
             amplitude_effort,
             quadrature_effort,
             stationary,
+            temperature,
             *self._buffers,
         )
         if angle != angle:  # NaN: a refused sample (state untouched) or a numerical failure
@@ -333,7 +351,8 @@ class OnlineFilter:
     @property
     def P(self) -> np.ndarray:
         """Its covariance, shape (n, n) (a copy)."""
-        return self._cube[0].copy()
+        L = self._layout
+        return self._rows[L.P : L.P + L.dim].copy()
 
     @property
     def corrected_angle_sigma(self) -> float:
