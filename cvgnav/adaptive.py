@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -67,6 +67,7 @@ __all__ = [
     "FLAT",
     "run_log_likelihood",
     "WalkAdaptation",
+    "withdraw",
     "active_groups",
     "adapt_walks",
 ]
@@ -145,6 +146,9 @@ class WalkAdaptation:
         The measurement updates ln L is summed over.
     runs : int
         Filter passes the search took.
+    withdrawn : bool
+        The raised walks were not used (the model selection's rule: walks and
+        added states both needed, docs/model_selection.md).
     """
 
     settings: EkfSettings
@@ -155,6 +159,7 @@ class WalkAdaptation:
     log_likelihood_entering: float
     updates: int
     runs: int
+    withdrawn: bool = False
 
     @property
     def raised(self) -> bool:
@@ -169,8 +174,8 @@ class WalkAdaptation:
         dict
             ``criterion``, ``threshold``, ``walk_scales`` (kept), ``walk_scale_estimates``,
             ``likelihood_ratios`` (2 Delta ln L per group), ``log_likelihood``,
-            ``log_likelihood_default`` (the knobs as they entered), ``updates``, ``runs``
-            and the walks used (the knobs, user units).
+            ``log_likelihood_default`` (the knobs as they entered), ``updates``, ``runs``,
+            ``withdrawn`` and the walks used (the knobs, user units).
         """
 
         def finite(value: float) -> float | None:
@@ -188,8 +193,32 @@ class WalkAdaptation:
             "log_likelihood_default": finite(self.log_likelihood_entering),
             "updates": self.updates,
             "runs": self.runs,
+            "withdrawn": self.withdrawn,
             "walks": {knob: float(getattr(self.settings, knob)) for knob in sorted(knobs)},
         }
+
+
+def withdraw(adaptation: WalkAdaptation, entering: EkfSettings) -> WalkAdaptation:
+    """The adaptation with its raised walks not used: the entering knobs, every scale 1, ``withdrawn``.
+
+    Parameters
+    ----------
+    adaptation : WalkAdaptation
+        What :func:`adapt_walks` found.
+    entering : EkfSettings
+        The knobs it started from.
+
+    Returns
+    -------
+    WalkAdaptation
+    """
+    return replace(
+        adaptation,
+        settings=entering,
+        scales=dict.fromkeys(adaptation.scales, 1.0),
+        log_likelihood=adaptation.log_likelihood_entering,
+        withdrawn=True,
+    )
 
 
 def active_groups(state_names: tuple[str, ...] | list[str]) -> tuple[str, ...]:

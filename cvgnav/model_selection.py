@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cvgnav.adaptive import WALK_GROUPS, WalkAdaptation, adapt_walks
+from cvgnav.adaptive import WALK_GROUPS, WalkAdaptation, adapt_walks, withdraw
 from cvgnav.ekf_model import EkfModel, EkfSettings, damping_mismatch_estimate
 from cvgnav.ekf_run import FilterState, run_filter
 from cvgnav.ekf_states import EXCLUSIVE_OPTIONS, STATES
@@ -326,6 +326,7 @@ def select_model(
     adaptation = recheck = None
     rechecked: list[Candidate] = []
     if settings.adaptive_walks:  # the walks of the chosen model, then: do its added groups still pay for themselves?
+        forward = best
         adaptation = adapt_walks(prefix, best[1], start)
         best = (best[0], _with_walks(best[1], adaptation.settings))
         if adaptation.raised and current:
@@ -333,6 +334,9 @@ def select_model(
             if rechecked:  # a group was dropped: the walks once more, on the model kept
                 recheck = adapt_walks(prefix, best[1], start)
                 best = (best[0], _with_walks(best[1], recheck.settings))
+            if current:  # states and raised walks both needed: no model describes the log, it is to be flagged
+                best, rechecked, recheck = forward, [], None
+                adaptation = withdraw(adaptation, forward[1])
     return ModelSelection(
         chosen=best[0],
         candidates=tuple(candidates),

@@ -106,3 +106,34 @@ def test_the_quick_bench_part_writes_its_table_and_figure(study, tmp_path, capsy
     assert "time_to_target_s" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         study.main(["--parts", "e"])
+
+
+def _temperature_200hz(study, seed, settings=None):
+    """Part (c)'s log with efforts at 200 Hz (temperature unlogged, reference 0-30 s): RMS 30 s on, inside 1 sigma."""
+    gyro = study.GYRO.replace(**study.TEMPERATURE_COEFFICIENTS)
+    scheme = study.Scheme("reference_30s_efforts", "", "30s", True)
+    sim, out = study.run_log(scheme, gyro, seed=seed, duration=120.0, temperature=study.TEMPERATURE,
+                             sample_rate=200.0, settings=settings)  # fmt: skip
+    late = sim.time >= 30.0
+    err = (out.corrected_angle - sim.case_angle)[late]
+    inside = float(np.mean(np.abs(err) < out.corrected_angle_sigma[late]))
+    return study._rms_floor(study.errors_over_time(sim, out), 30.0), inside, out.summary()
+
+
+def test_at_200_hz_the_adapted_walk_is_lower_than_the_efforts_estimate_and_helps(study):
+    """Issue 12 at 200 Hz (seed 3): the walk of (c, s) from the efforts leaks into D (docs/model_selection.md 3);
+    the likelihood lowers it to ~0.53x (2 dlnL ~75) and the RMS falls from 1.238 to 1.112, sigma still honest
+    (77 % inside 1 sigma, 86 % before)."""
+    rms, inside, s = _temperature_200hz(study, 3)
+    fixed, _, _ = _temperature_200hz(study, 3, study.ekf.EkfSettings(adaptive_walks=False))
+    scale = s["error_model_evidence"]["walk_scales"]["damping_mismatch"]
+    assert (
+        0.2 < scale < 0.9
+        and s["error_model_evidence"]["walk_adaptation"]["likelihood_ratios"]["damping_mismatch"] > 10.83
+    )
+    assert rms < fixed and rms <= 1.15 and 0.6 <= inside <= 0.9
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12's 1.15x at 200 Hz: D confounded with the (c, s) walk (measured 1.283)")
+def test_at_200_hz_every_seed_reaches_the_issue_target(study):
+    assert _temperature_200hz(study, 1)[0] <= 1.15
