@@ -37,6 +37,7 @@ more (:func:`cvgnav.logio.has_reference_samples`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,8 +53,9 @@ from cvgnav.ekf_run import corrected_output
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
+from cvgnav.pipeline import BackgroundWriter, prefetch
 from cvgnav.results import SamplesOnDisk
-from cvgnav.tables import BackgroundWriter, lean_columns
+from cvgnav.tables import lean_columns
 from cvgnav.units import DEG
 
 __all__ = ["StreamResult", "correct_stream", "output_columns"]
@@ -254,9 +256,13 @@ def correct_stream(
         validate.finite_columns(columns, str(out), absent=validate.ABSENT_COLUMNS)
         background.write(columns)
 
-    with TableWriter(out, force=force) as writer, BackgroundWriter(writer.write) as background:
-        chunks = iter_log_chunks(path, chunk_rows, columns=columns)
-        for chunk in chunks:
+    chunks = iter_log_chunks(path, chunk_rows, columns=columns)
+    with (
+        TableWriter(out, force=force) as writer,
+        BackgroundWriter(writer.write) as background,
+        contextlib.closing(prefetch(chunks)) as ahead,  # the next chunk read while this one is filtered
+    ):
+        for chunk in ahead:
             log = TurntableLog(frame=chunk, path=path, params=params)
             # a gyro that does not follow the turning table in this chunk is refused before the filter starts
             ranges.add(log, str(path))

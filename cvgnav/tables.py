@@ -31,9 +31,7 @@ from __future__ import annotations
 
 import csv
 import io
-import queue
-import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
@@ -245,87 +243,3 @@ class TableSink:
         finally:
             if self._file is not None:
                 self._file.close()
-
-
-class BackgroundWriter:
-    """Hand chunks to a writer running in a thread, so that encoding and writing overlap the next chunk's work.
-
-    pyarrow releases the GIL while it encodes and writes, so on two cores the
-    file is written while the caller reads and filters. At most ``depth``
-    chunks wait (the memory bound: ``depth + 1`` chunks besides the caller's).
-    An error of the writer is raised by the next :meth:`write` or by leaving
-    the ``with`` block; leaving it on an error drops the chunks still waiting.
-
-    Parameters
-    ----------
-    write : callable
-        Takes one chunk (e.g. :meth:`cvgnav.outputs.TableWriter.write`); called in order, in one thread.
-    depth : int
-        Chunks that may wait, >= 1.
-
-    Examples
-    --------
-    >>> with TableWriter(out) as writer, BackgroundWriter(writer.write) as background:  # doctest: +SKIP
-    ...     for chunk in chunks:
-    ...         background.write(chunk)
-    """
-
-    _END = object()
-
-    def __init__(self, write: Callable[[object], None], depth: int = 2):
-        self._write = write
-        self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="cvgnav-writer", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is self._END:
-                return
-            if self._error is None:
-                try:
-                    self._write(item)
-                except BaseException as exc:  # raised in the caller's thread
-                    self._error = exc
-
-    def _raise(self) -> None:
-        if self._error is not None:
-            raise self._error
-
-    def write(self, rows: object) -> None:
-        """Queue one chunk (blocks while ``depth`` chunks wait).
-
-        Parameters
-        ----------
-        rows : object
-            What ``write`` takes.
-        """
-        self._raise()
-        self._queue.put(rows)
-
-    def close(self) -> None:
-        """Wait for every queued chunk to be written; raise the writer's error if any."""
-        if self._thread.is_alive():
-            self._queue.put(self._END)
-            self._thread.join()
-        self._raise()
-
-    def __enter__(self) -> "BackgroundWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is None:
-            self.close()
-            return False
-        self._error = self._error or exc  # the chunks still waiting are dropped
-        while True:
-            try:
-                self._queue.get_nowait()
-            except queue.Empty:
-                break
-        if self._thread.is_alive():
-            self._queue.put(self._END)
-            self._thread.join()
-        return False

@@ -351,7 +351,7 @@ def test_a_write_error_in_the_writer_thread_is_raised_and_leaves_nothing(tmp_pat
 
 
 def test_the_background_writer_writes_in_order_and_drops_the_rest_on_an_error():
-    from cvgnav.tables import BackgroundWriter
+    from cvgnav.pipeline import BackgroundWriter
 
     seen = []
     with BackgroundWriter(seen.append, depth=1) as background:
@@ -395,3 +395,37 @@ def test_finite_columns_takes_arrays_as_frames():
     with pytest.raises(InputError, match="inf in column a"):
         validate.finite_columns({"time_s": t, "a": np.array([0.0, np.nan, np.inf, 2, 3])}, "o", absent=["a"])
     validate.finite_columns({"time_s": t, "flag": np.array([True] * 5)}, "o")
+
+
+def test_prefetch_keeps_order_and_raises_where_the_loop_would():
+    import contextlib
+    import threading
+
+    from cvgnav.pipeline import prefetch
+
+    assert list(prefetch(range(100), depth=2)) == list(range(100))
+
+    def failing():
+        yield from range(5)
+        raise InputError("row 51")
+
+    seen = []
+    with pytest.raises(InputError, match="row 51"):
+        for item in prefetch(failing()):
+            seen.append(item)
+    assert seen == list(range(5))  # every item before the error
+
+    produced = []
+
+    def endless():
+        for i in range(10**9):
+            produced.append(i)
+            yield i
+
+    with pytest.raises(KeyError):
+        with contextlib.closing(prefetch(endless(), depth=1)) as ahead:
+            for item in ahead:
+                if item == 3:
+                    raise KeyError("the caller's error")
+    assert len(produced) <= 3 + 3  # the thread stopped (one in the queue, one being produced)
+    assert not any(t.name == "cvgnav-reader" for t in threading.enumerate())
