@@ -70,6 +70,8 @@ __all__ = [
     "withdraw",
     "active_groups",
     "adapt_walks",
+    "NO_REFERENCE_SAMPLES",
+    "adapt_without_reference",
 ]
 
 WALK_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -89,6 +91,8 @@ MAX_SCALE = 1e6
 """The largest scale tried (the knobs' ranges bound it too)."""
 FLAT = 0.05
 """A bracketing step must raise ln L by more than this to go on (a flat likelihood: the walk does not matter)."""
+NO_REFERENCE_SAMPLES = 1_000_000
+"""Rows a log without reference adapts its walks on, at most (the first; as the selection's prefix)."""
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _DEFAULTS = EkfSettings()
 
@@ -326,6 +330,38 @@ def adapt_walks(
         updates=updates,
         runs=runs,
     )
+
+
+def adapt_without_reference(inputs: dict[str, np.ndarray], setup: FilterSetup) -> WalkAdaptation | None:
+    """The walks of a log without table reference, from its efforts' (and stationary rows') innovations.
+
+    Parameters
+    ----------
+    inputs : dict of ndarray, shape (N,)
+        The filter's inputs (:func:`cvgnav.ekf_run.run_filter`'s keywords); the
+        first :data:`NO_REFERENCE_SAMPLES` rows are used (a stream's buffer holds them).
+    setup : FilterSetup
+        The assembled filter (:func:`cvgnav.ekf_setup.assemble_filter`).
+
+    Returns
+    -------
+    WalkAdaptation or None
+        None with ``adaptive_walks`` off.
+
+    Notes
+    -----
+    Without a reference the angle is seen by no measurement, so only the
+    walks of what the efforts see are estimable: (c, s), the mean decay and
+    the frequency mismatch. The drift's walk is tried only with stationary
+    rows (their relative angle sees D); otherwise it stays as given.
+    """
+    if not setup.settings.adaptive_walks:
+        return None
+    prefix = {key: np.asarray(value)[:NO_REFERENCE_SAMPLES] for key, value in inputs.items()}
+    still = prefix.get("stationary")
+    sees_drift = still is not None and bool(np.any(np.nan_to_num(still) == 1))
+    groups = tuple(g for g in active_groups(setup.model.state_names) if g != "drift" or sees_drift)
+    return adapt_walks(prefix, setup.settings, setup.with_settings, groups=groups)
 
 
 def _search(f: Callable[[float], float], f0: float, low: float, high: float) -> tuple[float, float]:

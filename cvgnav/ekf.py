@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from cvgnav import model_selection, results, validate
+from cvgnav.adaptive import WalkAdaptation, adapt_without_reference
 from cvgnav.ekf_inputs import (
     NO_REFERENCE_ANGLE_SIGMA,
     filter_inputs,
@@ -187,6 +188,10 @@ class EkfCorrection:
         (``model_selected``), or the check of an explicit model that failed its test.
     model_selected : bool
         Whether the model was chosen from the data (``model=auto``).
+    walk_adaptation : WalkAdaptation or None
+        The walks estimated on a log without reference (the efforts'
+        innovations, :func:`cvgnav.adaptive.adapt_without_reference`); with a
+        reference they are the selection's.
     """
 
     run: FilterRun
@@ -198,6 +203,7 @@ class EkfCorrection:
     consistency: ConsistencyTest | None = None
     selection: ModelSelection | None = None
     model_selected: bool = False
+    walk_adaptation: WalkAdaptation | None = None
     method = "ekf"
 
     @property
@@ -334,7 +340,9 @@ class EkfCorrection:
         }
         out.update(optional_state_summary(model, x, P))
         out["error_model"] = list(model.state_names)
-        out["error_model_evidence"] = error_model_evidence(model, self.selection, self.model_selected)
+        out["error_model_evidence"] = error_model_evidence(
+            model, self.selection, self.model_selected, walks=self.walk_adaptation
+        )
         if self.consistency is not None:
             out.update(self.consistency.summary())
         for key, value in asdict(self.settings).items():
@@ -434,7 +442,11 @@ def correct(
         time=t,
         efforts=(inputs.get("amplitude_effort"), inputs.get("quadrature_effort")),
     )
+    walks = None
     if prior is None and not has_reference:
+        walks = adapt_without_reference(inputs, setup)  # what the efforts see (cvgnav.adaptive)
+        if walks is not None and walks.raised:
+            setup = setup.with_settings(walks.settings)
         x0, P0 = setup.model.prior()
         ia = setup.model.index("angle_error")
         P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
@@ -464,6 +476,7 @@ def correct(
         consistency=test,
         selection=checked,
         model_selected=selection is not None,
+        walk_adaptation=walks,
     )
 
 

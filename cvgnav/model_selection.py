@@ -468,7 +468,9 @@ def review_run(
     return warnings + inconsistency_warnings(test, lock_in_rate=lock_in_rate, hint=hint), selection
 
 
-def error_model_evidence(model: EkfModel, selection: ModelSelection | None, selected: bool) -> dict:
+def error_model_evidence(
+    model: EkfModel, selection: ModelSelection | None, selected: bool, *, walks: WalkAdaptation | None = None
+) -> dict:
     """The summary's ``error_model_evidence``: how the model was chosen, and the criterion's values.
 
     Parameters
@@ -479,6 +481,9 @@ def error_model_evidence(model: EkfModel, selection: ModelSelection | None, sele
         The selection run on the log, if any.
     selected : bool
         Whether ``selection`` chose the model (else it checked an explicit one).
+    walks : WalkAdaptation, optional
+        The walks estimated without a selection (a log without reference):
+        ``walk_adaptation`` and ``walk_scales`` are added.
 
     Returns
     -------
@@ -490,8 +495,7 @@ def error_model_evidence(model: EkfModel, selection: ModelSelection | None, sele
     if selection is not None:
         return {"model": model_name(groups_of(model.state_names)),
                 **selection.evidence("auto" if selected else "explicit")}  # fmt: skip
-    return {
-        "selection": "explicit",
-        "model": model_name(groups_of(model.state_names)),
-        "candidates": {},
-    }
+    out = {"selection": "explicit", "model": model_name(groups_of(model.state_names)), "candidates": {}}
+    if walks is not None:
+        out.update(walk_adaptation=walks.evidence(), walk_scales={k: float(v) for k, v in walks.scales.items()})
+    return out

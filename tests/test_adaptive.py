@@ -130,8 +130,9 @@ def test_an_unlogged_temperature_drift_raises_the_damping_walk_and_the_sigma_is_
     """Issue 11: f = 0.3 (Delta(1/tau), 1/tau +30 %, theta_tau +6 deg over 120 s), temperature unlogged.
 
     With fixed walks RMS 2.0-2.05x the floor with 41-42 % inside 1 sigma, auto adds harmonic4 and
-    bryan_factor_error and the run is flagged; adapted (the damping walk raised ~60x, 2 Delta ln L ~3400): RMS 1.25-1.37x, 66-68 % inside 1 sigma,
-    the base model, consistent (measured, seeds 0-2)."""
+    bryan_factor_error and the run is flagged; adapted (the damping walk raised ~60x, 2 Delta ln L ~3400,
+    the added groups then dropped by the backward check): RMS 1.26-1.37x, 63-65 % inside 1 sigma, the base
+    model, consistent (measured, seeds 0-2)."""
     res, log = _temperature_log(seed)
     out = ekf.correct_log(log)
     s = out.summary()
@@ -159,3 +160,37 @@ def test_the_stream_adapts_the_walks_as_the_whole_log(tmp_path):
     assert streamed.summary()["setting_damping_mismatch_walk_per_s_per_rt_h"] == pytest.approx(
         whole.settings.damping_mismatch_walk_per_s_per_rt_h, rel=1e-12
     )
+
+
+def _efforts_only(seed: int, temperature: bool) -> tuple:
+    """No table reference, both efforts (noise 1e-3), 120 s at 200 Hz; the turntable-free study's unlogged ramp."""
+    from cvgnav.simulate import parse_temperature
+
+    gyro = SEED_GYRO.replace(effort_noise=1e-3)
+    if temperature:
+        gyro = gyro.replace(damping_mismatch_per_c=5e-4, theta_tau_per_c=0.5 * DEG, mean_decay_rate_per_c=1e-3)
+    res = simulate(gyro, SineRate(120 * DEG, 90 * DEG, 7.0), duration=120.0, sample_rate=200.0, efforts=True,
+                   reference=ReferenceSegments(()), rng=np.random.default_rng(seed), seed=seed,
+                   temperature=parse_temperature("ramp:20,40") if temperature else None)  # fmt: skip
+    frame = res.to_frame().drop(columns=["temperature_c"], errors="ignore")
+    return res, TurntableLog(frame=frame, params=res.params)
+
+
+def test_without_reference_the_efforts_adapt_their_walks_and_not_the_drift():
+    """Efforts only: the damping walk is re-estimated from the efforts' innovations (the temperature ramp: ~0.54x the
+    block estimate of walks_from_efforts, RMS 30-120 s 1.043 -> 1.028 on seed 1, 1.116 -> 1.089 on seed 2); D's walk
+    is not tried (nothing sees D); a steady resonator keeps every walk."""
+    res, log = _efforts_only(1, True)
+    out = ekf.correct_log(log)
+    evidence = out.summary()["error_model_evidence"]
+    assert set(evidence["walk_scales"]) == {"damping_mismatch", "mean_decay", "frequency_mismatch"}
+    assert evidence["walk_scales"]["damping_mismatch"] != 1.0
+    fixed = ekf.correct_log(log, settings=ekf.EkfSettings(adaptive_walks=False))
+    late = res.time >= 30.0
+
+    def rms(o):
+        return math.sqrt(np.mean((o.corrected_angle - res.case_angle)[late] ** 2)) / res.params.readout_noise
+
+    assert rms(out) < rms(fixed) and out.summary()["consistent"] is True
+    _, steady = _efforts_only(2, False)
+    assert all(v == 1.0 for v in ekf.correct_log(steady).summary()["error_model_evidence"]["walk_scales"].values())
