@@ -109,6 +109,7 @@ __all__ = [
     "filter_warnings",
     "correct",
     "correct_log",
+    "no_reference_setup",
     # re-exported for the callers of the single-module filter
     "FilterState",
     "FilterRun",
@@ -351,6 +352,34 @@ class EkfCorrection:
         return out
 
 
+def no_reference_setup(setup: FilterSetup, inputs: dict[str, np.ndarray]) -> tuple[FilterSetup, WalkAdaptation | None]:
+    """The filter of a log without any reference: walks adapted to its efforts, the angle known at the first sample.
+
+    Parameters
+    ----------
+    setup : FilterSetup
+        The assembled filter (no prior).
+    inputs : dict of ndarray, shape (N,)
+        The filter's inputs, or a stream's buffered prefix of them
+        (:func:`cvgnav.adaptive.adapt_without_reference` uses the first 10^6 rows).
+
+    Returns
+    -------
+    setup : FilterSetup
+        With the adapted walks, and its prior's angle sigma :data:`NO_REFERENCE_ANGLE_SIGMA`
+        (the angle is relative to the first sample).
+    walks : WalkAdaptation or None
+        The adaptation (None with ``adaptive_walks`` off).
+    """
+    walks = adapt_without_reference(inputs, setup)  # what the efforts see (cvgnav.adaptive)
+    if walks is not None and walks.raised:
+        setup = setup.with_settings(walks.settings)
+    x0, P0 = setup.model.prior()
+    ia = setup.model.index("angle_error")
+    P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
+    return replace(setup, state=initial_state(setup.model, x0, P0)), walks
+
+
 def correct(
     *,
     time: np.ndarray,
@@ -415,7 +444,10 @@ def correct(
     it fails, the warnings of :func:`cvgnav.model_selection.review_run`. A log without any
     reference is accepted when it carries an effort or stationary rows: its
     angle is then relative to the first sample (:data:`NO_REFERENCE_ANGLE_SIGMA`),
-    and the drift D is known only as well as its prior.
+    and the drift D is known only as well as its prior. With ``adaptive_walks``
+    (the default) the walks are estimated from the innovations
+    (:mod:`cvgnav.adaptive`): inside the selection, or on such a log from its
+    efforts (:func:`no_reference_setup`); an explicit model keeps them as given.
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
     inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
@@ -444,13 +476,7 @@ def correct(
     )
     walks = None
     if prior is None and not has_reference:
-        walks = adapt_without_reference(inputs, setup)  # what the efforts see (cvgnav.adaptive)
-        if walks is not None and walks.raised:
-            setup = setup.with_settings(walks.settings)
-        x0, P0 = setup.model.prior()
-        ia = setup.model.index("angle_error")
-        P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
-        setup = replace(setup, state=initial_state(setup.model, x0, P0))
+        setup, walks = no_reference_setup(setup, inputs)
     selection = None
     if prior is None and has_reference and model_selection.is_auto(setup.settings):
         selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
