@@ -2,18 +2,22 @@
 
 Every figure is a ratio measured in this run (the machine is shared: absolute times move, ratios less).
 
-.venv/bin/python benchmarks/bench_end_to_end.py [--hours 1,24] [--rate 500] [--workdir DIR]
-    [--plain-max-hours 2] [--skip-smooth] [--skip-lsq] [--chunk-rows 200000]
+.venv/bin/python benchmarks/bench_end_to_end.py [--hours 1,24] [--rate 500] [--workdir DIR] [--repeat 1]
+    [--whole-max-hours 2] [--csv] [--skip-smooth] [--skip-lsq] [--chunk-rows 200000]
 
 For each log length (a Parquet log simulated chunk by chunk by `cvgnav simulate` when missing):
 
 - the floor: pyarrow alone reading the three input columns and writing time, corrected angle and sigma,
-  batch by batch (``bench_io.FLOOR``);
-- `cvgnav correct --method ekf` (plain, up to --plain-max-hours) and with `--stream`;
+  batch by batch (``bench_io.FLOOR``), to Parquet (and to CSV with --csv);
+- `cvgnav correct --method ekf LOG --out OUT.parquet --summary S.json`, as a user types it (streamed, the
+  lean columns), with --csv also to CSV (against the CSV floor), and with `--whole` up to --whole-max-hours;
 - the streamed smoother (``cvgnav.smoother_stream.smooth_log``, lean columns) and the streamed lsq
   (``cvgnav.lsq_stream.correct_path``);
-- each as a whole process: wall time and peak RSS (``ru_maxrss`` of the child, from ``wait4``), and a check that
-  every value written is finite (NaN only where the method leaves it: innovations, residuals off reference);
+- each as a whole process: wall time, CPU time (user + system of all its threads) and peak RSS (``ru_usage``
+  of the child, from ``wait4``), and a check that every value written is finite (NaN only where the method
+  leaves it: innovations, residuals off reference); with --repeat N the floor and correct are run N times in
+  turn and the least wall time of each is kept (the machine is shared: the ratio of the least times is the
+  steadiest figure);
 - filterpy's EKF in this process on a 20 000-sample slice of the log: samples/s, and correct's ratio to it.
 """
 
@@ -31,7 +35,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_io import FLOOR, run_measured  # noqa: E402
+from bench_io import FLOOR, measure, run_measured  # noqa: E402
 
 ABSENT = ("normalized_innovation", "residual_deg")
 
@@ -61,6 +65,16 @@ print(result.samples)
 
 def finite_check(path: Path) -> str:
     """'all finite' or the first column with a non-finite value (columns that may be NaN by design aside)."""
+    if path.suffix == ".csv":
+        import pyarrow.csv as pcsv
+
+        table = pcsv.read_csv(path)
+        columns = {name: table.column(name) for name in table.column_names}
+        for name, column in columns.items():
+            values = column.to_numpy()
+            if name not in ABSENT and values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+                return f"NOT FINITE: {name}"
+        return "all finite"
     parquet = pq.ParquetFile(path, pre_buffer=False)
     for name in parquet.schema_arrow.names:
         if name in ABSENT:
@@ -104,9 +118,14 @@ def filterpy_rate(log: Path) -> float:
     return len(frame) / (time.perf_counter() - t0)
 
 
-def report(label: str, wall: float, rss: float, samples: int, floor: float, filterpy: float, out: Path) -> None:
-    print(f"   {label:34s} {wall:7.1f} s {rss:7.0f} MB peak  {samples / wall / 1e6:5.2f} M samples/s", end="")
-    print(f"  x{wall / floor:5.1f} floor  x{samples / wall / filterpy:6.1f} filterpy  {finite_check(out)}")
+def report(label: str, runs: list, samples: int, floor: tuple, filterpy: float, out: Path) -> None:
+    wall, rss, cpu = min(r[0] for r in runs), max(r[1] for r in runs), min(r[2] for r in runs)
+    print(f"   {label:40s} {wall:7.1f} s {cpu:7.1f} s cpu {rss:6.0f} MB  {samples / wall / 1e6:5.2f} M/s", end="")
+    print(
+        f"  x{wall / floor[0]:5.2f} floor (cpu x{cpu / floor[2]:5.2f})  x{samples / wall / filterpy:6.1f} filterpy",
+        end="",
+    )
+    print(f"  {finite_check(out)}")
 
 
 def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, filterpy: float) -> None:
@@ -114,27 +133,43 @@ def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, fil
     samples = pq.ParquetFile(log).metadata.num_rows
     rows = str(args.chunk_rows)
     print(f"{log.name}: {samples} samples")
-    floor, floor_rss, inner = run_measured(
-        [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), "floor.parquet"], folder
-    )
-    label = "pyarrow floor (3 columns in, 3 out)"
-    print(f"   {label:34s} {floor:7.1f} s {floor_rss:7.0f} MB peak  ({float(inner):.1f} s inside)")
     correct = [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(log)]
-    runs = [("correct --method ekf --stream", ["--stream", "--chunk-rows", rows], "stream")]
-    if hours <= args.plain_max_hours:
-        runs.insert(0, ("correct --method ekf", [], "plain"))
-    for label, extra, name in runs:
-        out = folder / f"ekf_{name}_{hours:g}h.parquet"
-        wall, rss, _ = run_measured([*correct, "--out", str(out), "--summary", f"{name}.json", *extra], folder)
-        report(label, wall, rss, samples, floor, filterpy, out)
+    suffixes = (".parquet", ".csv") if args.csv else (".parquet",)
+    for suffix in suffixes:
+        floor_runs, ours = [], []
+        out = folder / f"ekf_{hours:g}h{suffix}"
+        for _ in range(args.repeat):  # in turn: both see the same load
+            wall, rss, cpu, inner = measure(
+                [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), f"floor{suffix}"], folder
+            )
+            floor_runs.append((wall, rss, cpu, float(inner)))
+            argv = [*correct, "--out", str(out), "--summary", "s.json"]
+            argv += ["--chunk-rows", rows] if rows != "200000" else []
+            ours.append(measure(argv, folder)[:3])
+        floor = tuple(min(r[i] for r in floor_runs) for i in range(4))
+        label = f"pyarrow floor (3 columns in, 3 out){suffix}"
+        print(f"   {label:40s} {floor[0]:7.1f} s {floor[2]:7.1f} s cpu {floor[1]:6.0f} MB  ({floor[3]:.1f} s inside)")
+        report(f"correct --method ekf (out {suffix})", ours, samples, floor, filterpy, out)
+        (folder / f"floor{suffix}").unlink(missing_ok=True)
+        if suffix == ".parquet":
+            parquet_floor = floor
+        out.unlink()
+    floor = parquet_floor
+    if hours <= args.whole_max_hours:
+        out = folder / f"ekf_whole_{hours:g}h.parquet"
+        run = measure([*correct, "--out", str(out), "--summary", "whole.json", "--whole"], folder)[:3]
+        report("correct --method ekf --whole", [run], samples, floor, filterpy, out)
+        out.unlink()
     if not args.skip_smooth:
         out = folder / f"smooth_{hours:g}h.parquet"
-        wall, rss, _ = run_measured([sys.executable, "-c", textwrap.dedent(SMOOTH), str(log), str(out), rows], folder)
-        report("smoother_stream.smooth_log", wall, rss, samples, floor, filterpy, out)
+        run = measure([sys.executable, "-c", textwrap.dedent(SMOOTH), str(log), str(out), rows], folder)[:3]
+        report("smoother_stream.smooth_log", [run], samples, floor, filterpy, out)
+        out.unlink()
     if not args.skip_lsq:
         out = folder / f"lsq_{hours:g}h.parquet"
-        wall, rss, _ = run_measured([sys.executable, "-c", textwrap.dedent(LSQ), str(log), str(out), rows], folder)
-        report("lsq_stream.correct_path", wall, rss, samples, floor, filterpy, out)
+        run = measure([sys.executable, "-c", textwrap.dedent(LSQ), str(log), str(out), rows], folder)[:3]
+        report("lsq_stream.correct_path", [run], samples, floor, filterpy, out)
+        out.unlink()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -142,7 +177,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hours", default="1,24", help="log lengths, h, comma-separated (default 1,24)")
     parser.add_argument("--rate", type=float, default=500.0, help="sample rate, Hz (default 500)")
     parser.add_argument("--workdir", type=Path, help="where the files go (default: a temporary folder)")
-    parser.add_argument("--plain-max-hours", type=float, default=2.0, help="plain correct up to this length")
+    parser.add_argument("--whole-max-hours", type=float, default=2.0, help="correct --whole up to this length")
+    parser.add_argument("--repeat", type=int, default=1, help="floor and correct N times in turn, least times kept")
+    parser.add_argument("--csv", action="store_true", help="also correct to CSV, against the CSV floor")
     parser.add_argument("--chunk-rows", type=int, default=200_000, help="rows per chunk of the streamed runs")
     parser.add_argument("--skip-smooth", action="store_true", help="no streamed smoother")
     parser.add_argument("--skip-lsq", action="store_true", help="no streamed lsq")
@@ -153,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         warm = log_for(folder, 10 / 3600, args.rate)
         for argv in (
             [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(warm)],
-            [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(warm), "--stream"],
+            [sys.executable, "-m", "cvgnav.cli", "correct", "--method", "ekf", "--force", str(warm), "--whole"],
         ):  # untimed: fills numba's cache, so the timed runs load it as a user's do
             run_measured([*argv, "--out", "w.parquet", "--summary", "w.json"], folder)
         run_measured([sys.executable, "-c", textwrap.dedent(SMOOTH), str(warm), "ws.parquet", "2000"], folder)

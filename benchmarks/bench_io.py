@@ -186,23 +186,30 @@ if pid == 0:
     os.execv(sys.argv[2], sys.argv[2:])
 _, status, usage = os.wait4(pid, 0)
 with open(sys.argv[1], "w") as report:
-    report.write(f"{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss} {time.perf_counter() - t0}")
+    cpu = usage.ru_utime + usage.ru_stime
+    report.write(f"{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss} {time.perf_counter() - t0} {cpu}")
 """
 
 
 def run_measured(argv: list[str], cwd: Path) -> tuple[float, float, str]:
-    """Wall time (s), peak RSS (MB) and stdout of a child process.
+    """Wall time (s), peak RSS (MB) and stdout of a child process (:func:`measure` without the CPU time)."""
+    wall, rss, _, out = measure(argv, cwd)
+    return wall, rss, out
+
+
+def measure(argv: list[str], cwd: Path, env: dict | None = None) -> tuple[float, float, float, str]:
+    """Wall time (s), peak RSS (MB), CPU time (user + system, s, all threads) and stdout of a child process.
 
     The child is started from a small launcher, not from this process: a child's peak RSS counts the
     memory of the process it was forked from, which here holds the benchmark's tables.
     """
     with tempfile.NamedTemporaryFile("r", suffix=".txt") as report:
         launcher = [sys.executable, "-c", textwrap.dedent(LAUNCHER), report.name]
-        proc = subprocess.run([*launcher, *argv], cwd=cwd, capture_output=True, text=True)
-        code, rss_kb, wall = report.read().split()
+        proc = subprocess.run([*launcher, *argv], cwd=cwd, capture_output=True, text=True, env=env)
+        code, rss_kb, wall, cpu = report.read().split()
     if int(code):
         raise SystemExit(f"{' '.join(argv[:4])} ... failed ({code}): {proc.stderr.strip()[-500:]}")
-    return float(wall), int(rss_kb) / 1024, proc.stdout
+    return float(wall), int(rss_kb) / 1024, float(cpu), proc.stdout
 
 
 def bench_end_to_end(folder: Path, hours: float, rate: float, extra: list[str], suffix: str) -> None:

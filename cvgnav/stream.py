@@ -251,15 +251,15 @@ def correct_stream(
     run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
     ranges = _Ranges()
 
-    def write(correction: ekf.EkfCorrection) -> None:
-        columns = output_columns(correction, states=states)
-        validate.finite_columns(columns, str(out), absent=validate.ABSENT_COLUMNS)
-        background.write(columns)
+    def encode(correction: ekf.EkfCorrection) -> None:  # in the writer thread: numpy and pyarrow release the GIL
+        rows = output_columns(correction, states=states)
+        validate.finite_columns(rows, str(out), absent=validate.ABSENT_COLUMNS)
+        writer.write(rows)
 
     chunks = iter_log_chunks(path, chunk_rows, columns=columns)
     with (
         TableWriter(out, force=force) as writer,
-        BackgroundWriter(writer.write) as background,
+        BackgroundWriter(encode, depth=1) as background,
         contextlib.closing(prefetch(chunks)) as ahead,  # the next chunk read while this one is filtered
     ):
         for chunk in ahead:
@@ -269,11 +269,11 @@ def correct_stream(
             if run.setup is None:
                 run.start(log, path)
             for correction in run.take(log):
-                write(correction)
+                background.write(correction)
             if bar is not None:
                 bar.update(len(chunk))
         for correction in run.take(None):
-            write(correction)
+            background.write(correction)
         ranges.check(str(path))
         if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")

@@ -134,12 +134,25 @@ def arrow_table(
         if isinstance(rows, pd.DataFrame):
             rows = pa.Table.from_pandas(rows, preserve_index=False)
         else:
-            rows = pa.table({str(k): pa.array(np.asarray(v), from_pandas=True) for k, v in rows.items()})
+            rows = pa.table({str(k): _arrow_array(np.asarray(v)) for k, v in rows.items()})
     if schema is not None and not rows.schema.equals(schema, check_metadata=False):
         if rows.schema.names != schema.names:
             raise ValueError(f"columns {rows.schema.names} after {schema.names}: the chunks of a table share columns")
         rows = rows.cast(schema)
     return rows
+
+
+def _arrow_array(x: np.ndarray) -> pa.Array:
+    """One column as an arrow array, NaN as null; a float column without NaN wrapped without a copy or a scan.
+
+    ``from_pandas=True`` builds a validity mask element by element (50 times
+    the cost of wrapping the buffer); one reduction tells whether it is needed.
+    """
+    import pyarrow as pa
+
+    if x.dtype.kind == "f" and x.ndim == 1 and x.size and not np.isnan(x.min()):
+        return pa.array(x)
+    return pa.array(x, from_pandas=True)
 
 
 def _float_column(column: pa.ChunkedArray | pa.Array) -> pa.ChunkedArray | pa.Array:
