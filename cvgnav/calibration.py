@@ -18,26 +18,22 @@ state                      unit   meaning
 
 File format (JSON, ``"format": "cvgnav-calibration"``, ``"version": 1``)
 ------------------------------------------------------------------------
-``states`` (names above, in order), ``units``, ``estimate`` (SI, same
-order), ``covariance`` (full, SI), ``bryan_factor`` (k the parameters were
-estimated with), ``theta_reference`` (``"pattern_angle_deg"``: theta_tau is
-measured from the X electrode, the log had the pattern angle; or
-``"first_sample"``: theta_tau is relative to the pattern angle at the log's
-first sample), ``readout_noise_deg``, ``method`` (``ekf`` or ``lsq``),
-``filter_settings``, ``source_log`` and ``source_log_sha256``,
-``created_utc``, and a human-readable ``summary`` (DESIGN 5.2 keys).
-Readers refuse any other format or a version they do not know.
+``states`` (names above, in order), ``units``, ``estimate`` (SI), ``covariance``
+(full, SI), ``bryan_factor`` (k the parameters were estimated with),
+``theta_reference`` (``"pattern_angle_deg"``: theta_tau from the X electrode,
+the log had the pattern angle; ``"first_sample"``: relative to the log's
+first sample), ``readout_noise_deg``, ``method`` (``ekf``, ``lsq``), ``filter_settings``,
+``source_log``, ``source_log_sha256``, ``created_utc``, ``temperature_reference_c`` and
+a ``summary`` (DESIGN 5.2 keys). Readers refuse any other format or version.
 
 Applying (:func:`apply_calibration`)
 ------------------------------------
 The calibration becomes the EKF's prior: x0 = (0, estimate), P0 =
-blockdiag(sigma_e0^2, covariance). On a log with reference segments the
-filter refines it (in-run calibration). On a log with no reference the
-filter only predicts: the corrected angle is alpha_g - e_hat with e_hat
-integrated from the calibrated bias model, and the parameter covariance
-propagates into ``corrected_angle_sigma_deg`` (var = R + P_ee). There the
-angle is relative to the first sample (alpha(0) = 0 = alpha_g(0) up to
-readout noise), so sigma_e0 is zero up to a numerical floor.
+blockdiag(sigma_e0^2, covariance); with reference segments the filter refines
+it, without it only predicts (the parameter covariance propagates into
+``corrected_angle_sigma_deg``; the angle relative to the first sample,
+sigma_e0 ~ 0). Temperature coefficients travel with their T_0
+(``temperature_reference_c``), which the filter of the new log then uses.
 """
 
 from __future__ import annotations
@@ -66,13 +62,11 @@ UNITS = {spec.name: spec.unit for spec in STATES if spec.parameter}
 """SI unit of every state a calibration may carry (from the state table)."""
 REQUIRED_STATES = tuple(spec.name for spec in STATES if spec.parameter and spec.option is None)
 """The states every calibration carries, first and in this order."""
-MAGNITUDE_LIMITS = {"1/s": 100.0, "rad/s": 1.0, "1": 0.5}
-"""Largest |estimate| and 1 sigma a calibration may hold, by state unit (SI): a damping phasor of
-100 1/s locks a cylinder gyro below thousands of deg/s, a drift of 1 rad/s or a relative error of
-50 % is no gyro; past these a file is refused rather than propagated into NaN."""
+MAGNITUDE_LIMITS = {"1/s": 100.0, "rad/s": 1.0, "1": 0.5, "1/s/K": 10.0}
+"""Largest |estimate| and 1 sigma by state unit (SI): a 100 1/s damping phasor, 1 rad/s of drift, a 50 %
+relative error or 10 1/s per K is no gyro's; past these a file is refused, not propagated into NaN."""
 STATE_LIMITS = {"frequency_mismatch_cos": 100.0, "frequency_mismatch_sin": 100.0}
-"""Limits by state where its unit's does not fit (SI): a frequency split of 16 Hz (100 rad/s) is far
-past any whole-angle gyro, while 1 rad/s (0.16 Hz) is within what one may have."""
+"""Limits by state where its unit's does not fit (SI): 16 Hz (100 rad/s) of frequency split is no gyro's."""
 BRYAN_FACTOR_TOLERANCE = 1e-6
 """Relative difference of k above which a calibration does not fit a log."""
 ANGLE_FLOOR = 1e-9
@@ -90,7 +84,7 @@ def file_digest(path: Path | None) -> str | None:
     Returns
     -------
     str or None
-        Hex digest; None when there is no such file.
+        Hex digest (None: no such file).
     """
     if path is None or not Path(path).is_file():
         return None
@@ -125,6 +119,9 @@ class Calibration:
         The EKF knobs used (empty for lsq).
     source_log, source_log_sha256, created_utc : str or None
         Where the calibration came from, and when.
+    temperature_reference : float or None
+        T_0, degC, at which (c, s) and d hold when the temperature
+        coefficients are carried (file key ``temperature_reference_c``; :mod:`cvgnav.ekf_temperature`).
     """
 
     states: tuple[str, ...]
@@ -138,6 +135,7 @@ class Calibration:
     source_log: str | None = None
     source_log_sha256: str | None = None
     created_utc: str | None = None
+    temperature_reference: float | None = None
 
     def __post_init__(self):
         m = len(self.states)
@@ -163,6 +161,8 @@ class Calibration:
             np.max(np.abs(np.diag(cov))), 1e-300
         ):
             raise InputError("calibration covariance must be symmetric positive semi-definite")
+        if "damping_mismatch_temperature_cos" in self.states and self.temperature_reference is None:
+            raise InputError("calibration carries temperature coefficients but no temperature_reference_c")
         validate.bryan_factor(self.bryan_factor, source="calibration")
         if self.theta_reference not in (results.PATTERN_ANGLE_LOGGED, results.FIRST_SAMPLE):
             raise InputError(f"calibration theta_reference {self.theta_reference!r} is not known")
@@ -191,7 +191,7 @@ class Calibration:
             "drift_sigma_deg_per_h": math.sqrt(self.covariance[i_drift, i_drift]) / DEG_PER_H,
             "bryan_factor": self.bryan_factor,
             "theta_reference": self.theta_reference,
-        }
+        } | ({} if self.temperature_reference is None else {"temperature_reference_c": self.temperature_reference})
 
     # --- construction ------------------------------------------------------------------
     @classmethod
@@ -223,6 +223,7 @@ class Calibration:
             readout_noise=correction.model.readout_noise,
             method="ekf",
             filter_settings=settings,
+            temperature_reference=model.temperature_reference if math.isfinite(model.temperature_reference) else None,
             **_provenance(log),
         )
 
@@ -286,6 +287,7 @@ class Calibration:
             "estimate": [float(v) for v in self.estimate],
             "covariance": [[float(v) for v in row] for row in self.covariance],
             "filter_settings": self.filter_settings,
+            "temperature_reference_c": self.temperature_reference,
             "summary": self.summary(),
         }
 
@@ -343,6 +345,7 @@ class Calibration:
                 source_log=data.get("source_log"),
                 source_log_sha256=data.get("source_log_sha256"),
                 created_utc=data.get("created_utc"),
+                temperature_reference=None if (t0 := data.get("temperature_reference_c")) is None else float(t0),
             )
         except InputError as exc:
             raise InputError(f"{source}: {exc}") from None
@@ -485,6 +488,11 @@ def filter_prior(
                 f"give a model with it (e.g. model={model_selection.model_name(tuple(set(groups) | set(carried)))})"
             )
     settings = model_selection.resolve_settings(settings.replace(model=model_selection.model_name(groups)))
+    if calibration.temperature_reference is not None and settings.temperature_coefficients is not False:
+        # its (c, s) hold at its T_0, and its coefficients carry them to the log's temperatures
+        settings = settings.replace(
+            temperature_coefficients=True, temperature_reference_c=calibration.temperature_reference
+        )
     x0, P0 = calibration.prior(settings, has_reference=has_reference)
     block = [i for i, spec in enumerate(active_states(settings)) if spec.parameter]
     P0[np.ix_(block, block)] *= inflation**2

@@ -39,6 +39,7 @@ import pandas as pd
 from scipy import stats
 
 from cvgnav.ekf_model import EkfModel, EkfSettings
+from cvgnav.ekf_temperature import temperature_truth
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.profiles import ConstantRate, Profile, ReferenceSegments
@@ -370,7 +371,11 @@ def true_states(
     follow it (:meth:`cvgnav.params.GyroParameters.temperature_terms`). The held
     angle is alpha + offset at the first row of the current stationary segment
     (the table comparison's e against alpha_g = h_s + e), held until the next
-    segment; 0, the filter's prior mean, before the first one.
+    segment; 0, the filter's prior mean, before the first one. With the
+    temperature coefficients (:mod:`cvgnav.ekf_temperature`) (c, s) and d are
+    those at the model's T_0, (c_T, s_T) the derivative of the phasor there
+    (dDelta/dT (cos, sin) 2 theta_tau + 2 Delta dtheta_tau/dT (-sin, cos) 2 theta_tau),
+    d_T = (1 + g) 2 d(1/tau)/dT, and the rate of d 0 (d_T carries it).
     """
     p = result.params
     theta0 = result.pattern_angle[0]
@@ -403,6 +408,8 @@ def true_states(
         "frequency_mismatch_cos": gain * p.frequency_mismatch_rad * math.cos(2 * th_w),
         "frequency_mismatch_sin": gain * p.frequency_mismatch_rad * math.sin(2 * th_w),
     }
+    if model.index("damping_mismatch_temperature_cos") >= 0:
+        truth.update(temperature_truth(p, model.temperature_reference, shift, p.actuator_gain_error))
     if stationary is not None:
         truth["held_angle"] = held_angle_truth(stationary, result.case_angle + table_offset)
     missing = [spec.name for spec in model.states if spec.name not in truth]

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from cvgnav.ekf_effort_floor import effort_floors
 from cvgnav.ekf_kernel import INPUT_COLUMNS, KernelInputs
 from cvgnav.ekf_settings import EkfSettings
 from cvgnav.ekf_states import MEASUREMENT_OPTIONS
@@ -274,6 +275,7 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
     block's mean Delta T is taken out first: what the temperature explains
     is the coefficients', only the rest a walk's.
     """
+    settings = effort_floors(settings, inputs)  # the efforts' noise floor (cvgnav.ekf_effort_floor)
     if not settings.walks_from_efforts:
         return settings
     t = np.asarray(inputs["time"], float)

@@ -352,7 +352,7 @@ def run_kernel(
         gated[i] = False
         innov[i] = np.nan
         innov_var[i] = np.nan
-        if efforts:
+        if efforts and t[i] >= const.effort_start:  # the loops have settled (cvgnav.ekf_effort_floor)
             effort_updates(
                 x, P, theta[i], amp_effort[i], quad_effort[i], const, ix, runs,
                 x_innov[i], x_innov_var[i], x_gated[i], H, tmp, Pn, K, HP, row_dT,

@@ -1,17 +1,11 @@
 """What the filter assumes: its knobs, its one table of states, and the model built from them.
 
-The filter's model of the gyro (not the simulator's truth, :mod:`cvgnav.params`)
-is an augmented state of the indicated-angle error and the error parameters,
-every one of them described once, in the state table :data:`STATES`
-(:mod:`cvgnav.ekf_states`, its rows :class:`StateSpec`; re-exported here). The
-model's state names, the compiled kernel's indices (:meth:`EkfModel.state_index`),
-the output columns (:meth:`cvgnav.ekf.EkfCorrection.to_frame`), the calibration
-files (:mod:`cvgnav.calibration`) and the truth mapping
-(:func:`cvgnav.consistency.true_states`) all read that table.
-
-The process and measurement equations are in :mod:`cvgnav.ekf_kernel`; the
-driver, the log-level correction and the corrected angle's sigma in
-:mod:`cvgnav.ekf`.
+The filter's model of the gyro (not the simulator's truth, :mod:`cvgnav.params`):
+an augmented state of the indicated-angle error and the error parameters, each
+described once in the state table :data:`STATES` (:mod:`cvgnav.ekf_states`,
+re-exported here), which the model, the kernel's indices, the output columns,
+the calibration files and the truth mapping all read. The process and
+measurement equations are in :mod:`cvgnav.ekf_kernel`; the driver in :mod:`cvgnav.ekf`.
 """
 
 from __future__ import annotations
@@ -62,31 +56,14 @@ __all__ = [
 
 KernelConstants = namedtuple(
     "KernelConstants",
-    (
-        "bryan_factor",
-        "measurement_variance",
-        "readout_variance",
-        "theta_noise",
-        "theta_origin",
-        "lock_in_window",
-        "lock_in_margin",
-        "gate_threshold",
-        "gate_max_consecutive",
-        "bridge_gap",
-        "bridge_uncertainty",
-        "table_variance",
-        "amplitude_effort_variance",
-        "quadrature_effort_variance",
-        "held_angle_variance",
-        "temperature_reference",
-    ),
+    "bryan_factor measurement_variance readout_variance theta_noise theta_origin lock_in_window lock_in_margin "
+    "gate_threshold gate_max_consecutive bridge_gap bridge_uncertainty table_variance amplitude_effort_variance "
+    "quadrature_effort_variance held_angle_variance temperature_reference effort_start",
 )
 KernelConstants.__doc__ = """The scalar model constants the compiled kernel reads, by name.
 
-Built by :meth:`EkfModel.kernel_constants`:
-
-bryan_factor k; measurement_variance R (rad^2); readout_variance sigma_r^2 (rad^2);
-theta_noise sigma_theta = k sigma_r (rad);
+Built by :meth:`EkfModel.kernel_constants`: bryan_factor k; measurement_variance R (rad^2);
+readout_variance sigma_r^2 (rad^2); theta_noise sigma_theta = k sigma_r (rad);
 theta_origin (rad); lock_in_window (s); lock_in_margin (1); gate_threshold, the
 innovation gate on y^2/S (1; inf: no gate); gate_max_consecutive, the gated run
 after which the gate opens (samples); bridge_gap, the step beyond which a dropout is
@@ -95,7 +72,7 @@ variance where a row gives none of its own (rad^2); amplitude_effort_variance an
 quadrature_effort_variance, the logged efforts' white-noise variances ((1/s)^2, (rad/s)^2;
 NaN without the measurement); held_angle_variance, the held angle's variance at the first
 row of a stationary segment (rad^2); temperature_reference T_0 (degC; NaN: none,
-:mod:`cvgnav.ekf_temperature`).
+:mod:`cvgnav.ekf_temperature`); effort_start, the log time from which the efforts are used (s).
 """
 
 
@@ -137,6 +114,10 @@ class EkfModel:
         1 sigma of the logged efforts' white noise (1/s, rad/s); NaN when not measured.
     temperature_reference : float
         T_0 of the temperature coefficients, degC (NaN without them; :mod:`cvgnav.ekf_temperature`).
+    amplitude_effort_floor, quadrature_effort_floor : float
+        The floors held in the efforts' noise above (:mod:`cvgnav.ekf_effort_floor`), 1/s and rad/s.
+    effort_start : float
+        Log time from which the efforts are used, s (-inf: all).
     """
 
     bryan_factor: float
@@ -155,6 +136,9 @@ class EkfModel:
     amplitude_effort_noise: float = math.nan
     quadrature_effort_noise: float = math.nan
     temperature_reference: float = math.nan
+    amplitude_effort_floor: float = 0.0
+    quadrature_effort_floor: float = 0.0
+    effort_start: float = -math.inf
 
     @classmethod
     def from_settings(
@@ -203,6 +187,8 @@ class EkfModel:
                 raise InputError(
                     f"the {name} effort's noise is unknown: give EkfSettings.effort_noise_per_s or the effort column"
                 )
+        floors = (settings.amplitude_effort_floor_per_s or 0.0, settings.quadrature_effort_floor_rad_s or 0.0)
+        noise = [math.hypot(v, f) if f > 0 else v for v, f in zip(noise, floors, strict=True)]  # ekf_effort_floor
         reference = math.nan
         if "damping_mismatch_temperature_cos" in names:
             if settings.temperature_reference_c is None:
@@ -228,12 +214,22 @@ class EkfModel:
             amplitude_effort_noise=noise[0],
             quadrature_effort_noise=noise[1],
             temperature_reference=reference,
+            amplitude_effort_floor=floors[0] if math.isfinite(noise[0]) else 0.0,
+            quadrature_effort_floor=floors[1] if math.isfinite(noise[1]) else 0.0,
+            effort_start=-math.inf if settings.effort_start_s is None else float(settings.effort_start_s),
         )
 
     @property
     def state_names(self) -> tuple[str, ...]:
         """Names of the states, in order."""
         return tuple(spec.name for spec in self.states)
+
+    @property
+    def white_effort_noise(self) -> tuple[float, float]:
+        """The efforts' white noise without the floors (:mod:`cvgnav.ekf_effort_floor`), 1/s and rad/s."""
+        floors = (self.amplitude_effort_floor, self.quadrature_effort_floor)
+        pairs = zip((self.amplitude_effort_noise, self.quadrature_effort_noise), floors, strict=True)
+        return tuple(math.sqrt(max(v * v - f * f, 0.0)) if f > 0 else v for v, f in pairs)
 
     @property
     def dim(self) -> int:
@@ -295,6 +291,7 @@ class EkfModel:
             if self.index("held_angle") >= 0
             else 0.0,
             temperature_reference=self.temperature_reference,
+            effort_start=self.effort_start,
         )
         return StateIndex(**{name: self.index(name) for name in STATE_NAMES}), constants, psd
 

@@ -126,6 +126,9 @@ def run_python(
     last_step = state.last_step
     held, T0 = state.temperature, model.temperature_reference
     step_dT = row_dT = 0.0
+    # the loops' efforts from the model's effort_start on (cvgnav.ekf_effort_floor)
+    efforts = np.column_stack([inputs.amplitude_effort, inputs.quadrature_effort])
+    efforts[t < model.effort_start] = np.nan
     for i in range(N):
         if model.index("damping_mismatch_temperature_cos") >= 0:
             held, step_dT, row_dT = temperature_step(held, float(inputs.temperature[i]), T0)
@@ -159,11 +162,11 @@ def run_python(
                     x, P = extras.forget_held_angle(x, P)
         if kf is not None:
             kf.pattern_angle = theta[i]
-            for j, z in enumerate((inputs.amplitude_effort[i], inputs.quadrature_effort[i])):
+            for j, z in enumerate(efforts[i]):
                 if extras.uses(j, z):
                     extra[i, j], extra_var[i, j], extra_gated[i, j] = kf.update_extra(EXTRA_MEASUREMENTS[j], z)
         else:
-            for j, z in enumerate((inputs.amplitude_effort[i], inputs.quadrature_effort[i])):
+            for j, z in enumerate(efforts[i]):
                 if extras.uses(j, z):
                     x, P, extra[i, j], extra_var[i, j], extra_gated[i, j] = extras.update(j, x, P, z, theta[i], row_dT)
         z = gyro[i] - table[i]

@@ -55,6 +55,9 @@ SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
     "temperature_coefficient_prior_sigma_per_s_per_c": (0.0, 1e2, True),
     "mean_decay_temperature_prior_sigma_per_s_per_c": (0.0, 1e2, True),
     "temperature_reference_c": (-273.15, 1000.0, False),
+    "amplitude_effort_floor_per_s": (0.0, 1e3, False),
+    "quadrature_effort_floor_rad_s": (0.0, 1e3, False),
+    "effort_start_s": (-1e12, 1e12, False),
 }
 """Accepted range of every numeric knob of :class:`EkfSettings`, user units: (low, high, low excluded)."""
 
@@ -189,6 +192,14 @@ class EkfSettings:
         T_0, the temperature at which (c, s) and d hold, degC (only differences
         are used). None: the log's first logged temperature
         (:func:`cvgnav.ekf_inputs.resolve_measurements`); a calibration sets its own.
+    amplitude_effort_floor_per_s, quadrature_effort_floor_rad_s : float or None
+        The efforts' noise floor beyond their white noise, 1 sigma (1/s, rad/s):
+        their resolution and the model's error (:mod:`cvgnav.ekf_effort_floor`).
+        None: measured from the log (covariance matching of short block fits).
+    effort_start_s : float or None
+        Log time (s) from which the efforts are used: before it the loops are
+        settling. None: from the log (:mod:`cvgnav.ekf_effort_floor`; no
+        transient: from the first row).
     adaptive_walks : bool
         Estimate the random-walk intensities from the innovations (maximum
         likelihood), so that the reported sigma stays honest when the
@@ -236,6 +247,9 @@ class EkfSettings:
     temperature_coefficient_prior_sigma_per_s_per_c: float = 1e-3
     mean_decay_temperature_prior_sigma_per_s_per_c: float = 0.1
     temperature_reference_c: float | None = None
+    amplitude_effort_floor_per_s: float | None = None
+    quadrature_effort_floor_rad_s: float | None = None
+    effort_start_s: float | None = None
     adaptive_walks: bool = True
 
     def __post_init__(self):

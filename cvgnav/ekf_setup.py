@@ -61,7 +61,7 @@ class FilterSetup:
             theta_origin=model.theta_origin,
             settings=settings,
             readout_noise=model.readout_noise,
-            effort_noise=(model.amplitude_effort_noise, model.quadrature_effort_noise),
+            effort_noise=model.white_effort_noise,
         )
         return replace(other, readout_noise_estimated=self.readout_noise_estimated)
 
@@ -131,6 +131,7 @@ def assemble_filter(
         )
     settings = settings.replace(readout_noise_deg=sigma / DEG)
     noise = effort_noise or tuple(estimate_effort_noise(e, time) for e in (efforts or (None, None)))
+
     model = EkfModel.from_settings(
         settings, bryan_factor=bryan_factor, readout_noise=sigma, theta_origin=theta_origin, effort_noise=noise
     )

@@ -68,6 +68,7 @@ __all__ = [
     "transition_at_temperature",
     "bias_rate_variance_at",
     "coefficient_summary",
+    "temperature_truth",
 ]
 
 
@@ -330,3 +331,39 @@ def coefficient_summary(names: tuple[str, ...], x: np.ndarray, P: np.ndarray, ga
         out["mean_decay_per_s_per_c"] = float(x[i]) / (1.0 + gain)
         out["mean_decay_sigma_per_s_per_c"] = math.sqrt(max(float(P[i, i]), 0.0)) / (1.0 + gain)
     return out
+
+
+def temperature_truth(params, reference: float, shift: float = 0.0, gain: float = 0.0) -> dict:
+    """The simulator's truth of the linear temperature model: (c, s) and d at T_0, their T-derivatives there.
+
+    Parameters
+    ----------
+    params : GyroParameters
+        The simulated gyro (its temperature coefficients, docs/error_model.md 5).
+    reference : float
+        T_0, degC.
+    shift : float
+        What theta_tau is measured from, rad (the first pattern angle when it is not logged).
+    gain : float
+        The actuator gain error g (d = (1 + g) 2/tau).
+
+    Returns
+    -------
+    dict
+        State name -> value (SI): ``damping_mismatch_cos/sin``,
+        ``damping_mismatch_temperature_cos/sin`` (the module's derivative),
+        ``mean_decay``, ``mean_decay_rate`` (0: d_T carries it) and ``mean_decay_temperature``.
+    """
+    inverse_tau, mismatch, theta_tau = (float(v) for v in params.temperature_terms(reference))
+    two = 2.0 * (theta_tau - shift)
+    slope, turn = params.damping_mismatch_per_c, params.theta_tau_per_c  # d Delta / dT, d theta_tau / dT
+    scale = 1.0 + gain
+    return {
+        "damping_mismatch_cos": mismatch * math.cos(two),
+        "damping_mismatch_sin": mismatch * math.sin(two),
+        "damping_mismatch_temperature_cos": slope * math.cos(two) - 2.0 * mismatch * turn * math.sin(two),
+        "damping_mismatch_temperature_sin": slope * math.sin(two) + 2.0 * mismatch * turn * math.cos(two),
+        "mean_decay": scale * 2.0 * inverse_tau,
+        "mean_decay_rate": 0.0,
+        "mean_decay_temperature": scale * 2.0 * params.mean_decay_rate_per_c,
+    }

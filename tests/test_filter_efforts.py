@@ -238,7 +238,14 @@ def test_walks_stay_at_their_knobs_on_a_steady_resonator():
     inputs = ekf.filter_inputs(TurntableLog.from_simulation(r), GYRO.bryan_factor)
     settings = ekf.resolve_measurements(ekf.EkfSettings(), inputs)
     assert settings.amplitude_effort and settings.quadrature_effort and not settings.stationary_updates
-    assert walks_from_efforts(settings, inputs) == settings
+    out = walks_from_efforts(settings, inputs)
+    floors = dict(amplitude_effort_floor_per_s=None, quadrature_effort_floor_rad_s=None, effort_start_s=None)
+    assert out.replace(**floors) == settings  # the walks stay
+    # the noise floor of these noise-free ideal-loop efforts: their resolution only (2^-24 |z| / sqrt(12)),
+    # no model error and no start-up transient found (cvgnav.ekf_effort_floor)
+    z = np.abs(inputs["amplitude_effort"][np.isfinite(inputs["amplitude_effort"])])
+    assert out.amplitude_effort_floor_per_s == pytest.approx(np.median(z) * 2.0**-24 / np.sqrt(12.0), rel=1e-9)
+    assert out.effort_start_s is None
     assert walks_from_efforts(settings.replace(walks_from_efforts=False), inputs).walks_from_efforts is False
 
 
