@@ -11,12 +11,13 @@ over a log-spaced range; each magnitude is simulated on seeded logs of one
 field-like scenario (:data:`SCENARIO`: the averaged model, a varying rate,
 reference at the start and once more later) and corrected by the EKF three times:
 
-- the **four-state** model (``model=base``: angle error, c, s, drift), what the
-  effect costs a filter that does not know it;
+- the **four-state** model (``model=base``: angle error, c, s, drift; the
+  temperature coefficients off), what the effect costs a filter that does not know it;
 - **default** settings (``model=auto``: the states chosen from the reference
   data by :mod:`cvgnav.model_selection`);
 - the **right explicit model** for the effect (:attr:`Effect.right_model`;
-  none for the effects no state describes: temperature, dead zone).
+  none for the effect no state describes: the dead zone; the temperature's is
+  the base model with its temperature coefficients, on by default when logged).
 
 Reported per effect and magnitude (medians over the seeds): the corrected
 RMS over the readout-noise floor (the true readout noise sigma) after the
@@ -28,11 +29,9 @@ right groups in at least half the seeds (``select_at``; only for effects
 that need a state beyond the four) or the consistency
 test fires in at least half the seeds (``flag_at``), whichever is smaller.
 
-Writes under ``--out``: ``cases.csv`` (one row per effect, magnitude and seed),
-``effects.csv`` and ``effects.md`` (the aggregated table, one per effect), ``thresholds.csv`` and
-``thresholds.md`` (one row per effect) and ``effects.png`` (a panel per effect).
-Seeded: the same numbers on every run. ``--quick`` sweeps three magnitudes on
-one seed (about 20 s); the full study, seven magnitudes on three seeds.
+Writes under ``--out``: ``cases.csv`` (one row per effect, magnitude and seed), ``effects.csv``/``.md``
+(the aggregated table), ``thresholds.csv``/``.md`` (one row per effect) and ``effects.png`` (a panel
+per effect). Seeded. ``--quick``: three magnitudes on one seed; the full study, seven on three seeds.
 ``--sensitivity`` adds the thresholds against the readout noise (x0.5, 1, 2)
 and the first reference window (10, 30, 90 s): ``sensitivity.csv``/``.md``/``.png``.
 """
@@ -102,6 +101,7 @@ class Effect:
     build: Callable[[float], Case]
     right_model: str | None  # the explicit model that describes it, None when no state does
     note: str = ""
+    right_knobs: tuple[tuple[str, bool], ...] = ()  # knobs of that model beyond its groups (automatic states)
 
     def sweep(self, quick: bool) -> tuple[float, ...]:
         """The magnitudes to run (--quick: the 1st, 4th and 7th)."""
@@ -150,7 +150,9 @@ EFFECTS: tuple[Effect, ...] = (
            lambda m: Case(SEED_GYRO, bryan_factor_given=SEED_GYRO.bryan_factor * (1 + m), drop_pattern_angle=True),
            "base+bryan_factor_error"),
     Effect("temperature", "temperature drift: relative change of Delta(1/tau), 1/tau over the run (ramp 20-30 C)",
-           "1", _loglist(0.01, 0.6), _temperature_case, None, "no state: the filter ignores temperature_c"),
+           "1", _loglist(0.01, 0.6), _temperature_case, "base",
+           "temperature_c logged: the coefficients (c_T, s_T) are states (on by default when logged)",
+           (("temperature_coefficients", True),)),
     Effect("dead_zone", "frequency split df, quadrature control off (dead zone df pi/k)", "Hz", _loglist(0.003, 0.3),
            lambda m: Case(SEED_GYRO.replace(frequency_mismatch=m), controls=ControlLoops(quadrature="off")), None,
            "no state: the quadrature is not logged"),
@@ -203,7 +205,9 @@ def run_case(
         err = corr.corrected_angle - res.case_angle
         return float(np.sqrt(np.mean(err[scored] ** 2)) / floor), corr.summary()
 
-    base_rms, base_summary = (math.nan, {}) if default_only else score(ekf.EkfSettings(model="base"))
+    # the four-state filter: no optional state, the temperature coefficients off too (automatic when logged)
+    four = ekf.EkfSettings(model="base", temperature_coefficients=False)
+    base_rms, base_summary = (math.nan, {}) if default_only else score(four)
     rms, summary = score(None)
     chosen = summary["error_model_evidence"]["model"]
     row = {
@@ -223,7 +227,7 @@ def run_case(
         "explicit_flagged": math.nan,
     }
     if effect.right_model is not None and not default_only:
-        rms, summary = score(ekf.EkfSettings(model=effect.right_model))
+        rms, summary = score(ekf.EkfSettings(model=effect.right_model, **dict(effect.right_knobs)))
         row["explicit_rms_over_floor"] = rms
         row["explicit_flagged"] = summary.get("consistent") is False
     return row
