@@ -55,10 +55,16 @@ def prefetch(items: Iterable[T], depth: int = 1) -> Iterator[T]:
         return False
 
     def run() -> None:
+        source = iter(items)
         try:
-            for item in items:
-                if not put((True, item)):
+            while True:
+                try:
+                    entry = (True, next(source))
+                except StopIteration:
+                    break
+                if not put(entry):
                     return
+                del entry  # not held while the next one is produced (the memory bound)
         except BaseException as exc:  # raised in the caller's thread, in order
             put((False, exc))
             return
@@ -74,6 +80,7 @@ def prefetch(items: Iterable[T], depth: int = 1) -> Iterator[T]:
             if item is _END:
                 return
             yield item
+            item = None  # not held while waiting for the next one
     finally:
         stop.set()
         thread.join()
@@ -84,7 +91,9 @@ class BackgroundWriter:
 
     pyarrow releases the GIL while it encodes and writes, so on two cores the
     file is written while the caller reads and filters. At most ``depth``
-    chunks wait (the memory bound: ``depth + 1`` chunks besides the caller's).
+    chunks are in the writer's hands, queued or being written (the memory
+    bound: with ``depth=1`` the caller hands over the next chunk once the
+    last one is written).
     An error of the writer is raised by the next :meth:`write` or by leaving
     the ``with`` block; leaving it on an error drops the chunks still waiting.
 
@@ -93,7 +102,7 @@ class BackgroundWriter:
     write : callable
         Takes one chunk (e.g. :meth:`cvgnav.outputs.TableWriter.write`); called in order, in one thread.
     depth : int
-        Chunks that may wait, >= 1.
+        Chunks in the writer's hands at most, >= 1.
 
     Examples
     --------
@@ -104,9 +113,10 @@ class BackgroundWriter:
 
     _END = object()
 
-    def __init__(self, write: Callable[[object], None], depth: int = 2):
+    def __init__(self, write: Callable[[object], None], depth: int = 1):
         self._write = write
-        self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+        self._depth = max(1, int(depth))
+        self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="cvgnav-writer", daemon=True)
         self._thread.start()
@@ -121,19 +131,25 @@ class BackgroundWriter:
                     self._write(item)
                 except BaseException as exc:  # raised in the caller's thread
                     self._error = exc
+            del item  # not held while waiting for the next one (the memory bound)
+            self._queue.task_done()
 
     def _raise(self) -> None:
         if self._error is not None:
             raise self._error
 
     def write(self, rows: object) -> None:
-        """Queue one chunk (blocks while ``depth`` chunks wait).
+        """Hand over one chunk (blocks while ``depth`` chunks are in the writer's hands).
 
         Parameters
         ----------
         rows : object
             What ``write`` takes.
         """
+        self._raise()
+        with self._queue.all_tasks_done:
+            while self._queue.unfinished_tasks >= self._depth and self._thread.is_alive():
+                self._queue.all_tasks_done.wait()
         self._raise()
         self._queue.put(rows)
 
