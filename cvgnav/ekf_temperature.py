@@ -52,11 +52,15 @@ Kernel
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from cvgnav.ekf_model import StateIndex
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cvgnav.params import GyroParameters
 
 __all__ = [
     "temperature_step",
@@ -333,7 +337,7 @@ def coefficient_summary(names: tuple[str, ...], x: np.ndarray, P: np.ndarray, ga
     return out
 
 
-def temperature_truth(params, reference: float, shift: float = 0.0, gain: float = 0.0) -> dict:
+def temperature_truth(params: GyroParameters, reference: float, shift: float = 0.0, gain: float = 0.0) -> dict:
     """The simulator's truth of the linear temperature model: (c, s) and d at T_0, their T-derivatives there.
 
     Parameters
