@@ -59,8 +59,15 @@ def test_blocks_give_the_whole_runs_smoother(name, log, block_rows):
     full = run_filter(model, **inputs, state=state, keep_full=True)
     expected = rts_smooth(full)
     run, smoothed = smooth_in_blocks(model, inputs, state, block_rows=block_rows)
-    assert run.P is None and run.F is None  # the forward run is lean
-    np.testing.assert_array_equal(run.x, full.x)
+    assert run.P is None and run.F is None  # the forward run is lean, filtered block by block
+    np.testing.assert_allclose(run.x, full.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(run.variance, full.variance, rtol=1e-12, atol=1e-24)
+    np.testing.assert_allclose(run.corrected_angle_variance, full.corrected_angle_variance, rtol=1e-12)
+    for name in ("time", "gyro_angle", "pattern_angle", "updated", "lock_in", "gated", "extra_gated"):
+        np.testing.assert_array_equal(getattr(run, name), getattr(full, name), err_msg=name)
+    np.testing.assert_allclose(run.extra_innovation, full.extra_innovation, rtol=1e-9, atol=1e-15, equal_nan=True)
+    for name in ("x", "P"):
+        np.testing.assert_allclose(getattr(run.final_state, name), getattr(full.final_state, name), rtol=1e-12)
     np.testing.assert_allclose(smoothed.x, expected.x, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(smoothed.P, expected.P, rtol=1e-12, atol=1e-18)
     # and the forward run given is used as it is
