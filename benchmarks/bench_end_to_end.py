@@ -97,7 +97,8 @@ def log_for(folder: Path, hours: float, rate: float) -> Path:
     return log
 
 
-def filterpy_rate(log: Path) -> float:
+def filterpy_rate(log: Path) -> tuple[float, float]:
+    """The EKF of filterpy: samples/s on the log's first 20 000 rows: per second of wall time and of CPU time."""
     from cvgnav import ekf
     from cvgnav.params import SEED_GYRO
     from cvgnav.units import DEG
@@ -113,22 +114,20 @@ def filterpy_rate(log: Path) -> float:
         table_angle=frame["table_angle_deg"].to_numpy() * DEG,
     )
     ekf.run_filter(model, backend="filterpy", **{key: v[:100] for key, v in inputs.items()})  # imports, untimed
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     ekf.run_filter(model, backend="filterpy", **inputs)
-    return len(frame) / (time.perf_counter() - t0)
+    return len(frame) / (time.perf_counter() - t0), len(frame) / (time.process_time() - c0)
 
 
-def report(label: str, runs: list, samples: int, floor: tuple, filterpy: float, out: Path) -> None:
+def report(label: str, runs: list, samples: int, floor: tuple, filterpy: tuple, out: Path) -> None:
     wall, rss, cpu = min(r[0] for r in runs), max(r[1] for r in runs), min(r[2] for r in runs)
     print(f"   {label:40s} {wall:7.1f} s {cpu:7.1f} s cpu {rss:6.0f} MB  {samples / wall / 1e6:5.2f} M/s", end="")
-    print(
-        f"  x{wall / floor[0]:5.2f} floor (cpu x{cpu / floor[2]:5.2f})  x{samples / wall / filterpy:6.1f} filterpy",
-        end="",
-    )
+    print(f"  x{wall / floor[0]:5.2f} floor (cpu x{cpu / floor[2]:5.2f})", end="")
+    print(f"  x{samples / wall / filterpy[0]:6.1f} filterpy (cpu x{samples / cpu / filterpy[1]:6.1f})", end="")
     print(f"  {finite_check(out)}")
 
 
-def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, filterpy: float) -> None:
+def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, filterpy: tuple) -> None:
     log = log_for(folder, hours, rate)
     samples = pq.ParquetFile(log).metadata.num_rows
     rows = str(args.chunk_rows)
@@ -195,7 +194,9 @@ def main(argv: list[str] | None = None) -> None:
             run_measured([*argv, "--out", "w.parquet", "--summary", "w.json"], folder)
         run_measured([sys.executable, "-c", textwrap.dedent(SMOOTH), str(warm), "ws.parquet", "2000"], folder)
         filterpy = filterpy_rate(warm)
-        print(f"filterpy EKF in this process: {filterpy / 1e3:.1f} k samples/s")
+        print(
+            f"filterpy EKF in this process: {filterpy[0] / 1e3:.1f} k samples/s ({filterpy[1] / 1e3:.1f} k per CPU s)"
+        )
         for hours in (float(h) for h in args.hours.split(",")):
             bench(folder, hours, args.rate, args, filterpy)
 
