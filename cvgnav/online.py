@@ -20,11 +20,14 @@ Why it is fast
     public dispatcher, which types every argument at every call (about 0.1 us
     an array, 0.25 us a call over the compiled entry point it used to call
     directly, numba's internal API): hence three buffers, the state index
-    compiled in. A sample costs the call, one kernel row and the corrected angle. One row of ``run_kernel``
-    alone costs 1.6-1.75 us (about 1.15 us a call plus 0.5 us a row, its
-    scratch allocations not among the first): the 2 us goal needs the
-    kernel's loop body as a one-row function on a few packed arrays
-    (docs/heading_filter.md).
+    compiled in. A sample costs the call, one kernel row and the corrected angle
+    (``benchmarks/online_step.py``, one process, the loaded 2-core machine, with
+    the temperature inputs: 4.1-4.3 us a sample, 1.11-1.16x the entry point; the
+    same step from a compiled loop 3.0-3.1 us, so the Python call is about
+    1.1 us; one row of ``run_kernel`` from a compiled loop alone 2.4 us against
+    0.47-0.49 us a row for the whole-log kernel). The 2 us goal needs the
+    kernel's loop body as a one-row function on a few packed arrays, which
+    ``run_kernel`` loops over and this step calls (docs/heading_filter.md).
 
 The first :class:`OnlineFilter` of a process compiles the step (a few
 seconds; numba cannot cache generated code); the kernel it calls is cached.
