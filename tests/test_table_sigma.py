@@ -64,17 +64,20 @@ def test_a_fix_taken_as_exact_is_over_confident_where_fixes_matter():
 
     Honouring their sigma: 55-78 % inside 1 sigma; taken as exact (one table_noise_deg = 0 for
     every reference sample): 36-46 % and a larger RMS (measured 1.9/2.7/1.7 against 3.0/3.2/2.5,
-    seeds 1-3). One table_noise_deg = 0.3 for every reference sample happens to do as well here:
-    10 s of turntable reference weigh little against 55 fixes.
+    seeds 1-3), with the walks as given. One table_noise_deg = 0.3 for every reference sample
+    happens to do as well here: 10 s of turntable reference weigh little against 55 fixes.
+    The effect of the rows' sigma is measured with the walks fixed: the default adaptation
+    (:mod:`cvgnav.adaptive`) sees the exact fixes' misfit in the innovations and, having no
+    walk of the angle to raise, raises the damping phasor's 2000x on seeds 2 and 3 (inside 1
+    sigma 49 and 58 %, but 7.4x and 5.5x the floor against 3.2x and 2.5x).
     """
     gyro = SEED_GYRO.replace(angle_random_walk=3.0 * DEG / 60.0)
-    settings = ekf.EkfSettings(angle_random_walk_deg_per_rt_h=3.0)
+    settings = ekf.EkfSettings(angle_random_walk_deg_per_rt_h=3.0, adaptive_walks=False)
     for seed in range(1, 4):
         r, frame, _ = _log_with_fixes(seed, gyro=gyro, reference=10.0, every=2.0)
         own = ekf.correct_log(TurntableLog(frame=frame, params=r.params), settings=settings)
-        exact = ekf.correct_log(
-            TurntableLog(frame=frame.drop(columns=["table_sigma_deg"]), params=r.params), settings=settings
-        )
+        exact_log = TurntableLog(frame=frame.drop(columns=["table_sigma_deg"]), params=r.params)
+        exact = ekf.correct_log(exact_log, settings=settings)
         ratio_own, in_own = _score(own, r, 10.0)
         ratio_exact, in_exact = _score(exact, r, 10.0)
         assert ratio_own < ratio_exact
