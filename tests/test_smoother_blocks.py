@@ -13,6 +13,7 @@ from cvgnav.profiles import ConstantRate, ReferenceSegments, SineRate
 from cvgnav.simulate import simulate
 from cvgnav.smoother import rts_smooth
 from cvgnav.smoother_blocks import block_states, smooth_in_blocks
+from cvgnav.temperature import parse_temperature
 from cvgnav.units import DEG
 
 
@@ -46,6 +47,10 @@ def logs():
     bench = simulate(SEED_GYRO, ConstantRate(0.0), duration=15, sample_rate=200, virtual_rate=ConstantRate(30 * DEG),
                      reference=ReferenceSegments(()), rng=np.random.default_rng(6))  # fmt: skip
     yield "still bench", TurntableLog.from_simulation(bench)
+    warm = SEED_GYRO.replace(reference_temperature=20.0, damping_mismatch_per_c=3e-4, theta_tau_per_c=0.5 * DEG)
+    ramp = simulate(warm, sine, duration=15, sample_rate=200, temperature=parse_temperature("ramp:20,35"),
+                    efforts=True, reference=ReferenceSegments(((0.0, 5.0),)), rng=np.random.default_rng(7))  # fmt: skip
+    yield "temperature", TurntableLog.from_simulation(ramp)
 
 
 @pytest.mark.parametrize("name, log", list(logs()), ids=[name for name, _ in logs()])
