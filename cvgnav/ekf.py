@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from cvgnav import model_selection, results, validate
+from cvgnav.adaptive import WalkAdaptation, adapt_without_reference
 from cvgnav.ekf_inputs import (
     NO_REFERENCE_ANGLE_SIGMA,
     filter_inputs,
@@ -108,6 +109,7 @@ __all__ = [
     "filter_warnings",
     "correct",
     "correct_log",
+    "no_reference_setup",
     # re-exported for the callers of the single-module filter
     "FilterState",
     "FilterRun",
@@ -187,6 +189,10 @@ class EkfCorrection:
         (``model_selected``), or the check of an explicit model that failed its test.
     model_selected : bool
         Whether the model was chosen from the data (``model=auto``).
+    walk_adaptation : WalkAdaptation or None
+        The walks estimated on a log without reference (the efforts'
+        innovations, :func:`cvgnav.adaptive.adapt_without_reference`); with a
+        reference they are the selection's.
     """
 
     run: FilterRun
@@ -198,6 +204,7 @@ class EkfCorrection:
     consistency: ConsistencyTest | None = None
     selection: ModelSelection | None = None
     model_selected: bool = False
+    walk_adaptation: WalkAdaptation | None = None
     method = "ekf"
 
     @property
@@ -334,13 +341,43 @@ class EkfCorrection:
         }
         out.update(optional_state_summary(model, x, P))
         out["error_model"] = list(model.state_names)
-        out["error_model_evidence"] = error_model_evidence(model, self.selection, self.model_selected)
+        out["error_model_evidence"] = error_model_evidence(
+            model, self.selection, self.model_selected, walks=self.walk_adaptation
+        )
         if self.consistency is not None:
             out.update(self.consistency.summary())
         for key, value in asdict(self.settings).items():
             if value is not None:  # an estimated effort noise is in the keys above
                 out[f"setting_{key}"] = value
         return out
+
+
+def no_reference_setup(setup: FilterSetup, inputs: dict[str, np.ndarray]) -> tuple[FilterSetup, WalkAdaptation | None]:
+    """The filter of a log without any reference: walks adapted to its efforts, the angle known at the first sample.
+
+    Parameters
+    ----------
+    setup : FilterSetup
+        The assembled filter (no prior).
+    inputs : dict of ndarray, shape (N,)
+        The filter's inputs, or a stream's buffered prefix of them
+        (:func:`cvgnav.adaptive.adapt_without_reference` uses the first 10^6 rows).
+
+    Returns
+    -------
+    setup : FilterSetup
+        With the adapted walks, and its prior's angle sigma :data:`NO_REFERENCE_ANGLE_SIGMA`
+        (the angle is relative to the first sample).
+    walks : WalkAdaptation or None
+        The adaptation (None with ``adaptive_walks`` off).
+    """
+    walks = adapt_without_reference(inputs, setup)  # what the efforts see (cvgnav.adaptive)
+    if walks is not None and walks.raised:
+        setup = setup.with_settings(walks.settings)
+    x0, P0 = setup.model.prior()
+    ia = setup.model.index("angle_error")
+    P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
+    return replace(setup, state=initial_state(setup.model, x0, P0)), walks
 
 
 def correct(
@@ -359,6 +396,7 @@ def correct(
     amplitude_effort: np.ndarray | None = None,
     quadrature_effort: np.ndarray | None = None,
     stationary: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
 ) -> EkfCorrection:
     """Correct arrays (SI) with the EKF; :func:`correct_log` for a :class:`TurntableLog`.
 
@@ -388,6 +426,10 @@ def correct(
         loops' efforts, 1/s and rad/s; the stationary flag). An effort or
         stationary rows switch their states on unless the settings say otherwise
         (:func:`resolve_measurements`).
+    temperature : ndarray, shape (N,), optional
+        The resonator's temperature, degC (NaN where not logged): it switches the
+        temperature coefficients on (:mod:`cvgnav.ekf_temperature`) unless the
+        settings say otherwise.
 
     Returns
     -------
@@ -402,7 +444,10 @@ def correct(
     it fails, the warnings of :func:`cvgnav.model_selection.review_run`. A log without any
     reference is accepted when it carries an effort or stationary rows: its
     angle is then relative to the first sample (:data:`NO_REFERENCE_ANGLE_SIGMA`),
-    and the drift D is known only as well as its prior.
+    and the drift D is known only as well as its prior. With ``adaptive_walks``
+    (the default) the walks are estimated from the innovations
+    (:mod:`cvgnav.adaptive`): inside the selection, or on such a log from its
+    efforts (:func:`no_reference_setup`); an explicit model keeps them as given.
     """
     t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
     inputs = {"time": t, "gyro_angle": gyro, "pattern_angle": theta, "table_angle": table}
@@ -411,6 +456,7 @@ def correct(
         "amplitude_effort": amplitude_effort,
         "quadrature_effort": quadrature_effort,
         "stationary": stationary,
+        "temperature": temperature,
     }
     inputs.update({key: np.asarray(value, float) for key, value in optional.items() if value is not None})
     inputs, glitches = screen_efforts(inputs)
@@ -428,11 +474,9 @@ def correct(
         time=t,
         efforts=(inputs.get("amplitude_effort"), inputs.get("quadrature_effort")),
     )
+    walks = None
     if prior is None and not has_reference:
-        x0, P0 = setup.model.prior()
-        ia = setup.model.index("angle_error")
-        P0[ia, ia] = NO_REFERENCE_ANGLE_SIGMA**2
-        setup = replace(setup, state=initial_state(setup.model, x0, P0))
+        setup, walks = no_reference_setup(setup, inputs)
     selection = None
     if prior is None and has_reference and model_selection.is_auto(setup.settings):
         selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
@@ -458,6 +502,7 @@ def correct(
         consistency=test,
         selection=checked,
         model_selected=selection is not None,
+        walk_adaptation=walks,
     )
 
 

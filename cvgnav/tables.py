@@ -15,9 +15,11 @@ CSV
     reads as floats. NaN and missing values are empty fields, as ``to_csv``
     writes them; booleans are ``true``/``false`` (read back as booleans).
 Parquet
-    Snappy compression, no dictionary encoding of float columns (measured
-    values do not repeat: a dictionary only costs time and memory before it
-    falls back), page checksums (which :mod:`cvgnav.logio` verifies), one
+    Float columns neither dictionary-encoded nor compressed (measured values
+    do not repeat and do not compress: a dictionary only costs time and
+    memory before it falls back, and Snappy kept 800 472 of 800 415 bytes of
+    a log's angle column while taking a third of the write time,
+    ``benchmarks/bench_io.py``), other columns Snappy; page checksums (which :mod:`cvgnav.logio` verifies), one
     row group per chunk. NaN in a float column is stored as null and reads
     back as NaN; the values read back are bit-identical.
 
@@ -132,12 +134,25 @@ def arrow_table(
         if isinstance(rows, pd.DataFrame):
             rows = pa.Table.from_pandas(rows, preserve_index=False)
         else:
-            rows = pa.table({str(k): pa.array(np.asarray(v), from_pandas=True) for k, v in rows.items()})
+            rows = pa.table({str(k): _arrow_array(np.asarray(v)) for k, v in rows.items()})
     if schema is not None and not rows.schema.equals(schema, check_metadata=False):
         if rows.schema.names != schema.names:
             raise ValueError(f"columns {rows.schema.names} after {schema.names}: the chunks of a table share columns")
         rows = rows.cast(schema)
     return rows
+
+
+def _arrow_array(x: np.ndarray) -> pa.Array:
+    """One column as an arrow array, NaN as null; a float column without NaN wrapped without a copy or a scan.
+
+    ``from_pandas=True`` builds a validity mask element by element (50 times
+    the cost of wrapping the buffer); one reduction tells whether it is needed.
+    """
+    import pyarrow as pa
+
+    if x.dtype.kind == "f" and x.ndim == 1 and x.size and not np.isnan(x.min()):
+        return pa.array(x)
+    return pa.array(x, from_pandas=True)
 
 
 def _float_column(column: pa.ChunkedArray | pa.Array) -> pa.ChunkedArray | pa.Array:
@@ -190,8 +205,9 @@ class TableSink:
             import pyarrow.parquet as pq
 
             coded = [f.name for f in schema if not pa.types.is_floating(f.type)]
+            codecs = {f.name: "none" if pa.types.is_floating(f.type) else "snappy" for f in schema}
             self._writer = pq.ParquetWriter(
-                str(path), schema, use_dictionary=coded or False, write_page_checksum=True, compression="snappy"
+                str(path), schema, use_dictionary=coded or False, write_page_checksum=True, compression=codecs
             )
             return
         if kind != "csv":

@@ -247,7 +247,8 @@ def test_the_kernel_gives_the_dense_kernels_numbers(dense, name):
     worst = {k: _max_rel(new[k], old[k]) for k in ekf_kernel.KernelOutputs._fields}
     assert max(worst.values()) <= 1e-12, worst
     assert _max_rel(x_new, x_old) <= 1e-12 and _max_rel(P_new, P_old) <= 1e-12
-    known = carry_old[0]._fields  # the fields the dense kernel carried (pattern_angle_before came later)
+    known = carry_old[0]._fields  # the fields the dense kernel carried (pattern_angle_before, temperature came later)
     np.testing.assert_array_equal(  # NaN where both are NaN
         [[getattr(c, f) for f in known] for c in carry_new], [[getattr(c, f) for f in known] for c in carry_old]
     )
+    assert np.all(np.isnan(np.array([c.temperature for c in carry_new])))
