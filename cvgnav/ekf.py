@@ -481,7 +481,12 @@ def correct(
     if prior is None and has_reference and model_selection.is_auto(setup.settings):
         selection = model_selection.select_model(inputs, setup.settings, setup.with_settings)
         setup = setup.with_settings(selection.settings)
-    run = run_filter(setup.model, **inputs, state=setup.state, keep_full=smooth)
+    if smooth:  # the whole-log smoother with one block kept in full at a time (cvgnav.smoother_blocks)
+        from cvgnav.smoother_blocks import smooth_in_blocks
+
+        run, smoothed = smooth_in_blocks(setup.model, inputs, setup.state)
+    else:
+        run, smoothed = run_filter(setup.model, **inputs, state=setup.state), None
     watched = monitored_run(run, no_reference=prior is None and not has_reference)
     if watched is run:
         estimated = gyro.size if setup.readout_noise_estimated else None
@@ -494,7 +499,7 @@ def correct(
     warnings, checked = review_run(setup, test, run.final_state, run.lock_in, selection=selection, inputs=inputs)
     return EkfCorrection(
         run=run,
-        smoothed=rts_smooth(run) if smooth else None,
+        smoothed=smoothed,
         settings=setup.settings,
         readout_noise_estimated=setup.readout_noise_estimated,
         pattern_angle_logged=pattern_angle_logged,

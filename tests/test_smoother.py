@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from cvgnav import ekf
-from cvgnav.ekf_run import corrected_output
+from cvgnav.ekf_inputs import filter_inputs
+from cvgnav.ekf_run import corrected_output, initial_state, run_filter
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
@@ -51,7 +52,11 @@ def kept_run():
         rng=np.random.default_rng(4),
     )
     log = TurntableLog.from_simulation(sim)
-    return ekf.correct_log(log, settings=ekf.EkfSettings(readout_noise_deg=0.087), smooth=True).run
+    # correct(smooth=True) keeps one block in full at a time (cvgnav.smoother_blocks): the run kept
+    # in full for the smoother under test is the filter's own, from the model correct chose
+    model = ekf.correct_log(log, settings=ekf.EkfSettings(readout_noise_deg=0.087)).model
+    inputs = filter_inputs(log, log.bryan_factor())
+    return run_filter(model, **inputs, state=initial_state(model), keep_full=True)
 
 
 def test_the_lu_solve_is_numpy_solve():

@@ -5,6 +5,8 @@ import math
 import numpy as np
 
 from cvgnav import ekf
+from cvgnav.ekf_inputs import filter_inputs
+from cvgnav.ekf_run import initial_state, run_filter
 from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate, RateSteps, ReferenceSegments, SineRate
@@ -76,8 +78,12 @@ def test_the_held_angle_is_forgotten_at_each_segments_first_row():
     flag = log.frame["stationary"].to_numpy()
     starts = np.flatnonzero((flag == 1) & (np.r_[0.0, flag[:-1]] != 1))
     assert starts.size == 2
-    out = ekf.correct_log(log, smooth=True, settings=ekf.EkfSettings(**NO_EFFORTS))
-    run, ih = out.run, out.model.index("held_angle")
+    out = ekf.correct_log(log, settings=ekf.EkfSettings(**NO_EFFORTS))
+    # the run kept in full (correct(smooth=True) keeps one block at a time: cvgnav.smoother_blocks)
+    run = run_filter(
+        out.model, **filter_inputs(log, log.bryan_factor()), state=initial_state(out.model), keep_full=True
+    )
+    ih = out.model.index("held_angle")
     variance = (out.settings.held_angle_prior_sigma_deg * DEG) ** 2
     for i in starts:
         assert run.P_prior[i, ih, ih] == variance and run.x_prior[i, ih] == 0.0
