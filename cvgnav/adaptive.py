@@ -76,6 +76,7 @@ __all__ = [
 
 WALK_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("damping_mismatch", ("damping_mismatch_walk_per_s_per_rt_h",)),
+    ("damping_mismatch_rate", ("damping_mismatch_rate_walk_per_s2_per_rt_h",)),
     ("drift", ("drift_walk_deg_per_h_per_rt_h",)),
     ("mean_decay", ("mean_decay_walk_per_s_per_rt_h", "mean_decay_rate_walk_per_s2_per_rt_h")),
     ("frequency_mismatch", ("frequency_mismatch_walk_hz_per_rt_h",)),

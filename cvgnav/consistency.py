@@ -365,17 +365,16 @@ def true_states(
     D = drift, (c4, s4) = D_4 (cos 4 theta_tau4', sin 4 theta_tau4') (the damping
     harmonic; the stiffness harmonic acts only through quadrature), epsilon = k_true/k_model - 1 when theta is derived
     from the gyro angle, else 0. With the loops' efforts (:mod:`cvgnav.ekf_efforts`;
-    g the actuator gain error): d = (1 + g) 2/tau, its rate (1 + g) 2 d(1/tau)/dt,
-    (delta_c, delta_s) = g (c, s), (c_w, s_w) = (1 + g) Delta omega (cos 2 theta_omega',
-    sin 2 theta_omega'). With a temperature profile 1/tau, Delta(1/tau) and theta_tau
-    follow it (:meth:`cvgnav.params.GyroParameters.temperature_terms`). The held
-    angle is alpha + offset at the first row of the current stationary segment
-    (the table comparison's e against alpha_g = h_s + e), held until the next
-    segment; 0, the filter's prior mean, before the first one. With the
-    temperature coefficients (:mod:`cvgnav.ekf_temperature`) (c, s) and d are
+    g the actuator gain error): d = (1 + g) 2/tau, its rate (1 + g) 2 d(1/tau)/dt, (c, s)'s rates
+    d(c, s)/dt, (delta_c, delta_s) = g (c, s), (c_w, s_w) = (1 + g) Delta omega (cos 2 theta_omega',
+    sin 2 theta_omega'). With a temperature profile 1/tau, Delta(1/tau) and theta_tau follow it
+    (:meth:`cvgnav.params.GyroParameters.temperature_terms`). The held
+    angle is alpha + offset at the first row of the current stationary segment (the table comparison's
+    e against alpha_g = h_s + e), held until the next segment; 0, the filter's prior mean, before the
+    first one. With the temperature coefficients (:mod:`cvgnav.ekf_temperature`) (c, s) and d are
     those at the model's T_0, (c_T, s_T) the derivative of the phasor there
     (dDelta/dT (cos, sin) 2 theta_tau + 2 Delta dtheta_tau/dT (-sin, cos) 2 theta_tau),
-    d_T = (1 + g) 2 d(1/tau)/dT, and the rate of d 0 (d_T carries it).
+    d_T = (1 + g) 2 d(1/tau)/dT, and the rates of d and (c, s) 0 (d_T, (c_T, s_T) carry them).
     """
     p = result.params
     theta0 = result.pattern_angle[0]
@@ -391,6 +390,7 @@ def true_states(
     th = theta_tau - shift
     cos, sin = (np.cos, np.sin) if np.ndim(th) else (math.cos, math.sin)
     c, s = mismatch * cos(2 * th), mismatch * sin(2 * th)
+    c_rate, s_rate = (np.gradient(c, result.time), np.gradient(s, result.time)) if np.ndim(c) else (0.0, 0.0)
     gain = 1.0 + p.actuator_gain_error
     th_w = p.theta_omega - shift
     truth = {
@@ -403,6 +403,7 @@ def true_states(
         "bryan_factor_error": 0.0 if pattern_angle_logged else p.bryan_factor / model.bryan_factor - 1.0,
         "mean_decay": gain * 2.0 * inverse_tau,
         "mean_decay_rate": gain * decay_rate,
+        **{"damping_mismatch_rate_" + k: v for k, v in (("cos", c_rate), ("sin", s_rate))},  # (c, s)'s d/dt
         "effort_offset_cos": p.actuator_gain_error * c,
         "effort_offset_sin": p.actuator_gain_error * s,
         "frequency_mismatch_cos": gain * p.frequency_mismatch_rad * math.cos(2 * th_w),

@@ -287,7 +287,7 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
         (
             "amplitude_effort",
             False,
-            {"damping_mismatch_walk_per_s_per_rt_h": (1, 2), "mean_decay_rate_walk_per_s2_per_rt_h": (0,)},
+            {"damping_mismatch_rate_walk_per_s2_per_rt_h": (1, 2), "mean_decay_rate_walk_per_s2_per_rt_h": (0,)},
         ),
         ("quadrature_effort", True, {"frequency_mismatch_walk_hz_per_rt_h": (1, 2)}),
     )
@@ -301,7 +301,7 @@ def walks_from_efforts(settings: EkfSettings, inputs: dict, *, block: float = WA
             fits = _detrended(fits, t, offset, block)
         for knob, columns in knobs.items():
             unit = 2.0 * math.pi if knob.startswith("frequency") else 1.0  # the knob is in Hz
-            order = 2 if knob.startswith("mean_decay_rate") else 1  # d is the integral of its rate
+            order = 2 if "_rate_" in knob else 1  # d and (c, s) are the integrals of their rates
             walk = math.sqrt(_walk_psd(fits, columns, block, order)) * 60.0 / unit  # per sqrt(h)
             if walk > getattr(settings, knob):
                 changes[knob] = min(walk, 1e2)

@@ -229,6 +229,11 @@ def transition_into(
     if ix.mean_decay_rate >= 0:  # the mean decay d integrates its rate (cvgnav.ekf_efforts)
         F[ix.mean_decay, ix.mean_decay_rate] = dt
         out[ix.mean_decay] = x[ix.mean_decay] + x[ix.mean_decay_rate] * dt
+    if ix.damping_mismatch_rate_cos >= 0:  # (c, s) integrate their rates likewise
+        F[ix.damping_mismatch_cos, ix.damping_mismatch_rate_cos] = dt
+        F[ix.damping_mismatch_sin, ix.damping_mismatch_rate_sin] = dt
+        out[ix.damping_mismatch_cos] = c + x[ix.damping_mismatch_rate_cos] * dt
+        out[ix.damping_mismatch_sin] = s + x[ix.damping_mismatch_rate_sin] * dt
 
 
 @njit(cache=True)
@@ -289,15 +294,16 @@ def sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, tmp: np.ndarray, out: 
             out[a, b] = acc + Q[a, b]
 
 
-MAX_TRANSITION_ROWS = 3
-"""The most rows :func:`transition_rows` can give (the angle error, the mean decay, the held angle)."""
+MAX_TRANSITION_ROWS = 5
+"""The most rows :func:`transition_rows` can give (the angle error, (c, s), the mean decay, the held angle)."""
 
 
 @njit(cache=True)
 def transition_rows(ix: StateIndex, rows: np.ndarray) -> int:
     """The rows where a step's F can differ from the identity, and Q off its diagonal from zero (compiled).
 
-    The angle error's row (its rate terms), the mean decay's when its rate
+    The angle error's row (its rate terms), (c, s)'s when their rate states
+    are on (F[c, c_dot] = dt), the mean decay's when its rate
     state is on (F[d, d_dot] = dt) and the held angle's (its reset at a
     stationary segment's first row, :func:`cvgnav.ekf_efforts.reset_held_angle`).
     A bridged step's F is a product of such transitions and keeps their rows
@@ -319,6 +325,10 @@ def transition_rows(ix: StateIndex, rows: np.ndarray) -> int:
     """
     rows[0] = ix.angle_error
     count = 1
+    if ix.damping_mismatch_rate_cos >= 0:
+        rows[count] = ix.damping_mismatch_cos
+        rows[count + 1] = ix.damping_mismatch_sin
+        count += 2
     if ix.mean_decay_rate >= 0:
         rows[count] = ix.mean_decay
         count += 1

@@ -48,6 +48,8 @@ SETTING_RANGES: dict[str, tuple[float, float, bool]] = {
     "mean_decay_walk_per_s_per_rt_h": (0.0, 1e2, False),
     "mean_decay_rate_prior_sigma_per_s2": (0.0, 1e2, True),
     "mean_decay_rate_walk_per_s2_per_rt_h": (0.0, 1e2, False),
+    "damping_mismatch_rate_prior_sigma_per_s2": (0.0, 1e2, True),
+    "damping_mismatch_rate_walk_per_s2_per_rt_h": (0.0, 1e2, False),
     "effort_offset_prior_sigma_per_s": (0.0, 1e3, True),
     "frequency_mismatch_prior_sigma_hz": (0.0, 1e4, True),
     "frequency_mismatch_walk_hz_per_rt_h": (0.0, 1e2, False),
@@ -165,6 +167,12 @@ class EkfSettings:
         Prior 1 sigma of d's rate of change (state ``mean_decay_rate``), 1/s^2.
     mean_decay_rate_walk_per_s2_per_rt_h : float
         Random walk of that rate, (1/s^2)/sqrt(h) (a temperature that changes its slope).
+    damping_mismatch_rate_prior_sigma_per_s2 : float
+        Prior 1 sigma of each of (c, s)'s rates of change (states
+        ``damping_mismatch_rate_cos/sin``, with the amplitude effort), 1/s^2.
+    damping_mismatch_rate_walk_per_s2_per_rt_h : float
+        Random walk of those rates, (1/s^2)/sqrt(h): (c, s) integrate them, so
+        a temperature ramp is followed by the rates, not by (c, s)'s own walk.
     effort_offset_prior_sigma_per_s : float
         Prior 1 sigma of each of (delta_c, delta_s), 1/s (g times a damping
         mismatch: 0.005 covers g = 0.05 on Delta(1/tau) = 0.1 1/s).
@@ -238,6 +246,8 @@ class EkfSettings:
     mean_decay_walk_per_s_per_rt_h: float = 1e-4
     mean_decay_rate_prior_sigma_per_s2: float = 1e-3
     mean_decay_rate_walk_per_s2_per_rt_h: float = 1e-4
+    damping_mismatch_rate_prior_sigma_per_s2: float = 1e-4
+    damping_mismatch_rate_walk_per_s2_per_rt_h: float = 1e-4
     effort_offset_prior_sigma_per_s: float = 0.005
     frequency_mismatch_prior_sigma_hz: float = 1.0
     frequency_mismatch_walk_hz_per_rt_h: float = 1e-4

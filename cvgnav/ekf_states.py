@@ -38,6 +38,10 @@ name                       unit   meaning
                                   amplitude effort, :mod:`cvgnav.ekf_efforts`)
 ``mean_decay_rate``        1/s^2  d's rate of change (d is its integral: a
                                   temperature ramp is followed without lag)
+``damping_mismatch_rate_   1/s^2  (c, s)'s rates of change (with the amplitude
+cos/sin``                         effort: (c, s) integrate them, so a ramp
+                                  is followed by the rates and (c, s)'s own
+                                  walk, which D cannot tell apart, stays small)
 ``effort_offset_cos/sin``  1/s    optional (delta_c, delta_s): the amplitude
                                   effort's phasor less the drift's, g (c, s)
                                   for an actuator gain error g (the efforts
@@ -205,6 +209,8 @@ class StateSpec:
 
 _CS_PRIOR = "damping_mismatch_prior_sigma_per_s"
 _CS_WALK = "damping_mismatch_walk_per_s_per_rt_h"
+_CS_RATE_PRIOR = "damping_mismatch_rate_prior_sigma_per_s2"
+_CS_RATE_WALK = "damping_mismatch_rate_walk_per_s2_per_rt_h"
 _PICKOFF_PRIOR = "pickoff_error_prior_sigma"
 _DW_PRIOR = "frequency_mismatch_prior_sigma_hz"
 _DW_WALK = "frequency_mismatch_walk_hz_per_rt_h"
@@ -234,6 +240,10 @@ STATES: tuple[StateSpec, ...] = (
               "mean_decay_walk_per_s_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
     StateSpec("mean_decay_rate", "1/s^2", "_per_s2", 1.0, "mean_decay_rate_prior_sigma_per_s2", 1.0,
               "mean_decay_rate_walk_per_s2_per_rt_h", PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
+    StateSpec("damping_mismatch_rate_cos", "1/s^2", "_per_s2", 1.0, _CS_RATE_PRIOR, 1.0, _CS_RATE_WALK,
+              PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
+    StateSpec("damping_mismatch_rate_sin", "1/s^2", "_per_s2", 1.0, _CS_RATE_PRIOR, 1.0, _CS_RATE_WALK,
+              PER_S_PER_RT_H, "amplitude_effort", True, automatic=True),
     StateSpec("effort_offset_cos", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,
               "estimate_actuator_gain_error", True, automatic=True, requires="amplitude_effort"),
     StateSpec("effort_offset_sin", "1/s", "_per_s", 1.0, "effort_offset_prior_sigma_per_s", 1.0, None, 1.0,

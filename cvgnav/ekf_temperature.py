@@ -222,11 +222,18 @@ def transition_at_temperature(x: np.ndarray, offset: float, ix: StateIndex, F: n
     F : ndarray, shape (n, n)
         The step's Jacobian; F[e, c_T] = Delta T F[e, c] and likewise s_T.
     out : ndarray, shape (n,)
-        f(x); its (c, s) are set back to x's (constants of the step).
+        f(x); its (c, s) are set back to x's (constants of the step, but for
+        what their rate states add: F[c, c_dot] = dt).
     """
     ia = ix.angle_error
     out[ix.damping_mismatch_cos] = x[ix.damping_mismatch_cos]
     out[ix.damping_mismatch_sin] = x[ix.damping_mismatch_sin]
+    for i, rate in (
+        (ix.damping_mismatch_cos, ix.damping_mismatch_rate_cos),
+        (ix.damping_mismatch_sin, ix.damping_mismatch_rate_sin),
+    ):
+        if rate >= 0:  # what (c, s)'s rate states add over the step (cvgnav.ekf_process)
+            out[i] += x[rate] * F[i, rate]
     F[ia, ix.damping_mismatch_temperature_cos] = F[ia, ix.damping_mismatch_cos] * offset
     F[ia, ix.damping_mismatch_temperature_sin] = F[ia, ix.damping_mismatch_sin] * offset
 
@@ -356,7 +363,8 @@ def temperature_truth(params: GyroParameters, reference: float, shift: float = 0
     dict
         State name -> value (SI): ``damping_mismatch_cos/sin``,
         ``damping_mismatch_temperature_cos/sin`` (the module's derivative),
-        ``mean_decay``, ``mean_decay_rate`` (0: d_T carries it) and ``mean_decay_temperature``.
+        ``mean_decay``, ``mean_decay_rate`` and ``damping_mismatch_rate_cos/sin`` (0: d_T,
+        (c_T, s_T) carry them) and ``mean_decay_temperature``.
     """
     inverse_tau, mismatch, theta_tau = (float(v) for v in params.temperature_terms(reference))
     two = 2.0 * (theta_tau - shift)
@@ -369,5 +377,7 @@ def temperature_truth(params: GyroParameters, reference: float, shift: float = 0
         "damping_mismatch_temperature_sin": slope * math.sin(two) + 2.0 * mismatch * turn * math.cos(two),
         "mean_decay": scale * 2.0 * inverse_tau,
         "mean_decay_rate": 0.0,
+        "damping_mismatch_rate_cos": 0.0,
+        "damping_mismatch_rate_sin": 0.0,
         "mean_decay_temperature": scale * 2.0 * params.mean_decay_rate_per_c,
     }

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cvgnav import ekf
+from cvgnav.consistency import true_states
 from cvgnav.ekf_efforts import amplitude_effort_row, effort_measurement, quadrature_effort_row
 from cvgnav.ekf_inputs import walks_from_efforts
 from cvgnav.errors import InputError
@@ -215,9 +216,11 @@ def test_the_quadrature_effort_gives_the_frequency_mismatch():
 def test_a_temperature_drift_is_tracked_by_the_efforts():
     """Issue 12: Delta(1/tau), theta_tau and 2/tau drifting with an unlogged temperature, reference only 0-30 s.
 
-    With the efforts <= 1.15x the floor over 30-120 s (measured 1.018; effort noise 1e-4: 1.010, 1e-2:
-    1.187); without them 4.3x. The walk of (c, s) is raised from the efforts' block fits, and d
-    follows the ramp through its rate state (before it, with a walk on d alone: 1.052).
+    With the efforts <= 1.15x the floor over 30-120 s (measured 1.003; 1.018 before (c, s) had rate states,
+    with their walk raised from the efforts' block fits instead; effort noise 1e-4: 1.010, 1e-2: 1.187
+    then); without them 4.3x. d and (c, s) follow the ramp through their rate states (d with a walk on
+    d alone: 1.052): the rate of (c, s) at the end is the truth's within 3 sigma (measured z 0.10 and
+    -0.90, sigma 5e-6 of a 1e-4 1/s^2 rate), and (c, s)'s own walk stays at its default.
     """
     p = GYRO.replace(damping_mismatch_per_c=5e-4, theta_tau_per_c=0.5 * DEG, mean_decay_rate_per_c=1e-3)
     r = simulate(p, SINE, duration=120.0, rng=np.random.default_rng(1), efforts=True,
@@ -226,9 +229,11 @@ def test_a_temperature_drift_is_tracked_by_the_efforts():
     log = TurntableLog(frame=log.frame.drop(columns="temperature_c"))  # the temperature is not logged
     out = ekf.correct_log(log)
     assert _rms_ratio(out.corrected_angle, r, after=30.0) <= 1.15
-    assert (
-        out.settings.damping_mismatch_walk_per_s_per_rt_h > 10 * ekf.EkfSettings().damping_mismatch_walk_per_s_per_rt_h
-    )
+    assert out.settings.damping_mismatch_walk_per_s_per_rt_h == ekf.EkfSettings().damping_mismatch_walk_per_s_per_rt_h
+    rows = [out.model.index(name) for name in ("damping_mismatch_rate_cos", "damping_mismatch_rate_sin")]
+    truth = true_states(r, out.model)[-1, rows]  # d(c, s)/dt of the simulated ramp
+    sigma = np.sqrt(out.run.variance[-1, rows])
+    assert np.all(np.abs(out.run.x[-1, rows] - truth) < 3 * sigma) and np.all(sigma < 0.1 * np.hypot(*truth))
     bare = TurntableLog(frame=log.frame.drop(columns=["amplitude_control_per_s", "quadrature_control_per_s"]))
     assert _rms_ratio(ekf.correct_log(bare).corrected_angle, r, after=30.0) > 3.0
 

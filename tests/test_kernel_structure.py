@@ -113,8 +113,9 @@ def test_every_transition_differs_from_the_identity_only_in_its_rows(name):
         bridge_transition(x, gap, theta0, theta0 + rng.uniform(-4, 4), *rates, const, ix, psd, F, Q, G)
         _assert_structure(F, Q, rows)
         nonidentity |= np.any(F != np.eye(n), axis=1)
-    # the rows are the ones that move: the angle error always, the mean decay with its rate state
+    # the rows are the ones that move: the angle error always, the mean decay and (c, s) with their rate states
     expected = {ix.angle_error} | ({ix.mean_decay} if ix.mean_decay_rate >= 0 else set())
+    expected |= {ix.damping_mismatch_cos, ix.damping_mismatch_sin} if ix.damping_mismatch_rate_cos >= 0 else set()
     assert set(np.flatnonzero(nonidentity)) == expected
     assert set(rows) == expected | ({ix.held_angle} if ix.held_angle >= 0 else set())
 

@@ -120,20 +120,19 @@ def _temperature_200hz(study, seed, settings=None):
     return study._rms_floor(study.errors_over_time(sim, out), 30.0), inside, out.summary()
 
 
-def test_at_200_hz_the_adapted_walk_is_lower_than_the_efforts_estimate_and_helps(study):
-    """Issue 12 at 200 Hz (seed 3): the walk of (c, s) from the efforts leaks into D (docs/model_selection.md 3);
-    the likelihood lowers it to ~0.53x (2 dlnL ~75) and the RMS falls from 1.238 to 1.112, sigma still honest
-    (77 % inside 1 sigma, 86 % before)."""
+def test_at_200_hz_the_rates_of_c_s_carry_the_ramp_and_leave_the_drift_known(study):
+    """Issue 12 at 200 Hz (seed 3): (c, s) follow the ramp through their rate states, their own walk stays at
+    its default (a walk raised from the efforts leaked into D: docs/model_selection.md 3, sigma_D 4.3 deg/h and
+    RMS 1.112 before the rates); measured RMS 1.006, 68.5 % inside 1 sigma, D -0.56 +- 0.75 deg/h (truth 0)."""
     rms, inside, s = _temperature_200hz(study, 3)
-    fixed, _, _ = _temperature_200hz(study, 3, study.ekf.EkfSettings(adaptive_walks=False))
-    scale = s["error_model_evidence"]["walk_scales"]["damping_mismatch"]
-    assert (
-        0.2 < scale < 0.9
-        and s["error_model_evidence"]["walk_adaptation"]["likelihood_ratios"]["damping_mismatch"] > 10.83
-    )
-    assert rms < fixed and rms <= 1.15 and 0.6 <= inside <= 0.9
+    assert s["error_model_evidence"]["walk_scales"]["damping_mismatch"] == 1.0
+    assert s["drift_sigma_deg_per_h"] < 1.5 and abs(s["drift_deg_per_h"]) < 3 * s["drift_sigma_deg_per_h"]
+    assert rms <= 1.15 and 0.6 <= inside <= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12's 1.15x at 200 Hz: D confounded with the (c, s) walk (measured 1.283)")
-def test_at_200_hz_every_seed_reaches_the_issue_target(study):
-    assert _temperature_200hz(study, 1)[0] <= 1.15
+@pytest.mark.parametrize("seed", [1, 2])
+def test_at_200_hz_every_seed_reaches_the_issue_target(study, seed):
+    """Seeds 1 and 2 (3 above): RMS 30 s on <= 1.15 sigma_r, sigma honest (1.283 and 1.004 before the (c, s)
+    rate states; measured 1.005 and 1.001, 68.7 % and 68.5 % inside 1 sigma)."""
+    rms, inside, _ = _temperature_200hz(study, seed)
+    assert rms <= 1.15 and 0.6 <= inside <= 0.8
