@@ -178,7 +178,12 @@ WALK_BLOCK_S = 10.0
 
 
 def _block_phasors(t, theta, z, block, sine_first):
-    """Least-squares (offset, cos, sin) of z against 2 theta per block, with each block's noise variance."""
+    """Least-squares (offset, cos, sin) of z against 2 theta per block, with each block's noise variance.
+
+    Each of the three also gets a line in time within the block (the values are those at its middle):
+    a ramp of d or (c, s) inside a block would otherwise leak into the phasor as the pattern turns and
+    look like a walk from block to block (measured: the rate walk of (c, s) 20x too high on the unlogged ramp).
+    """
     edges = np.arange(t[0], t[-1] + block, block)
     fits = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -187,12 +192,14 @@ def _block_phasors(t, theta, z, block, sine_first):
             fits.append(None)
             continue
         c2, s2 = np.cos(2.0 * theta[keep]), np.sin(2.0 * theta[keep])
-        X = np.column_stack([np.ones(c2.size), s2, -c2] if sine_first else [np.ones(c2.size), c2, s2])
+        base = [np.ones(c2.size), s2, -c2] if sine_first else [np.ones(c2.size), c2, s2]
+        middle = t[keep] - 0.5 * (lo + hi)
+        X = np.column_stack(base + [b * middle for b in base])
         coef, *_ = np.linalg.lstsq(X, z[keep], rcond=None)
         resid = z[keep] - X @ coef
-        dof = max(c2.size - 3, 1)
+        dof = max(c2.size - X.shape[1], 1)
         cov = np.linalg.pinv(X.T @ X) * float(resid @ resid) / dof
-        fits.append((coef, np.diag(cov)))
+        fits.append((coef[:3], np.diag(cov)[:3]))
     return fits
 
 

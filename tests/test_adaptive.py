@@ -178,21 +178,24 @@ def _efforts_only(seed: int, temperature: bool) -> tuple:
 
 
 def test_without_reference_the_efforts_adapt_their_walks_and_not_the_drift():
-    """Efforts only: the walk of (c, s)'s rates is re-estimated from the efforts' innovations (the temperature ramp:
-    ~0.05x the second-difference estimate of walks_from_efforts, RMS 30-120 s 1.012 -> 1.005 on seed 1, 1.070 ->
-    0.994 on seed 2; before the rate states the (c, s) walk's ~0.54x gave 1.043 -> 1.028 and 1.116 -> 1.089); (c, s)'s
-    own walk and D's are kept (nothing sees D); a steady resonator keeps every walk."""
+    """Efforts only, the unlogged ramp: the efforts' own walk estimates are what the likelihood wants (every scale
+    1.0, (c, s)'s rates carry the ramp: RMS 30-120 s 1.004 and 0.994 on seeds 1, 2); a (c, s) walk 100x its
+    default (as the efforts' first differences gave before the rate states) is lowered back to it from the
+    efforts' innovations (2 dlnL 155, 145; RMS 1.026 -> 1.004 and 1.086 -> 0.994, seed 1 turns consistent);
+    D's walk is not tried (nothing sees D); a steady resonator keeps every walk."""
     res, log = _efforts_only(1, True)
-    out = ekf.correct_log(log)
-    evidence = out.summary()["error_model_evidence"]
+    evidence = ekf.correct_log(log).summary()["error_model_evidence"]
     assert set(evidence["walk_scales"]) == {
         "damping_mismatch",
         "damping_mismatch_rate",
         "mean_decay",
         "frequency_mismatch",
     }
-    assert evidence["walk_scales"]["damping_mismatch_rate"] < 0.2 and evidence["walk_scales"]["damping_mismatch"] == 1.0
-    fixed = ekf.correct_log(log, settings=ekf.EkfSettings(adaptive_walks=False))
+    assert all(v == 1.0 for v in evidence["walk_scales"].values())
+    wrong = dict(walks_from_efforts=False, damping_mismatch_walk_per_s_per_rt_h=1e-2)
+    out = ekf.correct_log(log, settings=ekf.EkfSettings(**wrong))
+    assert out.summary()["error_model_evidence"]["walk_scales"]["damping_mismatch"] < 0.1
+    fixed = ekf.correct_log(log, settings=ekf.EkfSettings(adaptive_walks=False, **wrong))
     late = res.time >= 30.0
 
     def rms(o):

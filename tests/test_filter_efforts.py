@@ -219,8 +219,8 @@ def test_a_temperature_drift_is_tracked_by_the_efforts():
     With the efforts <= 1.15x the floor over 30-120 s (measured 1.003; 1.018 before (c, s) had rate states,
     with their walk raised from the efforts' block fits instead; effort noise 1e-4: 1.010, 1e-2: 1.187
     then); without them 4.3x. d and (c, s) follow the ramp through their rate states (d with a walk on
-    d alone: 1.052): the rate of (c, s) at the end is the truth's within 3 sigma (measured z 0.10 and
-    -0.90, sigma 5e-6 of a 1e-4 1/s^2 rate), and (c, s)'s own walk stays at its default.
+    d alone: 1.052): the rate of (c, s) at the end is the truth's within 3 sigma (measured z 0.22 and
+    -0.96, sigma 5e-6 of a 1e-4 1/s^2 rate), and (c, s)'s own walk stays at its default.
     """
     p = GYRO.replace(damping_mismatch_per_c=5e-4, theta_tau_per_c=0.5 * DEG, mean_decay_rate_per_c=1e-3)
     r = simulate(p, SINE, duration=120.0, rng=np.random.default_rng(1), efforts=True,

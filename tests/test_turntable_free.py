@@ -123,7 +123,7 @@ def _temperature_200hz(study, seed, settings=None):
 def test_at_200_hz_the_rates_of_c_s_carry_the_ramp_and_leave_the_drift_known(study):
     """Issue 12 at 200 Hz (seed 3): (c, s) follow the ramp through their rate states, their own walk stays at
     its default (a walk raised from the efforts leaked into D: docs/model_selection.md 3, sigma_D 4.3 deg/h and
-    RMS 1.112 before the rates); measured RMS 1.006, 68.5 % inside 1 sigma, D -0.56 +- 0.75 deg/h (truth 0)."""
+    RMS 1.112 before the rates); measured RMS 1.007, 68.4 % inside 1 sigma, D -0.59 +- 0.73 deg/h (truth 0)."""
     rms, inside, s = _temperature_200hz(study, 3)
     assert s["error_model_evidence"]["walk_scales"]["damping_mismatch"] == 1.0
     assert s["drift_sigma_deg_per_h"] < 1.5 and abs(s["drift_deg_per_h"]) < 3 * s["drift_sigma_deg_per_h"]
@@ -133,6 +133,6 @@ def test_at_200_hz_the_rates_of_c_s_carry_the_ramp_and_leave_the_drift_known(stu
 @pytest.mark.parametrize("seed", [1, 2])
 def test_at_200_hz_every_seed_reaches_the_issue_target(study, seed):
     """Seeds 1 and 2 (3 above): RMS 30 s on <= 1.15 sigma_r, sigma honest (1.283 and 1.004 before the (c, s)
-    rate states; measured 1.005 and 1.001, 68.7 % and 68.5 % inside 1 sigma)."""
+    rate states; measured 1.005 and 1.002, 68.7 % and 68.5 % inside 1 sigma)."""
     rms, inside, _ = _temperature_200hz(study, seed)
     assert rms <= 1.15 and 0.6 <= inside <= 0.8
