@@ -167,7 +167,7 @@ def test_the_nees_of_every_state_with_the_efforts_and_a_reference_at_first():
     """
     result = run_monte_carlo(MonteCarloSpec(**EFFORTS, reference=ReferenceSegments(((0.0, 3.0),))), runs=60,
                              seed=2026, progress=False)  # fmt: skip
-    assert result.dim == 9  # angle, c, s, D, d, its rate, c_w, s_w, the held angle
+    assert result.dim == 11  # angle, c, s, D, d, its rate, (c, s)'s rates, c_w, s_w, the held angle
     values, (lo, hi) = nees_at_epochs(result)
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
     assert result.nis_fraction_inside() >= 0.90
@@ -184,7 +184,7 @@ def test_the_nees_with_the_actuator_gain_error():
                           reference=ReferenceSegments(((0.0, 3.0),)),
                           settings=EkfSettings(estimate_actuator_gain_error=True))  # fmt: skip
     result = run_monte_carlo(spec, runs=400, seed=1, progress=False)
-    assert result.dim == 11
+    assert result.dim == 13
     values, (lo, hi) = nees_at_epochs(result)
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
 
