@@ -197,7 +197,7 @@ def test_the_nees_without_any_reference():
     """
     spec = MonteCarloSpec(**{**EFFORTS, "profile": SineRate(120 * DEG, 90 * DEG, 4.0)}, reference=ReferenceSegments(()))
     result = run_monte_carlo(spec, runs=60, seed=3, progress=False)
-    assert result.dim == 8
+    assert result.dim == 10
     values, (lo, hi) = nees_at_epochs(result)
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
     assert np.all(np.isnan(result.nis))  # no table comparison to score
