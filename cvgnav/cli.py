@@ -7,6 +7,14 @@ replaced without ``--force``.
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread unless the user says otherwise, set before numpy loads OpenBLAS: the filter's
+# work is sequential and its few small dot products made OpenBLAS's idle threads spin on the
+# second core, the one the reader and writer threads of a streamed run need (24 h: 75 -> 39 s
+# of CPU, benchmarks/bench_end_to_end.py).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import sys
 import warnings

@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
+from cvgnav.distributions import chi2_bounds, window_count  # noqa: F401 (re-exported)
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.ekf_temperature import temperature_truth
 from cvgnav.errors import InputError
@@ -47,30 +47,6 @@ from cvgnav.units import DEG, DEG_PER_H
 
 if TYPE_CHECKING:  # pragma: no cover
     from cvgnav.simulate import SimulationResult
-
-
-def chi2_bounds(dof: int, runs: int = 1, *, probability: float = 0.95) -> tuple[float, float]:
-    """Two-sided bounds of the average of ``runs`` chi2(dof) variables.
-
-    Parameters
-    ----------
-    dof : int
-        Degrees of freedom of each variable, >= 1.
-    runs : int
-        Number of variables averaged, >= 1.
-    probability : float
-        Probability inside the bounds.
-
-    Returns
-    -------
-    (low, high) : float
-        chi2.ppf((1 -+ probability)/2, runs dof) / runs.
-    """
-    if dof < 1 or runs < 1:
-        raise InputError("dof and runs must be >= 1")
-    tail = 0.5 * (1.0 - probability)
-    total = runs * dof
-    return float(stats.chi2.ppf(tail, total) / runs), float(stats.chi2.ppf(1.0 - tail, total) / runs)
 
 
 def nees(error: np.ndarray, covariance: np.ndarray) -> np.ndarray:
@@ -109,31 +85,6 @@ def nis(innovation: np.ndarray, innovation_variance: np.ndarray) -> np.ndarray:
     ndarray, shape (N,)
     """
     return np.asarray(innovation, float) ** 2 / np.asarray(innovation_variance, float)
-
-
-def window_count(means: np.ndarray, window: int, *, level: float) -> tuple[int, int]:
-    """Windows whose mean NIS lies outside its 95 % band, and the most a consistent filter leaves there.
-
-    Parameters
-    ----------
-    means : ndarray, shape (M,)
-        Mean NIS of M windows of ``window`` updates each.
-    window : int
-        Updates per window W.
-    level : float
-        False-alarm probability of the count.
-
-    Returns
-    -------
-    outside : int
-        Windows outside [chi2.ppf(0.025, W), chi2.ppf(0.975, W)] / W.
-    allowed : int
-        binom.ppf(1 - level, M, 0.05): independent windows of a consistent
-        filter exceed it with probability at most ``level``.
-    """
-    low, high = chi2_bounds(1, window)
-    outside = int(np.count_nonzero((means < low) | (means > high)))
-    return outside, int(stats.binom.ppf(1.0 - level, means.size, 0.05)) if means.size else 0
 
 
 @dataclass(frozen=True)

@@ -172,7 +172,7 @@ def _readout_cross_variance(P, a, b, H, R, readout):
     return max(quadratic(P, a, a) + b * b * readout + 2.0 * b * quadratic(P, H, a) * readout / R, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # a streamed run reads and writes in threads meanwhile (cvgnav.pipeline)
 def run_kernel(
     inputs: KernelInputs,
     const: KernelConstants,

@@ -285,10 +285,10 @@ class EkfSettings:
     @property
     def gate_threshold(self) -> float:
         """The innovation gate on y^2/S: the chi2(1) quantile of :attr:`gate_probability`; inf when off."""
-        from scipy.stats import chi2  # deferred: scipy.stats costs ~0.9 s of start-up
+        from cvgnav.distributions import chi2_ppf
 
         p = self.gate_probability
-        return float(chi2.ppf(p, 1)) if 0 < p < 1 else math.inf
+        return chi2_ppf(p, 1) if 0 < p < 1 else math.inf
 
     @classmethod
     def from_pairs(cls, pairs: Iterable[str]) -> EkfSettings:

@@ -11,7 +11,7 @@ mean NIS
 windowed NIS
     of M consecutive windows of W updates (:func:`window_size`), each outside
     its own 95 % band with probability 0.05, no more lie outside than
-    binom.ppf(1 - alpha, M, 0.05) (:func:`cvgnav.consistency.window_count`);
+    binom.ppf(1 - alpha, M, 0.05) (:func:`cvgnav.distributions.window_count`);
 whiteness
     the Ljung-Box statistic of their autocorrelation at lags 1..L
     (L = min(20, N // 5)) passes its chi2(L) test (:func:`ljung_box`);
@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cvgnav.distributions import binom_ppf, chi2_ppf, chi2_sf, window_count
 from cvgnav.results import finite_or_none
 from cvgnav.units import DEG
 
@@ -77,12 +78,10 @@ def ljung_box(autocorrelation: np.ndarray, samples: int) -> tuple[float, float]:
     p_value : float
         chi2.sf(Q, L).
     """
-    from scipy import stats  # deferred: scipy.stats costs ~0.9 s of start-up
-
     r = np.asarray(autocorrelation, float)
     lags = np.arange(1, r.size + 1)
     q = float(samples * (samples + 2) * np.sum(r * r / (samples - lags)))
-    return q, float(stats.chi2.sf(q, r.size))
+    return q, chi2_sf(q, r.size)
 
 
 FALSE_ALARM = 0.01
@@ -144,7 +143,7 @@ class ConsistencyTest:
     window_lock_in : ndarray, shape (M,)
         Fraction of its updates flagged lock-in.
     windows_outside, windows_allowed : int
-        The windows' count and its threshold (:func:`cvgnav.consistency.window_count`).
+        The windows' count and its threshold (:func:`cvgnav.distributions.window_count`).
     autocorrelation : ndarray, shape (L,)
         r_k of the mean-removed normalised innovations, lags 1..L.
     ljung_box : float
@@ -328,7 +327,7 @@ class InnovationMonitor:
         for k in range(1, MAX_LAG + 1):
             first = max(start, k)
             if first < joined.size:
-                self._lagged[k - 1] += float(np.dot(joined[first - k : joined.size - k], joined[first:]))
+                self._lagged[k - 1] += float(np.einsum("i,i->", joined[first - k : joined.size - k], joined[first:]))
         self._tail = joined[-MAX_LAG:]
         if self._head.size < MAX_LAG:
             self._head = np.concatenate([self._head, nu[:MAX_LAG]])[:MAX_LAG]
@@ -360,8 +359,6 @@ class InnovationMonitor:
         )
 
     def _mean_nis_bounds(self, probability: float) -> tuple[float, float]:
-        from scipy import stats  # deferred (start-up)
-
         n = self._count
         variance = 2.0 / n
         if self.noise_samples:
@@ -369,7 +366,7 @@ class InnovationMonitor:
             variance += READOUT_NOISE_VARIANCE / m - 2.0 * READOUT_NOISE_COVARIANCE * self._overlap / (n * m)
         dof = 2.0 / max(variance, 1e-300)
         tail = 0.5 * (1.0 - probability)
-        return float(stats.chi2.ppf(tail, dof) / dof), float(stats.chi2.ppf(1.0 - tail, dof) / dof)
+        return chi2_ppf(tail, dof) / dof, chi2_ppf(1.0 - tail, dof) / dof
 
     def _whiteness(self) -> np.ndarray:
         n = self._count
@@ -389,12 +386,10 @@ class InnovationMonitor:
         -------
         ConsistencyTest
         """
-        from scipy import stats  # deferred (start-up)
-
         n = self._count
         part = self.level / PARTS
         reference = n + self._gated
-        allowed = int(stats.binom.ppf(1.0 - part, reference, self.gate_tail)) if self.gate_tail else 0
+        allowed = int(binom_ppf(1.0 - part, reference, self.gate_tail)) if self.gate_tail else 0
         if n == 0:
             empty = np.empty(0)
             nan2 = (math.nan, math.nan)
@@ -402,8 +397,6 @@ class InnovationMonitor:
                                    self._gated, allowed, self.level)  # fmt: skip
         window = window_size(n)
         rows = np.vstack([*self._windows, _windows_of(self._pending, window)[0]])
-        from cvgnav.consistency import window_count  # deferred: it imports scipy.stats and pandas
-
         outside, windows_allowed = window_count(rows[:, 0], window, level=part)
         r = self._whiteness() if n >= 5 else np.empty(0)
         q, p = ljung_box(r, n) if r.size and np.all(np.isfinite(r)) else (math.nan, math.nan)
