@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from cvgnav import ekf, model_selection, validate
+from cvgnav.adaptive import WalkAdaptation
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
 from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
@@ -95,6 +96,9 @@ class StreamResult(SamplesOnDisk):
         The model selection run on the prefix (module notes).
     model_selected : bool
         Whether it chose the model (``model=auto``).
+    walk_adaptation : WalkAdaptation or None
+        The walks adapted to the efforts of a log without reference
+        (:func:`cvgnav.ekf.no_reference_setup`, on the buffered prefix).
     input_repairs : dict of str to int
         What the reader repaired (:attr:`cvgnav.logio.TurntableLog.repair_counts`);
         its warning lines lead :attr:`warnings`.
@@ -113,6 +117,7 @@ class StreamResult(SamplesOnDisk):
     selection: model_selection.ModelSelection | None = None
     model_selected: bool = False
     input_repairs: dict = field(default_factory=dict)
+    walk_adaptation: WalkAdaptation | None = None
     method = "ekf"
     HINT = " (read it from there, or correct without --stream)"
 
@@ -149,7 +154,7 @@ class StreamResult(SamplesOnDisk):
             streamed=True,
         )
         out["error_model_evidence"] = model_selection.error_model_evidence(
-            self.model, self.selection, self.model_selected
+            self.model, self.selection, self.model_selected, walks=self.walk_adaptation
         )
         out["mean_nis"] = self.nis_sum / self.reference_samples if self.reference_samples else None
         if self.consistency is not None:
@@ -382,6 +387,7 @@ class _Stream:
         self.nis_sum = 0.0
         self.monitor = None
         self.measurements = self.no_reference = False
+        self.walks = None
         self.glitches: list[str] = []
         self.read_rows = 0
 
@@ -451,6 +457,8 @@ class _Stream:
             )
             self.setup = self.setup.with_settings(self.selection.settings)
             self.prefix = None  # the model was chosen: nothing left to check it against
+        elif self.prior is None and self.no_reference:  # the walks the efforts see, as ekf.correct adapts them
+            self.setup, self.walks = ekf.no_reference_setup(self.setup, self.prefix)
         buffered, self.buffer = self.buffer, None
         for inputs in buffered:
             yield self._filter(inputs)
@@ -503,4 +511,5 @@ class _Stream:
             consistency=test,
             selection=checked,
             model_selected=self.selection is not None,
+            walk_adaptation=self.walks,
         )
