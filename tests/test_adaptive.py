@@ -208,25 +208,25 @@ def test_without_reference_the_efforts_adapt_their_walks_and_not_the_drift():
 
 
 def test_the_stream_adapts_a_log_without_reference_as_the_whole_log(tmp_path):
-    """Efforts only, streamed: the walks adapted on the buffered prefix.
+    """Efforts only, streamed: the walks adapted on the buffered prefix, as the whole log adapts them.
 
-    In one chunk the stream is the whole log to the bit. In chunks of 5000 rows its entering walks come
-    from the first chunk's efforts (``walks_from_efforts`` at the start), so the scale differs (x75
-    against x0.54) but the walk it lands on is the same to the search's 0.05 decade (0.007479 against
-    0.007468 (1/s)/sqrt(h)), and the corrected angle to 2e-4 deg.
+    From a (c, s) walk 100x its default (the case the adaptation must repair, above), in one chunk the
+    stream is the whole log to the bit; in chunks of 5000 rows it lands on the same walk to the search's
+    0.05 decade and the same corrected angle to 0.01 of the readout noise.
     """
     res, log = _efforts_only(1, True)
     path = tmp_path / "e.csv"
     log.frame.to_csv(path, index=False)
-    whole = ekf.correct_log(read_log(path))
+    settings = ekf.EkfSettings(walks_from_efforts=False, damping_mismatch_walk_per_s_per_rt_h=1e-2)
+    whole = ekf.correct_log(read_log(path), settings=settings)
     knob = "setting_damping_mismatch_walk_per_s_per_rt_h"
-    one = correct_stream(path, tmp_path / "one.csv", chunk_rows=100_000, progress=False)
+    one = correct_stream(path, tmp_path / "one.csv", chunk_rows=100_000, settings=settings, progress=False)
     a, b = whole.summary(), one.summary()
     assert a["error_model_evidence"]["walk_scales"] == b["error_model_evidence"]["walk_scales"]
-    assert a["error_model_evidence"]["walk_scales"]["damping_mismatch"] != 1.0 and a[knob] == b[knob]
+    assert a["error_model_evidence"]["walk_scales"]["damping_mismatch"] < 0.1 and a[knob] == b[knob]
     angle = pd.read_csv(tmp_path / "one.csv")["corrected_angle_deg"].to_numpy()
     np.testing.assert_allclose(angle, whole.corrected_angle / DEG, rtol=0, atol=1e-9)
-    chunked = correct_stream(path, tmp_path / "chunked.csv", chunk_rows=5000, progress=False)
+    chunked = correct_stream(path, tmp_path / "chunked.csv", chunk_rows=5000, settings=settings, progress=False)
     assert abs(math.log10(chunked.summary()[knob] / a[knob])) < 0.05
     angle = pd.read_csv(tmp_path / "chunked.csv")["corrected_angle_deg"].to_numpy()
     np.testing.assert_allclose(angle, whole.corrected_angle / DEG, rtol=0, atol=0.01 * 0.087)
