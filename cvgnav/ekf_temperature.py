@@ -240,7 +240,7 @@ def transition_at_temperature(x: np.ndarray, offset: float, ix: StateIndex, F: n
 
 @njit(cache=True)
 def bias_rate_variance_at(P: np.ndarray, g: np.ndarray, rate_theta: float, theta_variance: float) -> float:
-    """G P g^T + (dr/dtheta)^2 sigma_theta^2, summed as :func:`cvgnav.navigation_kernel.bias_rate_moments` does.
+    """The bias rate's variance g P g^T + (dr/dtheta)^2 sigma_theta^2 (in ``navigation_kernel.bias_rate_moments``).
 
     Parameters
     ----------

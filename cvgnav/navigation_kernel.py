@@ -190,17 +190,7 @@ def bias_rate_moments(
         rad/s, (rad/s)^2 and 1/s.
     """
     rate, rate_theta = bias_rate_gradient(x, theta, const, ix, g)
-    n = g.shape[0]
-    var = 0.0
-    for a in range(n):
-        if g[a] == 0.0:
-            continue
-        row = 0.0
-        for b in range(n):
-            row += P[a, b] * g[b]
-        var += g[a] * row
-    var += rate_theta * rate_theta * theta_variance
-    return rate, max(var, 0.0), rate_theta
+    return rate, bias_rate_variance_at(P, g, rate_theta, theta_variance), rate_theta
 
 
 @njit(cache=True)
