@@ -157,8 +157,10 @@ class Calibration:
                     f"calibration {name} = {est[i]:.6g} {UNITS[name]} (1 sigma {np.sqrt(max(cov[i, i], 0.0)):.3g}) "
                     f"is outside what a gyro can have (|value| and 1 sigma at most {limit:g} {UNITS[name]})"
                 )
-        if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-300) or np.min(np.linalg.eigvalsh(cov)) < -1e-12 * max(
-            np.max(np.abs(np.diag(cov))), 1e-300
+        scale = max(float(np.max(np.abs(np.diag(cov)))) if m else 0.0, 1e-300)  # round-off is relative to it
+        if (
+            not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 * scale)
+            or np.min(np.linalg.eigvalsh(cov)) < -1e-12 * scale
         ):
             raise InputError("calibration covariance must be symmetric positive semi-definite")
         if "damping_mismatch_temperature_cos" in self.states and self.temperature_reference is None:

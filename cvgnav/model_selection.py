@@ -261,6 +261,22 @@ def compatible(groups: tuple[str, ...] | list[str]) -> bool:
     return not any(first in knobs and second in knobs for first, second in EXCLUSIVE_OPTIONS)
 
 
+SCALE_MIN_TABLE_SPAN = math.radians(10.0)
+"""The scale-factor group is tried only when the reference table angle spans this much, rad."""
+
+
+def _table_turns(table_angle: np.ndarray) -> bool:
+    """Whether the reference turns enough to show a scale error s alpha_T (a still bench's table does not).
+
+    s is measured against the table angle: on a still table (a bench, stationary segments) it enters
+    only through the second-order (1 + s) pi(theta), and a value fitted there, carried in a calibration,
+    scales every later angle (a bench's s of 1.6 % made a field run 90 deg off).
+    """
+    table = np.asarray(table_angle, float)
+    table = table[np.isfinite(table)]
+    return table.size > 0 and float(np.max(table) - np.min(table)) >= SCALE_MIN_TABLE_SPAN
+
+
 def select_model(
     inputs: dict[str, np.ndarray],
     settings: EkfSettings,
@@ -308,7 +324,7 @@ def select_model(
     current: tuple[str, ...] = ()
     best = evaluate(current)
     candidates.append(best[0])
-    remaining = list(option_groups())
+    remaining = [g for g in option_groups() if g != "scale_factor_error" or _table_turns(prefix["table_angle"])]
     while remaining:
         # a group that cannot be estimated together with one already kept is not tried
         remaining = [g for g in remaining if compatible((*current, g))]

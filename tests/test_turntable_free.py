@@ -136,3 +136,32 @@ def test_at_200_hz_every_seed_reaches_the_issue_target(study, seed):
     rate states; measured 1.005 and 1.002, 68.7 % and 68.5 % inside 1 sigma)."""
     rms, inside, _ = _temperature_200hz(study, seed)
     assert rms <= 1.15 and 0.6 <= inside <= 0.8
+
+
+def test_the_readme_bench_self_calibration_corrects_a_field_run(tmp_path):
+    """The README's four commands, as a user types them: a still bench with virtual precession saves a
+    calibration that corrects a field run with no reference to the floor.
+
+    Before the scale-factor group was kept off a still table (model_selection._table_turns), auto added
+    it on the bench and its meaningless s (1.6 %) made the field run 90 deg off; and the calibration's
+    symmetry check, relative to each element, refused the bench's covariance. Measured: 0.0873 deg
+    (1.00x the 0.087 deg floor), 68 % inside 1 sigma.
+    """
+    from cvgnav import cli
+
+    def run(*args):
+        assert cli.main([str(a) for a in args]) == 0
+
+    bench, field = tmp_path / "bench.csv", tmp_path / "field.csv"
+    run("simulate", "--stationary", "--virtual-rate", "constant:20", "--efforts", "--duration", 120, "--seed", 3,
+        "--out", bench)  # fmt: skip
+    run("correct", bench, "--method", "ekf", "--out", tmp_path / "b.csv", "--summary", tmp_path / "b.json",
+        "--save-calibration", tmp_path / "cal.json")  # fmt: skip
+    run("simulate", "--profile", "sine:90,60,30", "--duration", 60, "--reference", "none", "--seed", 4, "--out", field)
+    run("correct", field, "--method", "ekf", "--calibration", tmp_path / "cal.json", "--out", tmp_path / "f.csv",
+        "--summary", tmp_path / "f.json")  # fmt: skip
+    truth = pd.read_csv(tmp_path / "field.truth.csv")
+    out = pd.read_csv(tmp_path / "f.csv")
+    error = out["corrected_angle_deg"] - truth["true_case_angle_deg"]
+    assert math.sqrt(np.mean(error**2)) < 1.1 * 0.087
+    assert 0.55 < np.mean(np.abs(error) < out["corrected_angle_sigma_deg"]) < 0.85
