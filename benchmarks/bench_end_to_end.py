@@ -24,7 +24,6 @@ For each log length (a Parquet log simulated chunk by chunk by `cvgnav simulate`
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -35,7 +34,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_io import FLOOR, measure, run_measured  # noqa: E402
+from bench_io import FLOOR, log_for, measure, run_measured  # noqa: E402
 
 ABSENT = ("normalized_innovation", "residual_deg")
 
@@ -84,17 +83,6 @@ def finite_check(path: Path) -> str:
             if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
                 return f"NOT FINITE: {name}"
     return "all finite"
-
-
-def log_for(folder: Path, hours: float, rate: float) -> Path:
-    log = folder / f"log_{hours:g}h.parquet"
-    if not log.exists():
-        t0 = time.perf_counter()
-        argv = [sys.executable, "-m", "cvgnav.cli", "simulate", "--duration", f"{hours * 3600:g}"]
-        argv += ["--sample-rate", f"{rate:g}", "--seed", "3", "--out", str(log), "--force"]
-        subprocess.run(argv, check=True, capture_output=True)
-        print(f"   (simulated {log.name} in {time.perf_counter() - t0:.0f} s)")
-    return log
 
 
 def filterpy_rate(log: Path) -> tuple[float, float]:

@@ -82,12 +82,25 @@ def pyarrow_alone(frame: pd.DataFrame, path: Path) -> None:
 
 
 def best(repeat: int, job) -> float:
+    """The shortest of ``repeat`` wall times of ``job()``, s."""
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         job()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def log_for(folder: Path, hours: float, rate: float) -> Path:
+    """The benchmark log ``log_{hours}h.parquet`` in ``folder``, simulated by ``cvgnav simulate`` when missing."""
+    log = folder / f"log_{hours:g}h.parquet"
+    if not log.exists():
+        t0 = time.perf_counter()
+        argv = [sys.executable, "-m", "cvgnav.cli", "simulate", "--duration", f"{hours * 3600:g}"]
+        argv += ["--sample-rate", f"{rate:g}", "--seed", "3", "--out", str(log), "--force"]
+        subprocess.run(argv, check=True, capture_output=True)
+        print(f"   (simulated {log.name} in {time.perf_counter() - t0:.0f} s)")
+    return log
 
 
 def peak_rss_mb() -> float:

@@ -25,28 +25,16 @@ import importlib
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import pandas as pd
 import pyarrow.parquet as pq
+from bench_io import best, log_for  # the benchmarks folder is the script's
 
 from cvgnav import logio
 
 ROOT = Path(__file__).resolve().parent.parent
 OLD_DEFAULT = "77df6c8~1"
-
-
-def log_for(folder: Path, hours: float, rate: float) -> Path:
-    """The benchmark log, simulated when missing."""
-    log = folder / f"log_{hours:g}h.parquet"
-    if not log.exists():
-        t0 = time.perf_counter()
-        argv = [sys.executable, "-m", "cvgnav.cli", "simulate", "--duration", f"{hours * 3600:g}"]
-        argv += ["--sample-rate", f"{rate:g}", "--seed", "3", "--out", str(log), "--force"]
-        subprocess.run(argv, check=True, capture_output=True)
-        print(f"   (simulated {log.name} in {time.perf_counter() - t0:.0f} s)")
-    return log
 
 
 def old_reader(rev: str, folder: Path):
@@ -77,16 +65,6 @@ def chunks(module, path: Path, chunk_rows: int, keep: bool = False):
     reader = module.LogChunks(path, chunk_rows)
     frames = [frame if keep else len(frame) for frame in reader]
     return frames, reader
-
-
-def best(repeat: int, run) -> float:
-    """The shortest of ``repeat`` wall times of ``run()``, s."""
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def same(old, new, path: Path, chunk_rows: int) -> str:
