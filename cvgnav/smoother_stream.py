@@ -9,7 +9,10 @@ runs it chunk by chunk instead:
    carrying the :class:`~cvgnav.ekf_run.FilterState`, with the next samples
    as its ``lookahead`` so that a dropout at a chunk's end is bridged as in
    the whole log). What is written to the temporary folder is a lean
-   sufficient set: the four input columns (32 bytes a row) and, in memory,
+   sufficient set: every input column the filter reads (:data:`INPUTS` and
+   those of :data:`OPTIONAL_INPUTS` the first chunk carries: the reference's
+   own sigma, the efforts, the stationary flag, the temperature; 8 bytes a
+   column a row, 32 for a log without optional columns) and, in memory,
    the filter state at the start of each block of ``block_rows`` rows or
    more (whole chunks; n + n^2 floats a block).
 2. **Backward.** From the last block to the first, the block is read back
@@ -23,8 +26,8 @@ runs it chunk by chunk instead:
    removed as it is read.
 
 Memory is set by the chunk and the block (a full run, about 600 bytes a
-row), not by the log; the temporary folder holds 32 bytes a row of inputs
-plus the output rows. The folder is removed when the smoother is closed, on success or error; made
+row), not by the log; the temporary folder holds 8 bytes a row for each input column
+(32 to 72) plus the output rows. The folder is removed when the smoother is closed, on success or error; made
 inside an output's staging folder (:attr:`cvgnav.outputs.TableWriter.staging_folder`,
 as :func:`smooth_log` does) it is also swept after a SIGKILL
 (:mod:`cvgnav.staging`). The cost is one more filter pass (the kernel runs
@@ -45,6 +48,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cvgnav.ekf_bridge import RATE_BASELINE
+from cvgnav.ekf_kernel_io import INPUT_COLUMNS
 from cvgnav.ekf_model import EkfModel
 from cvgnav.ekf_run import FilterRun, FilterState, corrected_output, initial_state, run_filter
 from cvgnav.errors import InputError
@@ -64,10 +68,18 @@ __all__ = [
     "smooth_log",
     "correction_frame",
     "LOOKAHEAD_S",
+    "INPUTS",
+    "OPTIONAL_INPUTS",
 ]
 
 INPUTS = ("time", "gyro_angle", "pattern_angle", "table_angle")
-"""The filter's inputs, in the order they are stored (the keywords of :func:`~cvgnav.ekf_run.run_filter`)."""
+"""The filter's inputs every chunk has, stored first (the keywords of :func:`~cvgnav.ekf_run.run_filter`)."""
+OPTIONAL_INPUTS = tuple(INPUT_COLUMNS)
+"""The optional ones (:data:`cvgnav.ekf_kernel_io.INPUT_COLUMNS`), stored after them when the first chunk has them.
+
+A chunk without one of them (or with None) has it NaN on every row: absent, as
+:func:`~cvgnav.ekf_run.run_filter` takes an omitted one.
+"""
 LOOKAHEAD_S = 2.0 * RATE_BASELINE
 """Seconds of samples after a chunk handed to its filter pass: more than the dropout bridge reads (0.2 s)."""
 
@@ -167,6 +179,7 @@ class StreamedSmoother:
         self.folder = Path(tempfile.mkdtemp(prefix=".cvgnav-smooth-", dir=folder))
         self._inputs = open(self.folder / "inputs.f8", "wb+")  # noqa: SIM115 (closed by close())
         self._pending: deque[dict[str, np.ndarray]] = deque()
+        self.columns: tuple[str, ...] | None = None  # the stored input columns, from the first chunk
         # the backward pass's blocks (consecutive chunks, >= block_rows rows): [first row, rows, lookahead rows, state]
         self._blocks: list[list] = []
         self._chunk_count = 0
@@ -193,8 +206,13 @@ class StreamedSmoother:
         Parameters
         ----------
         inputs : mapping of str to ndarray
-            ``time``, ``gyro_angle``, ``pattern_angle``, ``table_angle``, shape (M,), SI
-            (:func:`cvgnav.ekf.filter_inputs`).
+            ``time``, ``gyro_angle``, ``pattern_angle``, ``table_angle`` and
+            any of the optional inputs (:data:`OPTIONAL_INPUTS`: ``table_sigma``,
+            ``amplitude_effort``, ``quadrature_effort``, ``stationary``,
+            ``temperature``; None or left out: absent), shape (M,), SI
+            (:func:`cvgnav.ekf.filter_inputs`). The first chunk fixes which
+            optional ones are stored; a later chunk may leave one out (NaN
+            rows) but not bring a new one with values.
 
         Returns
         -------
@@ -203,10 +221,27 @@ class StreamedSmoother:
         """
         if self._finished:
             raise RuntimeError("StreamedSmoother.feed after finish")
-        arrays = {name: np.ascontiguousarray(inputs[name], dtype=float) for name in INPUTS}
-        rows = arrays["time"].shape[0]
+        unknown = sorted(set(inputs) - set(INPUTS) - set(OPTIONAL_INPUTS))
+        missing = [name for name in INPUTS if inputs.get(name) is None]
+        if unknown:
+            raise InputError(f"not a filter input: {', '.join(unknown)}")
+        if missing:
+            raise InputError(f"filter input missing: {', '.join(missing)}")
+        if np.ndim(inputs["time"]) != 1:
+            raise InputError("the inputs of a chunk must be 1-D arrays of one length")
+        rows = np.shape(inputs["time"])[0]
         if rows == 0:
             return []
+        if self.columns is None:  # the first chunk's optional inputs are the log's
+            self.columns = INPUTS + tuple(name for name in OPTIONAL_INPUTS if inputs.get(name) is not None)
+        for name in set(OPTIONAL_INPUTS) - set(self.columns):
+            value = inputs.get(name)
+            if value is not None and np.any(~np.isnan(np.asarray(value, dtype=float))):
+                raise InputError(f"filter input {name} is in a later chunk but not in the first (not stored)")
+        arrays = {
+            name: np.full(rows, np.nan) if inputs.get(name) is None else np.ascontiguousarray(inputs[name], dtype=float)
+            for name in self.columns
+        }
         if any(a.shape != (rows,) for a in arrays.values()):
             raise InputError("the inputs of a chunk must be 1-D arrays of one length")
         self._pending.append(arrays)
@@ -255,7 +290,7 @@ class StreamedSmoother:
         run = run_filter(self.model, **arrays, state=start_state, lookahead=ahead, backend=self.backend)
         self._pending.popleft()
         self._inputs.seek(0, os.SEEK_END)
-        np.column_stack([arrays[name] for name in INPUTS]).tofile(self._inputs)  # rows of 4: any span is one read
+        np.column_stack([arrays[name] for name in self.columns]).tofile(self._inputs)  # whole rows: a span is one read
         rows = arrays["time"].shape[0]
         if not self._blocks or self._blocks[-1][1] >= self.block_rows:
             self._blocks.append([self.samples, 0, 0, start_state])
@@ -268,12 +303,13 @@ class StreamedSmoother:
 
     # --- backward -----------------------------------------------------------------------------
     def _read(self, start: int, rows: int) -> dict[str, np.ndarray]:
-        """Rows [start, start + rows) of the stored inputs (stored as rows of four floats)."""
-        block = np.fromfile(self._inputs.name, count=4 * rows, offset=32 * start)
-        if block.size != 4 * rows:
+        """Rows [start, start + rows) of the stored inputs (stored as rows of one float a column)."""
+        width = len(self.columns)
+        block = np.fromfile(self._inputs.name, count=width * rows, offset=8 * width * start)
+        if block.size != width * rows:
             raise RuntimeError(f"stored inputs: rows {start}..{start + rows} not found")
-        block = block.reshape(rows, 4)
-        return {name: np.ascontiguousarray(block[:, i]) for i, name in enumerate(INPUTS)}
+        block = block.reshape(rows, width)
+        return {name: np.ascontiguousarray(block[:, i]) for i, name in enumerate(self.columns)}
 
     @property
     def chunks(self) -> int:
@@ -380,7 +416,8 @@ def smooth_chunks(
     ----------
     chunks : iterable of mapping of str to ndarray
         The inputs chunk by chunk: ``time``, ``gyro_angle``, ``pattern_angle``,
-        ``table_angle``, each shape (M,), SI (:func:`cvgnav.ekf.filter_inputs`).
+        ``table_angle`` and the optional ones the log has (:data:`OPTIONAL_INPUTS`),
+        each shape (M,), SI (:func:`cvgnav.ekf.filter_inputs`; :meth:`StreamedSmoother.feed`).
     model : EkfModel
         The filter's model.
     sink : callable
@@ -433,7 +470,10 @@ def smooth_log(
     Parameters
     ----------
     path : str or Path
-        The log (read by :class:`cvgnav.logio.LogChunks`: validated and repaired).
+        The log (read by :class:`cvgnav.logio.LogChunks`: validated and repaired),
+        its inputs those the streamed filter reads (:func:`cvgnav.ekf.filter_inputs`
+        with every optional column, the efforts' glitches left out chunk by chunk
+        by :func:`cvgnav.ekf_inputs.screen_efforts`, as :func:`cvgnav.stream.correct_stream` does).
     out : str or Path
         The output table.
     model : EkfModel
@@ -461,6 +501,7 @@ def smooth_log(
     StreamedSmoothing
     """
     from cvgnav.ekf import filter_inputs
+    from cvgnav.ekf_inputs import screen_efforts
     from cvgnav.logio import LogChunks, TurntableLog, read_sidecar
     from cvgnav.outputs import TableWriter
     from cvgnav.tables import lean_columns
@@ -476,7 +517,7 @@ def smooth_log(
 
     def inputs():
         for piece in chunks:
-            yield filter_inputs(TurntableLog(frame=piece, path=path, params=params), k)
+            yield screen_efforts(filter_inputs(TurntableLog(frame=piece, path=path, params=params), k))[0]
 
     with TableWriter(out, force=force, into=into) as writer:
         return smooth_chunks(
