@@ -33,9 +33,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cvgnav import consistency
+from cvgnav import consistency, monte_carlo_truth
 from cvgnav.ekf_model import damping_mismatch_estimate
 from cvgnav.errors import InputError
+from cvgnav.params import GyroParameters
+from cvgnav.temperature import TemperatureProfile
 
 MODELS = ("averaged", "fast")
 """The simulators a Monte Carlo run can use."""
@@ -58,15 +60,83 @@ class MonteCarloSpec(consistency.MonteCarloSpec):
         their noise ``params.effort_noise``) and filter with them: the
         settings' effort and stationary knobs left at None follow the log
         (:func:`cvgnav.ekf.resolve_measurements`), and the NEES covers their
-        states (:func:`cvgnav.consistency.true_states`).
+        states (:func:`cvgnav.consistency.true_states`). With
+        ``truth_from_prior`` the rates of (c, s) and d are drawn from their
+        prior too (:func:`cvgnav.monte_carlo_truth.draw_rates`).
+    temperature : TemperatureProfile, optional
+        A resonator temperature, simulated and logged as ``temperature_c``
+        (``simulate(temperature=...)``): the filter then carries the
+        temperature coefficients (the knob left at None), and with
+        ``truth_from_prior`` their truth (c_T, s_T) is drawn from their prior at
+        the first logged temperature
+        (:func:`cvgnav.monte_carlo_truth.draw_temperature_coefficients`).
+        None (default): the gyro's reference temperature, not logged.
     """
 
     model: str = "averaged"
     efforts: bool = False
+    temperature: TemperatureProfile | None = None
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise InputError(f"Monte Carlo model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if self.temperature is not None and not isinstance(self.temperature, TemperatureProfile):
+            raise InputError(f"the Monte Carlo temperature must be a temperature profile, got {self.temperature!r:.60}")
+
+
+def draw_run_truth(
+    spec: consistency.MonteCarloSpec, rng: np.random.Generator
+) -> tuple[GyroParameters, float, TemperatureProfile | None]:
+    """One run's truth: the gyro, the table offset and the temperature it is simulated at.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec or cvgnav.consistency.MonteCarloSpec
+        The experiment.
+    rng : numpy.random.Generator
+        The run's generator.
+
+    Returns
+    -------
+    params : GyroParameters
+        The run's gyro.
+    offset : float
+        Offset of the table angle, rad.
+    temperature : TemperatureProfile or None
+        What the run is simulated at: the spec's (logged) profile, an unlogged
+        ramp that carries the drawn rates, or None.
+
+    Notes
+    -----
+    First :func:`cvgnav.consistency.draw_truth` (c, s, drift, offset), then,
+    with ``truth_from_prior``, the states the filter will carry
+    (:func:`cvgnav.monte_carlo_truth.carried_states`) whose prior is not
+    diffuse: with a logged temperature the coefficients (c_T, s_T)
+    (:func:`cvgnav.monte_carlo_truth.draw_temperature_coefficients`), else,
+    with the amplitude effort, the rates of (c, s) and d
+    (:func:`cvgnav.monte_carlo_truth.draw_rates`). A spec without these
+    states draws nothing more, so its numbers are those it had before.
+    """
+    params, offset = consistency.draw_truth(spec, rng)
+    logged = getattr(spec, "temperature", None)
+    if logged is not None:
+        logged = logged.over(spec.duration)
+    if not spec.truth_from_prior:
+        return params, offset, logged
+    carried = monte_carlo_truth.carried_states(
+        spec.settings, efforts=bool(getattr(spec, "efforts", False)), temperature=logged is not None
+    )
+    if logged is not None:
+        if "damping_mismatch_temperature_cos" in carried:
+            reference = spec.settings.temperature_reference_c
+            if reference is None:
+                reference = float(logged.temperature(np.zeros(1))[0])  # T_0: the first logged temperature
+            params = monte_carlo_truth.draw_temperature_coefficients(params, spec.settings, rng, reference=reference)
+        return params, offset, logged
+    if "damping_mismatch_rate_cos" in carried:
+        params, ramp = monte_carlo_truth.draw_rates(params, spec.settings, rng, duration=spec.duration)
+        return params, offset, ramp
+    return params, offset, None
 
 
 def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> consistency.RunStatistics:
@@ -97,11 +167,14 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
     from cvgnav.simulate import simulate
 
     rng = np.random.default_rng(seed)
-    params, offset = consistency.draw_truth(spec, rng)
-    efforts = bool(getattr(spec, "efforts", False))
+    params, offset, truth_temperature = draw_run_truth(spec, rng)
+    efforts, logged = bool(getattr(spec, "efforts", False)), getattr(spec, "temperature", None)
+    optional = {"efforts": True} if efforts else {}
+    if truth_temperature is not None:
+        optional["temperature"] = truth_temperature
     result = simulate(
         params, spec.profile, duration=spec.duration, sample_rate=spec.sample_rate, reference=spec.reference,
-        rng=rng, model=getattr(spec, "model", "averaged"), **({"efforts": True} if efforts else {}),
+        rng=rng, model=getattr(spec, "model", "averaged"), **optional,
     )  # fmt: skip
     settings, extra = spec.settings, {}
     if efforts:
@@ -110,6 +183,9 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
             "quadrature_effort": result.efforts[:, 1],
             "stationary": result.stationary.astype(float),
         }
+    if logged is not None:
+        extra["temperature"] = result.temperature  # an unlogged ramp (the drawn rates) stays out of the filter
+    if extra:
         settings = ekf.resolve_measurements(settings, extra)
     setup = ekf.assemble_filter(
         bryan_factor=params.bryan_factor,
@@ -141,12 +217,16 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
     eps = consistency.nees(truth[idx] - run.x[idx], run.P[idx])
     nu = consistency.nis(run.innovation[idx], run.innovation_variance[idx])
     est = damping_mismatch_estimate(run.final_state.x, run.final_state.P, setup.model.state_names)
-    dth = (est["theta_tau"] - params.theta_tau + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    true_mismatch, true_theta = params.damping_mismatch, params.theta_tau
+    if params.has_temperature_dependence:  # the phasor moves: the truth of the final (c, s) (at T_0 with its states)
+        c, s = (truth[-1, setup.model.index(name)] for name in ("damping_mismatch_cos", "damping_mismatch_sin"))
+        true_mismatch, true_theta = math.hypot(c, s), 0.5 * math.atan2(s, c)
+    dth = (est["theta_tau"] - true_theta + 0.5 * math.pi) % math.pi - 0.5 * math.pi
     return consistency.RunStatistics(
         time=result.time[idx],
         nees=eps,
         nis=nu,
-        damping_mismatch_error=(est["damping_mismatch"] - params.damping_mismatch) / est["damping_mismatch_sigma"],
+        damping_mismatch_error=(est["damping_mismatch"] - true_mismatch) / est["damping_mismatch_sigma"],
         theta_tau_error=dth / est["theta_tau_sigma"],
         dim=len(setup.model.states),
     )

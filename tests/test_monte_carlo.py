@@ -147,13 +147,6 @@ EFFORTS = {"params": SEED_GYRO.replace(effort_noise=1e-3), "profile": STEPS, "du
 EPOCHS = (2.0, 4.0, 6.0, 7.9)  # s
 
 
-FIXED_TRUTH_RATES = (
-    "the (c, s) rate states (with the amplitude effort) have a fixed truth 0 under a diffuse prior and a "
-    "walk: the NEES sits below its band (conservative, about 9.0-9.6 against 9.5-12.6 with 11 states); the "
-    "test needs the expected NEES for fixed truths, n - tr(P0^-1 P) + ..., or rates drawn from the prior"
-)
-
-
 def nees_at_epochs(result, epochs=EPOCHS):
     """The average NEES at ``epochs`` and its band: 95 % for the family of epochs (Bonferroni, 1 - 0.05 / E each).
 
@@ -164,14 +157,18 @@ def nees_at_epochs(result, epochs=EPOCHS):
     return result.average_nees[index], result.nees_bounds(1.0 - 0.05 / len(epochs))
 
 
-@pytest.mark.xfail(strict=True, reason=FIXED_TRUTH_RATES)
 def test_the_nees_of_every_state_with_the_efforts_and_a_reference_at_first():
-    """60 runs, truth from the prior, efforts (noise 1e-3, estimated), reference 0-3 s: 9 states, NEES in its band.
+    """60 runs, truth from the prior, efforts (noise 1e-3, estimated), reference 0-3 s: 11 states, NEES in its band.
 
-    Measured (seed 2026): 9.05, 9.18, 8.08, 8.47 at the epochs, band (7.69, 10.43); seeds 0-9 pass too
-    (7.86-10.18). The first epochs sit below n = 9 (t = 0: 6.80 over 400 runs): d, its rate and (c_w, s_w) have fixed
-    truths under a diffuse prior, and the linear filter's expected NEES for fixed truths,
-    n - tr(P0^-1 P) + (x - m)^T P0^-1 P P0^-1 (x - m), is 6.78 there (400 runs: 6.80 +- 0.18 measured).
+    The truth of every state whose prior the data do not wash out is drawn from that prior: (c, s), D, the
+    offset, and the rates of (c, s) and d (cvgnav.monte_carlo_truth: an unlogged 1 K/s ramp). With the rates'
+    truth fixed at 0 the NEES sat below the band (9.0-9.6): the linear filter's expected NEES for fixed truths,
+    n - tr(P0^-1 P) + (x - m)^T P0^-1 P P0^-1 (x - m), is n less the share of the rates' prior still left (P/P0
+    0.2-1 for the rates at these epochs), and c, s, D and the angle error turned conservative with them. The
+    states with a fixed truth (d, (c_w, s_w)) keep less than 1e-5 of their prior here, so they cost nothing.
+
+    Measured (seed 2026): 10.63, 10.32, 9.69, 9.93 at the epochs, band (9.55, 12.57); seeds 0-9 pass too
+    (10.12-12.56); 200 runs (seed 1) average 10.7-11.3 at every epoch.
     """
     result = run_monte_carlo(MonteCarloSpec(**EFFORTS, reference=ReferenceSegments(((0.0, 3.0),))), runs=60,
                              seed=2026, progress=False)  # fmt: skip
@@ -183,11 +180,12 @@ def test_the_nees_of_every_state_with_the_efforts_and_a_reference_at_first():
         assert abs(np.mean(z)) < 3 / np.sqrt(z.size) and 0.75 < np.std(z) < 1.25
 
 
-@pytest.mark.xfail(strict=True, reason=FIXED_TRUTH_RATES)
 def test_the_nees_with_the_actuator_gain_error():
-    """400 runs with g = 0.05 and its states (11): the band is tight (+-5 %) and the NEES stays in it.
+    """400 runs with g = 0.05 and its states (13): the band is tight (+-5 %) and the NEES stays in it.
 
-    Measured (seed 1): 10.70, 11.07, 11.04, 10.82 at the epochs, band (10.42, 11.59).
+    Measured (seed 1): 12.99, 12.82, 12.91, 12.75 at the epochs, band (12.37, 13.65); seeds 0-9: 9 pass, seed 0
+    has 12.11 at 2 s (the mean over the ten seeds 12.87, 1 % below n: the effort offsets' truth g (c, s) is
+    parallel to (c, s), not drawn from their own prior, and at 2 s, before the table turns, they keep 98 % of it).
     """
     spec = MonteCarloSpec(**{**EFFORTS, "params": EFFORTS["params"].replace(actuator_gain_error=0.05)},
                           reference=ReferenceSegments(((0.0, 3.0),)),
@@ -198,12 +196,11 @@ def test_the_nees_with_the_actuator_gain_error():
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
 
 
-@pytest.mark.xfail(strict=True, reason=FIXED_TRUTH_RATES)
 def test_the_nees_without_any_reference():
-    """No reference at all, efforts on a sine (no still rows: 8 states), the angle from the first sample.
+    """No reference at all, efforts on a sine (no still rows: 10 states), the angle from the first sample.
 
-    Measured (seed 3): 7.6, 7.3, 7.5, 7.8 at the epochs, band (6.77, 9.35); seeds 0-5 all pass, averages
-    7.1-8.5 (2-3 % below n = 8: the walks of the filter, absent from the truth, and the diffuse priors).
+    Measured (seed 3): 9.56, 9.07, 9.76, 9.84 at the epochs, band (8.62, 11.50); seeds 0-7 all pass (9.07-11.02;
+    2-4 % below n = 10 on average: the walks of the filter, absent from the truth).
     """
     spec = MonteCarloSpec(**{**EFFORTS, "profile": SineRate(120 * DEG, 90 * DEG, 4.0)}, reference=ReferenceSegments(()))
     result = run_monte_carlo(spec, runs=60, seed=3, progress=False)
@@ -219,7 +216,8 @@ def test_the_nees_without_any_reference_with_still_rows():
 
     300 runs: average NEES 29 +- 5 at 0.7 s, 14 +- 4 at 1.4 s (n = 9), from runs flagged locked in on the still
     segment (theta_tau near theta_0 or theta_0 + 90 deg; one run 1364); 9.2, 8.9, 9.0 from 2.8 s on. With a
-    reference at first the same truths give 8.7 at 0.7 s. Here (seed 0): 21.7, 9.5, 7.6, 8.5.
+    reference at first the same truths give 8.7 at 0.7 s. Here (seed 0, 11 states with the rates drawn from their
+    prior): 22.1, 12.8, 9.7, 9.9 (band 9.55-12.57; before the rates were drawn, 9 states: 21.7, 9.5, 7.6, 8.5).
     """
     result = run_monte_carlo(MonteCarloSpec(**EFFORTS, reference=ReferenceSegments(())), runs=60, seed=0,
                              progress=False)  # fmt: skip
