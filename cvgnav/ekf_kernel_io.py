@@ -15,6 +15,7 @@ from cvgnav.errors import InputError
 
 __all__ = [
     "check_inputs",
+    "checked_kernel_inputs",
     "KernelInputs",
     "INPUT_COLUMNS",
     "kernel_inputs",
@@ -233,3 +234,77 @@ def check_inputs(
     if n > 1 and not np.all(np.diff(arrays[0]) > 0):
         raise InputError("time must be strictly increasing")
     return arrays
+
+
+def checked_kernel_inputs(
+    time: np.ndarray,
+    gyro_angle: np.ndarray,
+    pattern_angle: np.ndarray,
+    table_angle: np.ndarray,
+    *,
+    table_sigma: np.ndarray | None = None,
+    amplitude_effort: np.ndarray | None = None,
+    quadrature_effort: np.ndarray | None = None,
+    stationary: np.ndarray | None = None,
+    temperature: np.ndarray | None = None,
+    absent: np.ndarray | None = None,
+) -> KernelInputs:
+    """:func:`check_inputs`, :func:`kernel_inputs` and the optional inputs' checks, the rows checked in one pass.
+
+    The same arrays and the same errors as those three in turn
+    (:func:`cvgnav.ekf_inputs.check_optional_inputs` last): the rows are
+    checked by one compiled loop (:func:`cvgnav.input_checks.inputs_clean`),
+    and only when it finds a bad one do the three run, to name it.
+
+    Parameters
+    ----------
+    time, gyro_angle, pattern_angle, table_angle : ndarray, shape (N,)
+        As :func:`check_inputs`.
+    table_sigma, amplitude_effort, quadrature_effort, stationary, temperature : ndarray, shape (N,), optional
+        As :func:`kernel_inputs`.
+    absent : ndarray, shape (N,), optional
+        A NaN array the caller lends for every optional column not given
+        (read only by the kernel; shared, not copied); default a fresh one per column.
+
+    Returns
+    -------
+    KernelInputs
+    """
+    from cvgnav.input_checks import ABSENT, inputs_clean
+
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (time, gyro_angle, pattern_angle, table_angle)]
+    optional = {
+        "table_sigma": table_sigma,
+        "amplitude_effort": amplitude_effort,
+        "quadrature_effort": quadrature_effort,
+        "stationary": stationary,
+        "temperature": temperature,
+    }
+    given = {key: np.ascontiguousarray(v, dtype=float) for key, v in optional.items() if v is not None}
+    n = arrays[0].shape[0] if arrays[0].ndim == 1 else -1
+    shaped = all(a.ndim == 1 and a.shape[0] == n for a in arrays) and all(a.shape == (n,) for a in given.values())
+    if not shaped or not inputs_clean(*arrays[:3], **{key: given.get(key, ABSENT) for key in optional}):
+        from cvgnav.ekf_inputs import check_optional_inputs  # imports this module
+
+        inputs = kernel_inputs(*check_inputs(*arrays), **given)  # raise the error that names the row
+        check_optional_inputs(inputs)
+        return inputs
+    fill = absent if absent is not None and absent.shape == (n,) else None
+
+    def column(key: str) -> np.ndarray:
+        if key in given:
+            return given[key] * given[key] if key == "table_sigma" else given[key]
+        return fill if fill is not None else np.full(n, np.nan)
+
+    t, gyro, theta, table = arrays
+    return KernelInputs(
+        t=t,
+        theta=theta,
+        gyro=gyro,
+        table=table,
+        table_variance=column("table_sigma"),
+        amplitude_effort=column("amplitude_effort"),
+        quadrature_effort=column("quadrature_effort"),
+        stationary=column("stationary"),
+        temperature=column("temperature"),
+    )

@@ -24,16 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvgnav.ekf_inputs import check_optional_inputs
 from cvgnav.ekf_kernel import (
     FULL_RUN_FIELDS,
     KernelCarry,
     KernelInputs,
     allocate_outputs,
-    kernel_inputs,
     run_kernel,
 )
-from cvgnav.ekf_kernel_io import check_inputs
+from cvgnav.ekf_kernel_io import check_inputs, checked_kernel_inputs
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import (
     MEASUREMENT_SIDE_STATES,
@@ -53,6 +51,7 @@ __all__ = [
     "LockInMonitor",
     "initial_state",
     "run_filter",
+    "run_inputs",
     "step",
     "corrected_angle_sigma",
     "corrected_output",
@@ -426,19 +425,52 @@ def run_filter(
     -------
     FilterRun
     """
-    t, gyro, theta, table = check_inputs(time, gyro_angle, pattern_angle, table_angle)
-    inputs = kernel_inputs(
-        t,
-        gyro,
-        theta,
-        table,
+    inputs = checked_kernel_inputs(
+        time,
+        gyro_angle,
+        pattern_angle,
+        table_angle,
         table_sigma=table_sigma,
         amplitude_effort=amplitude_effort,
         quadrature_effort=quadrature_effort,
         stationary=stationary,
         temperature=temperature,
     )
-    check_optional_inputs(inputs)
+    return run_inputs(model, inputs, state=state, keep_full=keep_full, backend=backend, lookahead=lookahead)
+
+
+def run_inputs(
+    model: EkfModel,
+    inputs: KernelInputs,
+    *,
+    state: FilterState | None = None,
+    keep_full: bool = False,
+    backend: str = "compiled",
+    lookahead: tuple[np.ndarray, np.ndarray] | None = None,
+) -> FilterRun:
+    """:func:`run_filter` on inputs already checked (:func:`cvgnav.ekf_kernel_io.checked_kernel_inputs`).
+
+    A stream checks a chunk's inputs in its reader thread and filters them here.
+
+    Parameters
+    ----------
+    model : EkfModel
+        The filter's model.
+    inputs : KernelInputs
+        The rows, checked.
+    state : FilterState, optional
+        Where to start; default the prior.
+    keep_full : bool
+        As :func:`run_filter`.
+    backend : {"compiled", "filterpy", "numpy"}
+        As :func:`run_filter`.
+    lookahead : (ndarray, ndarray), optional
+        As :func:`run_filter`.
+
+    Returns
+    -------
+    FilterRun
+    """
     state = state or initial_state(model)
     ahead = (np.empty(0), np.empty(0)) if lookahead is None else tuple(np.asarray(a, float) for a in lookahead)
     if backend == "compiled":

@@ -49,8 +49,9 @@ from cvgnav.adaptive import WalkAdaptation
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
 from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
+from cvgnav.ekf_kernel_io import KernelInputs, checked_kernel_inputs
 from cvgnav.ekf_model import EkfModel, EkfSettings
-from cvgnav.ekf_run import corrected_output
+from cvgnav.ekf_run import corrected_output, run_inputs
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
@@ -265,18 +266,16 @@ def correct_stream(
     with (
         TableWriter(out, force=force) as writer,
         BackgroundWriter(encode, depth=1) as background,
-        contextlib.closing(prefetch(chunks)) as ahead,  # the next chunk read while this one is filtered
+        # the next chunk read, checked and made the filter's inputs while this one is filtered
+        contextlib.closing(prefetch(_prepared(chunks, path, params, bryan_factor, ranges))) as ahead,
     ):
         for chunk in ahead:
-            log = TurntableLog(frame=chunk, path=path, params=params)
-            # a gyro that does not follow the turning table in this chunk is refused before the filter starts
-            ranges.add(log, str(path))
             if run.setup is None:
-                run.start(log, path)
-            for correction in run.take(log):
+                run.start(chunk, path)
+            for correction in run.take(chunk):
                 background.write(correction)
             if bar is not None:
-                bar.update(len(chunk))
+                bar.update(chunk.rows)
         for correction in run.take(None):
             background.write(correction)
         ranges.check(str(path))
@@ -291,6 +290,60 @@ def correct_stream(
         warnings=chunks.repairs + result.warnings + ((gated,) if gated else ()),
         input_repairs=dict(chunks.repair_counts),
     )
+
+
+@dataclass(eq=False)
+class _Chunk:
+    """A chunk as the reader thread hands it over: the log, its filter inputs, checked for the kernel.
+
+    An error of the inputs is kept, to be raised where the plain loop met it:
+    ``error`` (:func:`cvgnav.ekf.filter_inputs`) where the chunk's inputs are
+    first read, ``kernel_error`` (the kernel's checks) where it is filtered.
+    """
+
+    log: TurntableLog | None
+    bryan_factor: float
+    rows: int
+    raw: dict | None = None  # filter_inputs, before screen_efforts
+    inputs: dict | None = None
+    glitches: list = field(default_factory=list)
+    kernel: KernelInputs | None = None
+    error: InputError | None = None
+    kernel_error: InputError | None = None
+
+    def checked_raw(self) -> dict:
+        """The inputs before screening; raises their error."""
+        if self.error is not None:
+            raise self.error
+        return self.raw
+
+
+def _prepared(chunks, path: Path, params, bryan_factor, ranges: _Ranges):
+    """The reader thread's part of each chunk: its ranges, the filter's inputs, screened and checked (in order)."""
+    k, read_rows, absent = None, 0, np.empty(0)
+    for frame in chunks:
+        log = TurntableLog(frame=frame, path=path, params=params)
+        # a gyro that does not follow the turning table in this chunk is refused before the filter starts
+        ranges.add(log, str(path))
+        if k is None:
+            k = validate.bryan_factor(bryan_factor) if bryan_factor is not None else log.bryan_factor()
+        chunk = _Chunk(log, k, len(frame))
+        try:
+            chunk.raw = ekf.filter_inputs(log, k)
+        except InputError as exc:
+            chunk.error = exc
+            yield chunk
+            continue
+        chunk.inputs, dropped = screen_efforts(chunk.raw)
+        chunk.glitches = glitch_warnings(dropped, chunk.raw, offset=read_rows)
+        read_rows += chunk.raw["time"].size
+        if absent.size != chunk.raw["time"].size:
+            absent = np.full(chunk.raw["time"].size, np.nan)  # lent to every absent column of chunks this size
+        try:
+            chunk.kernel = checked_kernel_inputs(**chunk.inputs, absent=absent)
+        except InputError as exc:
+            chunk.kernel_error = exc
+        yield chunk
 
 
 class _Ranges:
@@ -377,7 +430,7 @@ class _Stream:
         self.setup = self.state = self.last = self.source = self.selection = None
         self.k = None
         self.pattern_angle_logged = True
-        self.buffer: list[dict[str, np.ndarray]] | None = []
+        self.buffer: list[_Chunk] | None = []
         self.prefix: dict[str, np.ndarray] | None = None
         self.complete = False
         self.samples = self.reference = self.lock = self.gated = 0
@@ -389,12 +442,12 @@ class _Stream:
         self.measurements = self.no_reference = False
         self.walks = None
         self.glitches: list[str] = []
-        self.read_rows = 0
 
-    def start(self, log: TurntableLog, path: Path) -> None:
+    def start(self, chunk: _Chunk, path: Path) -> None:
         """Assemble the filter on the first chunk (Bryan factor, calibration, readout noise)."""
+        log = chunk.log
         self.source = TurntableLog(frame=log.frame.iloc[:0], path=path, params=log.params)
-        k = validate.bryan_factor(self.bryan_factor) if self.bryan_factor is not None else log.bryan_factor()
+        k = chunk.bryan_factor
         if self.calibration is not None:
             self.calibration.check_fits(log, k)
             has_reference = bool(np.any(log.reference_mask)) or has_reference_samples(path, columns=self.columns)
@@ -402,7 +455,7 @@ class _Stream:
                 self.calibration, self.settings, has_reference=has_reference, inflation=self.inflation
             )
         self.k = k
-        inputs = ekf.filter_inputs(log, k)
+        inputs = chunk.checked_raw()
         settings = ekf.resolve_measurements(self.settings or EkfSettings(), inputs, prior_given=self.prior is not None)
         settings = walks_from_efforts(settings, inputs)
         self.setup = ekf.assemble_filter(
@@ -428,18 +481,18 @@ class _Stream:
             estimated = len(log.frame) if self.setup.settings.effort_noise_per_s is None else None
         self.monitor = InnovationMonitor(noise_samples=estimated, gate_probability=self.setup.settings.gate_probability)
 
-    def take(self, log: TurntableLog | None):
+    def take(self, chunk: _Chunk | None):
         """Yield the filtered chunks (:class:`cvgnav.ekf.EkfCorrection`) this chunk completes (None: the log ended)."""
-        if log is not None:
-            self.pattern_angle_logged = log.has_pattern_angle
-            raw = ekf.filter_inputs(log, self.k)
-            inputs, dropped = screen_efforts(raw)
-            self.glitches += glitch_warnings(dropped, raw, offset=self.read_rows)
-            self.read_rows += raw["time"].size
+        if chunk is not None:
+            self.pattern_angle_logged = chunk.log.has_pattern_angle
+            chunk.checked_raw()
+            inputs = chunk.inputs
+            self.glitches += chunk.glitches
+            chunk.log = chunk.raw = None  # not held in the buffer
             if self.buffer is None:
-                yield self._filter(inputs)
+                yield self._filter(chunk)
                 return
-            self.buffer.append(inputs)
+            self.buffer.append(chunk)
             self.buffered_rows += inputs["time"].size
             self.buffered_reference += int(np.count_nonzero(np.isfinite(inputs["table_angle"])))
             if (
@@ -449,8 +502,8 @@ class _Stream:
                 return
         if self.buffer is None or not self.buffer:
             return
-        self.prefix = {key: np.concatenate([chunk[key] for chunk in self.buffer]) for key in self.buffer[0]}
-        self.complete = log is None
+        self.prefix = {key: np.concatenate([c.inputs[key] for c in self.buffer]) for key in self.buffer[0].inputs}
+        self.complete = chunk is None
         if self.prior is None and not self.no_reference and model_selection.is_auto(self.setup.settings):
             self.selection = model_selection.select_model(
                 self.prefix, self.setup.settings, self.setup.with_settings, complete=self.complete
@@ -460,11 +513,14 @@ class _Stream:
         elif self.prior is None and self.no_reference:  # the walks the efforts see, as ekf.correct adapts them
             self.setup, self.walks = ekf.no_reference_setup(self.setup, self.prefix)
         buffered, self.buffer = self.buffer, None
-        for inputs in buffered:
-            yield self._filter(inputs)
+        for chunk in buffered:
+            yield self._filter(chunk)
 
-    def _filter(self, inputs: dict[str, np.ndarray]) -> ekf.EkfCorrection:
-        run = ekf.run_filter(self.setup.model, **inputs, state=self.state or self.setup.state)
+    def _filter(self, chunk: _Chunk) -> ekf.EkfCorrection:
+        if chunk.kernel_error is not None:
+            raise chunk.kernel_error
+        inputs = chunk.inputs
+        run = run_inputs(self.setup.model, chunk.kernel, state=self.state or self.setup.state)
         self.state = run.final_state
         self.last = ekf.EkfCorrection(
             run=run,
