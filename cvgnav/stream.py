@@ -258,6 +258,7 @@ def correct_stream(
     ranges = _Ranges()
 
     def encode(correction: ekf.EkfCorrection) -> None:  # in the writer thread: numpy and pyarrow release the GIL
+        run.tally(correction)
         rows = output_columns(correction, states=states)
         validate.finite_columns(rows, str(out), absent=validate.ABSENT_COLUMNS)
         writer.write(rows)
@@ -519,7 +520,6 @@ class _Stream:
     def _filter(self, chunk: _Chunk) -> ekf.EkfCorrection:
         if chunk.kernel_error is not None:
             raise chunk.kernel_error
-        inputs = chunk.inputs
         run = run_inputs(self.setup.model, chunk.kernel, state=self.state or self.setup.state)
         self.state = run.final_state
         self.last = ekf.EkfCorrection(
@@ -529,17 +529,25 @@ class _Stream:
             readout_noise_estimated=self.setup.readout_noise_estimated,
             pattern_angle_logged=self.pattern_angle_logged,
         )
-        self.monitor.add_run(monitored_run(run, no_reference=self.no_reference), inputs["table_angle"])
         self.samples += run.time.size
         self.reference += int(np.count_nonzero(run.updated))
         self.lock += int(np.count_nonzero(run.lock_in))
         self.gated += int(np.count_nonzero(run.gated))
+        return self.last
+
+    def tally(self, correction: ekf.EkfCorrection) -> None:
+        """Take a filtered chunk into the consistency test and the sums (in the writer thread, in order).
+
+        The counts the loop decides on (references, lock-in, gated) are the
+        main thread's; these are read only by :meth:`result`, after the writer is done.
+        """
+        run = correction.run
+        self.monitor.add_run(monitored_run(run, no_reference=self.no_reference), run.table_angle)
         for i in np.flatnonzero(run.gated)[: max(0, validate.GATED_LISTED - len(self.gated_times))]:
             self.gated_times.append(float(run.time[i]))
-            self.gated_tables.append(float(inputs["table_angle"][i] / DEG))
+            self.gated_tables.append(float(run.table_angle[i] / DEG))
         nu = run.normalized_innovation
         self.nis_sum += float(np.nansum(nu * nu))
-        return self.last
 
     def result(self, out: Path) -> StreamResult:
         """The streamed result, with the whole log's test and warnings."""
