@@ -238,8 +238,10 @@ class StreamedSmoother:
             value = inputs.get(name)
             if value is not None and np.any(~np.isnan(np.asarray(value, dtype=float))):
                 raise InputError(f"filter input {name} is in a later chunk but not in the first (not stored)")
+        # copies: a chunk is held until the next ones cover its lookahead (the caller may reuse its arrays),
+        # and every column alike (the compiled row checks take the efforts as one tuple: all writable)
         arrays = {
-            name: np.full(rows, np.nan) if inputs.get(name) is None else np.ascontiguousarray(inputs[name], dtype=float)
+            name: np.full(rows, np.nan) if inputs.get(name) is None else np.array(inputs[name], dtype=float)
             for name in self.columns
         }
         if any(a.shape != (rows,) for a in arrays.values()):

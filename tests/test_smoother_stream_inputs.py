@@ -7,10 +7,12 @@ four-column smoother it replaced (the optional inputs dropped) must not: the tes
 """
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pytest
 
 from cvgnav import ekf
+from cvgnav.cli import main
 from cvgnav.ekf_inputs import filter_inputs, screen_efforts
 from cvgnav.errors import InputError
 from cvgnav.logio import TurntableLog, write_log
@@ -209,8 +211,6 @@ def test_smooth_log_reads_the_temperature_column_of_the_file(tmp_path):
     whole = ekf.correct_log(TurntableLog.from_simulation(r), smooth=True)
     out = tmp_path / "smoothed.parquet"
     smooth_log(path, out, model=whole.model, chunk_rows=3500, states=True)
-    import pandas as pd
-
     got, expected = pd.read_parquet(out), whole.to_frame()
     assert set(got.columns) <= set(expected.columns)
     for column in got.columns:
@@ -219,3 +219,26 @@ def test_smooth_log_reads_the_temperature_column_of_the_file(tmp_path):
             np.testing.assert_array_equal(a, b, err_msg=column)
         else:
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=column, equal_nan=True)
+
+
+def test_correct_smooth_streamed_gives_the_whole_logs_table_on_the_ramp(tmp_path):
+    """``cvgnav correct LOG --method ekf --smooth`` (streamed) against ``--whole --smooth``: one table (the
+    issue's log; the default chunk holds it, so the streamed filter's setup is the whole log's). Measured after
+    30 s: 1.009x the floor and 67.8 % inside 1 sigma (before the fix 1.946x and 44.8 %)."""
+    r = temperature_run(1)
+    path = tmp_path / "ramp.csv"
+    write_log(r, path)
+    tables = {}
+    for name, extra in (("streamed", []), ("whole", ["--whole"])):
+        out = tmp_path / f"{name}.csv"
+        args = ["correct", str(path), "--method", "ekf", "--smooth", "--out", str(out)]
+        assert main(args + ["--summary", str(tmp_path / f"{name}.json"), *extra]) == 0
+        tables[name] = pd.read_csv(out)
+    got, expected = tables["streamed"], tables["whole"]
+    assert list(got.columns) == list(expected.columns)
+    for column in expected.columns:
+        np.testing.assert_allclose(got[column], expected[column], rtol=1e-9, atol=1e-12, err_msg=column)
+    rms, _, inside = score(
+        r, got["corrected_angle_deg"].to_numpy() * DEG, got["corrected_angle_sigma_deg"].to_numpy() * DEG
+    )
+    assert rms < 1.05 and 0.62 < inside < 0.74, (rms, inside)
