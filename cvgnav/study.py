@@ -20,10 +20,16 @@ The spec (every key optional; the defaults are
     duration = 60.0           # s, each run
     sample_rate = 500.0       # Hz, the log's rate
     reference = "all"         # all | none | START-END[,START-END...] (s): where the table angle is logged
-    truth_from_prior = true   # draw each run's c, s, drift and table offset from the filter's prior
-                              # (false: the gyro's own, theta_tau drawn uniformly)
+    truth_from_prior = true   # draw each run's c, s, drift and table offset from the filter's prior, and
+                              # the rates of (c, s) and d (efforts) or (c_T, s_T) (temperature) that it
+                              # carries (cvgnav.monte_carlo_truth); false: the gyro's own, theta_tau uniform
     epoch_stride = 10         # score the NEES and NIS every N samples
     model = "averaged"        # the simulator: averaged | fast (the pendulum at the carrier, cvgnav.fast)
+    efforts = false           # log the loops' efforts and still rows, and filter with them
+    temperature = "ramp:25,26"  # a logged resonator temperature (degC), as `cvgnav simulate --temperature`:
+                                # constant:T | ramp:T0,T1[@S] | sine:MEAN,AMP,PERIOD | a CSV table (relative to
+                                # the spec); the filter then estimates the temperature coefficients, their truth
+                                # drawn from its prior with truth_from_prior (absent: no temperature logged)
     [ekf]                     # the filter's knobs (cvgnav.ekf.EkfSettings), user units
     readout_noise_deg = 0.087
 
@@ -66,6 +72,8 @@ SPEC_KEYS = (
     "epoch_stride",
     "model",
     "ekf",
+    "efforts",
+    "temperature",
 )
 """The keys a spec may hold (module notes)."""
 MODELS = ("averaged", "fast")
@@ -110,7 +118,7 @@ def read_spec(path: str | Path) -> MonteCarloSpec:
 
 
 def spec_inputs(path: str | Path) -> list[Path]:
-    """The files a spec reads (itself, its gyro file, its profile table): the run's inputs, never outputs.
+    """The files a spec reads (itself, its gyro file, its profile and temperature tables): inputs, never outputs.
 
     Parameters
     ----------
@@ -123,7 +131,7 @@ def spec_inputs(path: str | Path) -> list[Path]:
     """
     path = Path(path)
     data = tomllib.loads(path.read_text(encoding="utf-8"))
-    named = [data.get("gyro"), data.get("profile")]
+    named = [data.get("gyro"), data.get("profile"), data.get("temperature")]
     return [path, *(path.parent / n for n in named if isinstance(n, str) and (path.parent / n).is_file())]
 
 
@@ -168,6 +176,7 @@ def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = "."
     from cvgnav.params import GyroParameters
     from cvgnav.profiles import ReferenceSegments, parse_profile
     from cvgnav.simulate import MAX_SAMPLES
+    from cvgnav.temperature import parse_temperature
 
     folder = Path(folder)
     unknown = [key for key in data if key not in SPEC_KEYS]
@@ -204,6 +213,19 @@ def spec_from_dict(data: dict, *, source: str = "spec", folder: str | Path = "."
     if model not in MODELS:
         raise InputError(f"{source}: model must be one of {', '.join(MODELS)}, got {model!r}")
     changes["model"] = model
+    if "efforts" in data:
+        changes["efforts"] = _typed(source, "efforts", data["efforts"], bool, "true or false")
+    if "temperature" in data:
+        text = _typed(
+            source, "temperature", data["temperature"], str, "a temperature profile (constant:T, ...) or a CSV file"
+        )
+        kind = text.partition(":")[0]
+        try:
+            changes["temperature"] = parse_temperature(
+                text if kind in ("constant", "ramp", "sine") else str(folder / text)
+            )
+        except InputError as exc:
+            raise InputError(f"{source}: temperature: {exc}") from None
     if "ekf" in data:
         changes["settings"] = _ekf_settings(source, _typed(source, "ekf", data["ekf"], dict, "a table"), EkfSettings)
     try:
@@ -401,10 +423,14 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
     m = result.runs
     lines = []
     if spec is not None:
+        temperature = getattr(spec, "temperature", None)
+        logged = (", efforts" if getattr(spec, "efforts", False) else "") + (
+            f", temperature {temperature.describe()}" if temperature is not None else ""
+        )
         lines.append(
             f"Monte Carlo: {m} runs of {spec.duration:g} s at {spec.sample_rate:g} Hz "
             f"({getattr(spec, 'model', 'averaged')} model), profile "
-            f"{spec.profile.describe()}, reference {spec.reference.describe()}, seed {result.seed}, "
+            f"{spec.profile.describe()}, reference {spec.reference.describe()}{logged}, seed {result.seed}, "
             f"{result.dim} states"
         )
     rows = [("statistic", "value", "95 % band", "inside the band / spread")]
