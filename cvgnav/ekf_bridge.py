@@ -57,13 +57,14 @@ import numpy as np
 from numba import njit
 
 from cvgnav.ekf_model import KernelConstants, StateIndex
-from cvgnav.ekf_process import sandwich, transition
+from cvgnav.ekf_process import sandwich, transition_into
 
 __all__ = [
     "RATE_BASELINE",
     "GAP_FACTOR",
     "is_dropout",
     "bridge_transition",
+    "bridge_transition_into",
     "advance_rate_anchors",
     "rate_before_gap",
     "rate_after_gap",
@@ -159,6 +160,47 @@ def bridge_transition(
         f(x).
     """
     n = x.shape[0]
+    out = np.empty(n)
+    bridge_transition_into(
+        x, dt, theta0, theta1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G, out, np.empty((4, n, n)), np.empty(n)
+    )
+    return out
+
+
+@njit(cache=True)
+def bridge_transition_into(
+    x: np.ndarray,
+    dt: float,
+    theta0: float,
+    theta1: float,
+    rate0: float,
+    lag0: float,
+    rate1: float,
+    lag1: float,
+    const: KernelConstants,
+    ix: StateIndex,
+    psd: np.ndarray,
+    F: np.ndarray,
+    Q: np.ndarray,
+    G: np.ndarray,
+    out: np.ndarray,
+    work: np.ndarray,
+    step: np.ndarray,
+) -> None:
+    """:func:`bridge_transition` into a caller's ``out`` (n,), in its scratch: no allocation (the kernel's loop).
+
+    Parameters
+    ----------
+    x, dt, theta0, theta1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G
+        As in :func:`bridge_transition`.
+    out : ndarray, shape (n,)
+        Overwritten with f(x); may not be ``x``.
+    work : ndarray, shape (4, n, n)
+        Scratch.
+    step : ndarray, shape (n,)
+        Scratch.
+    """
+    n = x.shape[0]
     secant = (theta1 - theta0) / dt
     fraction = const.bridge_uncertainty
     if math.isnan(rate0) and math.isnan(rate1):
@@ -180,24 +222,27 @@ def bridge_transition(
     sweep = abs(theta1 - theta0) + 0.25 * (abs(rate0) + abs(rate1)) * dt
     steps = min(4096, max(4, int(math.ceil(8.0 * sweep))))
     tau = dt / steps
-    Fj = np.empty((n, n))
-    walk = np.zeros((n, n))
-    tmp = np.empty((n, n))
-    previous = np.empty((n, n))
+    Fj, walk, tmp, previous = work[0], work[1], work[2], work[3]
     for a in range(n):
-        walk[a, a] = psd[a] * tau
         for b in range(n):
+            walk[a, b] = 0.0
             F[a, b] = 1.0 if a == b else 0.0
             Q[a, b] = 0.0
-    xj = x.copy()
+        walk[a, a] = psd[a] * tau
+        out[a] = x[a]
     start = theta0
     for j in range(steps):
         end = theta1 if j == steps - 1 else _hermite((j + 1.0) / steps, theta0, theta1, rate0 * dt, rate1 * dt)
-        xj = transition(xj, tau, start, end, const, ix, Fj, G)
+        transition_into(out, tau, start, end, const, ix, Fj, G, step)
         # over the sub-steps Q = Fj Q Fj^T + walk and F = Fj F
-        previous[:, :] = Q
+        for a in range(n):
+            out[a] = step[a]
+            for b in range(n):
+                previous[a, b] = Q[a, b]
         sandwich(Fj, previous, walk, tmp, Q)
-        previous[:, :] = F
+        for a in range(n):
+            for b in range(n):
+                previous[a, b] = F[a, b]
         for a in range(n):
             for b in range(n):
                 acc = 0.0
@@ -209,7 +254,6 @@ def bridge_transition(
     Q[ix.angle_error, ix.angle_error] += sigma * sigma
     G[0] = 0.0
     G[1] = 0.0
-    return xj
 
 
 @njit(cache=True)

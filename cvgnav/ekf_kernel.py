@@ -37,7 +37,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition, is_dropout, rate_after_gap, rate_before_gap
+from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition_into, is_dropout, rate_after_gap, rate_before_gap
 from cvgnav.ekf_efforts import effort_updates, reset_held_angle, stationary_row
 from cvgnav.ekf_kernel_io import (
     FULL_RUN_FIELDS,
@@ -229,22 +229,40 @@ def run_kernel(
     (:func:`cvgnav.navigation_kernel.bias_rate_row`, plus the readout noise
     that row's update shares with theta, :func:`~cvgnav.navigation_kernel.bias_rate_readout_cross`).
     """
+    n = x.shape[0]
+    m = MAX_TRANSITION_ROWS
+    # the scratch in four allocations (views of them; the loop allocates nothing): the online step runs a row a call
+    mats = np.empty((8, n, n))  # F, Q, two scratch, and the bridge's four
+    vecs = np.empty((9 + 2 * m, n))
+    small = np.empty(5)
+    ints = np.empty((2, max(n, m)), np.int64)
+    # the pickoff term at theta extrapolated from the two rows before, its noise not this row's (ekf_pickoff_angle)
+    theta = inputs.theta
+    th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(inputs.t, theta, carry, const.bridge_gap)
+    return _filter_rows(
+        inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta, th_m, mats, vecs, small, ints
+    )
+
+
+# without reference counting: every array is the caller's, and an array passed to a call in the loop
+# would be counted in and out with two atomic operations (they were half the kernel's time)
+@njit(cache=True, nogil=True, _nrt=False)
+def _filter_rows(
+    inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta, th_m, mats, vecs, small, ints
+):  # fmt: skip
+    """:func:`run_kernel`'s loop, in the caller's scratch (``th_m``: the angles of the pickoff term)."""
     t, theta, gyro, table = inputs.t, inputs.theta, inputs.gyro, inputs.table
     table_var, stationary = inputs.table_variance, inputs.stationary
     amp_effort, quad_effort = inputs.amplitude_effort, inputs.quadrature_effort
     N = t.shape[0]
     n = x.shape[0]
-    # the scratch in four allocations (views of them): the online step calls the kernel once a sample
     m = MAX_TRANSITION_ROWS
-    mats = np.empty((4, n, n))
     F, Q, Pn, tmp = mats[0], mats[1], mats[2], mats[3]
-    vecs = np.empty((8 + 2 * m, n))
     H, a_out, K, HP, u, g_rate, x_next = vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], vecs[6]
     x_eff = vecs[7]  # the state with the phasor at the row's temperature (cvgnav.ekf_temperature)
-    T_rows, V_rows = vecs[8 : 8 + m], vecs[8 + m : 8 + 2 * m]
-    small = np.empty(5)
+    x_step, bridge_work = vecs[8], mats[4:8]  # the bridge's sub-steps (cvgnav.ekf_bridge)
+    T_rows, V_rows = vecs[9 : 9 + m], vecs[9 + m : 9 + 2 * m]
     G, runs = small[0:2], small[2:5]
-    ints = np.empty((2, max(n, m)), np.int64)
     nonzero, rows = ints[0], ints[1]
     count = transition_rows(ix, rows)
     theta_var = const.theta_noise * const.theta_noise
@@ -262,8 +280,6 @@ def run_kernel(
     # without the measurement-side states H = e_ia and the output is alpha_g - e: the short forms
     simple = ix.scale_factor_error < 0 and ix.pickoff_error_cos < 0
     efforts = ix.mean_decay >= 0 or ix.frequency_mismatch_cos >= 0
-    # the pickoff term at theta extrapolated from the two rows before, its noise not this row's (ekf_pickoff_angle)
-    th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(t, theta, carry, const.bridge_gap)
     t_prev = carry.time
     theta_prev = carry.pattern_angle
     anchor_t, anchor_a = carry.rate_anchor_time, carry.rate_anchor_angle
@@ -287,6 +303,7 @@ def run_kernel(
     )
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     x_innov, x_innov_var, x_gated = out.extra_innovation, out.extra_innovation_variance, out.extra_gated
+    rates, rate_vars = out.bias_rate, out.bias_rate_variance  # a tuple's field read in the loop counts a reference
     for i in range(N):
         if tcoef:
             held_T, step_dT, row_dT = temperature_step(held_T, temperature[i], T0)
@@ -303,10 +320,30 @@ def run_kernel(
                 rate1, lag1 = rate_after_gap(i, t, theta, const.bridge_gap, next_t, next_theta)
                 if tcoef:  # at the step's temperature, then the chain rule (cvgnav.ekf_temperature)
                     effective_state(x, step_dT, ix, x_eff, False)
-                    xn = bridge_transition(x_eff, dt, th0, th1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
-                    transition_at_temperature(x, step_dT, ix, F, xn)
+                    bridge_transition_into(
+                        x_eff,
+                        dt,
+                        th0,
+                        th1,
+                        rate0,
+                        lag0,
+                        rate1,
+                        lag1,
+                        const,
+                        ix,
+                        psd,
+                        F,
+                        Q,
+                        G,
+                        x_next,
+                        bridge_work,
+                        x_step,
+                    )
+                    transition_at_temperature(x, step_dT, ix, F, x_next)
                 else:
-                    xn = bridge_transition(x, dt, th0, th1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G)
+                    bridge_transition_into(
+                        x, dt, th0, th1, rate0, lag0, rate1, lag1, const, ix, psd, F, Q, G, x_next, bridge_work, x_step
+                    )
                 anchor_t, anchor_a, block_t, block_a = np.nan, np.nan, t[i], theta[i]
             else:
                 if tcoef:
@@ -315,17 +352,16 @@ def run_kernel(
                     transition_at_temperature(x, step_dT, ix, F, x_next)
                 else:
                     transition_into(x, dt, th0, th1, const, ix, F, G, x_next)
-                xn = x_next
                 transition_noise(dt, G, const, ix, psd, Q)
                 anchor_t, anchor_a, block_t, block_a = advance_rate_anchors(
                     t[i], theta[i], anchor_t, anchor_a, block_t, block_a
                 )
             if reset:
-                reset_held_angle(xn, F, Q, ix, const.held_angle_variance)
+                reset_held_angle(x_next, F, Q, ix, const.held_angle_variance)
             # P = F P F^T + Q on the rows where F is not the identity (the dense product's numbers)
             predict_covariance(F, P, Q, rows, count, T_rows, V_rows)
             for a in range(n):
-                x[a] = xn[a]
+                x[a] = x_next[a]
         else:
             block_time = t[i]
             block_angle = theta[i] / const.bryan_factor
@@ -434,8 +470,8 @@ def run_kernel(
             rate, rate_var, rate_theta = bias_rate_moments(x, P, theta[i], theta_var, const, ix, g_rate)
         if updated[i] or still_updated:  # K is that update's gain (the efforts' came before it)
             rate_var = max(rate_var + bias_rate_readout_cross(g_rate, rate_theta, K, const), 0.0)
-        out.bias_rate[i] = rate
-        out.bias_rate_variance[i] = rate_var
+        rates[i] = rate
+        rate_vars[i] = rate_var
         if store_full:
             for a in range(n):
                 for b in range(n):
