@@ -51,13 +51,13 @@ from cvgnav.columns import ColumnMap
 from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
 from cvgnav.ekf_kernel_io import KernelInputs, checked_kernel_inputs
 from cvgnav.ekf_model import EkfModel, EkfSettings
-from cvgnav.ekf_run import corrected_output, run_inputs
+from cvgnav.ekf_run import run_inputs
 from cvgnav.errors import InputError
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
 from cvgnav.pipeline import BackgroundWriter, prefetch
 from cvgnav.results import SamplesOnDisk
-from cvgnav.tables import lean_columns
+from cvgnav.stream_output import output_columns, output_table
 from cvgnav.units import DEG
 
 __all__ = ["StreamResult", "correct_stream", "output_columns"]
@@ -259,9 +259,7 @@ def correct_stream(
 
     def encode(correction: ekf.EkfCorrection) -> None:  # in the writer thread: numpy and pyarrow release the GIL
         run.tally(correction)
-        rows = output_columns(correction, states=states)
-        validate.finite_columns(rows, str(out), absent=validate.ABSENT_COLUMNS)
-        writer.write(rows)
+        writer.write(output_table(correction, str(out), states=states))  # checked finite
 
     chunks = iter_log_chunks(path, chunk_rows, columns=columns)
     with (
@@ -384,42 +382,6 @@ def _extremes(x: np.ndarray) -> tuple[float, float, int]:
             return float(lo), float(hi), x.size
     x = x[np.isfinite(x)]
     return (float(x.min()), float(x.max()), x.size) if x.size else (np.inf, -np.inf, 0)
-
-
-def output_columns(correction: ekf.EkfCorrection, *, states: bool = False) -> dict[str, np.ndarray]:
-    """A filtered chunk's output columns as arrays: :meth:`cvgnav.ekf.EkfCorrection.to_frame` without the frame.
-
-    Only the columns written are computed, the corrected angle once.
-
-    Parameters
-    ----------
-    correction : EkfCorrection
-        A chunk's filter pass (not smoothed).
-    states : bool
-        Every column of ``to_frame``, in its order; default the lean ones
-        (:func:`cvgnav.tables.lean_columns`), in theirs.
-
-    Returns
-    -------
-    dict of str to ndarray
-        The same names, order and values as ``lean_columns(correction.to_frame(), states=states)``.
-    """
-    run = correction.run
-    angle, sigma = corrected_output(run, correction.smoothed)
-    data = {"time_s": run.time, "corrected_angle_deg": angle / DEG, "corrected_angle_sigma_deg": sigma / DEG}
-    x = correction.states
-    sd = np.sqrt(np.maximum(correction.state_variance, 0.0)) if states else None
-    for j, spec in enumerate(correction.model.states):
-        data[spec.column] = x[:, j] / spec.scale
-        if states:
-            data[spec.sigma_column] = sd[:, j] / spec.scale
-    if states:
-        data["normalized_innovation"] = run.normalized_innovation
-    data["bias_rate_deg_s"] = run.bias_rate / DEG
-    data["bias_rate_sigma_deg_s"] = np.sqrt(run.bias_rate_variance) / DEG
-    data["lock_in"] = run.lock_in
-    data["gated"] = run.gated
-    return lean_columns(data, states=states)
 
 
 class _Stream:

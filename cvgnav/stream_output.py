@@ -1,0 +1,145 @@
+"""A filtered chunk's output columns, made and checked in one compiled pass (the stream's writer thread, issue 13).
+
+:func:`output_columns` gives the columns of
+:meth:`cvgnav.ekf.EkfCorrection.to_frame` as arrays, without the frame;
+:func:`output_table` gives the lean ones as a pyarrow table, checked finite
+(:func:`cvgnav.validate.finite_columns`) on the way. For the lean columns of
+a model whose output is alpha_g - e (no scale-factor, no pickoff state), one
+loop without the GIL (:func:`_lean`) makes every column and sees whether each
+is finite, so that neither the check nor pyarrow's wrapping
+(:func:`cvgnav.tables.arrow_table`, a NaN scan per column) reads them again:
+the same numbers (the same IEEE operations: a subtraction, divisions, square
+roots), the same table, the same error (on a value that is not finite, the
+check that names it runs).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from cvgnav import validate
+from cvgnav.ekf_run import corrected_output
+from cvgnav.tables import lean_columns
+from cvgnav.units import DEG
+
+__all__ = ["output_columns", "output_table"]
+
+
+def output_columns(correction, *, states: bool = False) -> dict[str, np.ndarray]:
+    """A filtered chunk's output columns as arrays: :meth:`cvgnav.ekf.EkfCorrection.to_frame` without the frame.
+
+    Only the columns written are computed, the corrected angle once.
+
+    Parameters
+    ----------
+    correction : EkfCorrection
+        A chunk's filter pass (not smoothed).
+    states : bool
+        Every column of ``to_frame``, in its order; default the lean ones
+        (:func:`cvgnav.tables.lean_columns`), in theirs.
+
+    Returns
+    -------
+    dict of str to ndarray
+        The same names, order and values as ``lean_columns(correction.to_frame(), states=states)``.
+    """
+    run = correction.run
+    angle, sigma = corrected_output(run, correction.smoothed)
+    data = {"time_s": run.time, "corrected_angle_deg": angle / DEG, "corrected_angle_sigma_deg": sigma / DEG}
+    x = correction.states
+    sd = np.sqrt(np.maximum(correction.state_variance, 0.0)) if states else None
+    for j, spec in enumerate(correction.model.states):
+        data[spec.column] = x[:, j] / spec.scale
+        if states:
+            data[spec.sigma_column] = sd[:, j] / spec.scale
+    if states:
+        data["normalized_innovation"] = run.normalized_innovation
+    data["bias_rate_deg_s"] = run.bias_rate / DEG
+    data["bias_rate_sigma_deg_s"] = np.sqrt(run.bias_rate_variance) / DEG
+    data["lock_in"] = run.lock_in
+    data["gated"] = run.gated
+    return lean_columns(data, states=states)
+
+
+@njit(cache=True, nogil=True)
+def _lean(t, gyro, x, ia, scales, variance, rate, rate_variance, deg, out):  # pragma: no cover (compiled)
+    """out[0..2]: angle, sigma (deg); out[3..]: each state / its scale; then the bias rate and its sigma (deg/s).
+
+    Returns whether every value, and every time, is finite.
+    """
+    n, dim = x.shape
+    finite = True
+    for i in range(n):
+        out[0, i] = (gyro[i] - x[i, ia]) / deg
+        out[1, i] = np.sqrt(variance[i]) / deg
+        for j in range(dim):
+            out[2 + j, i] = x[i, j] / scales[j]
+        out[2 + dim, i] = rate[i] / deg
+        out[3 + dim, i] = np.sqrt(rate_variance[i]) / deg
+        for j in range(4 + dim):
+            finite = finite and np.isfinite(out[j, i])
+        finite = finite and np.isfinite(t[i])
+    return finite
+
+
+def _plain(correction) -> bool:
+    """Whether the chunk's output is alpha_g - e from its states as filtered (what :func:`_lean` computes)."""
+    model, run = correction.model, correction.run
+    contiguous = all(a is not None and a.flags.c_contiguous and a.dtype == np.float64 for a in
+                     (run.time, run.gyro_angle, run.x, run.corrected_angle_variance, run.bias_rate,
+                      run.bias_rate_variance))  # fmt: skip
+    return (
+        correction.smoothed is None
+        and contiguous
+        and model.index("scale_factor_error") < 0
+        and model.index("pickoff_error_cos") < 0
+        and model.index("angle_error") >= 0
+    )
+
+
+def output_table(correction, what: str, *, states: bool = False):
+    """The columns written for a filtered chunk, checked finite, as a pyarrow table.
+
+    Parameters
+    ----------
+    correction : EkfCorrection
+        A chunk's filter pass.
+    what : str
+        The output's name, for the error.
+    states : bool
+        Every column (:func:`output_columns`).
+
+    Returns
+    -------
+    pyarrow.Table or dict of str to ndarray
+        The lean columns as a table (the columns and types :func:`cvgnav.tables.arrow_table` makes of
+        :func:`output_columns`); with ``states`` (or a model whose output is not alpha_g - e) those columns.
+
+    Raises
+    ------
+    InputError
+        A value that is not finite (:func:`cvgnav.validate.finite_columns`), nothing written.
+    """
+    if states or not _plain(correction):
+        rows = output_columns(correction, states=states)
+        validate.finite_columns(rows, what, absent=validate.ABSENT_COLUMNS)
+        return rows
+    import pyarrow as pa
+
+    run, specs = correction.run, correction.model.states
+    n, dim = run.x.shape
+    out = np.empty((4 + dim, n))
+    scales = np.array([spec.scale for spec in specs], dtype=float)
+    finite = _lean(run.time, run.gyro_angle, run.x, correction.model.index("angle_error"), scales,
+                   run.corrected_angle_variance, run.bias_rate, run.bias_rate_variance, DEG, out)  # fmt: skip
+    names = ["corrected_angle_deg", "corrected_angle_sigma_deg", *(s.column for s in specs)]
+    data = {"time_s": run.time} | dict(zip(names, out[: 2 + dim], strict=True))
+    data |= {"bias_rate_deg_s": out[2 + dim], "bias_rate_sigma_deg_s": out[3 + dim]}
+    data |= {"lock_in": run.lock_in, "gated": run.gated}
+    rows = lean_columns(data)
+    if not finite:
+        validate.finite_columns(rows, what, absent=validate.ABSENT_COLUMNS)  # names the value
+        return rows
+    # NaN-free floats wrapped as they are (cvgnav.tables._arrow_array's way for them); flags from pandas' way
+    return pa.table({k: pa.array(v) if v.dtype.kind == "f" else pa.array(v, from_pandas=True) for k, v in rows.items()})
