@@ -217,6 +217,10 @@ class RunStatistics:
         Final estimate minus truth over the reported 1 sigma.
     dim : int
         Number of states n of the run's filter (its NEES's degrees of freedom).
+    expected_nees : ndarray, shape (E,), optional
+        The linear filter's expected NEES at the epochs given the truths that
+        were not drawn from its prior (:func:`cvgnav.monte_carlo_truth.expected_nees`):
+        n when all were.
     """
 
     time: np.ndarray
@@ -225,6 +229,7 @@ class RunStatistics:
     damping_mismatch_error: float
     theta_tau_error: float
     dim: int = 0
+    expected_nees: np.ndarray | None = None
 
 
 def quality_factor_mismatch_for(params: GyroParameters, damping_mismatch: float) -> float:
@@ -431,6 +436,10 @@ class MonteCarloResult:
     dim : int
         Number of states n.
     seed : int
+    expected_nees : ndarray, shape (M, E), optional
+        Per run and epoch, the linear filter's expected NEES given the truths
+        not drawn from its prior (:class:`RunStatistics`); its average over the
+        runs is where the average NEES should sit (n in the Bayesian setting).
     """
 
     time: np.ndarray
@@ -440,6 +449,7 @@ class MonteCarloResult:
     theta_tau_error: np.ndarray
     dim: int
     seed: int
+    expected_nees: np.ndarray | None = None
 
     @property
     def runs(self) -> int:
@@ -450,6 +460,13 @@ class MonteCarloResult:
     def average_nees(self) -> np.ndarray:
         """Average NEES over the runs at each epoch, shape (E,)."""
         return self.nees.mean(axis=0)
+
+    @property
+    def average_expected_nees(self) -> np.ndarray:
+        """Average over the runs of the expected NEES at each epoch, shape (E,) (n without :attr:`expected_nees`)."""
+        if self.expected_nees is None:
+            return np.full(self.nees.shape[1], float(self.dim))
+        return self.expected_nees.mean(axis=0)
 
     def nees_bounds(self, probability: float = 0.95) -> tuple[float, float]:
         """Two-sided bounds of the average NEES: chi2.ppf(., M n)/M.

@@ -36,7 +36,6 @@ import numpy as np
 from cvgnav import consistency, monte_carlo_truth
 from cvgnav.ekf_model import damping_mismatch_estimate
 from cvgnav.errors import InputError
-from cvgnav.params import GyroParameters
 from cvgnav.temperature import TemperatureProfile
 
 MODELS = ("averaged", "fast")
@@ -84,10 +83,8 @@ class MonteCarloSpec(consistency.MonteCarloSpec):
             raise InputError(f"the Monte Carlo temperature must be a temperature profile, got {self.temperature!r:.60}")
 
 
-def draw_run_truth(
-    spec: consistency.MonteCarloSpec, rng: np.random.Generator
-) -> tuple[GyroParameters, float, TemperatureProfile | None]:
-    """One run's truth: the gyro, the table offset and the temperature it is simulated at.
+def draw_run_truth(spec: consistency.MonteCarloSpec, rng: np.random.Generator) -> monte_carlo_truth.RunTruth:
+    """One run's truth: the gyro, the table offset, the temperature it is simulated at, the states drawn.
 
     Parameters
     ----------
@@ -98,13 +95,7 @@ def draw_run_truth(
 
     Returns
     -------
-    params : GyroParameters
-        The run's gyro.
-    offset : float
-        Offset of the table angle, rad.
-    temperature : TemperatureProfile or None
-        What the run is simulated at: the spec's (logged) profile, an unlogged
-        ramp that carries the drawn rates, or None.
+    cvgnav.monte_carlo_truth.RunTruth
 
     Notes
     -----
@@ -122,7 +113,8 @@ def draw_run_truth(
     if logged is not None:
         logged = logged.over(spec.duration)
     if not spec.truth_from_prior:
-        return params, offset, logged
+        return monte_carlo_truth.RunTruth(params, offset, logged, ())
+    drawn = monte_carlo_truth.BASE_DRAWN
     carried = monte_carlo_truth.carried_states(
         spec.settings, efforts=bool(getattr(spec, "efforts", False)), temperature=logged is not None
     )
@@ -132,11 +124,12 @@ def draw_run_truth(
             if reference is None:
                 reference = float(logged.temperature(np.zeros(1))[0])  # T_0: the first logged temperature
             params = monte_carlo_truth.draw_temperature_coefficients(params, spec.settings, rng, reference=reference)
-        return params, offset, logged
+            drawn += monte_carlo_truth.COEFFICIENTS
+        return monte_carlo_truth.RunTruth(params, offset, logged, drawn)
     if "damping_mismatch_rate_cos" in carried:
         params, ramp = monte_carlo_truth.draw_rates(params, spec.settings, rng, duration=spec.duration)
-        return params, offset, ramp
-    return params, offset, None
+        return monte_carlo_truth.RunTruth(params, offset, ramp, drawn + monte_carlo_truth.RATES)
+    return monte_carlo_truth.RunTruth(params, offset, None, drawn)
 
 
 def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> consistency.RunStatistics:
@@ -161,13 +154,16 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
     alone and run over it (no reference at all: the angle error's prior
     ``cvgnav.ekf.NO_REFERENCE_ANGLE_SIGMA`` and no table offset), then
     NEES_k = (x_k - x_hat_k)^T P_k^-1 (x_k - x_hat_k) and NIS_k = y_k^2 / S_k at
-    every ``epoch_stride``-th sample.
+    every ``epoch_stride``-th sample, with the NEES the linear filter expects
+    there for the states whose truth was not drawn from its prior
+    (:func:`cvgnav.monte_carlo_truth.expected_nees`; n when every state is drawn).
     """
     from cvgnav import ekf  # the filter builds on the consistency module
     from cvgnav.simulate import simulate
 
     rng = np.random.default_rng(seed)
-    params, offset, truth_temperature = draw_run_truth(spec, rng)
+    drawn = draw_run_truth(spec, rng)
+    params, offset, truth_temperature = drawn.params, drawn.offset, drawn.temperature
     efforts, logged = bool(getattr(spec, "efforts", False)), getattr(spec, "temperature", None)
     optional = {"efforts": True} if efforts else {}
     if truth_temperature is not None:
@@ -215,6 +211,8 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
     truth = consistency.true_states(result, setup.model, table_offset=offset)
     idx = np.arange(0, result.time.size, spec.epoch_stride)
     eps = consistency.nees(truth[idx] - run.x[idx], run.P[idx])
+    fixed = np.array([name not in drawn.drawn for name in setup.model.state_names])
+    expected = monte_carlo_truth.expected_nees(run.P[idx], setup.state.P, truth[0] - setup.state.x, fixed)
     nu = consistency.nis(run.innovation[idx], run.innovation_variance[idx])
     est = damping_mismatch_estimate(run.final_state.x, run.final_state.P, setup.model.state_names)
     true_mismatch, true_theta = params.damping_mismatch, params.theta_tau
@@ -229,6 +227,7 @@ def run_once(spec: consistency.MonteCarloSpec, seed: np.random.SeedSequence) -> 
         damping_mismatch_error=(est["damping_mismatch"] - true_mismatch) / est["damping_mismatch_sigma"],
         theta_tau_error=dth / est["theta_tau_sigma"],
         dim=len(setup.model.states),
+        expected_nees=expected,
     )
 
 
@@ -286,4 +285,5 @@ def run_monte_carlo(
         theta_tau_error=np.array([s.theta_tau_error for s in stats]),
         dim=stats[0].dim,
         seed=seed,
+        expected_nees=np.vstack([s.expected_nees for s in stats]),
     )

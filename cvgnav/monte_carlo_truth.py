@@ -65,6 +65,7 @@ The temperature coefficients (:func:`draw_temperature_coefficients`)
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -73,7 +74,18 @@ from cvgnav.ekf_states import active_states
 from cvgnav.params import GyroParameters
 from cvgnav.temperature import TemperatureProfile
 
-__all__ = ["RAMP_RATE", "carried_states", "phasor_coefficients", "draw_rates", "draw_temperature_coefficients"]
+__all__ = [
+    "RAMP_RATE",
+    "BASE_DRAWN",
+    "RATES",
+    "COEFFICIENTS",
+    "RunTruth",
+    "carried_states",
+    "phasor_coefficients",
+    "draw_rates",
+    "draw_temperature_coefficients",
+    "expected_nees",
+]
 
 RAMP_RATE = 1.0
 """Slope of the unlogged temperature ramp that carries the drawn rates, K/s (so the coefficients per K are per s)."""
@@ -204,3 +216,85 @@ def draw_temperature_coefficients(
         damping_mismatch_per_c=slope,
         theta_tau_per_c=turn,
     )
+
+
+BASE_DRAWN = ("angle_error", "damping_mismatch_cos", "damping_mismatch_sin", "drift", "held_angle")
+"""The states whose truth :func:`cvgnav.consistency.draw_truth` draws from the prior (the held angle: the offset)."""
+RATES = ("damping_mismatch_rate_cos", "damping_mismatch_rate_sin", "mean_decay_rate")
+"""The states :func:`draw_rates` draws."""
+COEFFICIENTS = ("damping_mismatch_temperature_cos", "damping_mismatch_temperature_sin")
+"""The states :func:`draw_temperature_coefficients` draws."""
+
+
+@dataclass(frozen=True)
+class RunTruth:
+    """One Monte Carlo run's truth (:func:`cvgnav.monte_carlo.draw_run_truth`).
+
+    Attributes
+    ----------
+    params : GyroParameters
+        The run's gyro.
+    offset : float
+        Offset of the table angle, rad.
+    temperature : TemperatureProfile or None
+        What the run is simulated at: the spec's logged profile, the unlogged
+        ramp of :func:`draw_rates`, or None.
+    drawn : tuple of str
+        The states whose truth was drawn from the filter's prior; every other
+        state of the filter has a fixed truth (:func:`expected_nees`).
+    """
+
+    params: GyroParameters
+    offset: float
+    temperature: TemperatureProfile | None
+    drawn: tuple[str, ...]
+
+
+def expected_nees(
+    covariance: np.ndarray, prior_covariance: np.ndarray, error0: np.ndarray, fixed: np.ndarray
+) -> np.ndarray:
+    r"""The linear filter's expected NEES at each epoch when the truths of ``fixed`` are not drawn from the prior.
+
+    Parameters
+    ----------
+    covariance : ndarray, shape (E, n, n)
+        P_k of the epochs.
+    prior_covariance : ndarray, shape (n, n)
+        P0, the filter's prior.
+    error0 : ndarray, shape (n,)
+        x_0 - m: the truth at the first sample less the prior mean (only its ``fixed`` entries are read).
+    fixed : ndarray of bool, shape (n,)
+        The states with a fixed truth; the others drawn from the prior, independently of them.
+
+    Returns
+    -------
+    ndarray, shape (E,)
+        n when nothing is fixed.
+
+    Notes
+    -----
+    For a linear filter without process noise the error is
+    e_k = P_k P0^-1 (x_0 - m) - (the data's part), whose covariance over the
+    data is P_k - P_k P0^-1 P_k, so that
+    E[NEES_k | x_0] = n - tr(P0^-1 P_k) + (x_0 - m)^T P0^-1 P_k P0^-1 (x_0 - m).
+    Averaged over the drawn states D (zero mean, covariance P0_DD, a prior
+    that does not couple them to the fixed states F) their share of the last
+    two terms cancels, leaving
+
+    .. math::
+
+        n - \sum_{i \in F} [P_0^{-1} P_k]_{ii}
+          + \delta_F^T [P_0^{-1} P_k P_0^{-1}]_{FF}\, \delta_F .
+
+    The rows of P_k and P0 of a constant state are those of x_0's posterior
+    (the states that integrate the rates, (c, s) and d, are drawn or diffuse),
+    so the form holds at every epoch; the filter's walks, absent from the
+    truth, make the NEES fall below it a little further.
+    """
+    P = np.asarray(covariance, float)
+    inverse = np.linalg.inv(np.asarray(prior_covariance, float))
+    F = np.asarray(fixed, bool)
+    delta = np.where(F, np.asarray(error0, float), 0.0)
+    share = np.einsum("ij,kji->k", inverse[F], P[:, :, F]) if F.any() else np.zeros(P.shape[0])
+    w = inverse @ delta
+    return P.shape[-1] - share + np.einsum("i,kij,j->k", w, P, w)

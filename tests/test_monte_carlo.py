@@ -147,6 +147,11 @@ EFFORTS = {"params": SEED_GYRO.replace(effort_noise=1e-3), "profile": STEPS, "du
 EPOCHS = (2.0, 4.0, 6.0, 7.9)  # s
 
 
+def expected_at_epochs(result, epochs=EPOCHS):
+    """The run-average NEES expected given the fixed truths at ``epochs`` (n in the Bayesian setting)."""
+    return result.average_expected_nees[[int(np.searchsorted(result.time, t)) for t in epochs]]
+
+
 def nees_at_epochs(result, epochs=EPOCHS):
     """The average NEES at ``epochs`` and its band: 95 % for the family of epochs (Bonferroni, 1 - 0.05 / E each).
 
@@ -174,6 +179,8 @@ def test_the_nees_of_every_state_with_the_efforts_and_a_reference_at_first():
                              seed=2026, progress=False)  # fmt: skip
     assert result.dim == 11  # angle, c, s, D, d, its rate, (c, s)'s rates, c_w, s_w, the held angle
     values, (lo, hi) = nees_at_epochs(result)
+    # the fixed truths (d, c_w, s_w) cost nothing: the NEES the linear filter expects given them is n (to 1e-5)
+    assert np.abs(expected_at_epochs(result) - result.dim).max() < 1e-4
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
     assert result.nis_fraction_inside() >= 0.90
     for z in (result.damping_mismatch_error, result.theta_tau_error):
@@ -185,7 +192,8 @@ def test_the_nees_with_the_actuator_gain_error():
 
     Measured (seed 1): 12.99, 12.82, 12.91, 12.75 at the epochs, band (12.37, 13.65); seeds 0-9: 9 pass, seed 0
     has 12.11 at 2 s (the mean over the ten seeds 12.87, 1 % below n: the effort offsets' truth g (c, s) is
-    parallel to (c, s), not drawn from their own prior, and at 2 s, before the table turns, they keep 98 % of it).
+    parallel to (c, s), not drawn from their own prior, and at 2 s, before the table turns, they keep 98 % of it;
+    taken as fixed truths, cvgnav.monte_carlo_truth.expected_nees puts the NEES at 12.77 there, n from 4 s on).
     """
     spec = MonteCarloSpec(**{**EFFORTS, "params": EFFORTS["params"].replace(actuator_gain_error=0.05)},
                           reference=ReferenceSegments(((0.0, 3.0),)),
@@ -206,6 +214,7 @@ def test_the_nees_without_any_reference():
     result = run_monte_carlo(spec, runs=60, seed=3, progress=False)
     assert result.dim == 10
     values, (lo, hi) = nees_at_epochs(result)
+    assert np.abs(expected_at_epochs(result) - result.dim).max() < 1e-4  # d, c_w, s_w: fixed truths, learnt at once
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
     assert np.all(np.isnan(result.nis))  # no table comparison to score
 

@@ -11,7 +11,13 @@ from cvgnav.ekf_model import EkfSettings
 from cvgnav.ekf_temperature import temperature_truth
 from cvgnav.errors import InputError
 from cvgnav.monte_carlo import MonteCarloSpec, draw_run_truth, run_monte_carlo
-from cvgnav.monte_carlo_truth import RAMP_RATE, carried_states, draw_rates, draw_temperature_coefficients
+from cvgnav.monte_carlo_truth import (
+    RAMP_RATE,
+    carried_states,
+    draw_rates,
+    draw_temperature_coefficients,
+    expected_nees,
+)
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import SineRate
 from cvgnav.simulate import simulate
@@ -92,16 +98,42 @@ def test_a_run_draws_more_only_for_the_states_its_filter_carries():
              (MonteCarloSpec(efforts=True, truth_from_prior=False), 0))  # fmt: skip
     for spec, extra in cases:
         ours, theirs = np.random.default_rng(1), np.random.default_rng(1)
-        params, offset, temperature = draw_run_truth(spec, ours)
+        truth = draw_run_truth(spec, ours)
+        params, offset, temperature = truth.params, truth.offset, truth.temperature
         base_params, base_offset = consistency.draw_truth(spec, theirs)
         assert (params.drift, params.theta_tau, offset) == (base_params.drift, base_params.theta_tau, base_offset)
         theirs.normal(size=extra)
         assert ours.normal() == theirs.normal()  # the next draw (the simulator's) where it was, plus ``extra``
         assert (temperature is None) == (extra == 0 and spec.temperature is None)
+        assert len(truth.drawn) == (0 if not spec.truth_from_prior else 5 + extra)
     no_rates = MonteCarloSpec(efforts=True, settings=EkfSettings(amplitude_effort=False))
     assert "damping_mismatch_rate_cos" not in carried_states(no_rates.settings, efforts=True, temperature=False)
     with pytest.raises(InputError, match="the Monte Carlo temperature must be a temperature profile"):
         MonteCarloSpec(temperature="ramp:25,26")
+
+
+def test_the_expected_nees_of_fixed_truths_against_a_linear_monte_carlo():
+    """Second implementation: 40 000 seeded draws of a static linear Gaussian problem, two truths fixed off the mean.
+
+    The two fixed states are seen weakly (a tenth of the others' gain), so they keep most of their prior, as the
+    rates do in tests/test_monte_carlo.py.
+    """
+    rng = np.random.default_rng(12)
+    P0 = np.diag([1.0, 2.0, 0.5, 3.0])
+    H, R = rng.normal(size=(3, 4)) * [1.0, 0.1, 1.0, 0.1], 0.5 * np.eye(3)  # the fixed ones seen weakly
+    P = np.linalg.inv(np.linalg.inv(P0) + H.T @ np.linalg.solve(R, H))
+    K = P @ H.T @ np.linalg.inv(R)
+    fixed = np.array([False, True, False, True])
+    m, runs = np.array([0.1, 0.0, -0.2, 0.3]), 40_000
+    x = m + rng.normal(size=(runs, 4)) * np.sqrt(np.diag(P0))
+    x[:, fixed] = [0.7, -1.2]
+    y = x @ H.T + rng.multivariate_normal(np.zeros(3), R, size=runs)
+    error = x - (m + (y - m @ H.T) @ K.T)
+    nees = np.einsum("ki,ij,kj->k", error, np.linalg.inv(P), error)
+    expected = expected_nees(P[None], P0, x[0] - m, fixed)[0]
+    assert abs(nees.mean() - expected) < 4 * nees.std() / np.sqrt(runs)
+    assert abs(expected - 4) > 10 * nees.std() / np.sqrt(runs)  # the fixed truths move it: a test that can fail
+    assert expected_nees(P[None], P0, x[0] - m, np.zeros(4, bool))[0] == pytest.approx(4.0)
 
 
 # --- the temperature coefficients' NEES -----------------------------------------------------------------------
@@ -158,6 +190,31 @@ def test_the_nees_of_the_temperature_coefficients_on_a_five_kelvin_ramp():
                              seed=0, progress=False)  # fmt: skip
     values, (lo, hi) = nees_at(result)
     assert np.all((values >= lo) & (values <= hi)), (values, lo, hi)
+
+
+def test_the_nees_with_the_efforts_and_a_temperature_against_its_fixed_truths():
+    """200 runs, efforts, a logged sine 25 +- 1 C (5 s): 13 states, the rates' truth 0 (the temperature explains all).
+
+    The rates of (c, s) and d cannot be drawn here (the simulator moves the damping through the one temperature
+    only), so their truth is fixed at the prior mean and the NEES the linear filter expects is below n until the data
+    learn them: route (b), cvgnav.monte_carlo_truth.expected_nees, 10.63, 11.49, 12.75, 12.86 at the epochs. The
+    band is chi2's, about that expectation. On a ramp (T linear in t) the rates and (c_T, s_T) are one direction and
+    the rates are never learnt (P/P0 0.5 at the end, NEES 10.5-11.0). Measured (seed 0): 11.36, 11.98, 13.09, 12.63,
+    band (12.12, 13.92) - 13 + the expectation; seeds 0-4: 4 pass, seed 2 has 11.98 at 9.9 s (12.12 after the
+    shift, on the band's edge); the NEES sits 0.3 below the expectation at the end on average (seeds 0-4: the filter's
+    walks, absent from the truth, which the expectation leaves out).
+    """
+    spec = MonteCarloSpec(**{**TEMPERATURE, "params": SEED_GYRO.replace(effort_noise=1e-3)}, efforts=True,
+                          temperature=parse_temperature("sine:25,1,5"))  # fmt: skip
+    result = run_monte_carlo(spec, runs=200, seed=0, progress=False)
+    assert result.dim == 13
+    values, (lo, hi) = nees_at(result)
+    index = [int(np.searchsorted(result.time, t)) for t in TEMPERATURE_EPOCHS]
+    shift = result.average_expected_nees[index] - result.dim
+    assert shift[0] < -2.0 and shift[-1] > -0.5  # the rates' prior, then the data
+    assert np.all((values >= lo + shift) & (values <= hi + shift)), (values, lo + shift, hi + shift)
+    for z in (result.damping_mismatch_error, result.theta_tau_error):
+        assert abs(np.mean(z)) < 3 / np.sqrt(z.size) and 0.8 < np.std(z) < 1.2
 
 
 # --- the study spec ------------------------------------------------------------------------------------------
