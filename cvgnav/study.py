@@ -367,7 +367,10 @@ def results_frame(result: MonteCarloResult) -> pd.DataFrame:
         epochs; mean 1), ``nis_updates``, ``nis_fraction_inside`` (of them
         inside the chi2(1) band), ``damping_mismatch_error_sigma`` and
         ``theta_tau_error_sigma`` (final estimate minus truth over the
-        reported 1 sigma: mean 0, spread 1 for a consistent filter).
+        reported 1 sigma: mean 0, spread 1 for a consistent filter), and
+        ``mean_expected_nees`` (the NEES the linear filter expects over the
+        run's epochs given its truths that were not drawn from the prior,
+        :func:`cvgnav.monte_carlo_truth.expected_nees`: n when all were).
     """
     import pandas as pd
     from scipy import stats
@@ -393,6 +396,11 @@ def results_frame(result: MonteCarloResult) -> pd.DataFrame:
             "nis_fraction_inside": np.where(counts > 0, nis_inside, np.nan),
             "damping_mismatch_error_sigma": np.asarray(result.damping_mismatch_error, float),
             "theta_tau_error_sigma": np.asarray(result.theta_tau_error, float),
+            "mean_expected_nees": (
+                np.full(result.runs, float(result.dim))
+                if result.expected_nees is None
+                else result.expected_nees.mean(axis=1)
+            ),
         }
     )
 
@@ -416,7 +424,11 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
         (about 0.95 for a consistent filter); the pooled NIS row the mean of
         every update with the band chi2(K)/K of K independent updates; the
         parameter rows the mean of the runs' normalised final errors, with the
-        band of the mean of M standard normals, and their spread.
+        band of the mean of M standard normals, and their spread. When some
+        truths are not drawn from the filter's prior and the NEES the linear
+        filter then expects departs from n by more than 1 % at an epoch (a
+        state whose fixed truth the data do not wash out), an ``expected NEES``
+        row gives that expectation, mean and range over the epochs.
     """
     from cvgnav.consistency import chi2_bounds
 
@@ -445,6 +457,16 @@ def summary_table(result: MonteCarloResult, spec: MonteCarloSpec | None = None) 
             f"{100 * frac:.1f} % of {epochs} epochs",
         )
     )
+    expected = result.average_expected_nees
+    if np.any(np.abs(expected - result.dim) > 0.01 * result.dim):
+        rows.append(
+            (
+                "expected NEES (fixed truths)",
+                f"{expected.mean():.4f}",
+                f"{expected.min():.4f} to {expected.max():.4f}",
+                "where the average NEES should sit",
+            )
+        )
     updated = np.all(np.isfinite(result.nis), axis=0)
     if updated.any():
         lo, hi = chi2_bounds(1, m, probability=PROBABILITY)

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from cvgnav import consistency
@@ -229,11 +230,18 @@ def test_a_study_spec_takes_a_temperature_and_the_efforts(tmp_path, capsys):
                                                                     source=str(table))  # fmt: skip
     assert table in spec_inputs(spec_file)
     spec_file.write_text('duration = 2.0\nsample_rate = 50.0\nepoch_stride = 5\ntemperature = "ramp:25,26"\n')
+    assert read_spec(spec_file).efforts is False  # absent: as before
     out = tmp_path / "runs.csv"
     assert main(["montecarlo", str(spec_file), "--runs", "2", "--seed", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "reference all, temperature ramp:25,26, seed 1, 6 states" in printed
-    assert read_spec(tmp_path / "spec.toml").efforts is False  # absent: as before
+    assert "expected NEES" not in printed  # every truth drawn from the prior: the expectation is n
+    assert pd.read_csv(out)["mean_expected_nees"].tolist() == [6.0, 6.0]
+    spec_file.write_text(spec_file.read_text() + "efforts = true\n")  # the rates' truth then 0, not drawn
+    assert main(["montecarlo", str(spec_file), "--runs", "2", "--seed", "1", "--out", str(out), "--force"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("expected NEES (fixed truths)"))
+    assert "where the average NEES should sit" in row
+    assert (pd.read_csv(out)["mean_expected_nees"] < 13.0).all()
 
 
 @pytest.mark.parametrize(
