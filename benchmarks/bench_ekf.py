@@ -206,7 +206,7 @@ def main(argv=None):
     per_step = best(stepped, 1) / n_step
     print("online, four-state:")
     print(f"  OnlineFilter.step {per_online * 1e6:8.3f} us/sample")
-    if old is not None:
+    if old is not None and old.KernelCarry._fields == ekf_kernel.KernelCarry._fields:  # else not callable alike
         was = online_cost(model, (t, gyro, theta, table), n_online, args.repeat, kernel=old)
         print(f"  the same on the dense kernel {was * 1e6:8.3f} us/sample  (new / dense = {was / per_online:.2f}x)")
     print(f"  ekf_run.step      {per_step * 1e6:8.3f} us/sample  ({per_step / per_online:.1f}x the online step)")
