@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cvgnav.distributions import binom_ppf, chi2_ppf, chi2_sf, window_count
+from cvgnav.innovation_kernel import updates
 from cvgnav.results import finite_or_none
 from cvgnav.units import DEG
 
@@ -312,16 +313,15 @@ class InnovationMonitor:
         gated : ndarray of bool, shape (n,), optional
             Reference samples the innovation gate rejected.
         """
-        nu = np.asarray(innovation, float) / np.sqrt(np.asarray(innovation_variance, float))
-        keep = np.isfinite(nu)
-        if self.noise_samples is not None:
-            self._overlap += int(np.count_nonzero(keep[: max(0, self.noise_samples - self._samples)]))
-        self._samples += keep.size
+        head = max(0, self.noise_samples - self._samples) if self.noise_samples is not None else 0
+        rows, early = updates(innovation, innovation_variance, time, table_angle, gyro_angle, lock_in, head)
+        self._overlap += early if self.noise_samples is not None else 0
+        self._samples += np.shape(innovation)[0]
         self._gated += 0 if gated is None else int(np.count_nonzero(gated))
-        nu = nu[keep]
+        nu = rows[0]
         self._count += nu.size
         self._sum += float(np.sum(nu))
-        self._sum_squares += float(np.sum(nu * nu))
+        self._sum_squares += float(np.sum(rows[1]))
         joined = np.concatenate([self._tail, nu])
         start = self._tail.size
         for k in range(1, MAX_LAG + 1):
@@ -331,9 +331,8 @@ class InnovationMonitor:
         self._tail = joined[-MAX_LAG:]
         if self._head.size < MAX_LAG:
             self._head = np.concatenate([self._head, nu[:MAX_LAG]])[:MAX_LAG]
-        values = (nu * nu, time[keep], table_angle[keep], gyro_angle[keep], lock_in[keep])
-        for name, value in zip(self._FIELDS, values, strict=True):
-            self._pending[name] = np.concatenate([self._pending[name], np.asarray(value, float)])
+        for name, value in zip(self._FIELDS, rows[1:], strict=True):  # nu^2, time, table, gyro, lock-in
+            self._pending[name] = np.concatenate([self._pending[name], value])
         if self._count >= 25 * WINDOW_MAX:
             rows, self._pending = _windows_of(self._pending, WINDOW_MAX)
             self._windows.append(rows)

@@ -53,6 +53,7 @@ from cvgnav.ekf_kernel_io import KernelInputs, checked_kernel_inputs
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.ekf_run import run_inputs
 from cvgnav.errors import InputError
+from cvgnav.innovation_kernel import square_sum
 from cvgnav.innovations import ConsistencyTest, InnovationMonitor
 from cvgnav.logio import TableWriter, TurntableLog, has_reference_samples, iter_log_chunks, read_sidecar
 from cvgnav.pipeline import BackgroundWriter, prefetch
@@ -508,8 +509,7 @@ class _Stream:
         for i in np.flatnonzero(run.gated)[: max(0, validate.GATED_LISTED - len(self.gated_times))]:
             self.gated_times.append(float(run.time[i]))
             self.gated_tables.append(float(run.table_angle[i] / DEG))
-        nu = run.normalized_innovation
-        self.nis_sum += float(np.nansum(nu * nu))
+        self.nis_sum += square_sum(run.innovation, run.innovation_variance)  # nansum(nu^2), one pass
 
     def result(self, out: Path) -> StreamResult:
         """The streamed result, with the whole log's test and warnings."""

@@ -62,7 +62,7 @@ def output_columns(correction, *, states: bool = False) -> dict[str, np.ndarray]
     return lean_columns(data, states=states)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _lean(t, gyro, x, ia, scales, variance, rate, rate_variance, deg, out):  # pragma: no cover (compiled)
     """out[0..2]: angle, sigma (deg); out[3..]: each state / its scale; then the bias rate and its sigma (deg/s).
 
