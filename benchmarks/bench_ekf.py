@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tight_loop  # benchmarks/ (run as a script: its folder is on the path)
 
 from cvgnav import ekf, ekf_kernel, online
 from cvgnav.ekf_run import initial_state, step
@@ -89,6 +90,25 @@ def kernel_speed(module, model, inputs, repeat):
 
     run()  # compile / load the cache
     return inputs.t.size / best(run, repeat)
+
+
+def limit_ratio(model, rows, repeat):
+    """Print the kernel against the same maths as one tight loop (tight_loop.py), and that their numbers agree."""
+    state = initial_state(model)
+    limit = tight_loop.run_four_state(model, rows, state)  # compile
+    limit_speed = rows.t.size / best(lambda: tight_loop.run_four_state(model, rows, state), repeat)
+    speed = kernel_speed(ekf_kernel, model, rows, repeat)
+    out = ekf_kernel.allocate_outputs(rows.t.size, model.dim, keep_full=False)
+    x, P, empty = state.x.copy(), state.P.copy(), np.empty(0)
+    ekf_kernel.run_kernel(rows, model.kernel_constants(), model.state_index(), model.process_psd(), x, P,
+                          state.kernel_carry(), False, out, empty, empty)  # fmt: skip
+    floats = [k for k in limit if k != "lock_in"]
+    worst = max(
+        float(np.nanmax(np.abs(getattr(out, k) - limit[k]) / np.maximum(np.abs(limit[k]), 1e-300))) for k in floats
+    )
+    assert np.array_equal(out.lock_in, limit["lock_in"]), "the lock-in flags differ"
+    print(f"  four-state limit (one tight loop, n = 4 compiled in) {limit_speed / 1e6:6.2f} M samples/s   "
+          f"kernel / limit = {speed / limit_speed:4.2f}x   outputs agree to {worst:.1e} (relative)")  # fmt: skip
 
 
 def online_cost(model, columns, n, repeat, kernel=None):
@@ -177,6 +197,7 @@ def main(argv=None):
             was = kernel_speed(old, model, rows, args.repeat)
             line += f"   dense {was / 1e6:6.2f} M samples/s   new / dense = {new / was:5.2f}x"
         print(line)
+    limit_ratio(cases["four-state"][0], cases["four-state"][1], args.repeat)
 
     model, _, inputs = cases["four-state"]
     n_ref = min(args.reference_samples, inputs["time"].size)
