@@ -166,7 +166,7 @@ FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
 """The fields of :class:`KernelOutputs` filled only when the full run is kept."""
 
 
-def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutputs:
+def allocate_outputs(samples: int, dim: int, *, keep_full: bool, extras: tuple | None = None) -> KernelOutputs:
     """Empty output arrays for :func:`cvgnav.ekf_kernel.run_kernel`.
 
     Parameters
@@ -177,12 +177,22 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         n, the number of states.
     keep_full : bool
         Size the :data:`FULL_RUN_FIELDS` for N samples (else 0).
+    extras : (ndarray, ndarray, ndarray), optional
+        ``extra_innovation``, ``extra_innovation_variance`` (N, 3), NaN, and ``extra_gated`` (N, 3), False,
+        lent by a caller whose rows have no effort and no stationary flag (the kernel then writes none of
+        them, so chunks may share them); default fresh ones.
 
     Returns
     -------
     KernelOutputs
     """
     full = samples if keep_full else 0
+    if extras is None or any(a.shape != (samples, 3) for a in extras):
+        extras = (
+            np.full((samples, 3), np.nan),  # the kernel writes only the rows it uses
+            np.full((samples, 3), np.nan),
+            np.zeros((samples, 3), dtype=np.bool_),
+        )
     return KernelOutputs(
         x=np.empty((samples, dim)),
         variance=np.empty((samples, dim)),
@@ -197,9 +207,9 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool) -> KernelOutput
         P_prior=np.empty((full, dim, dim)),
         F=np.empty((full, dim, dim)),
         Q=np.empty((full, dim, dim)),
-        extra_innovation=np.full((samples, 3), np.nan),  # the kernel writes only the rows it uses
-        extra_innovation_variance=np.full((samples, 3), np.nan),
-        extra_gated=np.zeros((samples, 3), dtype=np.bool_),
+        extra_innovation=extras[0],
+        extra_innovation_variance=extras[1],
+        extra_gated=extras[2],
         bias_rate=np.empty(samples),
         bias_rate_variance=np.empty(samples),
     )

@@ -447,6 +447,7 @@ def run_inputs(
     keep_full: bool = False,
     backend: str = "compiled",
     lookahead: tuple[np.ndarray, np.ndarray] | None = None,
+    extras: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> FilterRun:
     """:func:`run_filter` on inputs already checked (:func:`cvgnav.ekf_kernel_io.checked_kernel_inputs`).
 
@@ -466,6 +467,9 @@ def run_inputs(
         As :func:`run_filter`.
     lookahead : (ndarray, ndarray), optional
         As :func:`run_filter`.
+    extras : (ndarray, ndarray, ndarray), optional
+        The outputs of the extra measurements, lent for rows that have none (efforts and stationary flag
+        all NaN: the kernel writes none of them; :func:`cvgnav.ekf_kernel_io.allocate_outputs`).
 
     Returns
     -------
@@ -474,7 +478,7 @@ def run_inputs(
     state = state or initial_state(model)
     ahead = (np.empty(0), np.empty(0)) if lookahead is None else tuple(np.asarray(a, float) for a in lookahead)
     if backend == "compiled":
-        return _run_compiled(model, inputs, state, keep_full, ahead)
+        return _run_compiled(model, inputs, state, keep_full, ahead, extras)
     if backend in ("filterpy", "numpy"):
         from cvgnav.ekf_python import run_python  # the reference loops build on this module
 
@@ -507,10 +511,10 @@ def input_fields(inputs: KernelInputs) -> dict:
     }
 
 
-def _run_compiled(model, inputs, state, keep_full, ahead):
+def _run_compiled(model, inputs, state, keep_full, ahead, extras=None):
     x = state.x.copy()
     P = state.P.copy()
-    out = allocate_outputs(inputs.t.shape[0], model.dim, keep_full=keep_full)
+    out = allocate_outputs(inputs.t.shape[0], model.dim, keep_full=keep_full, extras=extras)
     constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
     carry = run_kernel(inputs, constants, index, psd, x, P, state.kernel_carry(), keep_full, out, *ahead)
     arrays = out._asdict()

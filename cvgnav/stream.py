@@ -308,6 +308,7 @@ class _Chunk:
     inputs: dict | None = None
     glitches: list = field(default_factory=list)
     kernel: KernelInputs | None = None
+    extras: tuple | None = None  # the extra measurements' outputs, shared by chunks without any (run_inputs)
     error: InputError | None = None
     kernel_error: InputError | None = None
 
@@ -320,7 +321,7 @@ class _Chunk:
 
 def _prepared(chunks, path: Path, params, bryan_factor, ranges: _Ranges):
     """The reader thread's part of each chunk: its ranges, the filter's inputs, screened and checked (in order)."""
-    k, read_rows, absent = None, 0, np.empty(0)
+    k, read_rows, absent, extras = None, 0, np.empty(0), None
     for frame in chunks:
         log = TurntableLog(frame=frame, path=path, params=params)
         # a gyro that does not follow the turning table in this chunk is refused before the filter starts
@@ -343,6 +344,13 @@ def _prepared(chunks, path: Path, params, bryan_factor, ranges: _Ranges):
             chunk.kernel = checked_kernel_inputs(**chunk.inputs, absent=absent)
         except InputError as exc:
             chunk.kernel_error = exc
+        else:
+            k_in = chunk.kernel
+            if all(a is absent for a in (k_in.amplitude_effort, k_in.quadrature_effort, k_in.stationary)):
+                if extras is None or extras[2].shape[0] != absent.size:  # no effort, no flag: nothing written
+                    extras = (np.full((absent.size, 3), np.nan), np.full((absent.size, 3), np.nan))
+                    extras += (np.zeros((absent.size, 3), dtype=bool),)
+                chunk.extras = extras
         yield chunk
 
 
@@ -483,7 +491,7 @@ class _Stream:
     def _filter(self, chunk: _Chunk) -> ekf.EkfCorrection:
         if chunk.kernel_error is not None:
             raise chunk.kernel_error
-        run = run_inputs(self.setup.model, chunk.kernel, state=self.state or self.setup.state)
+        run = run_inputs(self.setup.model, chunk.kernel, state=self.state or self.setup.state, extras=chunk.extras)
         self.state = run.final_state
         self.last = ekf.EkfCorrection(
             run=run,

@@ -120,3 +120,35 @@ def test_a_wrong_shape_is_named():
     rows["amplitude_effort"] = rows["amplitude_effort"][:-1]
     with pytest.raises(InputError, match="must have shape"):
         checked_kernel_inputs(**rows)
+
+
+@pytest.mark.parametrize(
+    "knobs",
+    [{"model": "base"}, {"amplitude_effort": True, "stationary_updates": True, "effort_noise_per_s": 1e-3}],
+)
+def test_lent_extras_are_not_written_without_efforts_or_flags(knobs):
+    """Chunks without efforts and stationary flags may share the extra outputs: the kernel writes none of them."""
+    from cvgnav import ekf
+    from cvgnav.ekf_run import run_inputs
+    from cvgnav.params import SEED_GYRO
+
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(**knobs), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
+    )
+    rng = np.random.default_rng(4)
+    n = 400
+    t = np.arange(n) / 200.0
+    rows = {
+        "time": t,
+        "gyro_angle": np.pi * t + rng.normal(0.0, 1e-3, n),
+        "pattern_angle": -SEED_GYRO.bryan_factor * np.pi * t,
+        "table_angle": np.where(t < 1.0, np.pi * t, np.nan),
+    }
+    absent = np.full(n, np.nan)
+    lent = (np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.zeros((n, 3), bool))
+    fresh = ekf.run_filter(model, **rows)
+    shared = run_inputs(model, checked_kernel_inputs(**rows, absent=absent), extras=lent)
+    assert shared.extra_innovation is lent[0]
+    assert np.all(np.isnan(lent[0])) and np.all(np.isnan(lent[1])) and not lent[2].any() and np.all(np.isnan(absent))
+    for name in ("x", "variance", "innovation", "corrected_angle_variance", "extra_innovation", "extra_gated"):
+        np.testing.assert_array_equal(getattr(shared, name), getattr(fresh, name), err_msg=name)
