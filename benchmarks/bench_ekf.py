@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import tight_loop  # benchmarks/ (run as a script: its folder is on the path)
 
-from cvgnav import ekf, ekf_kernel, online
+from cvgnav import ekf, ekf_kernel
 from cvgnav.ekf_run import initial_state, step
 from cvgnav.online import OnlineFilter
 from cvgnav.params import SEED_GYRO
@@ -111,30 +111,17 @@ def limit_ratio(model, rows, repeat):
           f"kernel / limit = {speed / limit_speed:4.2f}x   outputs agree to {worst:.1e} (relative)")  # fmt: skip
 
 
-def online_cost(model, columns, n, repeat, kernel=None):
-    """CPU s per :meth:`OnlineFilter.step` over ``n`` samples of ``columns`` (t, gyro, theta, table lists).
-
-    ``kernel``: a module whose ``run_kernel`` the step calls instead of the current one (the dense
-    kernel; the generated step is rebuilt for it, and the current one restored after).
-    """
+def online_cost(model, columns, n, repeat):
+    """CPU s per :meth:`OnlineFilter.step` over ``n`` samples of ``columns`` (t, gyro, theta, table lists)."""
     t, gyro, theta, table = columns
-    saved, compiled = online.run_kernel, dict(online._COMPILED)
-    if kernel is not None:
-        online.run_kernel = kernel.run_kernel
-        online._COMPILED.clear()
-    try:
-        OnlineFilter(model)  # compile before timing
+    OnlineFilter(model)  # compile before timing
 
-        def run():
-            s = OnlineFilter(model).step
-            for i in range(n):
-                s(t[i], gyro[i], theta[i], table[i])
+    def run():
+        s = OnlineFilter(model).step
+        for i in range(n):
+            s(t[i], gyro[i], theta[i], table[i])
 
-        return best(run, repeat) / n
-    finally:
-        online.run_kernel = saved
-        online._COMPILED.clear()
-        online._COMPILED.update(compiled)
+    return best(run, repeat) / n
 
 
 def logs(samples):
@@ -227,9 +214,6 @@ def main(argv=None):
     per_step = best(stepped, 1) / n_step
     print("online, four-state:")
     print(f"  OnlineFilter.step {per_online * 1e6:8.3f} us/sample")
-    if old is not None and old.KernelCarry._fields == ekf_kernel.KernelCarry._fields:  # else not callable alike
-        was = online_cost(model, (t, gyro, theta, table), n_online, args.repeat, kernel=old)
-        print(f"  the same on the dense kernel {was * 1e6:8.3f} us/sample  (new / dense = {was / per_online:.2f}x)")
     print(f"  ekf_run.step      {per_step * 1e6:8.3f} us/sample  ({per_step / per_online:.1f}x the online step)")
     t0 = time.process_time()
     run = ekf.run_filter(model, keep_full=True, **{k: v[:100_000] for k, v in inputs.items()})

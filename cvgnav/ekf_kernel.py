@@ -94,6 +94,10 @@ __all__ = [
     "update",
     "innovation_gate",
     "run_kernel",
+    "filter_rows",
+    "SCRATCH_MATRICES",
+    "SCRATCH_VECTORS",
+    "SCRATCH_SCALARS",
 ]
 
 KernelCarry = namedtuple(
@@ -230,27 +234,68 @@ def run_kernel(
     that row's update shares with theta, :func:`~cvgnav.navigation_kernel.bias_rate_readout_cross`).
     """
     n = x.shape[0]
-    m = MAX_TRANSITION_ROWS
-    # the scratch in four allocations (views of them; the loop allocates nothing): the online step runs a row a call
-    mats = np.empty((8, n, n))  # F, Q, two scratch, and the bridge's four
-    vecs = np.empty((9 + 2 * m, n))
-    small = np.empty(5)
-    ints = np.empty((2, max(n, m)), np.int64)
+    # the scratch in four allocations (the loop allocates nothing; the online step brings its own)
+    mats = np.empty((SCRATCH_MATRICES, n, n))
+    vecs = np.empty((SCRATCH_VECTORS, n))
+    small = np.empty(SCRATCH_SCALARS)
+    ints = np.empty((2, max(n, MAX_TRANSITION_ROWS)), np.int64)
     # the pickoff term at theta extrapolated from the two rows before, its noise not this row's (ekf_pickoff_angle)
     theta = inputs.theta
     th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(inputs.t, theta, carry, const.bridge_gap)
-    return _filter_rows(
+    return filter_rows(
         inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta, th_m, mats, vecs, small, ints
     )
+
+
+SCRATCH_MATRICES = 8
+"""(n, n) scratch matrices of :func:`filter_rows`: F, Q, two for the updates, four for a bridge."""
+SCRATCH_VECTORS = 9 + 2 * MAX_TRANSITION_ROWS
+"""(n,) scratch vectors of :func:`filter_rows`."""
+SCRATCH_SCALARS = 5
+"""Scratch scalars of :func:`filter_rows`."""
 
 
 # without reference counting: every array is the caller's, and an array passed to a call in the loop
 # would be counted in and out with two atomic operations (they were half the kernel's time)
 @njit(cache=True, nogil=True, _nrt=False)
-def _filter_rows(
-    inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta, th_m, mats, vecs, small, ints
-):  # fmt: skip
-    """:func:`run_kernel`'s loop, in the caller's scratch (``th_m``: the angles of the pickoff term)."""
+def filter_rows(
+    inputs: KernelInputs,
+    const: KernelConstants,
+    ix: StateIndex,
+    psd: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    carry: KernelCarry,
+    store_full: bool,
+    out: KernelOutputs,
+    next_t: np.ndarray,
+    next_theta: np.ndarray,
+    th_m: np.ndarray,
+    mats: np.ndarray,
+    vecs: np.ndarray,
+    small: np.ndarray,
+    ints: np.ndarray,
+) -> KernelCarry:
+    """:func:`run_kernel`'s loop in the caller's scratch, compiled without reference counting (it allocates nothing).
+
+    Parameters
+    ----------
+    inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta
+        As in :func:`run_kernel`.
+    th_m : ndarray, shape (N,)
+        The pattern angles the pickoff term is evaluated at (``inputs.theta`` without the pickoff states;
+        :func:`cvgnav.ekf_pickoff_angle.pickoff_angles`).
+    mats : ndarray, shape (:data:`SCRATCH_MATRICES`, n, n)
+    vecs : ndarray, shape (:data:`SCRATCH_VECTORS`, n)
+    small : ndarray, shape (:data:`SCRATCH_SCALARS`,)
+    ints : ndarray of int64, shape (2, max(n, :data:`~cvgnav.ekf_process.MAX_TRANSITION_ROWS`))
+        Scratch, overwritten.
+
+    Returns
+    -------
+    KernelCarry
+        As in :func:`run_kernel`.
+    """
     t, theta, gyro, table = inputs.t, inputs.theta, inputs.gyro, inputs.table
     table_var, stationary = inputs.table_variance, inputs.stationary
     amp_effort, quad_effort = inputs.amplitude_effort, inputs.quadrature_effort

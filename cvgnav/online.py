@@ -40,10 +40,20 @@ import math
 import numpy as np
 from numba import njit
 
-from cvgnav.ekf_kernel import KernelCarry, KernelInputs, KernelOutputs, allocate_outputs, run_kernel
+from cvgnav.ekf_kernel import (
+    SCRATCH_MATRICES,
+    SCRATCH_SCALARS,
+    SCRATCH_VECTORS,
+    KernelCarry,
+    KernelInputs,
+    KernelOutputs,
+    allocate_outputs,
+    filter_rows,
+)
 from cvgnav.ekf_measure import output_row
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
 from cvgnav.ekf_pickoff_angle import pickoff_angles
+from cvgnav.ekf_process import MAX_TRANSITION_ROWS
 from cvgnav.ekf_run import FilterState, initial_state
 from cvgnav.errors import InputError
 
@@ -117,12 +127,18 @@ class _Layout:
         # kernel may write a field only where it is used (the extra innovations: NaN elsewhere)
         self.scalar_outputs = (len(_ROW_FIELDS), work_at)
         self.fresh = self.const + len(self.const_kinds)
-        self.work_size = self.fresh + work_at - len(_ROW_FIELDS)
+        self.scalars = self.fresh + work_at - len(_ROW_FIELDS)
+        self.ints = self.scalars + SCRATCH_SCALARS
+        self.int_width = max(n, MAX_TRANSITION_ROWS)
+        self.work_size = self.ints + 2 * self.int_width  # int64 viewed as float64 slots
         self.row_outputs = row_at
         self.x, self.psd, self.a = row_at, row_at + 1, row_at + 2
         self.fresh_rows = row_at + 3
         self.P = self.fresh_rows + row_at
-        self.row_count = self.P + n
+        # the kernel loop's scratch (cvgnav.ekf_kernel.filter_rows): vectors and matrices in rows, the rest in work
+        self.vectors = self.P + n
+        self.matrices = self.vectors + SCRATCH_VECTORS
+        self.row_count = self.matrices + SCRATCH_MATRICES * n
         self.flag_outputs = flag_at
         self.flag_size = max(2 * flag_at, 1)
         self.index = tuple(int(v) for v in model.state_index())
@@ -187,9 +203,15 @@ def _generate_step(layout: _Layout):
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
         "    gap = const.bridge_gap",
-        "    pickoff = theta if ix.pickoff_error_cos < 0 else pickoff_angles(row.t, row.theta, carry, gap)[0]",
+        "    th_m = row.theta if ix.pickoff_error_cos < 0 else pickoff_angles(row.t, row.theta, carry, gap)",
+        "    pickoff = th_m[0]",
         f"    P = rows[{L.P}:{L.P + L.dim}]",
-        f"    new = run_kernel(row, const, ix, rows[{L.psd}], x, P, carry, False, out, work[0:0], work[0:0])",
+        f"    vecs = rows[{L.vectors}:{L.matrices}]",
+        f"    mats = rows[{L.matrices}:{L.row_count}].reshape(({SCRATCH_MATRICES}, {L.dim}, {L.dim}))",
+        f"    small = work[{L.scalars}:{L.ints}]",
+        f"    ints = work[{L.ints}:{L.work_size}].view(np.int64).reshape((2, {L.int_width}))",
+        f"    new = filter_rows(row, const, ix, rows[{L.psd}], x, P, carry, False, out, work[0:0], work[0:0], th_m,",
+        "                      mats, vecs, small, ints)",
     ]
     lines += [f"    work[{L.carried + k}] = new.{name}" for k, name in enumerate(KernelCarry._fields)]
     lines += [f"    angle, b = output_row(x, gyro, pickoff, const, ix, rows[{L.a}])", "    return angle"]
@@ -200,7 +222,8 @@ def _generate_step(layout: _Layout):
         "KernelInputs": KernelInputs,
         "KernelConstants": KernelConstants,
         "StateIndex": StateIndex,
-        "run_kernel": run_kernel,
+        "filter_rows": filter_rows,
+        "np": np,
         "output_row": output_row,
         "pickoff_angles": pickoff_angles,
     }
