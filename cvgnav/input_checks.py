@@ -29,6 +29,15 @@ ABSENT = np.empty(0)
 
 
 @njit(cache=True, nogil=True)
+def _bounded(values, limit):  # pragma: no cover
+    for i in range(values.shape[0]):
+        a = values[i]
+        if not math.isnan(a) and not abs(a) < limit:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _clean(t, gyro, theta, sigma, amplitude, quadrature, stationary, temperature, limits):  # pragma: no cover
     n = t.shape[0]
     for i in range(n):
@@ -40,11 +49,9 @@ def _clean(t, gyro, theta, sigma, amplitude, quadrature, stationary, temperature
         a = sigma[i]
         if not math.isnan(a) and not (a >= 0.0 and a <= limits[0]):
             return False
-    for effort in (amplitude, quadrature):
-        for i in range(effort.shape[0]):
-            a = effort[i]
-            if not math.isnan(a) and not abs(a) < limits[1]:
-                return False
+    # one loop each: a tuple of a read-only and a writable array (a screened effort) does not type in numba
+    if not (_bounded(amplitude, limits[1]) and _bounded(quadrature, limits[1])):
+        return False
     for i in range(stationary.shape[0]):
         a = stationary[i]
         if not math.isnan(a) and not (a == 0.0 or a == 1.0):
