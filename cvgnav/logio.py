@@ -42,6 +42,7 @@ import pandas as pd
 from cvgnav import validate
 from cvgnav.columns import ColumnMap
 from cvgnav.errors import InputError
+from cvgnav.log_frames import frame_of
 from cvgnav.params import SEED_GYRO, GyroParameters
 from cvgnav.repair import LogRepairer, Rows, validate_columns
 from cvgnav.units import DEG
@@ -416,12 +417,11 @@ class LogChunks:
             out.append(rows)
             out_rows += len(rows)
             while out_rows >= self.chunk_rows:
-                joined = Rows.concat(out)
-                rest = joined.take(slice(self.chunk_rows, None))
+                frame, rest = frame_of(out, self.chunk_rows)
                 out, out_rows = ([rest] if len(rest) else []), len(rest)
-                yield joined.take(slice(0, self.chunk_rows)).frame()
+                yield frame
         if out_rows:
-            yield Rows.concat(out).frame()
+            yield frame_of(out, out_rows)[0]
 
 
 def iter_log_chunks(
