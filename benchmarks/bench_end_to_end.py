@@ -3,7 +3,7 @@
 Every figure is a ratio measured in this run (the machine is shared: absolute times move, ratios less).
 
 .venv/bin/python benchmarks/bench_end_to_end.py [--hours 1,24] [--rate 500] [--workdir DIR] [--repeat 1]
-    [--whole-max-hours 2] [--csv] [--skip-smooth] [--skip-lsq] [--chunk-rows 200000]
+    [--whole-max-hours 2] [--csv] [--skip-smooth] [--skip-lsq] [--chunk-rows 200000] [--thread-cpu]
 
 For each log length (a Parquet log simulated chunk by chunk by `cvgnav simulate` when missing):
 
@@ -18,7 +18,10 @@ For each log length (a Parquet log simulated chunk by chunk by `cvgnav simulate`
   leaves it: innovations, residuals off reference); with --repeat N the floor and correct are run N times in
   turn and the least wall time of each is kept (the machine is shared: the ratio of the least times is the
   steadiest figure);
-- filterpy's EKF in this process on a 20 000-sample slice of the log: samples/s, and correct's ratio to it.
+- filterpy's EKF in this process on a 20 000-sample slice of the log: samples/s, and correct's ratio to it;
+- with --thread-cpu, `correct` once more with each thread's CPU time: the main thread's in the compiled kernel
+  and outside it, the reader's and the writer's (``time.thread_time`` around each; the main thread's wall time
+  outside the kernel adds to the run's wall time, the other two share the second core).
 """
 
 from __future__ import annotations
@@ -60,6 +63,42 @@ k = peek_log(sys.argv[1], rows=1).bryan_factor()
 result = correct_path(sys.argv[1], sys.argv[2], bryan_factor=k, chunk_rows=int(sys.argv[3]), force=True)
 print(result.samples)
 """
+
+
+THREADS = """
+import sys, threading, time
+spent = {}
+run = threading.Thread.run
+def timed(self):
+    start = time.thread_time()
+    try:
+        run(self)
+    finally:
+        spent[self.name] = time.thread_time() - start
+threading.Thread.run = timed
+import cvgnav.ekf_run as ekf_run
+kernel, compiled = [0.0], ekf_run.run_kernel
+def counted(*args):
+    start = time.thread_time()
+    try:
+        return compiled(*args)
+    finally:
+        kernel[0] += time.thread_time() - start
+ekf_run.run_kernel = counted
+from cvgnav.cli import main
+start = time.thread_time()
+main(sys.argv[1:])
+main_cpu = time.thread_time() - start
+print(kernel[0], main_cpu - kernel[0], spent.get("cvgnav-reader", 0.0), spent.get("cvgnav-writer", 0.0))
+"""
+
+
+def thread_cpu(argv: list[str], folder: Path) -> None:
+    """`correct` once more, each thread's CPU time printed (module notes)."""
+    out = measure([sys.executable, "-c", textwrap.dedent(THREADS), *argv[3:]], folder)[3]
+    kernel, main, reader, writer = (float(v) for v in out.split()[-4:])
+    print(f"   thread CPU: main {kernel + main:.1f} s (kernel {kernel:.1f} s, outside it {main:.1f} s),", end="")
+    print(f" reader {reader:.1f} s, writer {writer:.1f} s (outside the kernel: {main + reader + writer:.1f} s)")
 
 
 def finite_check(path: Path) -> str:
@@ -137,6 +176,8 @@ def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, fil
         label = f"pyarrow floor (3 columns in, 3 out){suffix}"
         print(f"   {label:40s} {floor[0]:7.1f} s {floor[2]:7.1f} s cpu {floor[1]:6.0f} MB  ({floor[3]:.1f} s inside)")
         report(f"correct --method ekf (out {suffix})", ours, samples, floor, filterpy, out)
+        if args.thread_cpu:
+            thread_cpu(argv, folder)  # the last run's command line
         (folder / f"floor{suffix}").unlink(missing_ok=True)
         if suffix == ".parquet":
             parquet_floor = floor
@@ -168,6 +209,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeat", type=int, default=1, help="floor and correct N times in turn, least times kept")
     parser.add_argument("--csv", action="store_true", help="also correct to CSV, against the CSV floor")
     parser.add_argument("--chunk-rows", type=int, default=200_000, help="rows per chunk of the streamed runs")
+    parser.add_argument("--thread-cpu", action="store_true", help="correct once more, each thread's CPU time")
     parser.add_argument("--skip-smooth", action="store_true", help="no streamed smoother")
     parser.add_argument("--skip-lsq", action="store_true", help="no streamed lsq")
     args = parser.parse_args(argv)

@@ -15,6 +15,8 @@ check that names it runs).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
@@ -23,10 +25,15 @@ from cvgnav.ekf_run import corrected_output
 from cvgnav.tables import lean_columns
 from cvgnav.units import DEG
 
+if TYPE_CHECKING:  # pragma: no cover
+    import pyarrow as pa
+
+    from cvgnav.ekf import EkfCorrection
+
 __all__ = ["output_columns", "output_table"]
 
 
-def output_columns(correction, *, states: bool = False) -> dict[str, np.ndarray]:
+def output_columns(correction: EkfCorrection, *, states: bool = False) -> dict[str, np.ndarray]:
     """A filtered chunk's output columns as arrays: :meth:`cvgnav.ekf.EkfCorrection.to_frame` without the frame.
 
     Only the columns written are computed, the corrected angle once.
@@ -83,7 +90,7 @@ def _lean(t, gyro, x, ia, scales, variance, rate, rate_variance, deg, out):  # p
     return finite
 
 
-def _plain(correction) -> bool:
+def _plain(correction: EkfCorrection) -> bool:
     """Whether the chunk's output is alpha_g - e from its states as filtered (what :func:`_lean` computes)."""
     model, run = correction.model, correction.run
     contiguous = all(a is not None and a.flags.c_contiguous and a.dtype == np.float64 for a in
@@ -98,7 +105,7 @@ def _plain(correction) -> bool:
     )
 
 
-def output_table(correction, what: str, *, states: bool = False):
+def output_table(correction: EkfCorrection, what: str, *, states: bool = False) -> pa.Table | dict[str, np.ndarray]:
     """The columns written for a filtered chunk, checked finite, as a pyarrow table.
 
     Parameters
