@@ -108,7 +108,7 @@ if TYPE_CHECKING:  # the kernel imports this module
 __all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles", "drift_angle"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined in the kernel loop (cvgnav.ekf_kernel)
 def drift_angle(theta: float, x: np.ndarray, ix: StateIndex) -> float:
     """The pattern angle the process's drift is evaluated at: the measured one with the pickoff's error removed, rad.
 

@@ -138,7 +138,7 @@ def transition(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined in the kernel loop: a call would count references to its arrays
 def transition_into(
     x: np.ndarray,
     dt: float,
@@ -236,7 +236,7 @@ def transition_into(
         out[ix.damping_mismatch_sin] = s + x[ix.damping_mismatch_rate_sin] * dt
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def transition_noise(
     dt: float, G: np.ndarray, const: KernelConstants, ix: StateIndex, psd: np.ndarray, Q: np.ndarray
 ) -> None:
@@ -338,7 +338,7 @@ def transition_rows(ix: StateIndex, rows: np.ndarray) -> int:
     return count
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def predict_covariance(
     F: np.ndarray, P: np.ndarray, Q: np.ndarray, rows: np.ndarray, count: int, T: np.ndarray, V: np.ndarray
 ) -> None:

@@ -238,7 +238,7 @@ def transition_at_temperature(x: np.ndarray, offset: float, ix: StateIndex, F: n
     F[ia, ix.damping_mismatch_temperature_sin] = F[ia, ix.damping_mismatch_sin] * offset
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined in the kernel loop (cvgnav.ekf_kernel)
 def bias_rate_variance_at(P: np.ndarray, g: np.ndarray, rate_theta: float, theta_variance: float) -> float:
     """The bias rate's variance g P g^T + (dr/dtheta)^2 sigma_theta^2 (in ``navigation_kernel.bias_rate_moments``).
 

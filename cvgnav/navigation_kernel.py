@@ -79,7 +79,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined in the kernel loop (cvgnav.ekf_kernel)
 def bias_rate_gradient(
     x: np.ndarray, theta: float, const: KernelConstants, ix: StateIndex, g: np.ndarray
 ) -> tuple[float, float]:
@@ -165,7 +165,7 @@ def bias_rate_row_into(
     return rate, variance
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bias_rate_moments(
     x: np.ndarray,
     P: np.ndarray,
@@ -261,7 +261,7 @@ def bias_rate_row(
     return bias_rate_row_into(x, P, theta, theta_variance, const, ix, np.empty(x.shape[0]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bias_rate_readout_cross(g: np.ndarray, rate_theta: float, gain: np.ndarray, const: KernelConstants) -> float:
     """The variance term of an updated sample from the readout noise shared by x_hat and theta (module notes).
 
