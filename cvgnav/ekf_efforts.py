@@ -38,13 +38,22 @@ Quadrature effort (``quadrature_control_per_s``, rad/s)
     (Delta omega = 2 pi Delta f, rad/s; the states ``frequency_mismatch_cos/sin``
     hold (1 + g)(c_w, s_w): nothing else sees them).
 Their variance
-    R = sigma_n^2 + (dh/dtheta)^2 sigma_theta^2 (+ 1e-24): the white noise of
-    the logged effort (``EkfSettings.effort_noise_per_s``, else estimated from
-    the column) and the measured pattern angle's noise sigma_theta = k sigma_r
-    through the slope of h (the effort is a function of the true angle). The
-    latter is correlated with the readout noise of the same row; that
-    correlation is neglected (it is below 3 % of R for sigma_n >= 1e-4 1/s on
-    the seed gyro).
+    R = sigma_n^2 + (h_theta^2 + G P G^T) sigma_theta^2 (+ 1e-24): the white
+    noise of the logged effort (``EkfSettings.effort_noise_per_s``, else
+    estimated from the column) and the measured pattern angle's noise
+    sigma_theta = k sigma_r through the slope of h (the effort is a function
+    of the true angle: z = h(x, theta_m - delta) = h(x, theta_m) - h_theta(x) delta).
+    The slope is that of the true state, h_theta(x) = h_theta(x_hat) + G (x - x_hat)
+    with G = d h_theta / dx = dH/dtheta (:func:`slope_gradient`; h_theta is
+    linear in the state), and delta is independent of the prior's error, so
+    E[h_theta(x)^2] = h_theta(x_hat)^2 + G P G^T. Without the second term a
+    diffuse prior, whose phasor is 0 and so its slope, made the first rows
+    look noise-free (R ~ 1e-16 against ~3e-10 (1/s)^2 on the seed gyro at
+    200 Hz): the filter fitted (c, s, d) to the first samples' angle noise and
+    was 10-30 sigma off for the first 2 s, and a drift learnt on a 0-3 s
+    reference then carried that error (tests/test_effort_start.py). The slope term is correlated with the
+    readout noise of the same row; that correlation is neglected (it is below
+    3 % of R for sigma_n >= 1e-4 1/s on the seed gyro).
 Stationary rows (``stationary`` = 1)
     The case does not turn: its angle alpha is a constant alpha_s of the
     segment, unknown. With the held angle h_s = (1 + s) alpha_s (indicated
@@ -79,6 +88,7 @@ __all__ = [
     "THETA_VARIANCE_FLOOR",
     "amplitude_effort_row",
     "quadrature_effort_row",
+    "slope_gradient",
     "stationary_row",
     "reset_held_angle",
     "scalar_update",
@@ -165,6 +175,51 @@ def quadrature_effort_row(x: np.ndarray, theta: float, ix: StateIndex, H: np.nda
     H[ix.frequency_mismatch_cos] = s2
     H[ix.frequency_mismatch_sin] = -c2
     return cw * s2 - sw * c2, 2.0 * (cw * c2 + sw * s2)
+
+
+@njit(cache=True)
+def slope_gradient(which: int, theta: float, offset: float, ix: StateIndex, G: np.ndarray) -> None:
+    r"""G = d(dh/dtheta)/dx = dH/dtheta of an effort, written in place (module notes: the slope's variance G P G^T).
+
+    Parameters
+    ----------
+    which : int
+        0: the amplitude effort, 1: the quadrature effort (:data:`EXTRA_MEASUREMENTS`).
+    theta : float
+        Measured pattern angle, rad.
+    offset : float
+        The row's Delta T, K (the temperature coefficients' entries, as in
+        :func:`cvgnav.ekf_temperature.temperature_jacobian`; ignored without them).
+    ix : StateIndex
+        :meth:`EkfModel.state_index`.
+    G : ndarray, shape (n,)
+        Overwritten.
+
+    Notes
+    -----
+    The slopes of :func:`amplitude_effort_row` and :func:`quadrature_effort_row`
+    are linear in the state, so G does not depend on it:
+
+    .. math:: h_\theta = 2 (s \cos 2\theta - c \sin 2\theta) + 4 (b_4 \cos 4\theta - a_4 \sin 4\theta),
+              \qquad h_\theta^{(q)} = 2 (c_\omega \cos 2\theta + s_\omega \sin 2\theta).
+    """
+    for j in range(G.shape[0]):
+        G[j] = 0.0
+    c2, s2 = math.cos(2.0 * theta), math.sin(2.0 * theta)
+    if which == 1:
+        G[ix.frequency_mismatch_cos] = 2.0 * c2
+        G[ix.frequency_mismatch_sin] = 2.0 * s2
+        return
+    G[ix.damping_mismatch_cos] = -2.0 * s2
+    G[ix.damping_mismatch_sin] = 2.0 * c2
+    if ix.harmonic4_cos >= 0:
+        G[ix.harmonic4_cos] = -4.0 * math.sin(4.0 * theta)
+        G[ix.harmonic4_sin] = 4.0 * math.cos(4.0 * theta)
+    if ix.effort_offset_cos >= 0:
+        G[ix.effort_offset_cos] = -2.0 * s2
+        G[ix.effort_offset_sin] = 2.0 * c2
+    if ix.damping_mismatch_temperature_cos >= 0:
+        temperature_jacobian(G, offset, ix, True)
 
 
 @njit(cache=True)
@@ -336,13 +391,15 @@ def effort_updates(
                 temperature_jacobian(H, offset, ix, True)
             else:
                 h, slope = amplitude_effort_row(x, theta, ix, H)
-            R = const.amplitude_effort_variance + slope * slope * theta_var + THETA_VARIANCE_FLOOR
+            white = const.amplitude_effort_variance
         else:
             z = quadrature
             if math.isnan(z) or ix.frequency_mismatch_cos < 0:
                 continue
             h, slope = quadrature_effort_row(x, theta, ix, H)
-            R = const.quadrature_effort_variance + slope * slope * theta_var + THETA_VARIANCE_FLOOR
+            white = const.quadrature_effort_variance
+        slope_gradient(j, theta, offset, ix, HP)  # HP is scratch until the update
+        R = white + (slope * slope + quadratic(P, HP, HP)) * theta_var + THETA_VARIANCE_FLOOR
         y = z - h
         S = quadratic(P, H, H) + R
         rejected, runs[j] = innovation_gate(y, S, const.gate_threshold, runs[j], const.gate_max_consecutive)

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, THETA_VARIANCE_FLOOR
+from cvgnav.ekf_efforts import EXTRA_MEASUREMENTS, THETA_VARIANCE_FLOOR, slope_gradient
 from cvgnav.ekf_measure import innovation_gate
 from cvgnav.ekf_model import EkfModel
 from cvgnav.ekf_temperature import effective_state, temperature_jacobian
@@ -205,9 +205,9 @@ class ExtraMeasurements:
         return bool(value == 1.0) if which == 2 else bool(np.isfinite(value))
 
     def measure(
-        self, which: int, x: np.ndarray, theta: float, temperature: float = 0.0
+        self, which: int, x: np.ndarray, theta: float, temperature: float = 0.0, P: np.ndarray | None = None
     ) -> tuple[float, np.ndarray, float]:
-        """h(x), H (n,) and R of measurement ``which`` at state ``x`` and pattern angle ``theta``.
+        """h(x), H (n,) and R of measurement ``which`` at state ``x`` (covariance ``P``) and pattern angle ``theta``.
 
         Parameters
         ----------
@@ -219,6 +219,10 @@ class ExtraMeasurements:
             Measured pattern angle, rad.
         temperature : float
             The row's Delta T, K (:mod:`cvgnav.ekf_temperature`).
+        P : ndarray, shape (n, n), optional
+            The state's covariance: an effort's R then holds its slope's
+            uncertainty G P G^T sigma_theta^2 (:func:`cvgnav.ekf_efforts.slope_gradient`),
+            as the compiled kernel's does; None: without it.
 
         Returns
         -------
@@ -237,6 +241,10 @@ class ExtraMeasurements:
         h, H, _, R = effort_measurement(self.model, xe, theta, EXTRA_MEASUREMENTS[which])
         if warm:
             temperature_jacobian(H, float(temperature), ix, True)
+        if P is not None:  # the slope's own uncertainty (cvgnav.ekf_efforts notes)
+            G = np.empty(x.shape[0])
+            slope_gradient(which, float(theta), float(temperature), ix, G)
+            R = R + float(G @ P @ G) * (self.model.bryan_factor * self.model.readout_noise) ** 2
         return float(h), H, float(R)
 
     def update(
@@ -265,7 +273,7 @@ class ExtraMeasurements:
             Innovation and its variance; NaN when gated.
         gated : bool
         """
-        h, H, R = self.measure(which, x, theta, temperature)
+        h, H, R = self.measure(which, x, theta, temperature, P=P)
         y, S = float(z - h), float(H @ P @ H + R)
         gated, self.runs[which] = innovation_gate(
             y, S, self.model.gate_threshold, self.runs[which], self.model.gate_max_consecutive

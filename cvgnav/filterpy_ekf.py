@@ -360,7 +360,7 @@ class GyroErrorEkf(ExtendedKalmanFilter):
         if self._extras is None:
             self._extras = ExtraMeasurements(self.model, self._fresh_state())
         h, H, R = self._extras.measure(
-            which, self.x, self.pickoff_angle if which == 2 else self.pattern_angle, self.temperature_offset
+            which, self.x, self.pickoff_angle if which == 2 else self.pattern_angle, self.temperature_offset, P=self.P
         )
         y, S = float(z - h), float(H @ self.P @ H + R)
         gated, self.extra_runs[which] = innovation_gate(

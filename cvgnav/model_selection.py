@@ -473,7 +473,7 @@ def review_run(
     """
     if samples is None:
         samples, lock_in = int(np.size(lock_in)), int(np.count_nonzero(lock_in))
-    warnings = filter_warnings(int(lock_in), samples, final_state)
+    warnings = filter_warnings(int(lock_in), samples, final_state, model=setup.model)
     model, hint = setup.model, None
     if test.consistent is False and selection is None and inputs is not None:
         used = groups_of(model.state_names)
