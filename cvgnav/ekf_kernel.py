@@ -36,6 +36,7 @@ from collections import namedtuple
 
 import numpy as np
 from numba import njit
+from numba.core.options import DefaultOptions
 
 from cvgnav.ekf_bridge import advance_rate_anchors, bridge_transition_into, is_dropout, rate_after_gap, rate_before_gap
 from cvgnav.ekf_efforts import effort_updates, reset_held_angle, stationary_row
@@ -247,6 +248,8 @@ def run_kernel(
     )
 
 
+WITHOUT_REFERENCE_COUNTING = {"_nrt": False} if hasattr(DefaultOptions, "_nrt") else {}
+"""numba's option for code without reference counting: private (``_nrt``), so used only where numba has it."""
 SCRATCH_MATRICES = 8
 """(n, n) scratch matrices of :func:`filter_rows`: F, Q, two for the updates, four for a bridge."""
 SCRATCH_VECTORS = 9 + 2 * MAX_TRANSITION_ROWS
@@ -257,7 +260,7 @@ SCRATCH_SCALARS = 5
 
 # without reference counting: every array is the caller's, and an array passed to a call in the loop
 # would be counted in and out with two atomic operations (they were half the kernel's time)
-@njit(cache=True, nogil=True, _nrt=False)
+@njit(cache=True, nogil=True, **WITHOUT_REFERENCE_COUNTING)
 def filter_rows(
     inputs: KernelInputs,
     const: KernelConstants,
