@@ -6,7 +6,10 @@ The case: the seed gyro (noise-free efforts, the simulator's default), sine 120 
 sine:120,90,10 --duration 60 --sample-rate 200 --reference 0-3 --efforts``).
 """
 
+import importlib.util
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,3 +124,20 @@ def test_the_grown_angle_sigma_is_told():
     assert len(grown) == 1 and "drift is known to +-14" in grown[0], out.warnings
     _, out = _case(3, reference=(0.0, 30.0))
     assert not any("has grown" in w for w in out.warnings)
+
+
+def test_the_quick_study_writes_its_table(tmp_path, capsys):
+    """experiments/short_reference.py --quick: two cases, seeds 3-4; a longer reference pins the drift."""
+    path = Path(__file__).resolve().parents[1] / "experiments" / "short_reference.py"
+    spec = importlib.util.spec_from_file_location("short_reference", path)
+    study = importlib.util.module_from_spec(spec)
+    sys.modules["short_reference"] = study  # dataclasses look their module up there
+    try:
+        spec.loader.exec_module(study)
+        text = study.main(["--quick", "--out", str(tmp_path / "t.md")])
+    finally:
+        del sys.modules["short_reference"]
+    assert (tmp_path / "t.md").read_text().strip() == text and text in capsys.readouterr().out
+    rows = [line.split("|")[1:-1] for line in text.splitlines()[2:]]
+    assert len(rows) == 2 and rows[0][0].strip().startswith("reference 0-3 s")
+    assert float(rows[1][1]) < float(rows[0][1])  # seed 3: RMS / sigma_r, 0-10 s against 0-3 s
