@@ -90,7 +90,8 @@ def test_a_diffuse_start_no_longer_fits_the_first_samples_angle_noise(seed):
 
 def test_without_reference_the_efforts_pass_their_own_test():
     """The same log with no table at all is tested on its amplitude effort: seed 3 failed (mean NIS 1.057,
-    Ljung-Box p 5e-277) only because of the start; it passes now."""
+    Ljung-Box p 5e-277) only because of the start; it passes now (mean NIS 0.964 against its band 0.962-1.038:
+    near the low edge, the default walks of c, s, d are more than this constant resonator needs)."""
     _, out = _case(3, reference=None)
     assert out.summary()["reference_samples"] == 0
     assert out.summary()["consistent"] is True
