@@ -55,7 +55,9 @@ the orbit is scaled so that the next period's demodulated energy is E_ref
 E is held to about 1e-12), and a quadrature component is added so that the
 next period's demodulated Q is 0. The reported efforts are the rates they
 cancel (DESIGN 5.1): -ln(E ratio)/T = 2/tau + Delta(1/tau) cos 2(theta - theta_tau)
-and the quadrature kick per period over T. In open-loop rate mode the
+and the growth of Q/E per period over T, each at the period's stamp; both
+extrapolators start from the closed-form rates at t = 0, also the efforts
+logged at t = 0 (docs/monte_carlo.md 5). In open-loop rate mode the
 amplitude must act along the drive axis, so ``ideal`` is the PI loop there.
 
 The compiled core is :mod:`cvgnav.fast_kernel`; this module sets a run up and
@@ -252,8 +254,21 @@ def initial_orbit(theta0: float, energy: float, quadrature_ratio: float, omega: 
     return state, slow
 
 
-def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_rate, virtual_rate) -> np.ndarray:
-    """The carried state at t = 0 (layout read and written by :func:`integrate`)."""
+def _ideal_rates(params, controls, slow0, e_ref, temperature, virtual_rate) -> tuple[float, float]:
+    """The rates the ideal loops cancel at t = 0 (-dE/E, -dQ/E of all else): their seeds and the efforts logged then."""
+    from cvgnav.averaged import loop_efforts
+
+    energy, quadrature, _, _, theta, _ = pendulum_variables(slow0[0], slow0[1], slow0[2], slow0[3])
+    state = np.array([[theta, energy, quadrature, 0.0, 0.0]])
+    vr = None if virtual_rate == 0.0 else np.array([virtual_rate])
+    rates = loop_efforts(params, controls, state, np.array([temperature]), vr, energy_ref=e_ref)[0]
+    return float(rates[0]), float(rates[1])
+
+
+def _initial_carry(
+    params, ctrl, state0, slow0, theta0, isotropic, mode, decay_rate, virtual_rate, rates0
+) -> np.ndarray:
+    """The carried state at t = 0 (layout read and written by :func:`integrate`; ``rates0``: :func:`_ideal_rates`)."""
     m = ctrl[17:21].reshape(2, 2)
     meas = np.concatenate([m @ slow0[[0, 2]], m @ slow0[[1, 3]]])  # (C_x, C_y, S_x, S_y) measured
     cx, cy, sx, sy = meas
@@ -274,8 +289,15 @@ def _initial_carry(params, ctrl, state0, slow0, theta0, isotropic, mode, decay_r
     carry[13:17] = [th_m, th_m, theta0, theta0]
     carry[17:21] = forces
     carry[26] = carry[27] = -2.0 * decay_rate / params.resonant_frequency  # ln of one period's E ratio
+    report_g, report_uw = g, uw
+    if ctrl[23] > 0.5:  # ideal amplitude: the decay of the first period from the closed form, reported at t = 0
+        carry[26] = carry[27] = -rates0[0] / params.resonant_frequency
+        report_g = rates0[0]
+    if ctrl[24] > 0.5:  # ideal quadrature: the growth of Q/E over the first period likewise
+        carry[31] = carry[32] = -rates0[1] / params.resonant_frequency
+        report_uw = rates0[1]
     carry[34:36] = np.nan
-    carry[36:] = [th_m, e0, q0, 0.0, w0, g, uw, 0.0, theta0, te0, tq0]
+    carry[36:] = [th_m, e0, q0, 0.0, w0, report_g, report_uw, 0.0, theta0, te0, tq0]
     return carry
 
 
@@ -353,7 +375,8 @@ def _setup(params, profile, t_last, controls, options, theta0, quadrature_ratio,
     period = 1.0 / params.resonant_frequency
     v0 = 0.0 if virtual is None else float(np.diff(virtual.angle(np.array([0.0, period])))[0] / period)
     isotropic = options.amplitude_force == "isotropic"
-    carry = _initial_carry(params, ctrl, state0, slow0, float(theta0), isotropic, mode, decay0, v0)
+    rates0 = _ideal_rates(params, controls, slow0, e_ref, temp0, v0) if amp_ideal or quad_ideal else (0.0, 0.0)
+    carry = _initial_carry(params, ctrl, state0, slow0, float(theta0), isotropic, mode, decay0, v0, rates0)
     pvec = resonator_vector(params, options)
     return _Setup(params, profile, options, pvec, ctrl, carry, n_cycles, rng, temperature_of_t, virtual)
 

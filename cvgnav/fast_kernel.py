@@ -475,11 +475,17 @@ def integrate(
             if n_q >= 1:
                 gr_before = gr_last
                 gr_last = pt - p_hist - kick_hist
-            kick = -(pt + (_extrapolate(gr_last, gr_before, n_q - 1) if n_q >= 1 else 0.0))
+            # the growth of the next period: extrapolated, or over the first period the closed form at t = 0
+            # (cvgnav.fast._ideal_rates, held in gr_last until a growth is measured)
+            growth = _extrapolate(gr_last, gr_before, n_q - 1) if n_q >= 1 else gr_last
+            kick = -(pt + growth)
             n_q = min(n_q + 1, 3)
             p_hist = pt
             kick_hist = kick
-            uw = kick / T
+            # the effort: the growth rate cancelled at this period's stamp, between the last one measured
+            # (centred T/2 before it) and the next one extrapolated (T/2 after), not the kick (T/2 ahead,
+            # and with the catch-up of the residual pt)
+            uw = -0.5 * (gr_last + growth) / T
             # with (C, S) = (x, u) at this instant, Q = 2 (x u_y - y u_x): moving x by b (u_y, -u_x)
             # and u by b (-y, x) changes Q by 2 b E and leaves E, R, S unchanged to first order
             b = 0.5 * kick
@@ -494,7 +500,9 @@ def integrate(
             n_e = min(n_e + 1, 3)
             e_hist = t_energy
             s2_hist = s2
-            g = -lr_last / T
+            # the effort: the decay rate at this period's stamp, between the last ratio measured (centred
+            # T/2 before it) and the next one extrapolated (T/2 after)
+            g = -0.5 * (lr_last + lr_next) / T
             sc = math.sqrt(s2)
             x, y, ux, uy = sc * x, sc * y, sc * ux, sc * uy
             # the forces were made from this period's orbit; the next one's is E_ref on average

@@ -310,15 +310,16 @@ def test_the_fast_model_without_any_reference():
     """Issue 12 on the independent model: the fast-variable pendulum with its readout, efforts, no reference.
 
     Measured (30 s, sine, seeds 1, 2): 0.998 and 1.005 sigma_r, consistent (mean NIS 0.987, 1.003). Its
-    first effort is 0 (no carrier period has passed yet): without the glitch screen it was taken in
-    with the diffuse prior, locked the good samples out for 10 rows and left 57x.
+    first effort was 0 (no carrier period had passed yet): without the glitch screen it was taken in
+    with the diffuse prior, locked the good samples out for 10 rows and left 57x. The fast model now
+    logs the rates its ideal loops cancel at t = 0 (cvgnav.fast._ideal_rates), so nothing is screened out.
     """
     r = simulate(GYRO, SINE, duration=30.0, rng=np.random.default_rng(1), efforts=True, reference=NO_REFERENCE,
                  model="fast")  # fmt: skip
     out = ekf.correct_log(TurntableLog.from_simulation(r))
     assert _rms_ratio(out.corrected_angle, r) <= 1.10
     assert out.summary()["consistent"] is True
-    assert any("amplitude_control_per_s: 1 sample(s)" in w and "row 1 " in w for w in out.warnings)
+    assert not any("_control_per_s: " in w and "sample(s)" in w for w in out.warnings), out.warnings
 
 
 def test_an_effort_glitch_is_left_out_and_named():
