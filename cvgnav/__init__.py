@@ -46,4 +46,8 @@ On top: ``workflow`` (the one policy of every command), ``compare``,
 
 __version__ = "0.1.0"
 
-from cvgnav.errors import CvgnavError, InputError  # noqa: F401
+from cvgnav import numba_cache
+
+numba_cache.configure()  # before anything imports numba: its cache keyed on all the sources (cvgnav.numba_cache)
+
+from cvgnav.errors import CvgnavError, InputError  # noqa: E402, F401

@@ -105,7 +105,14 @@ if TYPE_CHECKING:  # the kernel imports this module
     from cvgnav.ekf_model import EkfModel, StateIndex
     from cvgnav.ekf_run import FilterState
 
-__all__ = ["extrapolated_angle", "pickoff_angles", "pattern_angle_before", "run_pickoff_angles", "drift_angle"]
+__all__ = [
+    "extrapolated_angle",
+    "pickoff_angles",
+    "pickoff_angles_into",
+    "pattern_angle_before",
+    "run_pickoff_angles",
+    "drift_angle",
+]
 
 
 @njit(cache=True, inline="always")  # inlined in the kernel loop (cvgnav.ekf_kernel)
@@ -172,6 +179,21 @@ def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry: KernelCarry, gap: fl
         theta_tilde, rad; theta_k at the first row and after a dropout, theta_{k-1} at the second.
     """
     out = np.empty(t.shape[0])
+    pickoff_angles_into(t, theta, carry, gap, out)
+    return out
+
+
+@njit(cache=True)
+def pickoff_angles_into(t: np.ndarray, theta: np.ndarray, carry: KernelCarry, gap: float, out: np.ndarray) -> None:
+    """:func:`pickoff_angles` into a caller's ``out`` (N,): no allocation (the online step).
+
+    Parameters
+    ----------
+    t, theta, carry, gap
+        As in :func:`pickoff_angles`.
+    out : ndarray, shape (N,)
+        Overwritten with theta_tilde, rad.
+    """
     t_prev, theta_prev, last_step = carry.time, carry.pattern_angle, carry.last_step
     before = carry.pattern_angle_before
     for i in range(t.shape[0]):
@@ -187,7 +209,6 @@ def pickoff_angles(t: np.ndarray, theta: np.ndarray, carry: KernelCarry, gap: fl
                 out[i] = extrapolated_angle(theta_prev, before, dt, last_step)
             last_step = dt
         before, t_prev, theta_prev = theta_prev, t[i], theta[i]
-    return out
 
 
 @njit(cache=True)

@@ -44,6 +44,7 @@ from cvgnav.ekf_kernel import (
     SCRATCH_MATRICES,
     SCRATCH_SCALARS,
     SCRATCH_VECTORS,
+    WITHOUT_REFERENCE_COUNTING,
     KernelCarry,
     KernelInputs,
     KernelOutputs,
@@ -52,7 +53,7 @@ from cvgnav.ekf_kernel import (
 )
 from cvgnav.ekf_measure import output_row
 from cvgnav.ekf_model import EkfModel, KernelConstants, StateIndex
-from cvgnav.ekf_pickoff_angle import pickoff_angles
+from cvgnav.ekf_pickoff_angle import pickoff_angles_into
 from cvgnav.ekf_process import MAX_TRANSITION_ROWS
 from cvgnav.ekf_run import FilterState, initial_state
 from cvgnav.errors import InputError
@@ -130,7 +131,8 @@ class _Layout:
         self.scalars = self.fresh + work_at - len(_ROW_FIELDS)
         self.ints = self.scalars + SCRATCH_SCALARS
         self.int_width = max(n, MAX_TRANSITION_ROWS)
-        self.work_size = self.ints + 2 * self.int_width  # int64 viewed as float64 slots
+        self.pickoff_angle = self.ints + 2 * self.int_width  # int64 viewed as float64 slots before it
+        self.work_size = self.pickoff_angle + 1
         self.row_outputs = row_at
         self.x, self.psd, self.a = row_at, row_at + 1, row_at + 2
         self.fresh_rows = row_at + 3
@@ -185,9 +187,12 @@ def _generate_step(layout: _Layout):
     ]
     lines += [f"    work[{k}] = {name}" for k, name in enumerate(_ROW_FIELDS)]
     first, last = L.scalar_outputs
+    # the fresh outputs copied element by element: a slice copy may allocate, and the step runs without NRT
     lines += [
-        f"    work[{first}:{last}] = work[{L.fresh}:{L.fresh + last - first}]",
-        f"    flags[0:{L.flag_outputs}] = flags[{L.flag_outputs}:{2 * L.flag_outputs}]",
+        f"    for k in range({last - first}):",
+        f"        work[{first} + k] = work[{L.fresh} + k]",
+        f"    for k in range({L.flag_outputs}):",
+        f"        flags[k] = flags[{L.flag_outputs} + k]",
     ]
     row = ", ".join(f"work[{k}:{k + 1}]" for k in range(len(_ROW_FIELDS)))
     lines.append(f"    row = KernelInputs({row})")
@@ -199,17 +204,22 @@ def _generate_step(layout: _Layout):
         f"    const = KernelConstants({const})",
         f"    ix = StateIndex({index})",
         f"    x = rows[{L.x}]",
-        f"    rows[0:{L.row_outputs}] = rows[{L.fresh_rows}:{L.fresh_rows + L.row_outputs}]",
+        f"    for k in range({L.row_outputs}):",
+        f"        for j in range({L.dim}):",
+        f"            rows[k, j] = rows[{L.fresh_rows} + k, j]",
         f"    out = KernelOutputs({outputs})",
         f"    carry = KernelCarry({carry})",
         "    gap = const.bridge_gap",
-        "    th_m = row.theta if ix.pickoff_error_cos < 0 else pickoff_angles(row.t, row.theta, carry, gap)",
+        "    th_m = row.theta",
+        "    if ix.pickoff_error_cos >= 0:",
+        f"        th_m = work[{L.pickoff_angle}:{L.pickoff_angle + 1}]",
+        "        pickoff_angles_into(row.t, row.theta, carry, gap, th_m)",
         "    pickoff = th_m[0]",
         f"    P = rows[{L.P}:{L.P + L.dim}]",
         f"    vecs = rows[{L.vectors}:{L.matrices}]",
         f"    mats = rows[{L.matrices}:{L.row_count}].reshape(({SCRATCH_MATRICES}, {L.dim}, {L.dim}))",
         f"    small = work[{L.scalars}:{L.ints}]",
-        f"    ints = work[{L.ints}:{L.work_size}].view(np.int64).reshape((2, {L.int_width}))",
+        f"    ints = work[{L.ints}:{L.pickoff_angle}].view(np.int64).reshape((2, {L.int_width}))",
         f"    new = filter_rows(row, const, ix, rows[{L.psd}], x, P, carry, False, out, work[0:0], work[0:0], th_m,",
         "                      mats, vecs, small, ints)",
     ]
@@ -225,10 +235,10 @@ def _generate_step(layout: _Layout):
         "filter_rows": filter_rows,
         "np": np,
         "output_row": output_row,
-        "pickoff_angles": pickoff_angles,
+        "pickoff_angles_into": pickoff_angles_into,
     }
     exec(compile("\n".join(lines), "<cvgnav.online._online_step>", "exec"), namespace)  # noqa: S102
-    return njit(namespace["_online_step"])
+    return njit(**WITHOUT_REFERENCE_COUNTING)(namespace["_online_step"])  # views only: nothing to count
 
 
 _COMPILED: dict[tuple, object] = {}  # layout key -> the compiled step

@@ -57,7 +57,11 @@ def _same(a, b, tol=1e-12):
     assert np.all(both | (np.abs(a - b) <= tol * np.maximum(scale, 1e-6)))
 
 
-@pytest.mark.parametrize("settings", [{}, {"estimate_scale_factor_error": True}], ids=["four-state", "scale"])
+@pytest.mark.parametrize(
+    "settings",
+    [{}, {"estimate_scale_factor_error": True}, {"estimate_pickoff_error": True, "harmonic4": True}],
+    ids=["four-state", "scale", "pickoff+harmonic4"],  # the pickoff's angles in the step's own slot, no allocation
+)
 def test_online_is_the_whole_log_run(log, settings):
     t, gyro, theta, table = log
     model = _model(**settings)
