@@ -109,6 +109,9 @@ class StreamResult(SamplesOnDisk):
     walk_adaptation : WalkAdaptation or None
         The walks adapted to the efforts of a log without reference
         (:func:`cvgnav.ekf.no_reference_setup`, on the buffered prefix).
+    initial_state : FilterState or None
+        The state the filter started from (the prior; without any reference, the angle's wide one):
+        the streamed smoother's start.
     input_repairs : dict of str to int
         What the reader repaired (:attr:`cvgnav.logio.TurntableLog.repair_counts`);
         its warning lines lead :attr:`warnings`.
@@ -128,6 +131,7 @@ class StreamResult(SamplesOnDisk):
     model_selected: bool = False
     input_repairs: dict = field(default_factory=dict)
     walk_adaptation: WalkAdaptation | None = None
+    initial_state: ekf.FilterState | None = None
     method = "ekf"
     HINT = " (read it from there, or correct without --stream)"
 
@@ -553,5 +557,6 @@ class _Stream:
             consistency=test,
             selection=checked,
             model_selected=self.selection is not None,
+            initial_state=self.setup.state if self.setup is not None else None,
             walk_adaptation=self.walks,
         )

@@ -99,7 +99,8 @@ def correct_streamed(
             path,
             out,
             model=result.model,
-            state=initial_state(result.model),
+            state=result.initial_state
+            or initial_state(result.model),  # the stream's own start (no reference: its prior)
             chunk_rows=choices.chunk_rows,
             force=True,
             columns=columns,

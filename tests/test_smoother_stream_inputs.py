@@ -242,3 +242,27 @@ def test_correct_smooth_streamed_gives_the_whole_logs_table_on_the_ramp(tmp_path
         r, got["corrected_angle_deg"].to_numpy() * DEG, got["corrected_angle_sigma_deg"].to_numpy() * DEG
     )
     assert rms < 1.05 and 0.62 < inside < 0.74, (rms, inside)
+
+
+def test_correct_smooth_streamed_on_a_log_without_reference_starts_from_the_streams_prior(tmp_path):
+    """No reference at all, efforts logged: ``--smooth`` streamed gives ``--whole --smooth``'s table, sigma too.
+
+    The streamed filter starts such a log from its own prior (the angle's wide sigma, relative to the first
+    sample); the smoother started from the model's, and every sigma read 360 deg (the angles agreed).
+    """
+    r = simulate(
+        SEED_GYRO, SineRate(120 * DEG, 90 * DEG, 10.0), duration=20.0, sample_rate=200.0,
+        reference=ReferenceSegments(()), efforts=True, rng=np.random.default_rng(3),
+    )  # fmt: skip
+    path = tmp_path / "noref.csv"
+    write_log(r, path)
+    tables = {}
+    for name, extra in (("streamed", []), ("whole", ["--whole"])):
+        out = tmp_path / f"{name}.csv"
+        args = ["correct", str(path), "--method", "ekf", "--smooth", "--out", str(out)]
+        assert main(args + ["--summary", str(tmp_path / f"{name}.json"), *extra]) == 0
+        tables[name] = pd.read_csv(out)
+    got, expected = tables["streamed"], tables["whole"]
+    assert expected["corrected_angle_sigma_deg"].max() < 90.0  # the whole log's sigma is the prior's, not 360
+    for column in expected.columns:
+        np.testing.assert_allclose(got[column], expected[column], rtol=1e-9, atol=1e-12, err_msg=column)
