@@ -221,6 +221,17 @@ def test_smooth_log_reads_the_temperature_column_of_the_file(tmp_path):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=column, equal_nan=True)
 
 
+def _smoothed_streamed_and_whole(path, tmp_path):
+    """The tables of ``correct PATH --method ekf --smooth``, streamed and with ``--whole``."""
+    tables = {}
+    for name, extra in (("streamed", []), ("whole", ["--whole"])):
+        out = tmp_path / f"{name}.csv"
+        args = ["correct", str(path), "--method", "ekf", "--smooth", "--out", str(out)]
+        assert main(args + ["--summary", str(tmp_path / f"{name}.json"), *extra]) == 0
+        tables[name] = pd.read_csv(out)
+    return tables["streamed"], tables["whole"]
+
+
 def test_correct_smooth_streamed_gives_the_whole_logs_table_on_the_ramp(tmp_path):
     """``cvgnav correct LOG --method ekf --smooth`` (streamed) against ``--whole --smooth``: one table (the
     issue's log; the default chunk holds it, so the streamed filter's setup is the whole log's). Measured after
@@ -228,13 +239,7 @@ def test_correct_smooth_streamed_gives_the_whole_logs_table_on_the_ramp(tmp_path
     r = temperature_run(1)
     path = tmp_path / "ramp.csv"
     write_log(r, path)
-    tables = {}
-    for name, extra in (("streamed", []), ("whole", ["--whole"])):
-        out = tmp_path / f"{name}.csv"
-        args = ["correct", str(path), "--method", "ekf", "--smooth", "--out", str(out)]
-        assert main(args + ["--summary", str(tmp_path / f"{name}.json"), *extra]) == 0
-        tables[name] = pd.read_csv(out)
-    got, expected = tables["streamed"], tables["whole"]
+    got, expected = _smoothed_streamed_and_whole(path, tmp_path)
     assert list(got.columns) == list(expected.columns)
     for column in expected.columns:
         np.testing.assert_allclose(got[column], expected[column], rtol=1e-9, atol=1e-12, err_msg=column)
@@ -256,13 +261,7 @@ def test_correct_smooth_streamed_on_a_log_without_reference_starts_from_the_stre
     )  # fmt: skip
     path = tmp_path / "noref.csv"
     write_log(r, path)
-    tables = {}
-    for name, extra in (("streamed", []), ("whole", ["--whole"])):
-        out = tmp_path / f"{name}.csv"
-        args = ["correct", str(path), "--method", "ekf", "--smooth", "--out", str(out)]
-        assert main(args + ["--summary", str(tmp_path / f"{name}.json"), *extra]) == 0
-        tables[name] = pd.read_csv(out)
-    got, expected = tables["streamed"], tables["whole"]
+    got, expected = _smoothed_streamed_and_whole(path, tmp_path)
     assert expected["corrected_angle_sigma_deg"].max() < 90.0  # the whole log's sigma is the prior's, not 360
     for column in expected.columns:
         np.testing.assert_allclose(got[column], expected[column], rtol=1e-9, atol=1e-12, err_msg=column)
