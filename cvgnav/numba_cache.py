@@ -16,10 +16,12 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["PACKAGE_DIR", "source_stamp", "cache_directory", "configure"]
+__all__ = ["PACKAGE_DIR", "OWN_CHOICE", "source_stamp", "cache_directory", "configure"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 """The package's folder (its ``*.py`` files are stamped)."""
+OWN_CHOICE = "CVGNAV_NUMBA_CACHE_DIR"
+"""The environment variable that records the directory :func:`configure` chose (not the user's)."""
 
 
 def source_stamp(folder: Path = PACKAGE_DIR) -> str:
@@ -68,19 +70,21 @@ def cache_directory(folder: Path = PACKAGE_DIR, stamp: str | None = None) -> Pat
 def configure() -> str | None:
     """Point numba's cache at :func:`cache_directory` unless the user set ``NUMBA_CACHE_DIR``.
 
-    Before numba is imported this sets the environment variable (numba reads it on import; processes
-    started from here inherit it); after, ``numba.config.CACHE_DIR`` (read when a cached function is
-    decorated, so before cvgnav's compiled modules are imported).
+    Before numba is imported this sets the environment variable (numba reads it on import); after,
+    ``numba.config.CACHE_DIR`` (read when a cached function is decorated, so before cvgnav's compiled
+    modules are imported). A process started from here inherits the variable: :data:`OWN_CHOICE` marks
+    it as this function's, so the child stamps the sources again (they may have changed since).
 
     Returns
     -------
     str or None
         The directory set; None when the user's choice was kept.
     """
-    if os.environ.get("NUMBA_CACHE_DIR"):
+    chosen = os.environ.get("NUMBA_CACHE_DIR")
+    if chosen and chosen != os.environ.get(OWN_CHOICE):
         return None
     directory = str(cache_directory())
-    os.environ["NUMBA_CACHE_DIR"] = directory
+    os.environ["NUMBA_CACHE_DIR"] = os.environ[OWN_CHOICE] = directory
     config = getattr(sys.modules.get("numba"), "config", None)
     if config is not None:
         config.CACHE_DIR = directory

@@ -46,8 +46,12 @@ def _cache_dir_after_import(env):
 
 
 def test_importing_cvgnav_sets_numbas_cache_unless_the_user_did(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", numba_cache.OWN_CHOICE)}
     expected = str(numba_cache.cache_directory())
     assert _cache_dir_after_import(env) == [expected, expected]
+    # inherited from a parent cvgnav whose sources were stamped before an edit: stamped again, not kept
+    stale = str(tmp_path / "numba-stale")
+    inherited = {**env, "NUMBA_CACHE_DIR": stale, numba_cache.OWN_CHOICE: stale}
+    assert _cache_dir_after_import(inherited) == [expected, expected]
     mine = str(tmp_path / "mine")
     assert _cache_dir_after_import({**env, "NUMBA_CACHE_DIR": mine}) == [mine, mine]
