@@ -243,6 +243,10 @@ def run_kernel(
     # the pickoff term at theta extrapolated from the two rows before, its noise not this row's (ekf_pickoff_angle)
     theta = inputs.theta
     th_m = theta if ix.pickoff_error_cos < 0 else pickoff_angles(inputs.t, theta, carry, const.bridge_gap)
+    if not store_full and ekf_kernel_four.is_four_state(ix, n):  # the same numbers, the positions compiled in
+        return ekf_kernel_four.four_state_rows(
+            inputs, const, ix, psd, x, P, carry, out, next_t, next_theta, mats, vecs, small, ints
+        )
     return filter_rows(
         inputs, const, ix, psd, x, P, carry, store_full, out, next_t, next_theta, th_m, mats, vecs, small, ints
     )
@@ -547,3 +551,6 @@ def filter_rows(
         pattern_angle_before=before,
         temperature=held_T,
     )
+
+
+from cvgnav import ekf_kernel_four  # noqa: E402 (it imports KernelCarry from here)
