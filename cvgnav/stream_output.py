@@ -9,8 +9,8 @@ loop without the GIL (:func:`_lean`) makes every column and sees whether each
 is finite, so that neither the check nor pyarrow's wrapping
 (:func:`cvgnav.tables.arrow_table`, a NaN scan per column) reads them again:
 the same numbers (the same IEEE operations: a subtraction, divisions, square
-roots), the same table, the same error (on a value that is not finite, the
-check that names it runs).
+roots), the same table (its fields required: none can be missing), the same
+error (on a value that is not finite, the check that names it runs).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from numba import njit
 
 from cvgnav import validate
 from cvgnav.ekf_run import corrected_output
-from cvgnav.tables import lean_columns
+from cvgnav.tables import complete_table, lean_columns
 from cvgnav.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -120,8 +120,9 @@ def output_table(correction: EkfCorrection, what: str, *, states: bool = False) 
     Returns
     -------
     pyarrow.Table or dict of str to ndarray
-        The lean columns as a table (the columns and types :func:`cvgnav.tables.arrow_table` makes of
-        :func:`output_columns`); with ``states`` (or a model whose output is not alpha_g - e) those columns.
+        The lean columns as a table (the columns, types and values :func:`cvgnav.tables.arrow_table` makes of
+        :func:`output_columns`, as required fields: :func:`cvgnav.tables.complete_table`); with ``states`` (or a
+        model whose output is not alpha_g - e) those columns.
 
     Raises
     ------
@@ -132,8 +133,6 @@ def output_table(correction: EkfCorrection, what: str, *, states: bool = False) 
         rows = output_columns(correction, states=states)
         validate.finite_columns(rows, what, absent=validate.ABSENT_COLUMNS)
         return rows
-    import pyarrow as pa
-
     run, specs = correction.run, correction.model.states
     n, dim = run.x.shape
     out = np.empty((4 + dim, n))
@@ -148,5 +147,4 @@ def output_table(correction: EkfCorrection, what: str, *, states: bool = False) 
     if not finite:
         validate.finite_columns(rows, what, absent=validate.ABSENT_COLUMNS)  # names the value
         return rows
-    # NaN-free floats wrapped as they are (cvgnav.tables._arrow_array's way for them); flags from pandas' way
-    return pa.table({k: pa.array(v) if v.dtype.kind == "f" else pa.array(v, from_pandas=True) for k, v in rows.items()})
+    return complete_table(rows)  # finite: required fields (no definition levels to encode)

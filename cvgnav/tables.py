@@ -22,7 +22,12 @@ Parquet
     ``benchmarks/bench_io.py``), other columns Snappy; page checksums (which :mod:`cvgnav.logio` verifies), one
     row group per chunk; min/max statistics on time and the non-float columns only. NaN in a float column
     is stored as null and reads
-    back as NaN; the values read back are bit-identical.
+    back as NaN; the values read back are bit-identical. A table whose columns
+    are known to hold no missing value (:func:`complete_table`: the stream's
+    lean output, checked finite before it is written) has required fields
+    instead, which spares the definition levels (a seventh of the writer's
+    CPU on 24 h, issue 13); a reader sees the same values and types (pyarrow
+    marks the fields ``not null``).
 
 This module opens files where it is told; writing whole or not at all is
 :mod:`cvgnav.outputs`' job.
@@ -141,6 +146,28 @@ def arrow_table(
             raise ValueError(f"columns {rows.schema.names} after {schema.names}: the chunks of a table share columns")
         rows = rows.cast(schema)
     return rows
+
+
+def complete_table(columns: Mapping[str, np.ndarray]) -> pa.Table:
+    """Columns that hold no missing value as a pyarrow table of required (``not null``) fields, without a copy.
+
+    Parameters
+    ----------
+    columns : mapping of str to ndarray
+        Each of shape (N,): floats with no NaN (checked by the caller, e.g.
+        :func:`cvgnav.validate.finite_columns`: they are wrapped as they are,
+        NaN included) or flags.
+
+    Returns
+    -------
+    pyarrow.Table
+        The values and types of :func:`arrow_table` of ``columns``, every field required.
+    """
+    import pyarrow as pa
+
+    arrays = [pa.array(v) if v.dtype.kind == "f" else pa.array(v, from_pandas=True) for v in columns.values()]
+    schema = pa.schema([pa.field(str(name), a.type, nullable=False) for name, a in zip(columns, arrays, strict=True)])
+    return pa.Table.from_arrays(arrays, schema=schema)
 
 
 def _arrow_array(x: np.ndarray) -> pa.Array:

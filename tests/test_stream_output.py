@@ -39,6 +39,8 @@ def test_the_one_pass_table_is_the_numpy_one(model):
     expected = numpy_table(correction)
     if _plain(correction):
         assert isinstance(table, pa.Table)
+        assert not any(f.nullable for f in table.schema)  # checked finite: required fields
+        expected = expected.cast(pa.schema([f.with_nullable(False) for f in expected.schema]))
     else:
         table = arrow_table(table)
     assert table.schema.equals(expected.schema) and table.equals(expected)  # bit for bit (NaN-free)
@@ -71,3 +73,37 @@ def test_states_and_smoothed_runs_take_the_numpy_path():
     assert isinstance(rows, dict) and "angle_error_sigma_deg" in rows
     smoothed = dataclasses.replace(correction, smoothed=object())
     assert not _plain(smoothed)
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_required_fields_read_back_as_the_nullable_table(tmp_path, suffix):
+    """The one-pass chunks (required fields) and numpy's (nullable) make files that read back the same."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    from cvgnav.logio import TableWriter
+
+    correction = correction_of("base")
+    assert _plain(correction)
+    paths = {kind: tmp_path / f"{kind}{suffix}" for kind in ("required", "nullable", "mixed")}
+    for kind, path in paths.items():
+        with TableWriter(path) as writer:
+            for i in range(3):  # the mixed file: a nullable chunk after a required one
+                writer.write(output_table(correction, "out") if kind == "required" or i == 0 and kind == "mixed"
+                             else numpy_table(correction))  # fmt: skip
+    if suffix == ".csv":
+        assert len({p.read_bytes() for p in paths.values()}) == 1
+        return
+    required = pq.ParquetFile(paths["required"], page_checksum_verification=True)
+    assert {required.schema.column(i).max_definition_level for i in range(len(required.schema))} == {0}
+    frames = {kind: pd.read_parquet(path) for kind, path in paths.items()}
+    for kind, frame in frames.items():
+        pd.testing.assert_frame_equal(frame, frames["nullable"], check_exact=True, obj=kind)
+        for name in frame.columns:
+            a, b = frame[name].to_numpy(), frames["nullable"][name].to_numpy()
+            assert a.tobytes() == b.tobytes(), (kind, name)  # bit for bit, -0.0 included
+    # and as cvgnav.logio reads a Parquet file: checksums verified, batch by batch
+    for kind in ("required", "mixed"):
+        parquet = pq.ParquetFile(paths[kind], page_checksum_verification=True, pre_buffer=False)
+        back = pd.concat([b.to_pandas(split_blocks=True) for b in parquet.iter_batches(batch_size=500)])
+        pd.testing.assert_frame_equal(back.reset_index(drop=True), frames["nullable"], check_exact=True)
