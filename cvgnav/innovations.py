@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cvgnav.distributions import binom_ppf, chi2_ppf, chi2_sf, window_count
-from cvgnav.innovation_kernel import updates
+from cvgnav.innovation_kernel import UpdateRows
 from cvgnav.results import finite_or_none
 from cvgnav.units import DEG
 
@@ -269,8 +269,6 @@ class InnovationMonitor:
     Its bounds are those of chi2(nu)/nu with nu = 2/variance.
     """
 
-    _FIELDS = ("nis", "time", "table", "gyro", "lock")
-
     def __init__(self, *, noise_samples: int | None = None, gate_probability: float = 1.0, level: float = FALSE_ALARM):
         self.noise_samples = noise_samples
         self.gate_tail = 1.0 - gate_probability if 0.0 < gate_probability < 1.0 else 0.0
@@ -283,8 +281,7 @@ class InnovationMonitor:
         self._sum_squares = 0.0
         self._lagged = np.zeros(MAX_LAG)
         self._head = np.empty(0)
-        self._tail = np.empty(0)
-        self._pending = {name: np.empty(0) for name in self._FIELDS}
+        self._rows = UpdateRows(MAX_LAG)  # the last nu and the rows of the window not yet complete
         self._windows: list[np.ndarray] = []
 
     def add(
@@ -314,28 +311,23 @@ class InnovationMonitor:
             Reference samples the innovation gate rejected.
         """
         head = max(0, self.noise_samples - self._samples) if self.noise_samples is not None else 0
-        rows, early = updates(innovation, innovation_variance, time, table_angle, gyro_angle, lock_in, head)
+        # the updates' nu, nu^2, time, table, gyro and lock-in gathered after the rows kept (one compiled pass)
+        early = self._rows.take(innovation, innovation_variance, time, table_angle, gyro_angle, lock_in, head)
         self._overlap += early if self.noise_samples is not None else 0
         self._samples += np.shape(innovation)[0]
         self._gated += 0 if gated is None else int(np.count_nonzero(gated))
-        nu = rows[0]
+        nu = self._rows.nu
         self._count += nu.size
         self._sum += float(np.sum(nu))
-        self._sum_squares += float(np.sum(rows[1]))
-        joined = np.concatenate([self._tail, nu])
-        start = self._tail.size
-        for k in range(1, MAX_LAG + 1):
-            first = max(start, k)
-            if first < joined.size:
-                self._lagged[k - 1] += float(np.einsum("i,i->", joined[first - k : joined.size - k], joined[first:]))
-        self._tail = joined[-MAX_LAG:]
+        self._sum_squares += float(np.sum(self._rows.squares))
+        self._rows.add_lag_sums(self._lagged)  # sum nu_{i-k} nu_i over the updates so far, as einsum sums
         if self._head.size < MAX_LAG:
             self._head = np.concatenate([self._head, nu[:MAX_LAG]])[:MAX_LAG]
-        for name, value in zip(self._FIELDS, rows[1:], strict=True):  # nu^2, time, table, gyro, lock-in
-            self._pending[name] = np.concatenate([self._pending[name], value])
+        self._rows.commit()
         if self._count >= 25 * WINDOW_MAX:
-            rows, self._pending = _windows_of(self._pending, WINDOW_MAX)
+            rows, _ = _windows_of(self._rows.pending(), WINDOW_MAX)
             self._windows.append(rows)
+            self._rows.drop(rows.shape[0] * WINDOW_MAX)
 
     def add_run(self, run: FilterRun, table_angle: np.ndarray) -> None:
         """Take the next filter run (a whole log, or one chunk of a stream).
@@ -371,7 +363,7 @@ class InnovationMonitor:
         n = self._count
         lags = np.arange(1, min(MAX_LAG, n // 5) + 1)
         mean = self._sum / n
-        head, tail = np.cumsum(self._head), np.cumsum(self._tail[::-1])
+        head, tail = np.cumsum(self._head), np.cumsum(self._rows.tail[::-1])
         power = self._sum_squares - n * mean * mean
         first = self._sum - tail[lags - 1]  # sum of nu_0 .. nu_{N-k-1}
         last = self._sum - head[lags - 1]  # sum of nu_k .. nu_{N-1}
@@ -395,7 +387,7 @@ class InnovationMonitor:
             return ConsistencyTest(0, math.nan, nan2, 0, *(empty,) * 5, 0, 0, empty, math.nan, math.nan,
                                    self._gated, allowed, self.level)  # fmt: skip
         window = window_size(n)
-        rows = np.vstack([*self._windows, _windows_of(self._pending, window)[0]])
+        rows = np.vstack([*self._windows, _windows_of(self._rows.pending(), window)[0]])
         outside, windows_allowed = window_count(rows[:, 0], window, level=part)
         r = self._whiteness() if n >= 5 else np.empty(0)
         q, p = ljung_box(r, n) if r.size and np.all(np.isfinite(r)) else (math.nan, math.nan)

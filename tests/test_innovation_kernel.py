@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cvgnav.innovation_kernel import square_sum, updates
-from cvgnav.innovations import InnovationMonitor
+from cvgnav.innovation_kernel import lag_sums, square_sum, updates
+from cvgnav.innovations import MAX_LAG, WINDOW_MAX, InnovationMonitor, _windows_of
 
 
 def chunk(rng: np.random.Generator, n: int = 3000) -> dict[str, np.ndarray]:
@@ -74,3 +74,68 @@ def test_the_monitor_over_chunks_gives_the_whole_verdict(noise_samples):
     assert a.keys() == b.keys()
     for key in a:
         assert a[key] == pytest.approx(b[key], rel=1e-12, abs=0.0) if isinstance(a[key], float) else a[key] == b[key]
+
+
+def test_lag_sums_are_einsums_to_the_bit():
+    """Every lag's sum in einsum's order: lengths around its blocks and groups, offsets, zeros, scales."""
+    rng = np.random.default_rng(4)
+    sizes = [0, 1, 7, 8, 9, 15, 16, 17, 8191, 8192, 8193, 8199, 16384 + 13, 40000]
+    for trial, n in enumerate(sizes + [int(m) for m in rng.integers(0, 30000, 12)]):
+        offset = trial % 3  # views that start anywhere
+        buffer = rng.standard_normal(MAX_LAG + n + offset) * 10.0 ** rng.integers(-6, 6)
+        buffer[rng.random(buffer.size) < 0.05] = -0.0
+        joined = buffer[offset:]
+        got, want = rng.standard_normal(MAX_LAG), None
+        want = got.copy()
+        lag_sums(joined, MAX_LAG, MAX_LAG, got)
+        for k in range(1, MAX_LAG + 1):
+            if MAX_LAG < joined.size:
+                want[k - 1] += float(np.einsum("i,i->", joined[MAX_LAG - k : joined.size - k], joined[MAX_LAG:]))
+        assert got.tobytes() == want.tobytes(), n
+    with pytest.raises(ValueError, match="lags"):
+        lag_sums(np.zeros(30), 3, 5, np.zeros(5))
+
+
+def numpy_monitor(chunks: list[dict]) -> dict:
+    """The monitor's running sums as numpy made them before its buffers: a concatenation and an einsum a lag."""
+    tail, lagged, pending, windows = np.empty(0), np.zeros(MAX_LAG), np.empty((5, 0)), []
+    count, total, squares = 0, 0.0, 0.0
+    for c in chunks:
+        rows, _ = updates(**c)
+        nu = rows[0]
+        count, total, squares = count + nu.size, total + float(np.sum(nu)), squares + float(np.sum(rows[1]))
+        joined, start = np.concatenate([tail, nu]), tail.size
+        for k in range(1, MAX_LAG + 1):
+            first = max(start, k)
+            if first < joined.size:
+                lagged[k - 1] += float(np.einsum("i,i->", joined[first - k : joined.size - k], joined[first:]))
+        tail, pending = joined[-MAX_LAG:], np.concatenate([pending, rows[1:]], axis=1)
+        if count >= 25 * WINDOW_MAX:
+            names = ("nis", "time", "table", "gyro", "lock")
+            done, rest = _windows_of(dict(zip(names, pending, strict=True)), WINDOW_MAX)
+            windows.append(done)
+            pending = np.vstack(list(rest.values()))
+    return {"lagged": lagged, "sum": total, "squares": squares, "tail": tail, "pending": pending,
+            "windows": np.vstack(windows) if windows else np.empty((0, 5))}  # fmt: skip
+
+
+def test_the_monitors_buffers_keep_numpys_sums_to_the_bit():
+    """Chunks short and long (partial tails, the buffers grown, windows cut): the same sums, rows and verdict."""
+    rng = np.random.default_rng(5)
+    chunks = [chunk(rng, n) for n in (13, 12, 40, 9000, 11, 10, 30000, 700, 20000)]
+    time0 = 0.0
+    for c in chunks:
+        c["innovation"][5:10] = np.nan
+        c["time"] = time0 + np.cumsum(rng.uniform(1e-3, 2e-3, c["time"].size))
+        time0 = c["time"][-1]
+    monitor = InnovationMonitor(noise_samples=4500)
+    for c in chunks:
+        monitor.add(**c)
+    want = numpy_monitor(chunks)
+    assert want["windows"].shape[0] > 10 and want["pending"].shape[1] > 0
+    got = {"lagged": monitor._lagged, "sum": monitor._sum, "squares": monitor._sum_squares,
+           "tail": monitor._rows.tail, "pending": np.vstack(list(monitor._rows.pending().values())),
+           "windows": np.vstack(monitor._windows)}  # fmt: skip
+    for key, value in want.items():
+        assert np.asarray(got[key]).tobytes() == np.asarray(value).tobytes(), key
+    assert monitor.result().summary()["whiteness_lags"] == MAX_LAG
