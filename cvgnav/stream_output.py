@@ -5,16 +5,18 @@
 :func:`output_table` gives the lean ones as a pyarrow table, checked finite
 (:func:`cvgnav.validate.finite_columns`) on the way. For the lean columns of
 a model whose output is alpha_g - e (no scale-factor, no pickoff state), one
-loop without the GIL (:func:`_lean`) makes every column and sees whether each
-is finite, so that neither the check nor pyarrow's wrapping
+loop without the GIL (:func:`_lean`, block by block of rows, each column's
+loop vectorised) makes every column and sees whether each is finite, so that neither the check nor pyarrow's wrapping
 (:func:`cvgnav.tables.arrow_table`, a NaN scan per column) reads them again:
 the same numbers (the same IEEE operations: a subtraction, divisions, square
-roots), the same table (its fields required: none can be missing), the same
+roots; a division by a power of two as the multiplication by its reciprocal,
+which rounds the same real number), the same table (its fields required: none can be missing), the same
 error (on a value that is not finite, the check that names it runs).
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -69,25 +71,61 @@ def output_columns(correction: EkfCorrection, *, states: bool = False) -> dict[s
     return lean_columns(data, states=states)
 
 
+BLOCK = 256
+"""Rows :func:`_lean` makes at a time: each column's loop vectorised over them, the block's inputs in L1."""
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _lean(t, gyro, x, ia, scales, variance, rate, rate_variance, deg, out):  # pragma: no cover (compiled)
+def _lean(t, gyro, x, ia, scales, exact, variance, rate, rate_variance, deg, out):  # pragma: no cover (compiled)
     """out[0..2]: angle, sigma (deg); out[3..]: each state / its scale; then the bias rate and its sigma (deg/s).
 
-    Returns whether every value, and every time, is finite.
+    A scale with ``exact`` is a power of two given as its reciprocal: x * 2^-k is x / 2^k to the bit (both
+    the rounding of one real number). Returns whether every value, and every time, is finite.
     """
     n, dim = x.shape
     finite = True
-    for i in range(n):
-        out[0, i] = (gyro[i] - x[i, ia]) / deg
-        out[1, i] = np.sqrt(variance[i]) / deg
+    column = np.empty(BLOCK)  # a state's values of the block, contiguous (x is row by row): vector divisions
+    for b0 in range(0, n, BLOCK):
+        m = min(n, b0 + BLOCK) - b0
+        for i in range(m):
+            column[i] = x[b0 + i, ia]
+        o, g = out[0, b0 : b0 + m], gyro[b0 : b0 + m]
+        for i in range(m):
+            o[i] = (g[i] - column[i]) / deg
+        o, v = out[1, b0 : b0 + m], variance[b0 : b0 + m]
+        for i in range(m):
+            o[i] = np.sqrt(v[i]) / deg
         for j in range(dim):
-            out[2 + j, i] = x[i, j] / scales[j]
-        out[2 + dim, i] = rate[i] / deg
-        out[3 + dim, i] = np.sqrt(rate_variance[i]) / deg
-        for j in range(4 + dim):
-            finite = finite and np.isfinite(out[j, i])
-        finite = finite and np.isfinite(t[i])
+            for i in range(m):
+                column[i] = x[b0 + i, j]
+            o, s = out[2 + j, b0 : b0 + m], scales[j]
+            if exact[j]:
+                for i in range(m):
+                    o[i] = column[i] * s
+            else:
+                for i in range(m):
+                    o[i] = column[i] / s
+        o, v = out[2 + dim, b0 : b0 + m], rate[b0 : b0 + m]
+        for i in range(m):
+            o[i] = v[i] / deg
+        o, v = out[3 + dim, b0 : b0 + m], rate_variance[b0 : b0 + m]
+        for i in range(m):
+            o[i] = np.sqrt(v[i]) / deg
+        for j in range(4 + dim):  # the block's values while in L1: inf * 0 and NaN * 0 are NaN
+            o = out[j, b0 : b0 + m]
+            for i in range(m):
+                finite &= o[i] * 0.0 == 0.0
+        o = t[b0 : b0 + m]
+        for i in range(m):
+            finite &= o[i] * 0.0 == 0.0
     return finite
+
+
+def _divisors(scales: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The scales for :func:`_lean`: a power of two as its reciprocal (flagged exact), any other as it is."""
+    exact = np.array([math.frexp(s)[0] == 0.5 and math.isfinite(1.0 / s) for s in scales], dtype=bool)
+    values = np.array([1.0 / s if e else s for s, e in zip(scales, exact, strict=True)], dtype=float)
+    return values, exact
 
 
 def _plain(correction: EkfCorrection) -> bool:
@@ -136,8 +174,8 @@ def output_table(correction: EkfCorrection, what: str, *, states: bool = False) 
     run, specs = correction.run, correction.model.states
     n, dim = run.x.shape
     out = np.empty((4 + dim, n))
-    scales = np.array([spec.scale for spec in specs], dtype=float)
-    finite = _lean(run.time, run.gyro_angle, run.x, correction.model.index("angle_error"), scales,
+    scales, exact = _divisors([spec.scale for spec in specs])
+    finite = _lean(run.time, run.gyro_angle, run.x, correction.model.index("angle_error"), scales, exact,
                    run.corrected_angle_variance, run.bias_rate, run.bias_rate_variance, DEG, out)  # fmt: skip
     names = ["corrected_angle_deg", "corrected_angle_sigma_deg", *(s.column for s in specs)]
     data = {"time_s": run.time} | dict(zip(names, out[: 2 + dim], strict=True))

@@ -14,7 +14,7 @@ from cvgnav.logio import TurntableLog
 from cvgnav.params import SEED_GYRO
 from cvgnav.profiles import ConstantRate
 from cvgnav.simulate import simulate
-from cvgnav.stream_output import _plain, output_columns, output_table
+from cvgnav.stream_output import _divisors, _lean, _plain, output_columns, output_table
 from cvgnav.tables import arrow_table
 from cvgnav.units import DEG
 
@@ -107,3 +107,24 @@ def test_required_fields_read_back_as_the_nullable_table(tmp_path, suffix):
         parquet = pq.ParquetFile(paths[kind], page_checksum_verification=True, pre_buffer=False)
         back = pd.concat([b.to_pandas(split_blocks=True) for b in parquet.iter_batches(batch_size=500)])
         pd.testing.assert_frame_equal(back.reset_index(drop=True), frames["nullable"], check_exact=True)
+
+
+def test_the_compiled_columns_are_numpys_for_any_scale_to_the_bit():
+    """Blocks of rows, a ragged last one; states of any scale (powers of two taken as products); awkward values."""
+    rng = np.random.default_rng(7)
+    n = 1000 + 77
+    x = rng.standard_normal((n, 6)) * 10.0 ** rng.integers(-300, 300, (n, 6))
+    x[::13, 1] = 5e-324 * rng.integers(1, 9, x[::13, 1].size)  # subnormal: / 2^k rounds them
+    x[::17, 2] = -0.0
+    scales = [DEG, 1.0, 0.5, 2.0**-1070, 3.0, 2.0**1000]
+    t, gyro = np.cumsum(rng.uniform(0.1, 1.0, n)), rng.standard_normal(n)
+    variance, rate, rate_variance = rng.uniform(0, 1, n), rng.standard_normal(n), rng.uniform(0, 1, n)
+    values, exact = _divisors(scales)
+    assert exact.tolist() == [False, True, True, False, False, True]  # 2^1070 is no float
+    out = np.empty((10, n))
+    _lean(t, gyro, x, 0, values, exact, variance, rate, rate_variance, DEG, out)
+    with np.errstate(all="ignore"):
+        want = [(gyro - x[:, 0]) / DEG, np.sqrt(variance) / DEG, *(x[:, j] / s for j, s in enumerate(scales)),
+                rate / DEG, np.sqrt(rate_variance) / DEG]  # fmt: skip
+    for k, column in enumerate(want):
+        assert out[k].tobytes() == column.tobytes(), k
