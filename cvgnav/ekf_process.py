@@ -85,29 +85,41 @@ __all__ = [
 
 
 # --- per-step mathematics (compiled; callable from Python too) ---------------
-@njit(cache=True)
-def _sinc_and_derivative(h):
-    """Sinc h = sin h / h and its derivative, series below |h| = 1e-4."""
+@njit(cache=True, inline="always")
+def _sinc_and_rotation(h):
+    """Sinc h = sin h / h, its derivative, and sin h, cos h; series below |h| = 1e-4 (their next terms < 1e-17)."""
     if abs(h) < 1e-4:
         h2 = h * h
-        return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0
+        return 1.0 - h2 / 6.0, -h / 3.0 + h * h2 / 30.0, h - h * h2 / 6.0, 1.0 - 0.5 * h2
     s = math.sin(h)
-    return s / h, (h * math.cos(h) - s) / (h * h)
+    c = math.cos(h)
+    return s / h, (h * c - s) / (h * h), s, c
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _bias_integrals_at_end(phi0, phi1, sin1, cos1, dt):
+    """:func:`_bias_integrals` given sin and cos of the end phase ``phi1`` (the loop has them for the row's rate).
+
+    sin and cos of the mean phase m = phi1 - h come from the end's by the
+    angle-difference identity, with h's (small: the step's phase change):
+    one sine and cosine of a large angle a row, not two.
+    """
+    h = 0.5 * (phi1 - phi0)
+    sc, dsc, sh, ch = _sinc_and_rotation(h)
+    sm = sin1 * ch - cos1 * sh
+    cm = cos1 * ch + sin1 * sh
+    return (dt * sm * sc, dt * cm * sc, dt * cm * sc, dt * sm * dsc, -dt * sm * sc, dt * cm * dsc)
+
+
+@njit(cache=True, inline="always")
 def _bias_integrals(phi0, phi1, dt):
     """Integrals of sin and cos of a phase linear in time, and their partials.
 
     Returns (I_s, I_c, dIs_dm, dIs_dh, dIc_dm, dIc_dh), where m and h are the
-    mean and half-difference of the two phases.
+    mean and half-difference of the two phases; sin m and cos m from the end
+    phase's (:func:`_bias_integrals_at_end`).
     """
-    m = 0.5 * (phi0 + phi1)
-    h = 0.5 * (phi1 - phi0)
-    sc, dsc = _sinc_and_derivative(h)
-    sm = math.sin(m)
-    cm = math.cos(m)
-    return (dt * sm * sc, dt * cm * sc, dt * cm * sc, dt * sm * dsc, -dt * sm * sc, dt * cm * dsc)
+    return _bias_integrals_at_end(phi0, phi1, math.sin(phi1), math.cos(phi1), dt)
 
 
 @njit(cache=True)

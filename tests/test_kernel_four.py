@@ -107,3 +107,39 @@ def test_run_kernel_takes_the_four_state_loop_only_for_the_four_state_model():
     for extra in (dict(harmonic4=True), dict(estimate_scale_factor_error=True), dict(estimate_pickoff_error=True)):
         model = ekf.EkfModel.from_settings(ekf.EkfSettings(**extra), bryan_factor=0.3, readout_noise=1e-3)
         assert not ekf_kernel_four.is_four_state(model.state_index(), model.dim), extra
+
+
+def test_four_state_loop_reproduces_filterpy():
+    """The lean run (the four-state loop) against filterpy's EKF: states and variances to 1e-12."""
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
+    )
+    inputs = _log(3)
+    kw = dict(time=inputs.t, gyro_angle=inputs.gyro, pattern_angle=inputs.theta, table_angle=inputs.table)
+    kw["table_sigma"] = np.sqrt(inputs.table_variance)
+    fast = ekf.run_filter(model, **kw)
+    ref = ekf.run_filter(model, backend="filterpy", **kw)
+    assert np.array_equal(fast.updated, ref.updated) and np.array_equal(fast.gated, ref.gated)
+    scale = np.maximum(np.abs(ref.x), np.sqrt(ref.variance))
+    assert np.max(np.abs(fast.x - ref.x) / scale) < 1e-12
+    assert np.max(np.abs(fast.variance - ref.variance) / ref.variance) < 1e-12
+
+
+def test_bias_integrals_take_the_mean_phase_from_the_end_phase_more_accurately():
+    """sin and cos of the mean phase from the end's: 1e-16 at the phases of a day's log, where the mean rounds."""
+    from cvgnav.ekf_process import _bias_integrals
+
+    rng = np.random.default_rng(5)
+    for scale, direct_at_least in ((1.0, 0.0), (1e5, 1e-13)):
+        phi0 = rng.uniform(-scale, scale, 2000)
+        phi1 = phi0 + rng.normal(0.0, 0.02, phi0.size)
+        dt = 0.002
+        got = np.array([_bias_integrals(a, b, dt)[:2] for a, b in zip(phi0, phi1, strict=True)])
+        m = (phi0.astype(np.longdouble) + phi1.astype(np.longdouble)) / 2  # exact in extended precision
+        h = (phi1.astype(np.longdouble) - phi0.astype(np.longdouble)) / 2
+        sinc = np.sin(h) / h
+        exact = np.stack([dt * np.sin(m) * sinc, dt * np.cos(m) * sinc], axis=1)
+        assert float(np.max(np.abs(got - exact))) < 4e-16 * dt
+        mean = 0.5 * (phi0 + phi1)  # the mean phase in double: sin of it is off by up to half its ulp
+        direct = np.max(np.abs(np.sin(mean) - np.sin(m)))
+        assert float(direct) >= direct_at_least
