@@ -19,15 +19,17 @@ Parquet
     do not repeat and do not compress: a dictionary only costs time and
     memory before it falls back, and Snappy kept 800 472 of 800 415 bytes of
     a log's angle column while taking a third of the write time,
-    ``benchmarks/bench_io.py``), other columns Snappy; page checksums (which :mod:`cvgnav.logio` verifies), one
-    row group per chunk; min/max statistics on time and the non-float columns only. NaN in a float column
-    is stored as null and reads
-    back as NaN; the values read back are bit-identical. A table whose columns
-    are known to hold no missing value (:func:`complete_table`: the stream's
-    lean output, checked finite before it is written) has required fields
-    instead, which spares the definition levels (a seventh of the writer's
-    CPU on 24 h, issue 13); a reader sees the same values and types (pyarrow
-    marks the fields ``not null``).
+    ``benchmarks/bench_io.py``), other columns Snappy; page checksums (which
+    :mod:`cvgnav.logio` verifies), one row group per chunk, pages up to
+    :data:`PARQUET_PAGE_BYTES` (larger pages and batches: fewer calls, the
+    same values); min/max statistics on time and the non-float columns only.
+    NaN in a float column is stored as null and reads back as NaN; the
+    values read back are bit-identical. A table whose columns are known to
+    hold no missing value (:func:`complete_table`: the stream's lean output,
+    checked finite before it is written) has required fields instead, which
+    spares the definition levels (a seventh of the writer's CPU on 24 h,
+    issue 13); a reader sees the same values and types (pyarrow marks the
+    fields ``not null``).
 
 This module opens files where it is told; writing whole or not at all is
 :mod:`cvgnav.outputs`' job.
@@ -51,6 +53,10 @@ T = TypeVar("T")
 
 CSV_BATCH_ROWS = 8192
 """Rows that pyarrow's CSV writer formats at a time (its default, 1024, is slower)."""
+PARQUET_BATCH_ROWS = 1 << 18
+"""Values pyarrow's Parquet writer encodes at a time (its default, 1024, costs 0.1 s of CPU per 24 h in calls)."""
+PARQUET_PAGE_BYTES = 4 << 20
+"""Data page size: a stream chunk's column (1.6 MB) is one page, one checksum and one write (0.15 s per 24 h)."""
 LEAN_COLUMNS = (
     "time_s",
     "corrected_angle_deg",
@@ -239,7 +245,7 @@ class TableSink:
             stats = [f.name for f in schema if not pa.types.is_floating(f.type) or f.name.startswith("time")]
             self._writer = pq.ParquetWriter(
                 str(path), schema, use_dictionary=coded or False, write_page_checksum=True, compression=codecs,
-                write_statistics=stats or False,
+                write_statistics=stats or False, write_batch_size=PARQUET_BATCH_ROWS, data_page_size=PARQUET_PAGE_BYTES,
             )  # fmt: skip
             return
         if kind != "csv":
