@@ -52,15 +52,27 @@ Wraps
 from __future__ import annotations
 
 import math
-from collections import namedtuple
-from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
+from cvgnav import repair_kernel
 from cvgnav.columns import FLOAT_MAX, TIME_LIMIT_S, Rows, _within, validate_chunk, validate_columns  # noqa: F401 (first stage)
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
+from cvgnav.repair_blocks import (  # noqa: F401 (the statistics and their constants: named here too)
+    ANGLE_LIMIT_DEG,
+    MIN_STATS_STEPS,
+    RATE_FACTOR,
+    STATS_SAMPLES,
+    _block_stats,
+    _reduce,
+    _slope,
+    _Stats,
+    _Steps,
+    _Track,
+    median,
+)
 from cvgnav.units import DEG
 
 PERIODS = {"gyro_angle_deg": 360.0, "pattern_angle_deg": 180.0, "table_angle_deg": 360.0}
@@ -69,11 +81,10 @@ COUNT_KEYS = {c: "unwrapped_" + c.removesuffix("_deg") for c in PERIODS}
 """The :attr:`LogRepairer.counts` key of each column's unwrapped jumps."""
 BLOCK_ROWS = 100_000
 """Rows per block (aligned on file rows, so chunking cannot change a decision)."""
-RATE_FACTOR, MIN_STATS_STEPS, STATS_SAMPLES, MAX_RUN, EDGE_SAMPLES = 10.0, 10, 20_000, 8, 16
+MAX_RUN, EDGE_SAMPLES = 8, 16
+_CLEAN = object()  # found clean (LogRepairer._clean): no outlier, no turn
 LOOKAHEAD = EDGE_SAMPLES + MAX_RUN + 2
 MAX_GLITCH_FRACTION, MAX_LISTED = 1e-3, 20  # refused above this share of rows; glitches named in warnings
-ANGLE_LIMIT_DEG = 1e9
-"""Largest angle accepted, deg (2.8 million turns; float spacing there is 1e-7 deg)."""
 
 
 def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
@@ -95,131 +106,6 @@ def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
     return (p.lock_in_rate + abs(p.drift)) / DEG, (6.0 * math.sqrt(2.0) * p.readout_noise + p.quantization) / DEG
 
 
-def median(a: np.ndarray) -> float:
-    """``numpy.median`` of a 1-D float array, the same number, from one partition (numpy's path is 4-7x slower).
-
-    Parameters
-    ----------
-    a : numpy.ndarray
-        The values, shape (n,); with a NaN, numpy's own median (NaN).
-    """
-    n = a.size
-    if n == 0 or np.isnan(a).any():
-        return float(np.median(a))
-    h = n // 2
-    p = np.partition(a, h)  # p[h] in its sorted place, the h smaller ones before it
-    return float(p[h]) if n % 2 else (float(p[:h].max()) + float(p[h])) / 2.0  # numpy: the mean of the two
-
-
-def _reduce(d: np.ndarray, period: float) -> np.ndarray:
-    return d - period * np.round(d / period)
-
-
-_Stats = namedtuple("_Stats", "rate dt sigma")  # R (deg/s), the typical step (s), noise per sample (deg)
-
-
-def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _Stats | None:
-    """R, the typical step and the noise of a column over kept rows, from the steps between valid neighbours."""
-    if _within(x, ANGLE_LIMIT_DEG):  # every step: the times' steps are every such column's
-        if "dt" not in cache:
-            cache["dt"] = np.diff(t)
-        dt, m = cache["dt"], x.size - 1
-        every = max(1, m // STATS_SAMPLES)  # a fixed, evenly spread subset: the same for every chunking
-        s = _reduce(x[1::every] - x[0:m:every], period)  # the steps at 0, every, 2 every, ...
-        later = _reduce(x[2::every] - x[1:m:every], period)  # and the ones after them
-        dd = later - s[: later.size]
-    else:
-        ok = np.abs(x) <= ANGLE_LIMIT_DEG  # False for NaN
-        pair = ok[:-1] & ok[1:]
-        p, q = np.flatnonzero(pair), np.flatnonzero(pair[:-1] & pair[1:])  # steps, and two steps in a row
-        dt, m = t[p + 1] - t[p], p.size
-        every = max(1, m // STATS_SAMPLES)
-        i, j = p[::every], q[::every]
-        s = _reduce(x[i + 1] - x[i], period)
-        dd = _reduce(x[j + 2] - x[j + 1], period) - _reduce(x[j + 1] - x[j], period)
-    if m < MIN_STATS_STEPS:
-        return None
-    v = np.abs(s) / dt[::every]
-    med = median(v)
-    sigma = 1.4826 * median(np.abs(dd - median(dd))) / math.sqrt(6.0) if dd.size else 0.0
-    rate = 2.0 * med + RATE_FACTOR * 1.4826 * median(np.abs(v - med))
-    if dt is not cache.get("dt"):
-        return _Stats(rate, median(dt), sigma)
-    if "dt_median" not in cache:
-        cache["dt_median"] = median(dt)
-    return _Stats(rate, cache["dt_median"], sigma)
-
-
-def _slope(t: np.ndarray, u: np.ndarray, sigma: float) -> tuple[float, float]:
-    """Least-squares rate and its 1 sigma from samples with white noise sigma."""
-    tc = t - t.mean()
-    ss = float(np.dot(tc, tc))
-    return float(np.dot(tc, u - u.mean()) / ss), sigma / math.sqrt(ss)
-
-
-@dataclass
-class _Track:
-    """One angle column's state carried from block to block."""
-
-    name: str
-    period: float
-    floor: tuple[float, float]  # rate deg/s, step deg
-    scale: float  # of the motion against the gyro's: k for the pattern angle, else 1
-    ctx: dict = field(default_factory=dict)  # the last valid samples: t, x (raw), k (kept index), row, turns, g
-    stats: _Stats | None = None
-    seen: bool = False
-    wraps: int = 0
-    decided: int = -1  # the file row up to which runs are decided
-    ambiguous: str | None = None
-    loose: int = 0
-    low: float = math.inf
-    high: float = -math.inf
-
-    def bound(self, dt):
-        if self.stats is None:
-            return np.full(np.shape(dt), np.inf)
-        out, floor = np.maximum(dt, self.stats.dt), self.floor[0] * dt  # in place: the same numbers, fewer arrays
-        out *= self.stats.rate
-        floor += self.floor[1]
-        return np.maximum(out, floor, out=out)
-
-
-class _Steps:
-    """Steps between a column's samples: d, reduced (s); ``quiet``: no gap, none beyond the bound; the arrays lazily."""
-
-    def __init__(self, track: _Track, t: np.ndarray, x: np.ndarray, k: np.ndarray, memo: dict):
-        if "dt" not in memo:  # shared by the columns with the same samples
-            memo["dt"] = np.diff(t)
-            memo["dt_range"] = (float(memo["dt"].min()), float(memo["dt"].max())) if t.size > 1 else (0.0, 0.0)
-        self.track, self.k, self.dt, P, self._bound, self._gap = track, k, memo["dt"], track.period, None, None
-        with np.errstate(all="ignore"):
-            self.d = np.diff(x)
-            low, high = self.d_range = (float(self.d.min()), float(self.d.max())) if self.d.size else (0.0, 0.0)
-            self.small = high <= 0.49 * P and low >= -0.49 * P  # d reduces to itself (but for the sign of a zero)
-            self.s = self.d if self.small else _reduce(self.d, P)
-        st, (f0, f1), (lo, hi) = track.stats, track.floor, memo["dt_range"]
-        self.quiet = st is not None and st.rate >= 0 and f0 >= 0 and k.size and k[-1] - k[0] == k.size - 1
-        if self.quiet:  # the same products as bound(), at the smallest and the largest dt
-            low, high = max(st.rate * st.dt, f0 * lo + f1), max(st.rate * max(hi, st.dt), f0 * hi + f1)
-            within = self.d_range[1] <= low and self.d_range[0] >= -low if self.small else _within(self.s, low)
-            self.quiet = high < P / 4 and within
-
-    @property
-    def bound(self) -> np.ndarray:
-        if self._bound is None:
-            self._bound = self.track.bound(self.dt)
-        return self._bound
-
-    @property
-    def gap(self) -> np.ndarray:  # across a NaN gap (k skips a kept row), or the bound a quarter turn
-        if self._gap is None:
-            with np.errstate(all="ignore"):
-                self._gap = self.bound >= self.track.period / 4
-            if self.k.size and self.k[-1] - self.k[0] != self.k.size - 1:  # k increases: it skips somewhere
-                self._gap |= np.diff(self.k) != 1
-        return self._gap
-
-
 class LogRepairer:
     """Repairs a validated log fed in file order; decisions are made per block of rows.
 
@@ -238,6 +124,10 @@ class LogRepairer:
 
     Its :attr:`repairs`, :attr:`counts` and :attr:`skipped_rows` are complete after :meth:`finish`.
     """
+
+    clean_path = True
+    """Whether a column found clean in a block (:meth:`_clean`) skips the glitch and wrap search (the same
+    decisions: tests/test_repair_fast.py compares both ways)."""
 
     def __init__(self, name: str, *, params: GyroParameters | None = None, block_rows: int | None = None):
         self.block_rows = BLOCK_ROWS if block_rows is None else int(block_rows)
@@ -345,16 +235,24 @@ class LogRepairer:
         end = finishing and self._pending_rows == n_look  # the window reaches the last row
         first, names = self._next_row, ["time_s", *self._tracks]
         self._next_row += n
-        rows, keep = np.arange(first, first + n), None
+        keep, n_kept, rows = None, n, None
         if self._remove:  # rows of the lookahead found to be glitches by the block before
+            rows = np.arange(first, first + n)
             keep = ~np.isin(rows, list(self._remove))
             self._remove = {r for r in self._remove if not first <= r < first + n}
-            rows = rows[keep]
+            rows, n_kept = rows[keep], int(np.count_nonzero(keep))
         if keep is None or keep.all():  # the window: the block's rows kept and the lookahead (views)
             keep, window = None, {c: frame.data[c][: n + n_look] for c in names}
         else:
             window = {c: np.concatenate([frame.data[c][:n][keep], frame.data[c][n : n + n_look]]) for c in names}
-        wrows, n_kept = np.r_[rows, np.arange(first + n, first + n + n_look)], rows.size
+
+        def window_rows():  # the file rows of the window, made only when a column needs them
+            return (
+                np.arange(first, first + n + n_look)
+                if keep is None
+                else np.r_[rows, np.arange(first + n, first + n + n_look)]
+            )
+
         stats = {c: window[c][:n_kept] for c in names}  # this block, or the last block_rows kept rows when short
         if n_kept < self.block_rows and self._history:
             stats = {c: np.concatenate([h[c] for h in self._history] + [stats[c]])[-self.block_rows :] for c in names}
@@ -365,10 +263,18 @@ class LogRepairer:
                 own = track.stats or _Stats(0.0, gyro.stats.dt, gyro.stats.sigma)
                 track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own.dt, own.sigma)
             gyro = gyro or track
-        wk = self._kept + np.arange(wrows.size)
+        memo: dict = {}
+        clean = [c for c, track in self._tracks.items() if self.clean_path and self._clean(track, window, n_kept, memo)]
+        wrows = wk = None
+        if len(clean) < len(self._tracks):
+            wrows = window_rows()
+            wk = self._kept + np.arange(wrows.size)
         removed: set[int] = set()
         self._shared = None
-        found = {c: self._outliers(t, window, wrows, wk, n_kept, end, removed) for c, t in self._tracks.items()}
+        found = {
+            c: _CLEAN if c in clean else self._outliers(t, window, wrows, wk, n_kept, end, removed)
+            for c, t in self._tracks.items()
+        }
         n_block, selected = n_kept, keep
         if removed:
             drop = np.isin(wrows, list(removed))
@@ -380,7 +286,12 @@ class LogRepairer:
             selected[np.flatnonzero(selected)[drop[:n_kept]]] = False
         repaired, gyro_repaired = {}, None
         for column, track in self._tracks.items():
-            values = self._unwrap(track, window, wrows, wk, n_block, gyro_repaired, found.get(column))
+            if found.get(column) is _CLEAN:
+                values = self._unwrap_clean(
+                    track, window, window_rows if wrows is None else wrows, n_block, gyro_repaired
+                )
+            else:
+                values = self._unwrap(track, window, wrows, wk, n_block, gyro_repaired, found.get(column))
             gyro_repaired = values if gyro_repaired is None else gyro_repaired
             repaired[column] = values[:n_block]
         self._kept += n_block
@@ -393,6 +304,67 @@ class LogRepairer:
             if track.ambiguous and track.wraps:
                 raise InputError(f"{self.name}: {track.ambiguous}")
         return block
+
+    # --- a clean column: nothing to repair in this block -------------------
+
+    def _clean(self, track: _Track, window: dict, n_block: int, memo: dict) -> bool:
+        """Whether :meth:`_outliers` would find nothing and :meth:`_unwrap` take no turn in this column's window.
+
+        The conditions of their quiet path, from one compiled pass over the steps: every sample valid
+        (within :data:`ANGLE_LIMIT_DEG`, carried ones too), none of the steps near half a turn
+        (``_Steps.small``), no gap and none beyond the bound (``_Steps.quiet``), with the same
+        expressions on the same extremes.
+        """
+        ctx, x, st, (f0, f1), P = track.ctx, window[track.name], track.stats, track.floor, track.period
+        c = len(ctx.get("x", ()))
+        if st is None or c + x.size < 2 or not (st.rate >= 0 and f0 >= 0):
+            return False
+        inside, d_lo, d_hi = repair_kernel.step_ranges(ctx["x"] if c else x[:0], x, ANGLE_LIMIT_DEG)
+        if not (inside and d_hi <= 0.49 * P and d_lo >= -0.49 * P):
+            return False
+        k0, k1 = (int(ctx["k"][0]) if c else self._kept), self._kept + x.size - 1 if x.size else int(ctx["k"][-1])
+        if k1 - k0 != c + x.size - 1:  # the kept samples skip one: a gap
+            return False
+        t_prior = ctx["t"] if c else window["time_s"][:0]
+        key = t_prior.tobytes()  # the columns without NaN carry the same times
+        if key not in memo:
+            memo[key] = repair_kernel.step_ranges(t_prior, window["time_s"], np.inf)[1:]
+        lo, hi = memo[key]
+        low, high = max(st.rate * st.dt, f0 * lo + f1), max(st.rate * max(hi, st.dt), f0 * hi + f1)
+        return high < P / 4 and d_hi <= low and d_lo >= -low
+
+    def _unwrap_clean(self, track: _Track, window: dict, wrows, n_block: int, gyro_repaired) -> np.ndarray:
+        """:meth:`_unwrap` of a column :meth:`_clean` found clean: no step takes a turn, the carried turn holds."""
+        ctx, x, P = track.ctx, window[track.name], track.period
+        c = len(ctx.get("x", ()))
+        if n_block:
+            track.low, track.high = min(track.low, float(x[:n_block].min())), max(track.high, float(x[:n_block].max()))
+        track.seen = track.seen or c + n_block > 0
+        turn = int(ctx["turns"][-1]) if c else 0  # the block's samples' (the lookahead's stay at 0)
+        a, b = max(c + n_block - LOOKAHEAD, 0), c + n_block  # the samples carried on
+
+        def tail(key, part):  # concatenate([ctx[key], part(0, w)])[a:b] from the window's rows a - c .. b - c
+            own = part(max(a - c, 0), b - c) if b > c else None
+            if a >= c:
+                return own.copy()
+            return ctx[key][a:b].copy() if own is None else np.concatenate([ctx[key][a:], own])
+
+        rows = (lambda i, j: wrows()[i:j]) if callable(wrows) else (lambda i, j: wrows[i:j])
+        carried = {
+            "t": tail("t", lambda i, j: window["time_s"][i:j]),
+            "x": tail("x", lambda i, j: x[i:j]),
+            "k": tail("k", lambda i, j: self._kept + np.arange(i, j)),
+            "row": tail("row", rows),
+            "turns": tail("turns", lambda i, j: np.full(j - i, turn, dtype=np.int64)),
+        }
+        if track.name == "table_angle_deg":
+            carried["g"] = tail("g", lambda i, j: gyro_repaired[i:j])
+        track.ctx = carried
+        if not (c and ctx["turns"].any()):
+            return x  # x - 0.0 is x
+        values = x.copy()
+        values[:n_block] = x[:n_block] - P * float(turn)
+        return values
 
     # --- glitches ---------------------------------------------------------
 
