@@ -330,7 +330,8 @@ def select_model(
         remaining = [g for g in remaining if compatible((*current, g))]
         if not remaining:
             break
-        trials = [(evaluate((*current, g)), g) for g in remaining]
+        runs = _in_threads(lambda g, kept=current: evaluate((*kept, g)), remaining)
+        trials = list(zip(runs, remaining, strict=True))
         candidates.extend(trial[0] for trial, _ in trials)
         trial, group = min(trials, key=lambda item: item[0][0].bic)
         if not trial[0].bic < best[0].bic - SELECTION_MARGIN:
@@ -363,6 +364,34 @@ def select_model(
         recheck=recheck,
         rechecked=tuple(rechecked),
     )
+
+
+def _in_threads(fn: Callable, items: list) -> list:
+    """``[fn(item) for item in items]``, two at a time: a round's candidates are independent runs of the kernel.
+
+    The kernel releases the GIL, so the second core filters the next
+    candidate meanwhile (at selection a stream's reader waits on its one
+    chunk ahead); the results come back in ``items``' order, the same
+    numbers as one at a time.
+
+    Parameters
+    ----------
+    fn : callable
+        One argument; thread-safe.
+    items : list
+
+    Returns
+    -------
+    list
+    """
+    import os
+
+    if len(items) < 2 or (os.cpu_count() or 1) < 2:
+        return [fn(item) for item in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="cvgnav-selection") as pool:
+        return list(pool.map(fn, items))
 
 
 def _backward(evaluate, best, current, walks):
