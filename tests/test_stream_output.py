@@ -128,3 +128,17 @@ def test_the_compiled_columns_are_numpys_for_any_scale_to_the_bit():
                 rate / DEG, np.sqrt(rate_variance) / DEG]  # fmt: skip
     for k, column in enumerate(want):
         assert out[k].tobytes() == column.tobytes(), k
+
+
+def test_a_complete_table_holds_the_flags_and_floats_of_arrow_table():
+    """Flags of any length (a last byte partly filled) and strided views: arrow's own arrays, fields required."""
+    from cvgnav.tables import complete_table
+
+    rng = np.random.default_rng(8)
+    for n in (0, 1, 7, 8, 9, 1001):
+        flags = rng.random(2 * n) < 0.3
+        columns = {"x": rng.standard_normal(n), "every": flags[:n], "strided": flags[::2], "n": np.arange(n)}
+        table, expected = complete_table(columns), arrow_table(columns)
+        assert [f.nullable for f in table.schema] == [False] * 4
+        assert table.cast(expected.schema).equals(expected), n
+        table.validate(full=True)
