@@ -120,23 +120,38 @@ def square_sum(innovation: np.ndarray, innovation_variance: np.ndarray) -> float
     return float(np.sum(out))
 
 
+BLOCK = 256
+"""Rows whose nu :func:`_gather_into` makes at a time, in one vectorised loop, before it keeps the finite ones."""
+
+
 @njit(cache=True, nogil=True, error_model="numpy")  # y / 0 is inf, as in numpy
 def _gather_into(innovation, variance, time, table, gyro, lock, head, nu, at, rows, column):  # pragma: no cover
-    """:func:`_gather` writing nu to ``nu[at:]`` and nu^2, time, table, gyro, flag to ``rows[:, column:]``."""
+    """:func:`_gather` writing nu to ``nu[at:]`` and nu^2, time, table, gyro, flag to ``rows[:, column:]``.
+
+    nu = y / sqrt(S) without the test of S: a negative or NaN S gives NaN either way (not an update).
+    """
     m = 0
     early = 0
-    for i in range(innovation.shape[0]):
-        value = innovation[i] / math.sqrt(variance[i]) if variance[i] >= 0.0 else math.nan
-        if math.isfinite(value):
-            if i < head:
-                early += 1
-            nu[at + m] = value
-            rows[0, column + m] = value * value
-            rows[1, column + m] = time[i]
-            rows[2, column + m] = table[i]
-            rows[3, column + m] = gyro[i]
-            rows[4, column + m] = 1.0 if lock[i] else 0.0
-            m += 1
+    n = innovation.shape[0]
+    block = np.empty(BLOCK)
+    for b0 in range(0, n, BLOCK):
+        size = min(n, b0 + BLOCK) - b0
+        y, s = innovation[b0 : b0 + size], variance[b0 : b0 + size]
+        for k in range(size):
+            block[k] = y[k] / np.sqrt(s[k])
+        for k in range(size):
+            value = block[k]
+            if math.isfinite(value):
+                i = b0 + k
+                if i < head:
+                    early += 1
+                nu[at + m] = value
+                rows[0, column + m] = value * value
+                rows[1, column + m] = time[i]
+                rows[2, column + m] = table[i]
+                rows[3, column + m] = gyro[i]
+                rows[4, column + m] = 1.0 if lock[i] else 0.0
+                m += 1
     return m, early
 
 
