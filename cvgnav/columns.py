@@ -63,6 +63,7 @@ __all__ = [
     "ColumnMap",
     "ColumnSpec",
     "load_column_map",
+    "validate_arrays",
     "validate_chunk",
     "validate_columns",
 ]
@@ -483,11 +484,53 @@ def validate_columns(
         raw = chunk[name]
         values = _time_seconds(raw, path, first_row, time_state) if name == "time_s" else None
         values = _numbers(raw, path, first_row, name) if values is None else values
-        if not _within(values, FLOAT_MAX):  # not every value finite
-            for bad, what in ((np.isinf(values), "infinite value"), (np.isnan(values), "empty value (or NaN)")):
-                if bad.any() and (what[0] == "i" or name in required + ("pattern_angle_deg",)):
-                    raise InputError(f"{path}: row {first_row + int(np.argmax(bad))}, column '{name}': {what}")
-        out[name] = values
+        out[name] = _finite(values, path, first_row, name, required)
+    return _times_checked(out, path, first_row, last_time)
+
+
+def validate_arrays(
+    data: dict[str, np.ndarray],
+    path: str | os.PathLike,
+    first_row: int,
+    last_time: float | None,
+    required: tuple[str, ...],
+    optional: tuple[str, ...],
+    time_state: dict,
+) -> dict[str, np.ndarray]:
+    """:func:`validate_columns` of a chunk whose every column is a float64 array (a Parquet batch), without a frame.
+
+    Parameters
+    ----------
+    data : dict of str to numpy.ndarray
+        Column name -> values, float64, shape (rows,), in the file's order.
+    path, first_row, last_time, required, optional, time_state
+        As for :func:`validate_columns`.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        What :func:`validate_columns` returns for the frame of these columns: the same arrays, checked.
+    """
+    for name in required:
+        if name not in data:
+            raise InputError(f"{path}: missing required column '{name}' (columns: {', '.join(data)})")
+    if time_state.setdefault("kind", ("numbers", False)) != ("numbers", False):  # as _time_seconds on numbers
+        raise InputError(f"{path}: from row {first_row}, column 'time_s' holds numbers, unlike the rows before")
+    out = {name: _finite(data[name], path, first_row, name, required) for name in required + optional if name in data}
+    return _times_checked(out, path, first_row, last_time)
+
+
+def _finite(values: np.ndarray, path, first_row: int, name: str, required: tuple[str, ...]) -> np.ndarray:
+    """The values, refused when infinite (any column) or NaN (a required column or the pattern angle)."""
+    if not _within(values, FLOAT_MAX):  # not every value finite
+        for bad, what in ((np.isinf(values), "infinite value"), (np.isnan(values), "empty value (or NaN)")):
+            if bad.any() and (what[0] == "i" or name in required + ("pattern_angle_deg",)):
+                raise InputError(f"{path}: row {first_row + int(np.argmax(bad))}, column '{name}': {what}")
+    return values
+
+
+def _times_checked(out: dict[str, np.ndarray], path, first_row: int, last_time: float | None) -> dict:
+    """``out``, once its ``time_s`` is within :data:`TIME_LIMIT_S` and strictly increasing from ``last_time``."""
     t = out["time_s"]
     huge = np.zeros(0, dtype=np.int64) if _within(t, TIME_LIMIT_S) else np.flatnonzero(np.abs(t) > TIME_LIMIT_S)
     if huge.size:

@@ -1,7 +1,9 @@
-"""A streamed log's chunk frames from the repairer's pieces, with one copy (issue 13).
+"""A log's rows on their way through the reader, with few copies (issue 13).
 
-:class:`cvgnav.logio.LogChunks` cuts the repaired blocks into chunks of
-``chunk_rows`` rows; :func:`frame_of` builds each chunk's frame.
+:class:`cvgnav.logio.LogChunks` reads a Parquet log of float64 columns as
+:class:`~cvgnav.columns.Rows` of pyarrow's arrays (:func:`batch_rows`; no frame
+per batch), checks them (:func:`checked_rows`), cuts the repaired blocks into
+chunks of ``chunk_rows`` rows, and :func:`frame_of` builds each chunk's frame.
 """
 
 from __future__ import annotations
@@ -9,9 +11,80 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from cvgnav.columns import Rows
+from cvgnav.columns import Rows, validate_arrays, validate_columns
 
-__all__ = ["frame_of"]
+__all__ = ["batch_rows", "checked_rows", "frame_of", "parquet_labels"]
+
+
+def parquet_labels(schema) -> pd.Index | None:
+    """The column labels ``to_pandas`` gives the batches of a Parquet schema of float64 columns only.
+
+    Parameters
+    ----------
+    schema : pyarrow.Schema
+        The file's.
+
+    Returns
+    -------
+    pandas.Index or None
+        The labels; None for a schema with another type, a repeated name or a stored index
+        (its batches go through pandas).
+    """
+    import pyarrow as pa
+
+    names, meta = schema.names, schema.pandas_metadata or {}
+    if len(set(names)) < len(names) or meta.get("index_columns") or not all(map(pa.types.is_float64, schema.types)):
+        return None
+    empty = schema.empty_table().to_pandas(split_blocks=True)
+    plain = isinstance(empty.index, pd.RangeIndex) and empty.index.name is None and list(empty.columns) == names
+    return empty.columns if plain and all(d == np.float64 for d in empty.dtypes) else None
+
+
+def batch_rows(batch, labels: pd.Index | None) -> pd.DataFrame | Rows:
+    """A Parquet batch as :class:`Rows` of its float64 arrays, or as ``to_pandas`` gives it.
+
+    Parameters
+    ----------
+    batch : pyarrow.RecordBatch
+        The rows read.
+    labels : pandas.Index or None
+        :func:`parquet_labels` of its schema; None: a frame.
+
+    Returns
+    -------
+    Rows or pandas.DataFrame
+        The arrays as pyarrow decoded them (a null as NaN, as ``to_pandas``), index ``RangeIndex(rows)``.
+    """
+    if labels is None:
+        return batch.to_pandas(split_blocks=True)
+    data = {name: column.to_numpy(zero_copy_only=False) for name, column in zip(labels, batch.columns, strict=True)}
+    return Rows(data, pd.RangeIndex(batch.num_rows), labels)
+
+
+def checked_rows(chunk: pd.DataFrame | Rows, *checks) -> tuple[Rows, dict[str, np.ndarray]]:
+    """One chunk's rows and its checked log columns.
+
+    :func:`~cvgnav.columns.validate_columns` of a frame, or :func:`~cvgnav.columns.validate_arrays`
+    of :class:`Rows` (whose arrays are the rows' own).
+
+    Parameters
+    ----------
+    chunk : pandas.DataFrame or Rows
+        The rows read (renamed and rescaled by a column map).
+    *checks
+        ``path, first_row, last_time, required, optional, time_state`` of :func:`validate_columns`.
+
+    Returns
+    -------
+    rows : Rows
+        The chunk's rows, the checked columns in place of its own.
+    values : dict of str to numpy.ndarray
+        The checked log columns.
+    """
+    if isinstance(chunk, Rows):
+        return chunk, validate_arrays(chunk.data, *checks)
+    values = validate_columns(chunk, *checks)
+    return Rows.of(chunk, values), values
 
 
 def frame_of(parts: list[Rows], rows: int) -> tuple[pd.DataFrame, Rows]:

@@ -42,9 +42,9 @@ import pandas as pd
 from cvgnav import validate
 from cvgnav.columns import ColumnMap
 from cvgnav.errors import InputError
-from cvgnav.log_frames import frame_of
+from cvgnav.log_frames import batch_rows, checked_rows, frame_of, parquet_labels
 from cvgnav.params import SEED_GYRO, GyroParameters
-from cvgnav.repair import LogRepairer, Rows, validate_columns
+from cvgnav.repair import LogRepairer, Rows
 from cvgnav.units import DEG
 
 REQUIRED = ("time_s", "gyro_angle_deg")
@@ -361,8 +361,8 @@ class LogChunks:
         """File rows (1 = first data row) removed as glitches."""
         return self._repairer.skipped_rows
 
-    def _raw(self) -> Iterator[pd.DataFrame]:
-        """The file's chunks as read; reading errors become one line naming the file."""
+    def _raw(self) -> Iterator[pd.DataFrame | Rows]:
+        """The file's chunks as read (:func:`cvgnav.log_frames.batch_rows`); errors: one line naming the file."""
         path, label = self.path, "CSV" if self.kind == "csv" else "Parquet"
         rows = max(self.chunk_rows, READ_ROWS)  # the repairer holds a whole block anyway
         try:
@@ -374,11 +374,11 @@ class LogChunks:
                 self._duplicates(header)
                 source = pd.read_csv(path, chunksize=rows, skipinitialspace=True)
             else:
-                import pyarrow.parquet as pq
+                import pyarrow.parquet as pq  # checksums catch a damaged page; pre-buffered row groups stay in the pool
 
-                # checksums catch a damaged page; pre-buffered row groups stay in the pool (memory grows);
-                parquet = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)  # split: no 2-D copy
-                source = (b.to_pandas(split_blocks=True) for b in parquet.iter_batches(batch_size=rows))
+                parquet = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=False)  # (memory grows)
+                labels = parquet_labels(parquet.schema_arrow) if self.columns is None else None
+                source = (batch_rows(b, labels) for b in parquet.iter_batches(batch_size=rows))
             yield from source
         except InputError:
             raise
@@ -400,12 +400,12 @@ class LogChunks:
         first_row, last_time = 1, None
         for chunk in self._raw():
             self._duplicates([str(c) for c in chunk.columns])
-            chunk = chunk if self.columns is None else self.columns.apply(chunk, self.path, first_row)
-            values = validate_columns(chunk, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
+            mapped = chunk if self.columns is None else self.columns.apply(chunk, self.path, first_row)
+            rows, values = checked_rows(mapped, self.path, first_row, last_time, REQUIRED, OPTIONAL, self._time)
             if len(chunk):
                 last_time = float(values["time_s"][-1])
             first_row += len(chunk)
-            yield from self._repairer.feed_rows(Rows.of(chunk, values))
+            yield from self._repairer.feed_rows(rows)
         if first_row == 1:
             raise InputError(f"{self.path}: the log has a header but no rows")
         yield from self._repairer.finish_rows()

@@ -106,6 +106,18 @@ def physics_floor(params: GyroParameters | None) -> tuple[float, float]:
     return (p.lock_in_rate + abs(p.drift)) / DEG, (6.0 * math.sqrt(2.0) * p.readout_noise + p.quantization) / DEG
 
 
+def _head(parts: list[Rows], rows: int) -> tuple[Rows, list[Rows]]:
+    """The first ``rows`` rows of the pieces as one (a piece itself when they lie in it) and the pieces after."""
+    count = 0
+    for i, part in enumerate(parts):
+        if count + len(part) >= rows:
+            m = rows - count
+            rest = ([part.take(slice(m, None))] if m < len(part) else []) + parts[i + 1 :]
+            return Rows.concat(parts[:i] + [part.take(slice(0, m)) if m < len(part) else part]), rest
+        count += len(part)
+    return Rows.concat(parts), []
+
+
 class LogRepairer:
     """Repairs a validated log fed in file order; decisions are made per block of rows.
 
@@ -227,11 +239,11 @@ class LogRepairer:
     # --- one block --------------------------------------------------------
 
     def _block(self, *, finishing: bool) -> Rows:
-        frame = Rows.concat(self._pending)
-        total = len(frame)
+        total = self._pending_rows
         n = min(self.block_rows, total)
         n_look = min(LOOKAHEAD, total - n)
-        self._pending, self._pending_rows = ([frame.take(slice(n, None))] if n < total else []), total - n
+        frame, rest = _head(self._pending, n + n_look)  # the window's rows, joined only when they span pieces
+        self._pending, self._pending_rows = [p for p in [frame.take(slice(n, None)), *rest] if len(p)], total - n
         end = finishing and self._pending_rows == n_look  # the window reaches the last row
         first, names = self._next_row, ["time_s", *self._tracks]
         self._next_row += n
