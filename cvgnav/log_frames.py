@@ -16,7 +16,7 @@ from cvgnav.columns import Rows, validate_arrays, validate_columns
 __all__ = ["batch_rows", "checked_rows", "frame_of", "parquet_labels"]
 
 
-def parquet_labels(schema) -> pd.Index | None:
+def parquet_labels(schema: "pyarrow.Schema") -> pd.Index | None:  # noqa: F821 (pyarrow: imported on use)
     """The column labels ``to_pandas`` gives the batches of a Parquet schema of float64 columns only.
 
     Parameters
@@ -40,7 +40,7 @@ def parquet_labels(schema) -> pd.Index | None:
     return empty.columns if plain and all(d == np.float64 for d in empty.dtypes) else None
 
 
-def batch_rows(batch, labels: pd.Index | None) -> pd.DataFrame | Rows:
+def batch_rows(batch: "pyarrow.RecordBatch", labels: pd.Index | None) -> pd.DataFrame | Rows:  # noqa: F821
     """A Parquet batch as :class:`Rows` of its float64 arrays, or as ``to_pandas`` gives it.
 
     Parameters
