@@ -296,7 +296,13 @@ def correct_stream(
     if bar is not None:
         bar.close()
     result = run.result(Path(out))
-    gated = validate.gated_warning(str(path), np.array(run.gated_times), np.array(run.gated_tables), run.gated)
+    test, chance = result.consistency, {}
+    if test is not None and run.setup is not None:
+        reference = test.updates + test.gated
+        chance = dict(expected=reference * (1.0 - run.setup.settings.gate_probability), allowed=test.gated_allowed)
+    gated = validate.gated_warning(
+        str(path), np.array(run.gated_times), np.array(run.gated_tables), run.gated, **chance
+    )
     return dataclasses.replace(
         result,
         warnings=chunks.repairs + result.warnings + ((gated,) if gated else ()),

@@ -159,7 +159,15 @@ GATED_LISTED = 10
 """How many reference samples kept out by the innovation gate a warning names (the rest are counted)."""
 
 
-def gated_warning(name: str, times: np.ndarray, tables_deg: np.ndarray, count: int) -> str | None:
+def gated_warning(
+    name: str,
+    times: np.ndarray,
+    tables_deg: np.ndarray,
+    count: int,
+    *,
+    expected: float | None = None,
+    allowed: int | None = None,
+) -> str | None:
     """The warning that names the reference samples the innovation gate kept out, or None.
 
     Parameters
@@ -171,6 +179,12 @@ def gated_warning(name: str, times: np.ndarray, tables_deg: np.ndarray, count: i
         :data:`GATED_LISTED` of them.
     count : int
         How many were gated in all.
+    expected, allowed : float and int, optional
+        How many the gate's false alarms give on the log's reference samples,
+        on average and at most by chance (the consistency test's
+        ``gated_samples_allowed``). Where chance gives one or more and ``count``
+        is within it, the warning says so rather than that a glitch was found:
+        a clean day at 500 Hz gates about 43 samples at the default gate probability.
 
     Returns
     -------
@@ -180,10 +194,12 @@ def gated_warning(name: str, times: np.ndarray, tables_deg: np.ndarray, count: i
         return None
     named = ", ".join(f"time_s {t:.6g} (table {a:.6g} deg)" for t, a in zip(times, tables_deg, strict=True))
     more = f" and {count - len(times)} more" if count > len(times) else ""
-    return (
-        f"{name}: {count} reference sample(s) failed the innovation gate and were not used (a table glitch "
-        f"or a wild gyro sample): {named}{more}"
-    )
+    chance = f"chance gives {expected:.3g} on average, up to {allowed}" if None not in (expected, allowed) else ""
+    if chance and expected >= 1.0 and count <= allowed:
+        why = f"as many as the gate's false alarms: {chance}"
+    else:
+        why = "a table glitch or a wild gyro sample" + (f"; {chance}" if chance else "")
+    return f"{name}: {count} reference sample(s) failed the innovation gate and were not used ({why}): {named}{more}"
 
 
 def finite_columns(frame: pd.DataFrame | Mapping[str, np.ndarray], what: str, *, absent: Iterable[str] = ()) -> None:

@@ -162,3 +162,17 @@ def test_gate_settings():
         ekf.EkfSettings(gate_max_consecutive=2.5)
     with pytest.raises(InputError, match="gate_max_consecutive must be a whole number"):
         ekf.EkfSettings(gate_max_consecutive=0.0)
+
+
+def test_the_gated_warning_tells_chance_from_a_glitch():
+    """A day's clean log gates ~43 samples by chance (43.2 M at 1e-6): said as such; one on a short log is a glitch."""
+    from cvgnav import validate
+
+    times, tables = np.array([1.0, 2.0]), np.array([10.0, 20.0])
+    day = validate.gated_warning("log", times, tables, 48, expected=43.2, allowed=63)
+    assert "false alarms" in day and "glitch" not in day and "up to 63" in day and "and 46 more" in day
+    assert "glitch" in validate.gated_warning("log", times, tables, 70, expected=43.2, allowed=63)
+    short = validate.gated_warning("log", times[:1], tables[:1], 1, expected=0.03, allowed=1)
+    assert "glitch" in short and "false alarms" not in short  # chance alone would rarely give one here
+    assert "glitch" in validate.gated_warning("log", times[:1], tables[:1], 1)
+    assert validate.gated_warning("log", times[:0], tables[:0], 0, expected=43.2, allowed=63) is None
