@@ -56,7 +56,6 @@ import math
 import numpy as np
 import pandas as pd
 
-from cvgnav import repair_kernel
 from cvgnav.columns import FLOAT_MAX, TIME_LIMIT_S, Rows, _within, validate_chunk, validate_columns  # noqa: F401 (first stage)
 from cvgnav.errors import InputError
 from cvgnav.params import SEED_GYRO, GyroParameters
@@ -72,6 +71,7 @@ from cvgnav.repair_blocks import (  # noqa: F401 (the statistics and their const
     _Steps,
     _Track,
     median,
+    step_ranges,
 )
 from cvgnav.units import DEG
 
@@ -156,6 +156,7 @@ class LogRepairer:
         self._skipped: list[int] = []
         self._notes: list[str] = []
         self.finished = False
+        self._scratch: list = []  # a buffer for the steps of a clean column (step_ranges)
 
     @property
     def repairs(self) -> tuple[str, ...]:
@@ -258,25 +259,28 @@ class LogRepairer:
         else:
             window = {c: np.concatenate([frame.data[c][:n][keep], frame.data[c][n : n + n_look]]) for c in names}
 
-        def window_rows():  # the file rows of the window, made only when a column needs them
-            return (
-                np.arange(first, first + n + n_look)
-                if keep is None
-                else np.r_[rows, np.arange(first + n, first + n + n_look)]
-            )
+        def window_rows(i: int = 0, j: int = n + n_look):  # the window's file rows i to j, made when needed
+            if keep is None:
+                return np.arange(first + i, first + j)
+            return np.r_[rows, np.arange(first + n, first + n + n_look)][i:j]
 
         stats = {c: window[c][:n_kept] for c in names}  # this block, or the last block_rows kept rows when short
-        if n_kept < self.block_rows and self._history:
+        stats_here = not (n_kept < self.block_rows and self._history)
+        if not stats_here:
             stats = {c: np.concatenate([h[c] for h in self._history] + [stats[c]])[-self.block_rows :] for c in names}
         gyro, cache = None, {}
         for column, track in self._tracks.items():
             track.stats = _block_stats(stats["time_s"], stats[column], track.period, cache)
             if gyro is not None and gyro.stats is not None:  # the same motion: never a tighter bound
-                own = track.stats or _Stats(0.0, gyro.stats.dt, gyro.stats.sigma)
-                track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own.dt, own.sigma)
+                own = track.stats or _Stats(0.0, gyro.stats._dt, gyro.stats.sigma)  # dt: found when needed
+                track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own._dt, own.sigma)
             gyro = gyro or track
         memo: dict = {}
-        clean = [c for c, track in self._tracks.items() if self.clean_path and self._clean(track, window, n_kept, memo)]
+        clean = [
+            c
+            for c, track in self._tracks.items()
+            if self.clean_path and self._clean(track, window, n_kept, memo, stats_here)
+        ]
         wrows = wk = None
         if len(clean) < len(self._tracks):
             wrows = window_rows()
@@ -319,19 +323,20 @@ class LogRepairer:
 
     # --- a clean column: nothing to repair in this block -------------------
 
-    def _clean(self, track: _Track, window: dict, n_block: int, memo: dict) -> bool:
+    def _clean(self, track: _Track, window: dict, n_block: int, memo: dict, within: bool) -> bool:
         """Whether :meth:`_outliers` would find nothing and :meth:`_unwrap` take no turn in this column's window.
 
         The conditions of their quiet path, from one compiled pass over the steps: every sample valid
         (within :data:`ANGLE_LIMIT_DEG`, carried ones too), none of the steps near half a turn
         (``_Steps.small``), no gap and none beyond the bound (``_Steps.quiet``), with the same
-        expressions on the same extremes.
+        expressions on the same extremes. ``within``: the statistics are of this window's rows (not the
+        blocks before), so that their typical step need not be found to bound the steps' bounds.
         """
         ctx, x, st, (f0, f1), P = track.ctx, window[track.name], track.stats, track.floor, track.period
         c = len(ctx.get("x", ()))
         if st is None or c + x.size < 2 or not (st.rate >= 0 and f0 >= 0):
             return False
-        inside, d_lo, d_hi = repair_kernel.step_ranges(ctx["x"] if c else x[:0], x, ANGLE_LIMIT_DEG)
+        inside, d_lo, d_hi = step_ranges(ctx["x"] if c else x[:0], x, ANGLE_LIMIT_DEG, self._scratch)
         if not (inside and d_hi <= 0.49 * P and d_lo >= -0.49 * P):
             return False
         k0, k1 = (int(ctx["k"][0]) if c else self._kept), self._kept + x.size - 1 if x.size else int(ctx["k"][-1])
@@ -340,9 +345,13 @@ class LogRepairer:
         t_prior = ctx["t"] if c else window["time_s"][:0]
         key = t_prior.tobytes()  # the columns without NaN carry the same times
         if key not in memo:
-            memo[key] = repair_kernel.step_ranges(t_prior, window["time_s"], np.inf)[1:]
+            memo[key] = step_ranges(t_prior, window["time_s"], np.inf, self._scratch)[1:]
         lo, hi = memo[key]
-        low, high = max(st.rate * st.dt, f0 * lo + f1), max(st.rate * max(hi, st.dt), f0 * hi + f1)
+        dt = st.dt_known if st.dt_known is not None or within else st.dt
+        if dt is None:  # dt, the median of steps among these, lies in [lo, hi]: low at least, high exactly this
+            low, high = max(st.rate * lo, f0 * lo + f1), max(st.rate * hi, f0 * hi + f1)
+        else:
+            low, high = max(st.rate * dt, f0 * lo + f1), max(st.rate * max(hi, dt), f0 * hi + f1)
         return high < P / 4 and d_hi <= low and d_lo >= -low
 
     def _unwrap_clean(self, track: _Track, window: dict, wrows, n_block: int, gyro_repaired) -> np.ndarray:
@@ -361,7 +370,7 @@ class LogRepairer:
                 return own.copy()
             return ctx[key][a:b].copy() if own is None else np.concatenate([ctx[key][a:], own])
 
-        rows = (lambda i, j: wrows()[i:j]) if callable(wrows) else (lambda i, j: wrows[i:j])
+        rows = wrows if callable(wrows) else (lambda i, j: wrows[i:j])
         carried = {
             "t": tail("t", lambda i, j: window["time_s"][i:j]),
             "x": tail("x", lambda i, j: x[i:j]),

@@ -9,8 +9,8 @@ invalid sample run compiled (:mod:`cvgnav.repair_kernel`), with the same numbers
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -52,7 +52,30 @@ def _reduce(d: np.ndarray, period: float) -> np.ndarray:
     return d - period * np.round(d / period)
 
 
-_Stats = namedtuple("_Stats", "rate dt sigma")  # R (deg/s), the typical step (s), noise per sample (deg)
+class _Stats:
+    """R (deg/s), the typical step dt (s) and the noise per sample sigma (deg); dt found on first use."""
+
+    __slots__ = ("rate", "sigma", "_dt")
+
+    def __init__(self, rate: float, dt, sigma: float):  # dt: a float, or a callable that gives it
+        self.rate, self._dt, self.sigma = rate, dt, sigma
+
+    @property
+    def dt(self) -> float:
+        if callable(self._dt):
+            self._dt = self._dt()
+        return self._dt
+
+    @property
+    def dt_known(self) -> float | None:
+        """The typical step when already found, else None."""
+        return None if callable(self._dt) else self._dt
+
+
+def _dt_median(t: np.ndarray, cache: dict) -> float:
+    if "dt_median" not in cache:
+        cache["dt_median"] = _median_finite(np.diff(t))
+    return cache["dt_median"]
 
 
 def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _Stats | None:
@@ -66,9 +89,8 @@ def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _S
             med, mdd = _median_finite(v), _median_finite(dd)
             sigma = 1.4826 * _median_finite(np.abs(np.subtract(dd, mdd, out=dd), out=dd)) / math.sqrt(6.0)
             rate = 2.0 * med + RATE_FACTOR * 1.4826 * _median_finite(np.abs(np.subtract(v, med, out=v), out=v))
-            if "dt_median" not in cache:
-                cache["dt_median"] = _median_finite(np.diff(t))
-            return _Stats(rate, cache["dt_median"], sigma)
+            dt = cache["dt_median"] if "dt_median" in cache else partial(_dt_median, t, cache)  # found when needed
+            return _Stats(rate, dt, sigma)
     if inside:  # every step: the times' steps are every such column's
         if "dt" not in cache:
             cache["dt"] = np.diff(t)
@@ -167,3 +189,38 @@ class _Steps:
             if self.k.size and self.k[-1] - self.k[0] != self.k.size - 1:  # k increases: it skips somewhere
                 self._gap |= np.diff(self.k) != 1
         return self._gap
+
+
+def step_ranges(prior: np.ndarray, x: np.ndarray, limit: float, scratch: list) -> tuple[bool, float, float]:
+    """Whether every value of ``concatenate([prior, x])`` is within +-limit, and the extremes of its steps.
+
+    Parameters
+    ----------
+    prior, x : numpy.ndarray
+        The carried samples and the window's, float64, shapes (c,) and (w,).
+    limit : float
+        The largest magnitude allowed.
+    scratch : list
+        Holds a float64 buffer for the steps, reused from call to call (grown when short).
+
+    Returns
+    -------
+    inside : bool
+        Every value within +-limit (False for a NaN); the extremes are only computed when True.
+    low, high : float
+        The smallest and largest ``numpy.diff`` of the joined values (0.0, 0.0 with fewer than two).
+    """
+    if not (_within(prior, limit) and _within(x, limit)):
+        return False, 0.0, 0.0
+    if prior.size + x.size < 2:
+        return True, 0.0, 0.0
+    low, high = math.inf, -math.inf
+    if prior.size and (prior.size > 1 or x.size):  # the carried steps and the one onto the window
+        d = np.diff(np.concatenate((prior, x[:1])))
+        low, high = float(d.min()), float(d.max())
+    if x.size > 1:
+        if not scratch or scratch[0].size < x.size - 1:
+            scratch[:] = [np.empty(x.size - 1)]
+        d = np.subtract(x[1:], x[:-1], out=scratch[0][: x.size - 1])
+        low, high = min(low, float(d.min())), max(high, float(d.max()))
+    return True, low, high

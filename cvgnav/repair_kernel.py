@@ -1,17 +1,15 @@
 """Compiled passes of the log repairer (:mod:`cvgnav.repair`): the same numbers, fewer passes (issue 13).
 
-The repairer's block statistics sample every column's steps, and its
-clean-block test needs the range of every column's steps. numpy builds a
-temporary array for each operation; these passes build only their results.
+The repairer's block statistics sample every column's steps: numpy builds
+a temporary array for each operation, this pass builds only its results.
 Every number is the one numpy gives:
 
 - a step reduced modulo P is ``d - P * rint(d / P)``: ``numpy.round`` with no
   decimals is ``rint``, ties to even;
-- the arithmetic is the same IEEE operations in the same order (no fastmath);
-- minima and maxima are only compared, never stored (the sign of a zero cannot matter).
+- the arithmetic is the same IEEE operations in the same order (no fastmath).
 
-The medians stay numpy's (its partition is vectorised). Both passes release
-the GIL: the streamed reader runs them in its own thread.
+The medians stay numpy's (its partition is vectorised). The pass releases
+the GIL: the streamed reader runs it in its own thread.
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["sampled_steps", "step_ranges"]
+__all__ = ["sampled_steps"]
 
 
 @njit(cache=True, nogil=True)
@@ -61,39 +59,3 @@ def sampled_steps(t: np.ndarray, x: np.ndarray, period: float, every: int) -> tu
         if i < nl:
             dd[i] = _reduce(x[j + 2] - x[j + 1], period) - s
     return finite, v, dd
-
-
-@njit(cache=True, nogil=True)
-def step_ranges(prior: np.ndarray, x: np.ndarray, limit: float) -> tuple[bool, float, float]:
-    """Whether every value of ``concatenate([prior, x])`` is within +-limit, and the range of its steps.
-
-    Parameters
-    ----------
-    prior, x : numpy.ndarray
-        The carried samples and the window's, shapes (c,) and (w,).
-    limit : float
-        The largest magnitude allowed.
-
-    Returns
-    -------
-    inside : bool
-        Every value within +-limit (False for a NaN); the range is only meaningful when True.
-    low, high : float
-        The smallest and largest ``numpy.diff`` of the joined values (0.0, 0.0 with fewer than two).
-    """
-    c, n = prior.size, prior.size + x.size
-    low, high, last = np.inf, -np.inf, 0.0
-    for i in range(n):
-        v = prior[i] if i < c else x[i - c]
-        if not np.abs(v) <= limit:
-            return False, 0.0, 0.0
-        if i:
-            d = v - last
-            if d < low:
-                low = d
-            if d > high:
-                high = d
-        last = v
-    if n < 2:
-        return True, 0.0, 0.0
-    return True, low, high
