@@ -102,6 +102,7 @@ def limit_ratio(model, rows, repeat):
     x, P, empty = state.x.copy(), state.P.copy(), np.empty(0)
     ekf_kernel.run_kernel(rows, model.kernel_constants(), model.state_index(), model.process_psd(), x, P,
                           state.kernel_carry(), False, out, empty, empty)  # fmt: skip
+    general = rows.t.size / best(lambda: general_loop(model, rows, state), repeat)
     floats = [k for k in limit if k != "lock_in"]
     worst = max(
         float(np.nanmax(np.abs(getattr(out, k) - limit[k]) / np.maximum(np.abs(limit[k]), 1e-300))) for k in floats
@@ -109,6 +110,21 @@ def limit_ratio(model, rows, repeat):
     assert np.array_equal(out.lock_in, limit["lock_in"]), "the lock-in flags differ"
     print(f"  four-state limit (one tight loop, n = 4 compiled in) {limit_speed / 1e6:6.2f} M samples/s   "
           f"kernel / limit = {speed / limit_speed:4.2f}x   outputs agree to {worst:.1e} (relative)")  # fmt: skip
+    print(f"  four-state model in the general loop (filter_rows)  {general / 1e6:6.2f} M samples/s   "
+          f"kernel (ekf_kernel_four) / general = {speed / general:4.2f}x")  # fmt: skip
+
+
+def general_loop(model, rows, state):
+    """The general loop (``ekf_kernel.filter_rows``) on ``rows``, in run_kernel's scratch: what every model runs."""
+    n = model.dim
+    out = ekf_kernel.allocate_outputs(rows.t.size, n, keep_full=False)
+    mats = np.empty((ekf_kernel.SCRATCH_MATRICES, n, n))
+    vecs = np.empty((ekf_kernel.SCRATCH_VECTORS, n))
+    ints = np.empty((2, max(n, ekf_kernel.MAX_TRANSITION_ROWS)), np.int64)
+    x, P, empty = state.x.copy(), state.P.copy(), np.empty(0)
+    ekf_kernel.filter_rows(rows, model.kernel_constants(), model.state_index(), model.process_psd(), x, P,
+                           state.kernel_carry(), False, out, empty, empty, rows.theta, mats, vecs,
+                           np.empty(ekf_kernel.SCRATCH_SCALARS), ints)  # fmt: skip
 
 
 def online_cost(model, columns, n, repeat):

@@ -5,6 +5,10 @@ Delta(1/tau) cos and sin, drift; H = e_ia) for a log without dropouts, in the sa
 with n = 4 known when compiled, the state and covariance in local arrays and nothing the log does not need:
 no rate anchors for dropouts, no optional states, no structure found at run time. What the kernel costs
 above it is the price of its generality. It also checks the kernel: both give the same numbers.
+
+Since the kernel runs the four-state model in a loop of its own (``cvgnav.ekf_kernel_four``, which also
+takes the row's bias-rate sine and cosine from the transition's, a sincos a row fewer than here), the
+kernel meets this limit; ``bench_ekf.py`` prints the general loop beside it.
 """
 
 from __future__ import annotations
