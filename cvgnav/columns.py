@@ -538,6 +538,8 @@ def _times_checked(out: dict[str, np.ndarray], path, first_row: int, last_time: 
             f"{path}: row {first_row + huge[0]}, column 'time_s': {t[huge[0]]:g} s is out of range "
             f"(|t| <= {TIME_LIMIT_S:g} s)"
         )
+    if (last_time is None or not t.size or t[0] > last_time) and bool((t[1:] > t[:-1]).all()):
+        return out  # finite times (checked): a step is positive exactly when the later time is larger
     steps = np.diff(np.r_[last_time, t]) if last_time is not None else np.diff(t)
     bad = np.flatnonzero(~(steps > 0)) if steps.size and not steps.min() > 0 else np.zeros(0, dtype=np.int64)
     if bad.size:
