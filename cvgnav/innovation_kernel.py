@@ -125,15 +125,18 @@ BLOCK = 256
 
 
 @njit(cache=True, nogil=True, error_model="numpy")  # y / 0 is inf, as in numpy
-def _gather_into(innovation, variance, time, table, gyro, lock, head, nu, at, rows, column):  # pragma: no cover
+def _gather_into(innovation, variance, time, table, gyro, lock, head, nu, at, rows, column, window):  # pragma: no cover
     """:func:`_gather` writing nu to ``nu[at:]`` and nu^2, time, table, gyro, flag to ``rows[:, column:]``.
 
     nu = y / sqrt(S) without the test of S: a negative or NaN S gives NaN either way (not an update).
+    With ``window`` > 0, time, table and gyro only at the first and last row of each window of that many
+    (counted from ``rows[:, 0]``): all a window's row needs of them (:func:`cvgnav.innovations._windows_of`).
     """
     m = 0
     early = 0
     n = innovation.shape[0]
     block = np.empty(BLOCK)
+    place = column % window if window > 0 else 0  # the next update's place in its window
     for b0 in range(0, n, BLOCK):
         size = min(n, b0 + BLOCK) - b0
         y, s = innovation[b0 : b0 + size], variance[b0 : b0 + size]
@@ -147,11 +150,15 @@ def _gather_into(innovation, variance, time, table, gyro, lock, head, nu, at, ro
                     early += 1
                 nu[at + m] = value
                 rows[0, column + m] = value * value
-                rows[1, column + m] = time[i]
-                rows[2, column + m] = table[i]
-                rows[3, column + m] = gyro[i]
+                if window == 0 or place == 0 or place == window - 1:
+                    rows[1, column + m] = time[i]
+                    rows[2, column + m] = table[i]
+                    rows[3, column + m] = gyro[i]
                 rows[4, column + m] = 1.0 if lock[i] else 0.0
                 m += 1
+                place += 1
+                if place == window:
+                    place = 0
     return m, early
 
 
@@ -245,6 +252,7 @@ class UpdateRows:
         gyro_angle: np.ndarray,
         lock_in: np.ndarray,
         head: int = 0,
+        window: int = 0,
     ) -> int:
         """Gather a chunk's updates after the rows kept (:func:`updates`'s values).
 
@@ -254,6 +262,10 @@ class UpdateRows:
             As for :func:`updates`.
         head : int
             Count the updates among the first ``head`` rows too.
+        window : int
+            The windows' size once fixed (0: not yet): the time, table and gyro rows then hold the
+            values of each window's first and last update only (what its row takes), the pending
+            rows starting a window.
 
         Returns
         -------
@@ -271,7 +283,8 @@ class UpdateRows:
             self._rows = grown
         lock = np.ascontiguousarray(lock_in)
         floats = (_floats(a) for a in (innovation, innovation_variance, time, table_angle, gyro_angle))
-        self._new, early = _gather_into(*floats, lock, int(head), self._nu, self.lags, self._rows, self._pending)
+        self._new, early = _gather_into(*floats, lock, int(head), self._nu, self.lags, self._rows, self._pending,
+                                        int(window))  # fmt: skip
         return int(early)
 
     @property
@@ -315,7 +328,13 @@ class UpdateRows:
         self._new = 0
 
     def pending(self) -> dict[str, np.ndarray]:
-        """The rows not yet in a complete window: ``nis``, ``time``, ``table``, ``gyro``, ``lock`` (views)."""
+        """The rows not yet in a complete window: ``nis``, ``time``, ``table``, ``gyro``, ``lock`` (views).
+
+        Returns
+        -------
+        dict of str to ndarray
+            Each of shape (pending,); taken with a ``window``, time, table and gyro only where a window begins or ends.
+        """
         return dict(zip(("nis", "time", "table", "gyro", "lock"), self._rows[:, : self._pending], strict=True))
 
     def drop(self, count: int) -> None:

@@ -312,7 +312,8 @@ class InnovationMonitor:
         """
         head = max(0, self.noise_samples - self._samples) if self.noise_samples is not None else 0
         # the updates' nu, nu^2, time, table, gyro and lock-in gathered after the rows kept (one compiled pass)
-        early = self._rows.take(innovation, innovation_variance, time, table_angle, gyro_angle, lock_in, head)
+        fixed = WINDOW_MAX if self._count >= 25 * WINDOW_MAX else 0  # windows cut at every chunk from here on
+        early = self._rows.take(innovation, innovation_variance, time, table_angle, gyro_angle, lock_in, head, fixed)
         self._overlap += early if self.noise_samples is not None else 0
         self._samples += np.shape(innovation)[0]
         self._gated += 0 if gated is None else int(np.count_nonzero(gated))

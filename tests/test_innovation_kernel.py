@@ -134,8 +134,12 @@ def test_the_monitors_buffers_keep_numpys_sums_to_the_bit():
     want = numpy_monitor(chunks)
     assert want["windows"].shape[0] > 10 and want["pending"].shape[1] > 0
     got = {"lagged": monitor._lagged, "sum": monitor._sum, "squares": monitor._sum_squares,
-           "tail": monitor._rows.tail, "pending": np.vstack(list(monitor._rows.pending().values())),
-           "windows": np.vstack(monitor._windows)}  # fmt: skip
+           "tail": monitor._rows.tail, "windows": np.vstack(monitor._windows)}  # fmt: skip
+    # once windows are fixed the rows pending keep time, table and gyro where a window begins (and ends)
+    kept, rest = monitor._rows.pending(), want["pending"]
+    assert kept["nis"].size == rest.shape[1] > 0
+    got["pending"] = np.concatenate([kept["nis"], kept["lock"], [kept[k][0] for k in ("time", "table", "gyro")]])
+    want["pending"] = np.concatenate([rest[0], rest[4], rest[1:4, 0]])
     for key, value in want.items():
         assert np.asarray(got[key]).tobytes() == np.asarray(value).tobytes(), key
     assert monitor.result().summary()["whiteness_lags"] == MAX_LAG
