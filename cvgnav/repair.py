@@ -272,8 +272,8 @@ class LogRepairer:
         for column, track in self._tracks.items():
             track.stats = _block_stats(stats["time_s"], stats[column], track.period, cache)
             if gyro is not None and gyro.stats is not None:  # the same motion: never a tighter bound
-                own = track.stats or _Stats(0.0, gyro.stats._dt, gyro.stats.sigma)  # dt: found when needed
-                track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own._dt, own.sigma)
+                own = track.stats or _Stats(0.0, gyro.stats._dt, gyro.stats._sigma)  # dt, sigma: when needed
+                track.stats = _Stats(max(own.rate, track.scale * gyro.stats.rate), own._dt, own._sigma)
             gyro = gyro or track
         memo: dict = {}
         clean = [

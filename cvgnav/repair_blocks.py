@@ -53,12 +53,12 @@ def _reduce(d: np.ndarray, period: float) -> np.ndarray:
 
 
 class _Stats:
-    """R (deg/s), the typical step dt (s) and the noise per sample sigma (deg); dt found on first use."""
+    """R (deg/s), the typical step dt (s) and the noise per sample sigma (deg); dt and sigma found on first use."""
 
-    __slots__ = ("rate", "sigma", "_dt")
+    __slots__ = ("rate", "_dt", "_sigma")
 
-    def __init__(self, rate: float, dt, sigma: float):  # dt: a float, or a callable that gives it
-        self.rate, self._dt, self.sigma = rate, dt, sigma
+    def __init__(self, rate: float, dt, sigma):  # dt, sigma: a float, or a callable that gives it
+        self.rate, self._dt, self._sigma = rate, dt, sigma
 
     @property
     def dt(self) -> float:
@@ -70,6 +70,20 @@ class _Stats:
     def dt_known(self) -> float | None:
         """The typical step when already found, else None."""
         return None if callable(self._dt) else self._dt
+
+    @property
+    def sigma(self) -> float:
+        if callable(self._sigma):
+            self._sigma = self._sigma()
+        return self._sigma
+
+
+def _noise(dd: np.ndarray, memo: dict) -> float:
+    """The noise per sample from the changes of consecutive steps (finite, (n,), n >= 1; overwritten), once (memo)."""
+    if "sigma" not in memo:
+        mdd = _median_finite(dd)
+        memo["sigma"] = 1.4826 * _median_finite(np.abs(np.subtract(dd, mdd, out=dd), out=dd)) / math.sqrt(6.0)
+    return memo["sigma"]
 
 
 def _dt_median(t: np.ndarray, cache: dict) -> float:
@@ -86,11 +100,10 @@ def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _S
     ):  # the sampled steps compiled: the same numbers, fewer arrays
         finite, v, dd = repair_kernel.sampled_steps(t, x, period, max(1, (x.size - 1) // STATS_SAMPLES))
         if finite:  # else a rate is infinite: numpy's path below (a median may be NaN there)
-            med, mdd = _median_finite(v), _median_finite(dd)
-            sigma = 1.4826 * _median_finite(np.abs(np.subtract(dd, mdd, out=dd), out=dd)) / math.sqrt(6.0)
+            med = _median_finite(v)
             rate = 2.0 * med + RATE_FACTOR * 1.4826 * _median_finite(np.abs(np.subtract(v, med, out=v), out=v))
             dt = cache["dt_median"] if "dt_median" in cache else partial(_dt_median, t, cache)  # found when needed
-            return _Stats(rate, dt, sigma)
+            return _Stats(rate, dt, partial(_noise, dd, {}))  # sigma too: only a gap needs it
     if inside:  # every step: the times' steps are every such column's
         if "dt" not in cache:
             cache["dt"] = np.diff(t)
