@@ -169,7 +169,9 @@ def test_the_python_paths_give_the_kernels_numbers_with_a_temperature():
     """Compiled, numpy and filterpy agree with NaN temperatures, a dropout and the efforts: as on the
     efforts alone, the efforts pin the parameters so tightly that round-off of 1e-12 of their values is 1e-8 of
     their sigma, so the kernel must lie within 3 times the python paths' own distance of each and below 1e-7 of
-    every sigma; the first 100 rows (not yet pinned) to 1e-9; the flags, the carried temperature exactly."""
+    every sigma; the first 100 rows (not yet pinned) within twice the python paths' own distance there (they
+    differ by 6e-10 to 8e-10 of a sigma between themselves, as much as filterpy moves when the pattern angles
+    move by one ulp) and below 1e-8; the flags, the carried temperature exactly."""
     inputs = _inputs()
     model = _model(harmonic4=True, estimate_actuator_gain_error=True)
     fast = run_filter(model, **inputs, keep_full=True)
@@ -178,9 +180,15 @@ def test_the_python_paths_give_the_kernels_numbers_with_a_temperature():
     own = max(_max_rel(alt, ref), 1e-12)
     assert _max_rel(fast, ref) <= 3.0 * own and _max_rel(fast, alt) <= 3.0 * own and _max_rel(fast, ref) < 1e-7
     early = slice(0, 100)
+
+    def early_distance(a, b):
+        return float(
+            np.max(np.abs(a.x[early] - b.x[early]) / np.maximum(np.abs(b.x[early]), np.sqrt(b.variance[early])))
+        )
+
+    own_early = max(early_distance(alt, ref), 1e-12)
     for other in (ref, alt):
-        x = np.abs(fast.x[early] - other.x[early]) / np.maximum(np.abs(other.x[early]), np.sqrt(other.variance[early]))
-        assert x.max() < 1e-9
+        assert early_distance(fast, other) <= 2.0 * own_early and early_distance(fast, other) < 1e-8
         np.testing.assert_array_equal(fast.lock_in, other.lock_in)
         assert np.array_equal(np.isfinite(fast.extra_innovation), np.isfinite(other.extra_innovation))
         np.testing.assert_allclose(fast.corrected_angle_variance, other.corrected_angle_variance, rtol=1e-9)
