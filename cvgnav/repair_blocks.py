@@ -14,7 +14,6 @@ from functools import partial
 
 import numpy as np
 
-from cvgnav import repair_kernel
 from cvgnav.columns import _within
 
 RATE_FACTOR, MIN_STATS_STEPS, STATS_SAMPLES = 10.0, 10, 20_000
@@ -98,7 +97,9 @@ def _block_stats(t: np.ndarray, x: np.ndarray, period: float, cache: dict) -> _S
     if (
         COMPILED and inside and x.size - 1 >= MIN_STATS_STEPS
     ):  # the sampled steps compiled: the same numbers, fewer arrays
-        finite, v, dd = repair_kernel.sampled_steps(t, x, period, max(1, (x.size - 1) // STATS_SAMPLES))
+        from cvgnav.repair_kernel import sampled_steps  # numba: imported when a log is repaired
+
+        finite, v, dd = sampled_steps(t, x, period, max(1, (x.size - 1) // STATS_SAMPLES))
         if finite:  # else a rate is infinite: numpy's path below (a median may be NaN there)
             med = _median_finite(v)
             rate = 2.0 * med + RATE_FACTOR * 1.4826 * _median_finite(np.abs(np.subtract(v, med, out=v), out=v))
