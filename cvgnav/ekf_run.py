@@ -31,7 +31,7 @@ from cvgnav.ekf_kernel import (
     allocate_outputs,
     run_kernel,
 )
-from cvgnav.ekf_kernel_io import check_inputs, checked_kernel_inputs
+from cvgnav.ekf_kernel_io import KernelOutputs, check_inputs, checked_kernel_inputs
 from cvgnav.ekf_lock_in import LockInMonitor
 from cvgnav.ekf_measure import output
 from cvgnav.ekf_model import EkfModel, measurement_side_summary
@@ -361,6 +361,7 @@ def run_inputs(
     backend: str = "compiled",
     lookahead: tuple[np.ndarray, np.ndarray] | None = None,
     extras: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    outputs: KernelOutputs | None = None,
 ) -> FilterRun:
     """:func:`run_filter` on inputs already checked (:func:`cvgnav.ekf_kernel_io.checked_kernel_inputs`).
 
@@ -383,6 +384,10 @@ def run_inputs(
     extras : (ndarray, ndarray, ndarray), optional
         The outputs of the extra measurements, lent for rows that have none (efforts and stationary flag
         all NaN: the kernel writes none of them; :func:`cvgnav.ekf_kernel_io.allocate_outputs`).
+    outputs : KernelOutputs, optional
+        Arrays to filter into, of :func:`~cvgnav.ekf_kernel_io.allocate_outputs`' shapes for these rows
+        and ``extras`` (a stream recycles them: fresh pages cost the kernel a fifth of its time); the
+        returned run holds them. Default fresh ones. Compiled backend, without ``keep_full``.
 
     Returns
     -------
@@ -391,7 +396,7 @@ def run_inputs(
     state = state or initial_state(model)
     ahead = (np.empty(0), np.empty(0)) if lookahead is None else tuple(np.asarray(a, float) for a in lookahead)
     if backend == "compiled":
-        return _run_compiled(model, inputs, state, keep_full, ahead, extras)
+        return _run_compiled(model, inputs, state, keep_full, ahead, extras, outputs)
     if backend in ("filterpy", "numpy"):
         from cvgnav.ekf_python import run_python  # the reference loops build on this module
 
@@ -424,10 +429,12 @@ def input_fields(inputs: KernelInputs) -> dict:
     }
 
 
-def _run_compiled(model, inputs, state, keep_full, ahead, extras=None):
+def _run_compiled(model, inputs, state, keep_full, ahead, extras=None, outputs=None):
     x = state.x.copy()
     P = state.P.copy()
-    out = allocate_outputs(inputs.t.shape[0], model.dim, keep_full=keep_full, extras=extras)
+    out = outputs
+    if out is None or keep_full or out.x.shape != (inputs.t.shape[0], model.dim):
+        out = allocate_outputs(inputs.t.shape[0], model.dim, keep_full=keep_full, extras=extras)
     constants, index, psd = model.kernel_constants(), model.state_index(), model.process_psd()
     carry = run_kernel(inputs, constants, index, psd, x, P, state.kernel_carry(), keep_full, out, *ahead)
     arrays = out._asdict()

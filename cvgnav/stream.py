@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import queue
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,7 +58,7 @@ from cvgnav.adaptive import WalkAdaptation
 from cvgnav.calibration import Calibration, filter_prior
 from cvgnav.columns import ColumnMap
 from cvgnav.ekf_inputs import glitch_warnings, monitored_run, screen_efforts, walks_from_efforts
-from cvgnav.ekf_kernel_io import KernelInputs, checked_kernel_inputs
+from cvgnav.ekf_kernel_io import KernelInputs, KernelOutputs, allocate_outputs, checked_kernel_inputs
 from cvgnav.ekf_model import EkfModel, EkfSettings
 from cvgnav.ekf_run import run_inputs
 from cvgnav.errors import InputError
@@ -270,9 +271,11 @@ def correct_stream(
     run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
     ranges = _Ranges()
 
-    def encode(correction: ekf.EkfCorrection) -> None:  # in the writer thread: numpy and pyarrow release the GIL
+    def encode(item: tuple[ekf.EkfCorrection, KernelOutputs | None]) -> None:  # in the writer thread
+        correction, outputs = item  # numpy and pyarrow release the GIL
         run.tally(correction)
         writer.write(output_table(correction, str(out), states=states))  # checked finite
+        run.release(outputs)
 
     chunks = iter_log_chunks(path, chunk_rows, columns=columns)
     with (
@@ -284,12 +287,12 @@ def correct_stream(
         for chunk in ahead:
             if run.setup is None:
                 run.start(chunk, path)
-            for correction in run.take(chunk):
-                background.write(correction)
+            for filtered in run.take(chunk):
+                background.write(filtered)
             if bar is not None:
                 bar.update(chunk.rows)
-        for correction in run.take(None):
-            background.write(correction)
+        for filtered in run.take(None):
+            background.write(filtered)
         ranges.check(str(path))
         if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")
@@ -432,6 +435,7 @@ class _Stream:
         self.measurements = self.no_reference = False
         self.walks = None
         self.glitches: list[str] = []
+        self.spare: queue.SimpleQueue = queue.SimpleQueue()  # output arrays the writer is done with
 
     def start(self, chunk: _Chunk, path: Path) -> None:
         """Assemble the filter on the first chunk (Bryan factor, calibration, readout noise)."""
@@ -472,7 +476,11 @@ class _Stream:
         self.monitor = InnovationMonitor(noise_samples=estimated, gate_probability=self.setup.settings.gate_probability)
 
     def take(self, chunk: _Chunk | None):
-        """Yield the filtered chunks (:class:`cvgnav.ekf.EkfCorrection`) this chunk completes (None: the log ended)."""
+        """Yield the filtered chunks this chunk completes (None: the log ended).
+
+        Each as (:class:`cvgnav.ekf.EkfCorrection`, its output arrays to hand back with
+        :meth:`release` once written, or None).
+        """
         if chunk is not None:
             self.pattern_angle_logged = chunk.log.has_pattern_angle
             chunk.checked_raw()
@@ -506,10 +514,14 @@ class _Stream:
         for chunk in buffered:
             yield self._filter(chunk)
 
-    def _filter(self, chunk: _Chunk) -> ekf.EkfCorrection:
+    def _filter(self, chunk: _Chunk) -> tuple[ekf.EkfCorrection, KernelOutputs | None]:
         if chunk.kernel_error is not None:
             raise chunk.kernel_error
-        run = run_inputs(self.setup.model, chunk.kernel, state=self.state or self.setup.state, extras=chunk.extras)
+        outputs = self._recycled(chunk)
+        if outputs is None and chunk.extras is not None:  # to go round again once written
+            outputs = allocate_outputs(chunk.kernel.t.size, self.setup.model.dim, keep_full=False, extras=chunk.extras)
+        state = self.state or self.setup.state
+        run = run_inputs(self.setup.model, chunk.kernel, state=state, extras=chunk.extras, outputs=outputs)
         self.state = run.final_state
         self.last = ekf.EkfCorrection(
             run=run,
@@ -522,7 +534,25 @@ class _Stream:
         self.reference += int(np.count_nonzero(run.updated))
         self.lock += int(np.count_nonzero(run.lock_in))
         self.gated += int(np.count_nonzero(run.gated))
-        return self.last
+        # only arrays whose extra measurements are the lent ones go round again (the kernel writes the rest whole)
+        return self.last, outputs
+
+    def _recycled(self, chunk: _Chunk) -> KernelOutputs | None:
+        """Output arrays the writer handed back that fit this chunk, or None (fresh pages: 124 against 100 ns a row)."""
+        if chunk.extras is None:
+            return None
+        while True:
+            try:
+                out = self.spare.get_nowait()
+            except queue.Empty:
+                return None
+            if out.extra_innovation is chunk.extras[0] and out.x.shape == (chunk.kernel.t.size, self.setup.model.dim):
+                return out  # else dropped: a chunk of another size (the last) or the model's first chunk
+
+    def release(self, outputs: KernelOutputs | None) -> None:
+        """Hand back a written chunk's output arrays (the writer thread, after the chunk is written)."""
+        if outputs is not None:
+            self.spare.put(outputs)
 
     def tally(self, correction: ekf.EkfCorrection) -> None:
         """Take a filtered chunk into the consistency test and the sums (in the writer thread, in order).
