@@ -271,11 +271,15 @@ def correct_stream(
     run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
     ranges = _Ranges()
 
-    def encode(item: tuple[ekf.EkfCorrection, KernelOutputs | None]) -> None:  # in the writer thread
-        correction, outputs = item  # numpy and pyarrow release the GIL
+    def encode(item) -> None:  # in the writer thread: numpy and pyarrow release the GIL
+        correction, outputs, table = item
         run.tally(correction)
-        writer.write(output_table(correction, str(out), states=states))  # checked finite
+        writer.write(table)
         run.release(outputs)
+
+    def hand(filtered: tuple[ekf.EkfCorrection, KernelOutputs | None]) -> None:
+        # the table is built by the main thread, which waits on the writer's core otherwise (they balance)
+        background.write((*filtered, output_table(filtered[0], str(out), states=states)))  # checked finite
 
     chunks = iter_log_chunks(path, chunk_rows, columns=columns)
     with (
@@ -288,11 +292,11 @@ def correct_stream(
             if run.setup is None:
                 run.start(chunk, path)
             for filtered in run.take(chunk):
-                background.write(filtered)
+                hand(filtered)
             if bar is not None:
                 bar.update(chunk.rows)
         for filtered in run.take(None):
-            background.write(filtered)
+            hand(filtered)
         ranges.check(str(path))
         if run.reference == 0 and run.prior is None and not run.measurements:
             raise validate.no_reference(str(path), "the EKF")
@@ -517,9 +521,7 @@ class _Stream:
     def _filter(self, chunk: _Chunk) -> tuple[ekf.EkfCorrection, KernelOutputs | None]:
         if chunk.kernel_error is not None:
             raise chunk.kernel_error
-        outputs = self._recycled(chunk)
-        if outputs is None and chunk.extras is not None:  # to go round again once written
-            outputs = allocate_outputs(chunk.kernel.t.size, self.setup.model.dim, keep_full=False, extras=chunk.extras)
+        outputs = self._recycled(chunk)  # to go round again once written
         state = self.state or self.setup.state
         run = run_inputs(self.setup.model, chunk.kernel, state=state, extras=chunk.extras, outputs=outputs)
         self.state = run.final_state
@@ -538,16 +540,13 @@ class _Stream:
         return self.last, outputs
 
     def _recycled(self, chunk: _Chunk) -> KernelOutputs | None:
-        """Output arrays the writer handed back that fit this chunk, or None (fresh pages: 124 against 100 ns a row)."""
-        if chunk.extras is None:
-            return None
-        while True:
-            try:
-                out = self.spare.get_nowait()
-            except queue.Empty:
-                return None
-            if out.extra_innovation is chunk.extras[0] and out.x.shape == (chunk.kernel.t.size, self.setup.model.dim):
+        """Output arrays the writer handed back that fit this chunk, else new (fresh pages: 124 against 100 ns/row)."""
+        shape = (chunk.kernel.t.size, self.setup.model.dim)
+        while chunk.extras is not None and not self.spare.empty():
+            out = self.spare.get_nowait()  # only the main thread takes
+            if out.extra_innovation is chunk.extras[0] and out.x.shape == shape:
                 return out  # else dropped: a chunk of another size (the last) or the model's first chunk
+        return None if chunk.extras is None else allocate_outputs(*shape, keep_full=False, extras=chunk.extras)
 
     def release(self, outputs: KernelOutputs | None) -> None:
         """Hand back a written chunk's output arrays (the writer thread, after the chunk is written)."""
