@@ -214,8 +214,11 @@ def measure(argv: list[str], cwd: Path, env: dict | None = None) -> tuple[float,
     """Wall time (s), peak RSS (MB), CPU time (user + system, s, all threads) and stdout of a child process.
 
     The child is started from a small launcher, not from this process: a child's peak RSS counts the
-    memory of the process it was forked from, which here holds the benchmark's tables.
+    memory of the process it was forked from, which here holds the benchmark's tables. The page cache
+    is flushed first (``os.sync``): a run is not charged for writing back the gigabytes the one before wrote
+    (a 24 h output is 3.5 GB; measured runs after an unflushed one took up to 3x as long).
     """
+    os.sync()
     with tempfile.NamedTemporaryFile("r", suffix=".txt") as report:
         launcher = [sys.executable, "-c", textwrap.dedent(LAUNCHER), report.name]
         proc = subprocess.run([*launcher, *argv], cwd=cwd, capture_output=True, text=True, env=env)
