@@ -30,12 +30,14 @@ chunk, so the summary's ``consistent``, ``mean_nis`` and the rest are the
 whole log's.
 
 Threads (:mod:`cvgnav.pipeline`): the main thread runs the compiled kernel
-and little else. A reader thread reads, repairs and checks each chunk and
+and makes each chunk's output columns (:mod:`cvgnav.stream_output`; the two
+cores balance so). A reader thread reads, repairs and checks each chunk and
 makes its filter inputs (:func:`cvgnav.ekf_kernel_io.checked_kernel_inputs`,
 one compiled pass); a writer thread takes each filtered chunk into the
-consistency test and the sums, makes its output columns
-(:mod:`cvgnav.stream_output`) and writes them. An error found ahead by the
-reader is raised where the plain loop met it.
+consistency test and the sums and writes its columns, then hands the
+kernel's output arrays back for a later chunk (fresh pages cost the kernel a
+fifth of its time). An error found ahead by the reader is raised where the
+plain loop met it.
 
 A calibration given as ``calibration=`` needs to know, before the first
 sample, whether the log has any reference (its angle prior depends on it):
