@@ -356,6 +356,7 @@ def filter_rows(
     Ps_post, xs_prior, Ps_prior, Fs, Qs = out.P, out.x_prior, out.P_prior, out.F, out.Q
     x_innov, x_innov_var, x_gated = out.extra_innovation, out.extra_innovation_variance, out.extra_gated
     rates, rate_vars = out.bias_rate, out.bias_rate_variance  # a tuple's field read in the loop counts a reference
+    keep_variance = Pd.shape[0] > 0
     for i in range(N):
         if tcoef:
             held_T, step_dT, row_dT = temperature_step(held_T, temperature[i], T0)
@@ -498,7 +499,8 @@ def filter_rows(
         lock[i] = (not math.isnan(block_rate)) and abs(block_rate) < lock_rate
         for a in range(n):
             xs[i, a] = x[a]
-            Pd[i, a] = P[a, a]
+            if keep_variance:  # not when a stream's lean output needs none (allocate_outputs)
+                Pd[i, a] = P[a, a]
         # the corrected output's variance at the posterior (H there too, for the cross term)
         if simple and not still_updated:
             share = 2.0 * readout / R if updated[i] else 0.0

@@ -133,6 +133,7 @@ def four_state_rows(
         out.corrected_angle_variance,
     )
     rates, rate_vars = out.bias_rate, out.bias_rate_variance
+    keep_variance = Pd.shape[0] > 0
     s_end = c_end = 0.0
     for i in range(N):
         end_known = False
@@ -223,7 +224,8 @@ def four_state_rows(
         lock[i] = (not math.isnan(block_rate)) and abs(block_rate) < lock_rate
         for a in range(4):
             xs[i, a] = x[a]
-            Pd[i, a] = P[a, a]
+            if keep_variance:  # not when a stream's lean output needs none (allocate_outputs)
+                Pd[i, a] = P[a, a]
         share = 2.0 * readout / R if updated[i] else 0.0
         out_var[i] = max(P[0, 0] + readout - share * P[0, 0], 0.0)
         # navigation_kernel.bias_rate_moments with g = (0, w sin 2a, -w cos 2a, 1)

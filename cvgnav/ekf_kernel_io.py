@@ -166,7 +166,9 @@ FULL_RUN_FIELDS = ("P", "x_prior", "P_prior", "F", "Q")
 """The fields of :class:`KernelOutputs` filled only when the full run is kept."""
 
 
-def allocate_outputs(samples: int, dim: int, *, keep_full: bool, extras: tuple | None = None) -> KernelOutputs:
+def allocate_outputs(
+    samples: int, dim: int, *, keep_full: bool, extras: tuple | None = None, variance: bool = True
+) -> KernelOutputs:
     """Empty output arrays for :func:`cvgnav.ekf_kernel.run_kernel`.
 
     Parameters
@@ -181,6 +183,9 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool, extras: tuple |
         ``extra_innovation``, ``extra_innovation_variance`` (N, 3), NaN, and ``extra_gated`` (N, 3), False,
         lent by a caller whose rows have no effort and no stationary flag (the kernel then writes none of
         them, so chunks may share them); default fresh ones.
+    variance : bool
+        Size ``variance`` (the states' variances) for N samples; else 0 rows, and the kernel stores none
+        (a stream's lean output needs none of them: 32 bytes a row the kernel does not write).
 
     Returns
     -------
@@ -195,7 +200,7 @@ def allocate_outputs(samples: int, dim: int, *, keep_full: bool, extras: tuple |
         )
     return KernelOutputs(
         x=np.empty((samples, dim)),
-        variance=np.empty((samples, dim)),
+        variance=np.empty((samples if variance else 0, dim)),
         innovation=np.empty(samples),
         innovation_variance=np.empty(samples),
         lock_in=np.empty(samples, dtype=np.bool_),

@@ -270,7 +270,7 @@ def correct_stream(
         from tqdm import tqdm
 
         bar = tqdm(unit="row", unit_scale=True, desc="ekf", leave=False, disable=None)
-    run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns)
+    run = _Stream(bryan_factor, settings, prior, calibration, inflation, columns, states)
     ranges = _Ranges()
 
     def encode(item) -> None:  # in the writer thread: numpy and pyarrow release the GIL
@@ -423,9 +423,9 @@ def _extremes(x: np.ndarray) -> tuple[float, float, int]:
 class _Stream:
     """The streamed filter's state between chunks: setup, buffered prefix, carried state, counts."""
 
-    def __init__(self, bryan_factor, settings, prior, calibration, inflation, columns=None):
+    def __init__(self, bryan_factor, settings, prior, calibration, inflation, columns=None, states=True):
         self.bryan_factor, self.settings, self.prior = bryan_factor, settings, prior
-        self.calibration, self.inflation, self.columns = calibration, inflation, columns
+        self.calibration, self.inflation, self.columns, self.states = calibration, inflation, columns, states
         self.setup = self.state = self.last = self.source = self.selection = None
         self.k = None
         self.pattern_angle_logged = True
@@ -538,8 +538,7 @@ class _Stream:
         self.reference += int(np.count_nonzero(run.updated))
         self.lock += int(np.count_nonzero(run.lock_in))
         self.gated += int(np.count_nonzero(run.gated))
-        # only arrays whose extra measurements are the lent ones go round again (the kernel writes the rest whole)
-        return self.last, outputs
+        return self.last, outputs  # only arrays whose extras are the lent ones go round (the rest is written whole)
 
     def _recycled(self, chunk: _Chunk) -> KernelOutputs | None:
         """Output arrays the writer handed back that fit this chunk, else new (fresh pages: 124 against 100 ns/row)."""
@@ -548,7 +547,8 @@ class _Stream:
             out = self.spare.get_nowait()  # only the main thread takes
             if out.extra_innovation is chunk.extras[0] and out.x.shape == shape:
                 return out  # else dropped: a chunk of another size (the last) or the model's first chunk
-        return None if chunk.extras is None else allocate_outputs(*shape, keep_full=False, extras=chunk.extras)
+        if chunk.extras is not None:  # the states' variances only for --states (the lean columns need none)
+            return allocate_outputs(*shape, keep_full=False, extras=chunk.extras, variance=self.states)
 
     def release(self, outputs: KernelOutputs | None) -> None:
         """Hand back a written chunk's output arrays (the writer thread, after the chunk is written)."""

@@ -143,3 +143,27 @@ def test_bias_integrals_take_the_mean_phase_from_the_end_phase_more_accurately()
         mean = 0.5 * (phi0 + phi1)  # the mean phase in double: sin of it is off by up to half its ulp
         direct = np.max(np.abs(np.sin(mean) - np.sin(m)))
         assert float(direct) >= direct_at_least
+
+
+@pytest.mark.parametrize("settings", [{}, {"harmonic4": True}])
+def test_outputs_without_the_state_variances_are_the_same(settings):
+    """allocate_outputs(variance=False): neither loop stores the variances, every other output is the same."""
+    model = ekf.EkfModel.from_settings(
+        ekf.EkfSettings(**settings), bryan_factor=SEED_GYRO.bryan_factor, readout_noise=SEED_GYRO.readout_noise
+    )
+    inputs = _log(4)
+    state = initial_state(model)
+    const, ix, psd, empty = model.kernel_constants(), model.state_index(), model.process_psd(), np.empty(0)
+    runs = []
+    for variance in (True, False):
+        out = allocate_outputs(inputs.t.size, model.dim, keep_full=False, variance=variance)
+        x, P = state.x.copy(), state.P.copy()
+        ekf_kernel.run_kernel(inputs, const, ix, psd, x, P, state.kernel_carry(), False, out, empty, empty)
+        runs.append((out, x, P))
+    (full, x1, P1), (lean, x2, P2) = runs
+    assert lean.variance.shape == (0, model.dim) and full.variance.shape == (inputs.t.size, model.dim)
+    for name in full._fields:
+        if name != "variance":
+            np.testing.assert_array_equal(getattr(full, name), getattr(lean, name), err_msg=name)
+    np.testing.assert_array_equal(x1, x2)
+    np.testing.assert_array_equal(P1, P2)
