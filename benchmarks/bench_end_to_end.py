@@ -165,6 +165,10 @@ def bench(folder: Path, hours: float, rate: float, args: argparse.Namespace, fil
         floor_runs, ours = [], []
         out = folder / f"ekf_{hours:g}h{suffix}"
         for _ in range(args.repeat):  # in turn: both see the same load
+            # the last run's outputs deleted first: freeing a 3.5 GB file took 1.0 s inside the next run's
+            # replace (the floor's truncation of its own, a third of it), as no user's first run pays
+            (folder / f"floor{suffix}").unlink(missing_ok=True)
+            out.unlink(missing_ok=True)
             wall, rss, cpu, inner = measure(
                 [sys.executable, "-c", textwrap.dedent(FLOOR), str(log), f"floor{suffix}"], folder
             )
