@@ -438,6 +438,8 @@ class TableWriter:
         """
         table = arrow_table(rows, None if self._sink is None else self._sink.schema)
         if self._sink is None:
+            if self._tmp.is_file() and not self._tmp.stat().st_size:  # our placeholder: truncated, ext4 would
+                self._tmp.unlink()  # write the whole file out at close (auto_da_alloc: 1.2 s on 24 h)
             self._sink = TableSink(self._tmp, self.kind, table.schema)
         self._sink.write(table)
         self._rows += table.num_rows

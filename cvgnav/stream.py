@@ -305,10 +305,7 @@ def correct_stream(
     if bar is not None:
         bar.close()
     result = run.result(Path(out))
-    test, chance = result.consistency, {}
-    if test is not None and run.setup is not None:
-        reference = test.updates + test.gated
-        chance = dict(expected=reference * (1.0 - run.setup.settings.gate_probability), allowed=test.gated_allowed)
+    chance = validate.gate_chance(result.consistency, run.setup.settings.gate_probability) if run.setup else {}
     gated = validate.gated_warning(
         str(path), np.array(run.gated_times), np.array(run.gated_tables), run.gated, **chance
     )

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
@@ -234,9 +233,7 @@ class TableSink:
     Parameters
     ----------
     path : str or Path
-        The file to write (created; an empty one there is removed first: opening it with truncation
-        makes ext4 write the whole file out when it is closed, its replace-by-truncate heuristic,
-        ``auto_da_alloc``: 1.2 s at the end of a 24 h run).
+        The file to write (created or truncated).
     kind : {"csv", "parquet"}
         The format.
     schema : pyarrow.Schema
@@ -248,8 +245,6 @@ class TableSink:
 
         self.schema = schema
         self._file = None
-        if os.path.isfile(path) and os.path.getsize(path) == 0:  # (TableWriter stages an empty file)
-            os.unlink(path)
         if kind == "parquet":
             import pyarrow.parquet as pq
 

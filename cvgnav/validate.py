@@ -19,6 +19,8 @@ from cvgnav.errors import InputError
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
+    from cvgnav.innovations import ConsistencyTest
+
 BRYAN_FACTOR_RANGE = (1e-3, 1.0)
 """Accepted Bryan factors: real resonators have 0.2-0.5 (ring, hemisphere,
 cylinder); below 1e-3 the indicated angle -theta/k overflows any log."""
@@ -157,6 +159,27 @@ ABSENT_COLUMNS = ("normalized_innovation", "residual_deg")
 """Output columns empty (NaN) by design where there was no reference; every other value written is finite."""
 GATED_LISTED = 10
 """How many reference samples kept out by the innovation gate a warning names (the rest are counted)."""
+
+
+def gate_chance(test: ConsistencyTest | None, gate_probability: float) -> dict:
+    """The ``expected`` and ``allowed`` keywords of :func:`gated_warning` from a run's consistency test.
+
+    Parameters
+    ----------
+    test : ConsistencyTest or None
+        The run's test (:class:`cvgnav.innovations.ConsistencyTest`: its updates, gated count and allowance).
+    gate_probability : float
+        The gate's probability (``EkfSettings.gate_probability``).
+
+    Returns
+    -------
+    dict
+        Empty without a test.
+    """
+    if test is None:
+        return {}
+    reference = test.updates + test.gated
+    return {"expected": reference * (1.0 - gate_probability), "allowed": test.gated_allowed}
 
 
 def gated_warning(

@@ -250,10 +250,8 @@ def _gated(log: TurntableLog, result: CorrectionResult) -> tuple[str, ...]:
         return ()
     rows = np.flatnonzero(np.asarray(flags, dtype=bool))
     listed = rows[: validate.GATED_LISTED]
-    test, settings, chance = getattr(result, "consistency", None), getattr(result, "settings", None), {}
-    if test is not None and settings is not None:
-        reference = test.updates + test.gated
-        chance = dict(expected=reference * (1.0 - settings.gate_probability), allowed=test.gated_allowed)
+    settings = getattr(result, "settings", None)
+    chance = validate.gate_chance(getattr(result, "consistency", None), settings.gate_probability) if settings else {}
     line = validate.gated_warning(log.name, log.time[listed], log.table_angle[listed] / DEG, rows.size, **chance)
     return (line,) if line else ()
 
